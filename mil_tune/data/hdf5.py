@@ -1,0 +1,222 @@
+"""robomimic-layout HDF5: write splits atomically, load and validate them against a DataConfig.
+
+Layout: ``data/<demo>/obs/<key>`` (T, ...), ``data/<demo>/next_obs/<key>`` (optional),
+``data/<demo>/actions`` (T, A), optional ``dones``/``rewards``. Images are uint8 HWC, low-dim float.
+Every problem with a file is raised as a DataError that names the file, demo and key.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from mil_tune.data.spec import DataConfig, Feature, Kind, infer_kind
+from mil_tune.errors import DataError
+
+
+@dataclass
+class Demo:
+    """One demonstration, as a task writes it."""
+
+    obs: dict[str, np.ndarray]
+    actions: np.ndarray
+    next_obs: dict[str, np.ndarray] | None = None
+    rewards: np.ndarray | None = None
+    dones: np.ndarray | None = None
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+
+def write_split(path: str | Path, demos: Iterable[Demo], attrs: Mapping[str, Any] | None = None) -> Path:
+    """Write demos to `path` through a temporary file, so a crash never leaves a half-written split."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    total = 0
+    try:
+        with h5py.File(tmp, "w") as f:
+            data = f.create_group("data")
+            for i, demo in enumerate(demos):
+                g = data.create_group(f"demo_{i}")
+                g.attrs["num_samples"] = len(demo.actions)
+                total += len(demo.actions)
+                for k, v in demo.attrs.items():
+                    g.attrs[k] = v
+                g.create_dataset("actions", data=np.asarray(demo.actions, np.float32))
+                for k, v in demo.obs.items():
+                    g.create_dataset(f"obs/{k}", data=v, compression="lzf" if v.dtype == np.uint8 else None)
+                for k, v in (demo.next_obs or {}).items():
+                    g.create_dataset(f"next_obs/{k}", data=v, compression="lzf" if v.dtype == np.uint8 else None)
+                if demo.rewards is not None:
+                    g.create_dataset("rewards", data=np.asarray(demo.rewards, np.float32))
+                if demo.dones is not None:
+                    g.create_dataset("dones", data=np.asarray(demo.dones, np.int64))
+            data.attrs["total"] = total
+            for k, v in (attrs or {}).items():
+                data.attrs[k] = v
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+@dataclass
+class Split:
+    """One environment's demonstrations, concatenated over demos, with demo boundaries kept."""
+
+    name: str
+    path: Path
+    obs: dict[str, np.ndarray]
+    next_obs: dict[str, np.ndarray]
+    actions: np.ndarray
+    starts: np.ndarray
+    lengths: np.ndarray
+    attrs: dict[str, Any]
+
+    @property
+    def num_demos(self) -> int:
+        return len(self.starts)
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    def select_demos(self, demo_ids: np.ndarray, name: str | None = None) -> Split:
+        """The sub-split made of the given demos (for a held-out slice of the training data)."""
+        idx = np.concatenate([np.arange(self.starts[d], self.starts[d] + self.lengths[d]) for d in demo_ids])
+        lengths = self.lengths[demo_ids]
+        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        return Split(name or self.name, self.path, {k: v[idx] for k, v in self.obs.items()},
+                     {k: v[idx] for k, v in self.next_obs.items()}, self.actions[idx], starts, lengths,
+                     dict(self.attrs))
+
+
+@dataclass
+class Dataset:
+    """The splits of one search, validated against its config, with each key's feature."""
+
+    config: DataConfig
+    splits: dict[str, Split]
+    features: dict[str, Feature]
+
+    @property
+    def train(self) -> Split:
+        return self.splits["train"]
+
+    @property
+    def val(self) -> Split:
+        return self.splits["val"]
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.train.actions.shape[1])
+
+
+def _demo_order(name: str) -> tuple[int, str]:
+    m = re.search(r"(\d+)$", name)
+    return (int(m.group(1)) if m else -1, name)
+
+
+def _read_split(name: str, path: Path, keys: tuple[str, ...], state_keys: tuple[str, ...]) -> Split:
+    if not path.exists():
+        raise DataError(f"{name} split: file not found: {path}")
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        raise DataError(f"{name} split: {path} is not a readable HDF5 file") from None
+    with f:
+        if "data" not in f or not isinstance(f["data"], h5py.Group):
+            raise DataError(f"{name} split: {path} has no 'data' group (robomimic layout: data/<demo>/obs/<key>)")
+        demos = sorted(f["data"].keys(), key=_demo_order)
+        if not demos:
+            raise DataError(f"{name} split: {path} holds no demonstrations (empty split)")
+        obs: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+        nxt: dict[str, list[np.ndarray]] = {k: [] for k in state_keys}
+        actions, lengths = [], []
+        has_next = True
+        try:
+            for d in demos:
+                g = f["data"][d]
+                if "actions" not in g:
+                    raise DataError(f"{name} split: {path}: {d} has no 'actions'")
+                a = np.asarray(g["actions"], dtype=np.float32)
+                if a.ndim != 2 or len(a) == 0:
+                    raise DataError(f"{name} split: {path}: {d}/actions has shape {a.shape}, expected (T>0, A)")
+                for k in keys:
+                    if "obs" not in g or k not in g["obs"]:
+                        raise DataError(f"{name} split: {path}: {d} lacks obs key {k!r}")
+                    v = np.asarray(g["obs"][k])
+                    if len(v) != len(a):
+                        raise DataError(f"{name} split: {path}: {d}/obs/{k} has {len(v)} steps but "
+                                        f"actions has {len(a)}")
+                    obs[k].append(v)
+                for k in state_keys:
+                    if "next_obs" in g and k in g["next_obs"]:
+                        nxt[k].append(np.asarray(g["next_obs"][k]))
+                    else:
+                        has_next = False
+                actions.append(a)
+                lengths.append(len(a))
+        except (OSError, KeyError, RuntimeError) as e:
+            raise DataError(f"{name} split: {path} is corrupt ({type(e).__name__}: {e})") from None
+        attrs = {k: (v.item() if hasattr(v, "item") and np.ndim(v) == 0 else v) for k, v in f["data"].attrs.items()}
+    for k, parts in obs.items():
+        shapes = {p.shape[1:] for p in parts}
+        dtypes = {p.dtype for p in parts}
+        if len(shapes) > 1 or len(dtypes) > 1:
+            raise DataError(f"{name} split: obs key {k!r} has shapes/dtypes that disagree across demos: "
+                            f"{sorted(map(str, shapes))} {sorted(map(str, dtypes))}")
+    if len({a.shape[1] for a in actions}) > 1:
+        raise DataError(f"{name} split: action dimensions disagree across demos")
+    lengths_arr = np.asarray(lengths, dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(lengths_arr)[:-1]]).astype(np.int64)
+    cat = {k: np.concatenate(v) for k, v in obs.items()}
+    next_obs = {k: np.concatenate(v) for k, v in nxt.items()} if has_next and state_keys else {}
+    return Split(name, path, cat, next_obs, np.concatenate(actions), starts, lengths_arr, attrs)
+
+
+def _check_finite(split: Split) -> None:
+    if not np.isfinite(split.actions).all():
+        raise DataError(f"{split.name} split: {split.path}: actions contain NaN or inf")
+    for group, arrays in (("obs", split.obs), ("next_obs", split.next_obs)):
+        for k, v in arrays.items():
+            if np.issubdtype(v.dtype, np.floating) and not np.isfinite(v).all():
+                raise DataError(f"{split.name} split: {split.path}: {group}/{k} contains NaN or inf")
+
+
+def load_dataset(config: DataConfig, splits: Iterable[str] = ("train", "val")) -> Dataset:
+    """Load and validate the named splits; shapes must agree across demos and across splits."""
+    keys, state_keys = config.keys, config.validation.state_keys
+    loaded: dict[str, Split] = {}
+    for name in splits:
+        if name not in config.splits:
+            raise DataError(f"data config names no {name!r} split")
+        split = _read_split(name, config.splits[name], keys, state_keys if config.validation.loss == "dynamics"
+                            else ())
+        _check_finite(split)
+        loaded[name] = split
+    features: dict[str, Feature] = {}
+    ref = loaded["train"] if "train" in loaded else next(iter(loaded.values()))
+    for k in keys:
+        v = ref.obs[k]
+        kind = config.kinds.get(k) or infer_kind(v.shape[1:], v.dtype)
+        if kind is Kind.LOW_DIM and v.ndim != 2:
+            raise DataError(f"obs key {k!r} is declared low_dim but has per-step shape {v.shape[1:]}")
+        features[k] = Feature(k, kind, tuple(int(s) for s in v.shape[1:]))
+    for split in loaded.values():
+        for k, feat in features.items():
+            if split.obs[k].shape[1:] != feat.shape:
+                raise DataError(f"obs key {k!r} has shape {split.obs[k].shape[1:]} in the {split.name} split but "
+                                f"{feat.shape} in the {ref.name} split")
+        if split.actions.shape[1] != ref.actions.shape[1]:
+            raise DataError(f"actions have dimension {split.actions.shape[1]} in the {split.name} split but "
+                            f"{ref.actions.shape[1]} in the {ref.name} split")
+    for k in state_keys:
+        if features[k].kind is not Kind.LOW_DIM:
+            raise DataError(f"state key {k!r} of the dynamics loss must be low-dim, not {features[k].kind.value}")
+    return Dataset(config, loaded, features)

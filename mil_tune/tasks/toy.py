@@ -1,0 +1,147 @@
+"""Toy reach: a 2-D point mass steered to a goal. Generated with numpy in about a second.
+
+Modalities (and why each is there):
+- ``proprio``  position and velocity: needed.
+- ``goal``     the goal position: needed.
+- ``goal_copy`` a marker that sits on the goal in the training environment but at a fixed offset from it
+  in the validation and test environments: the spurious shortcut MIL must mask.
+- ``distractor`` a per-episode sensor reading unrelated to the task whose distribution shifts between
+  environments (think exposure or room temperature): irrelevant, and harmful where it shifts.
+
+The oracle mask is ``proprio=1, goal=1, goal_copy=0, distractor=0``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from mil_tune.data import DataConfig, Demo, Modality, ValidationSpec, write_split
+from mil_tune.tasks.base import Controller, EvalResult, Task
+
+# Per environment: where the goal marker sits relative to the goal, and the distractor's mean.
+ENVIRONMENTS: dict[str, dict[str, np.ndarray]] = {
+    "train": {"marker_offset": np.array([0.0, 0.0]), "distractor_mean": np.array([0.0, 0.0, 0.0])},
+    "val": {"marker_offset": np.array([0.5, -0.5]), "distractor_mean": np.array([1.5, -1.5, 1.5])},
+    "test": {"marker_offset": np.array([-0.5, 0.5]), "distractor_mean": np.array([-1.5, 1.5, 1.5])},
+}
+SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
+
+
+@dataclass(frozen=True)
+class ToyOptions:
+    n_train: int = 100
+    n_val: int = 20
+    n_test: int = 20
+    horizon: int = 30
+    test_episodes: int = 100
+    max_step: float = 0.15
+    gain: float = 0.5
+    action_noise: float = 0.03
+    success_radius: float = 0.1
+
+
+class ToyReach(Task):
+    """A point mass reaching a goal, with a spurious goal marker and a shifting distractor."""
+
+    name = "toy"
+    Options = ToyOptions
+    options: ToyOptions
+
+    def data_config(self, root: Path) -> DataConfig:
+        return DataConfig(
+            splits={s: Path(root) / f"{s}.hdf5" for s in self.splits},
+            modalities=(Modality("proprio", ("pos", "vel")), Modality("goal", ("goal",)),
+                        Modality("goal_copy", ("goal_marker",)), Modality("distractor", ("distractor",))),
+            validation=ValidationSpec("action"),
+            oracle_mask={"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0},
+        )
+
+    # --- environment -------------------------------------------------------------------------------
+    def _reset(self, rng: np.random.Generator, env: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pos = rng.uniform(-0.3, 0.3, 2)
+        while True:
+            goal = rng.uniform(-1.0, 1.0, 2)
+            if np.linalg.norm(goal - pos) > 0.3:
+                break
+        spec = ENVIRONMENTS[env]
+        distractor = spec["distractor_mean"] + 0.3 * rng.standard_normal(3)
+        return pos, goal, distractor
+
+    def _obs(self, pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, distractor: np.ndarray,
+             env: str) -> dict[str, np.ndarray]:
+        return {"pos": pos.astype(np.float32), "vel": vel.astype(np.float32), "goal": goal.astype(np.float32),
+                "goal_marker": (goal + ENVIRONMENTS[env]["marker_offset"]).astype(np.float32),
+                "distractor": distractor.astype(np.float32)}
+
+    def _clip(self, action: np.ndarray) -> np.ndarray:
+        n = float(np.linalg.norm(action))
+        return action if n <= self.options.max_step else action * (self.options.max_step / n)
+
+    def expert(self, pos: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        return self._clip(self.options.gain * (goal - pos))
+
+    def _demo(self, rng: np.random.Generator, env: str) -> Demo:
+        o = self.options
+        pos, goal, distractor = self._reset(rng, env)
+        vel = np.zeros(2)
+        steps: list[dict[str, np.ndarray]] = []
+        nexts: list[dict[str, np.ndarray]] = []
+        actions, rewards = [], []
+        for _ in range(o.horizon):
+            obs = self._obs(pos, vel, goal, distractor, env)
+            a = self.expert(pos, goal)
+            # The expert's action is recorded; a perturbed one is executed, so demos cover recoveries.
+            executed = self._clip(a + o.action_noise * rng.standard_normal(2))
+            pos, vel = pos + executed, executed
+            steps.append(obs)
+            nexts.append(self._obs(pos, vel, goal, distractor, env))
+            actions.append(a)
+            rewards.append(-float(np.linalg.norm(goal - pos)))
+        stack = lambda rows: {k: np.stack([r[k] for r in rows]) for k in rows[0]}  # noqa: E731
+        dones = np.zeros(o.horizon, np.int64)
+        dones[-1] = 1
+        return Demo(stack(steps), np.asarray(actions, np.float32), stack(nexts), np.asarray(rewards), dones)
+
+    def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
+        o = self.options
+        sizes = {"train": o.n_train, "val": o.n_val, "test": o.n_test}
+        for split, n in sizes.items():
+            rng = np.random.default_rng([seed, SPLIT_SEEDS[split]])
+            demos = [self._demo(rng, split) for _ in tqdm(range(n), desc=f"toy {split}", disable=not progress,
+                                                          leave=False)]
+            env = ENVIRONMENTS[split]
+            write_split(Path(root) / f"{split}.hdf5", demos,
+                        {"env": split, "task": self.name, "seed": seed,
+                         "marker_offset": env["marker_offset"], "distractor_mean": env["distractor_mean"]})
+
+    def evaluate(self, controller: Controller, seed: int, episodes: int | None = None,
+                 env: str = "test") -> EvalResult:
+        o = self.options
+        episodes = episodes or o.test_episodes
+        rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 7])
+        successes, returns, dists = 0, [], []
+        for _ in range(episodes):
+            pos, goal, distractor = self._reset(rng, env)
+            vel = np.zeros(2)
+            controller.reset()
+            ret = 0.0
+            for _ in range(o.horizon):
+                a = np.asarray(controller.act(self._obs(pos, vel, goal, distractor, env)), np.float64)
+                a = self._clip(a.reshape(2))
+                pos, vel = pos + a, a
+                ret -= float(np.linalg.norm(goal - pos))
+            d = float(np.linalg.norm(goal - pos))
+            successes += d < o.success_radius
+            returns.append(ret)
+            dists.append(d)
+        return EvalResult(successes / episodes, episodes, {"final_distance": float(np.mean(dists))},
+                          mean_return=float(np.mean(returns)))
+
+
+def obs_at(obs: Mapping[str, np.ndarray], t: int) -> dict[str, np.ndarray]:
+    return {k: v[t] for k, v in obs.items()}
