@@ -1,0 +1,5 @@
+"""The inner loop as a Tune trainable: one mask -> BC on D_train -> validation loss on D_val."""
+
+from trainables.masked_bc import METRIC, SearchContext, build_policy, load_policy, train_mask
+
+__all__ = ["METRIC", "SearchContext", "build_policy", "load_policy", "train_mask"]

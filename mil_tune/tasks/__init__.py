@@ -9,6 +9,7 @@ from mil_tune.tasks.base import Controller, EvalResult, Task
 from mil_tune.tasks.toy import ToyReach
 
 TASKS: dict[str, type[Task]] = {ToyReach.name: ToyReach}
+DEFAULT_TASK = "toy"
 
 
 def get_task(name: str, **options: Any) -> Task:
@@ -18,4 +19,4 @@ def get_task(name: str, **options: Any) -> Task:
     return TASKS[name](**options)
 
 
-__all__ = ["TASKS", "Controller", "EvalResult", "Task", "ToyReach", "get_task"]
+__all__ = ["DEFAULT_TASK", "TASKS", "Controller", "EvalResult", "Task", "ToyReach", "get_task"]

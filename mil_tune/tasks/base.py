@@ -16,8 +16,10 @@ from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
+from mil_tune.bc import TrainConfig
 from mil_tune.data import DataConfig
 from mil_tune.errors import ConfigError
+from mil_tune.policy import PolicyConfig
 
 
 class Controller(Protocol):
@@ -71,6 +73,16 @@ class Task(abc.ABC):
     def evaluate(self, controller: Controller, seed: int, episodes: int | None = None,
                  env: str = "test") -> EvalResult:
         """Roll the controller out closed-loop in environment `env` ('test' or 'val')."""
+
+    state_keys: ClassVar[tuple[str, ...]] = ()  # proprioceptive keys for the dynamics loss
+
+    def train_config(self) -> TrainConfig:
+        """Inner-loop settings that suit this task's data."""
+        return TrainConfig()
+
+    def policy_config(self) -> PolicyConfig:
+        """Network sizes that suit this task's data."""
+        return PolicyConfig()
 
     def fingerprint(self, seed: int) -> str:
         blob = json.dumps({"task": self.name, "options": dataclasses.asdict(self.options), "seed": seed,

@@ -13,7 +13,6 @@ The oracle mask is ``proprio=1, goal=1, goal_copy=0, distractor=0``.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,8 +38,8 @@ class ToyOptions:
     n_test: int = 20
     horizon: int = 30
     test_episodes: int = 100
-    max_step: float = 0.15
-    gain: float = 0.5
+    max_step: float = 0.3
+    gain: float = 0.3
     action_noise: float = 0.03
     success_radius: float = 0.1
 
@@ -50,6 +49,7 @@ class ToyReach(Task):
 
     name = "toy"
     Options = ToyOptions
+    state_keys = ("pos", "vel")
     options: ToyOptions
 
     def data_config(self, root: Path) -> DataConfig:
@@ -63,10 +63,10 @@ class ToyReach(Task):
 
     # --- environment -------------------------------------------------------------------------------
     def _reset(self, rng: np.random.Generator, env: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        pos = rng.uniform(-0.3, 0.3, 2)
+        pos = rng.uniform(-1.0, 1.0, 2)
         while True:
             goal = rng.uniform(-1.0, 1.0, 2)
-            if np.linalg.norm(goal - pos) > 0.3:
+            if np.linalg.norm(goal - pos) > 0.4:
                 break
         spec = ENVIRONMENTS[env]
         distractor = spec["distractor_mean"] + 0.3 * rng.standard_normal(3)
@@ -142,6 +142,3 @@ class ToyReach(Task):
         return EvalResult(successes / episodes, episodes, {"final_distance": float(np.mean(dists))},
                           mean_return=float(np.mean(returns)))
 
-
-def obs_at(obs: Mapping[str, np.ndarray], t: int) -> dict[str, np.ndarray]:
-    return {k: v[t] for k, v in obs.items()}

@@ -1,0 +1,96 @@
+"""The forward model T(s, a) -> s' of Eq. 4, learned once per search from the proprioceptive state keys
+of the train and val splits, then shared (read-only) with every trial."""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from mil_tune.data import Split
+
+
+class ForwardModel(nn.Module):
+    """An MLP that predicts the normalised state change: s' = s + std_d * f((s - mu)/sd, (a - mu_a)/sd_a)."""
+
+    def __init__(self, state_keys: Sequence[str], key_dims: Sequence[int], action_dim: int, hidden: int = 256,
+                 stats: dict[str, np.ndarray] | None = None) -> None:
+        super().__init__()
+        self.state_keys = tuple(state_keys)
+        self.key_dims = tuple(int(d) for d in key_dims)
+        s = sum(self.key_dims)
+        self.net = nn.Sequential(nn.Linear(s + action_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                                 nn.Linear(hidden, s))
+        stats = stats or {}
+        for name, size in (("s_mean", s), ("s_std", s), ("a_mean", action_dim), ("a_std", action_dim),
+                           ("d_std", s)):
+            default = np.zeros(size) if "mean" in name else np.ones(size)
+            self.register_buffer(name, torch.as_tensor(stats.get(name, default), dtype=torch.float32))
+
+    def slices(self) -> dict[str, slice]:
+        out, i = {}, 0
+        for k, d in zip(self.state_keys, self.key_dims):
+            out[k] = slice(i, i + d)
+            i += d
+        return out
+
+    def forward(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([(s - self.s_mean) / self.s_std, (a - self.a_mean) / self.a_std], -1)
+        return s + self.net(x) * self.d_std
+
+
+def transitions(split: Split, state_keys: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(s_t, a_t, s_{t+1}): from next_obs where the file has it, else from the following step."""
+    s = np.concatenate([split.obs[k] for k in state_keys], -1).astype(np.float32)
+    if split.next_obs and all(k in split.next_obs for k in state_keys):
+        return s, split.actions, np.concatenate([split.next_obs[k] for k in state_keys], -1).astype(np.float32)
+    keep = np.ones(len(s), bool)
+    keep[split.starts + split.lengths - 1] = False
+    idx = np.flatnonzero(keep)
+    return s[idx], split.actions[idx], s[idx + 1]
+
+
+def fit_forward_model(splits: Sequence[Split], state_keys: Sequence[str], seed: int, epochs: int = 300,
+                      patience: int = 20, batch_size: int = 512, lr: float = 1e-3) -> tuple[ForwardModel, float]:
+    """Fit T on the transitions of `splits` (train + val); returns the model and its held-out MSE."""
+    parts = [transitions(sp, state_keys) for sp in splits]
+    s, a, s2 = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    d = s2 - s
+    stats = {"s_mean": s.mean(0), "s_std": np.maximum(s.std(0), 1e-3), "a_mean": a.mean(0),
+             "a_std": np.maximum(a.std(0), 1e-3), "d_std": np.maximum(d.std(0), 1e-6)}
+    dims = [splits[0].obs[k].shape[1] for k in state_keys]
+    torch.manual_seed(seed)
+    model = ForwardModel(state_keys, dims, a.shape[1], stats=stats)
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(s))
+    n_hold = max(1, len(s) // 10)
+    hold, fit = order[:n_hold], order[n_hold:]
+    S, A, S2 = (torch.as_tensor(x, dtype=torch.float32) for x in (s, a, s2))
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    gen = torch.Generator().manual_seed(seed)
+    fit_t, hold_t = torch.as_tensor(fit), torch.as_tensor(hold)
+    best, best_state, since = float("inf"), None, 0
+    for _ in range(epochs):
+        model.train()
+        perm = fit_t[torch.randperm(len(fit_t), generator=gen)]
+        for i in range(0, len(perm), batch_size):
+            idx = perm[i:i + batch_size]
+            loss = ((model(S[idx], A[idx]) - S2[idx]) ** 2).sum(-1).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        model.eval()
+        with torch.no_grad():
+            held = float(((model(S[hold_t], A[hold_t]) - S2[hold_t]) ** 2).sum(-1).mean())
+        if held < best:
+            best, best_state, since = held, copy.deepcopy(model.state_dict()), 0
+        else:
+            since += 1
+            if since >= patience:
+                break
+    assert best_state is not None
+    model.load_state_dict(best_state)
+    return model.eval(), best

@@ -1,0 +1,184 @@
+"""The masked policy  pi(s; Psi, theta) = F([Psi[1] G^1(s^1), ..., Psi[M] G^M(s^M)])  (paper, Eq. 1).
+
+Bits are fixed per policy (the outer loop chooses them) unless the mask is `continuous` (the
+ContinuousMask baseline) or dropped out per update (MaskDropout). A masked modality's encoder is not
+run: 0 * G(s) is a zero vector whatever G computes, and its gradient is zero too.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from mil_tune.data import Dataset, Feature, Kind, Mask, Modality
+from mil_tune.policy.encoders import ENCODERS, EncoderConfig
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Network shape. `head="mlp"` is the paper's three-layer tanh MLP; `"lstm"` is for sequence data."""
+
+    head: str = "mlp"  # mlp | lstm
+    hidden: int = 128
+    encoders: EncoderConfig = field(default_factory=EncoderConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> PolicyConfig:
+        enc = dict(d.get("encoders", {}))
+        for k in ("image_channels", "image_strides"):
+            if k in enc:
+                enc[k] = tuple(enc[k])
+        return cls(head=d.get("head", "mlp"), hidden=int(d.get("hidden", 128)), encoders=EncoderConfig(**enc))
+
+
+@dataclass(frozen=True)
+class Normalizer:
+    """Per-key mean/std of low-dim inputs and of actions, from the training split."""
+
+    obs_mean: dict[str, np.ndarray]
+    obs_std: dict[str, np.ndarray]
+    act_mean: np.ndarray
+    act_std: np.ndarray
+
+    @classmethod
+    def fit(cls, dataset: Dataset) -> Normalizer:
+        tr = dataset.train
+        mean, std = {}, {}
+        for k, f in dataset.features.items():
+            if f.kind is Kind.LOW_DIM:
+                mean[k] = tr.obs[k].mean(0).astype(np.float32)
+                std[k] = np.maximum(tr.obs[k].std(0), 1e-3).astype(np.float32)
+        return cls(mean, std, tr.actions.mean(0).astype(np.float32),
+                   np.maximum(tr.actions.std(0), 1e-3).astype(np.float32))
+
+
+class MaskedPolicy(nn.Module):
+    """Encoders per obs key, a bit per modality, and an action head over the masked features.
+
+    >>> policy = MaskedPolicy(modalities, features, action_dim=2, mask=(1, 1, 0, 0))
+    >>> action = policy({"pos": pos, "vel": vel, "goal": goal, ...})   # batches of obs keys
+    """
+
+    def __init__(self, modalities: Sequence[Modality], features: Mapping[str, Feature], action_dim: int,
+                 mask: Mask, config: PolicyConfig | None = None, normalizer: Normalizer | None = None,
+                 continuous: bool = False) -> None:
+        super().__init__()
+        self.config = config or PolicyConfig()
+        self.modalities = tuple(modalities)
+        self.features = dict(features)
+        self.action_dim = action_dim
+        if len(mask) != len(self.modalities):
+            raise ValueError(f"mask has {len(mask)} bits for {len(self.modalities)} modalities")
+        self.register_buffer("mask", torch.tensor(mask, dtype=torch.float32))
+        self.continuous = continuous
+        # ContinuousMask: sigmoid(logit) in [0, 1], learned with the policy; starts near 1 (all on).
+        self.mask_logits = nn.Parameter(torch.full((len(mask),), 2.0)) if continuous else None
+        self.encoders = nn.ModuleDict({k: ENCODERS[self.features[k].kind](self.features[k], self.config.encoders)
+                                       for m in self.modalities for k in m.keys})
+        self.dims = [sum(self.encoders[k].out_dim for k in m.keys) for m in self.modalities]
+        width = sum(self.dims)
+        h = self.config.hidden
+        if self.config.head == "mlp":
+            self.head: nn.Module = nn.Sequential(nn.Linear(width, h), nn.Tanh(), nn.Linear(h, h), nn.Tanh(),
+                                                 nn.Linear(h, action_dim))
+        elif self.config.head == "lstm":
+            self.lstm = nn.LSTM(width, h, batch_first=True)
+            self.head = nn.Linear(h, action_dim)
+        else:
+            raise ValueError(f"unknown head {self.config.head!r}")
+        norm = normalizer
+        for k, f in self.features.items():
+            if f.kind is Kind.LOW_DIM:
+                m = norm.obs_mean[k] if norm else np.zeros(f.shape, np.float32)
+                s = norm.obs_std[k] if norm else np.ones(f.shape, np.float32)
+                self.register_buffer(f"mean_{k}", torch.as_tensor(m))
+                self.register_buffer(f"std_{k}", torch.as_tensor(s))
+        self.register_buffer("act_mean", torch.as_tensor(norm.act_mean if norm else np.zeros(action_dim, np.float32)))
+        self.register_buffer("act_std", torch.as_tensor(norm.act_std if norm else np.ones(action_dim, np.float32)))
+
+    @property
+    def is_recurrent(self) -> bool:
+        return self.config.head == "lstm"
+
+    def bits(self) -> torch.Tensor:
+        """The mask applied now: fixed bits, or sigmoid(logits) for ContinuousMask."""
+        return torch.sigmoid(self.mask_logits) if self.mask_logits is not None else self.mask
+
+    def features_of(self, obs: Mapping[str, torch.Tensor], mask: torch.Tensor | None = None) -> torch.Tensor:
+        """[Psi[i] * G^i(s^i)]_i concatenated; `mask` (B, M) overrides the bits (MaskDropout)."""
+        bits = self.bits()
+        batch = next(iter(obs.values())).shape[0]
+        parts = []
+        for i, (m, dim) in enumerate(zip(self.modalities, self.dims)):
+            if mask is None and not self.continuous and float(bits[i]) == 0.0:
+                parts.append(torch.zeros(batch, dim, device=bits.device))
+                continue
+            feats = []
+            for k in m.keys:
+                x = obs[k]
+                if self.features[k].kind is Kind.LOW_DIM:
+                    x = (x.float() - getattr(self, f"mean_{k}")) / getattr(self, f"std_{k}")
+                feats.append(self.encoders[k](x))
+            f = torch.cat(feats, -1)
+            parts.append(f * (mask[:, i:i + 1] if mask is not None else bits[i]))
+        return torch.cat(parts, -1)
+
+    def forward(self, obs: Mapping[str, torch.Tensor], mask: torch.Tensor | None = None,
+                state: tuple[torch.Tensor, torch.Tensor] | None = None):
+        """Normalised action for a batch (MLP head), or for (B, T) sequences with the LSTM head.
+
+        Returns the action in data units; the LSTM head also returns its state.
+        """
+        if not self.is_recurrent:
+            return self.head(self.features_of(obs, mask)) * self.act_std + self.act_mean
+        b, t = next(iter(obs.values())).shape[:2]
+        flat = {k: v.reshape(b * t, *v.shape[2:]) for k, v in obs.items()}
+        m = None if mask is None else mask.repeat_interleave(t, 0)
+        z = self.features_of(flat, m).reshape(b, t, -1)
+        out, state = self.lstm(z, state)
+        return self.head(out) * self.act_std + self.act_mean, state
+
+    def spec(self) -> dict:
+        """What rebuilds this network from a checkpoint."""
+        return {"modalities": [[m.name, list(m.keys)] for m in self.modalities],
+                "features": {k: [f.kind.value, list(f.shape)] for k, f in self.features.items()},
+                "action_dim": self.action_dim, "mask": [int(b) for b in self.mask.tolist()],
+                "config": self.config.to_dict(), "continuous": self.continuous}
+
+    @classmethod
+    def from_spec(cls, spec: Mapping, state_dict: Mapping[str, torch.Tensor] | None = None) -> MaskedPolicy:
+        mods = [Modality(n, tuple(keys)) for n, keys in spec["modalities"]]
+        feats = {k: Feature(k, Kind(kind), tuple(shape)) for k, (kind, shape) in spec["features"].items()}
+        policy = cls(mods, feats, int(spec["action_dim"]), tuple(spec["mask"]),
+                     PolicyConfig.from_dict(spec["config"]), continuous=bool(spec.get("continuous", False)))
+        if state_dict is not None:
+            policy.load_state_dict(state_dict)
+        return policy
+
+
+class PolicyController:
+    """Runs a MaskedPolicy step by step in an environment (the `Controller` protocol of tasks)."""
+
+    def __init__(self, policy: MaskedPolicy, device: str | torch.device = "cpu") -> None:
+        self.policy = policy.to(device).eval()
+        self.device = torch.device(device)
+        self.keys = [k for m in policy.modalities for k in m.keys]
+        self.state = None
+
+    def reset(self) -> None:
+        self.state = None
+
+    @torch.no_grad()
+    def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        batch = {k: torch.as_tensor(np.asarray(obs[k])).unsqueeze(0).to(self.device) for k in self.keys}
+        if self.policy.is_recurrent:
+            a, self.state = self.policy({k: v.unsqueeze(1) for k, v in batch.items()}, state=self.state)
+            return a[0, 0].cpu().numpy()
+        return self.policy(batch)[0].cpu().numpy()

@@ -1,0 +1,94 @@
+"""What a search leaves behind: summary.json, and plots of the mask at each outer step with its loss."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def write_json(path: Path, obj: Any) -> Path:
+    """Atomically: a crash leaves the old file or the new one, never half of one."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=_default))
+    os.replace(tmp, path)
+    return path
+
+
+def _default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def plot_mask_history(history: Sequence[dict[str, Any]], names: Sequence[str], path: Path,
+                      title: str = "", test_success: Sequence[float | None] | None = None) -> Path | None:
+    """The mask kept after each outer step (cells) with its validation loss (line), like the paper's Fig. 5."""
+    if not history:
+        return None
+    kept = np.array([[int(c) for c in step["kept"]] for step in history])
+    losses = [step["loss"] if step["loss"] is not None else math.nan for step in history]
+    fig, (ax_mask, ax_loss) = plt.subplots(2, 1, figsize=(max(5.0, 0.6 * len(history) + 2), 1.2 + 0.45 * len(names)
+                                           + 2.2), sharex=True, gridspec_kw={"height_ratios": [len(names), 3]})
+    ax_mask.imshow(kept.T, cmap="Greens", vmin=-0.3, vmax=1.2, aspect="auto", interpolation="nearest")
+    for s, step in enumerate(history):
+        for j in range(len(names)):
+            ax_mask.text(s, j, str(kept[s, j]), ha="center", va="center", fontsize=8)
+        for b in step.get("bits", []):
+            if b in names:
+                ax_mask.add_patch(plt.Rectangle((s - 0.5, names.index(b) - 0.5), 1, 1, fill=False, lw=1.5,
+                                                ec="tab:orange"))
+    ax_mask.set_yticks(range(len(names)), names)
+    ax_mask.set_title(title or "mask kept after each outer step (orange: bit considered)")
+    ax_loss.plot(range(len(history)), losses, "o-", color="tab:blue", label="validation loss")
+    ax_loss.set_yscale("log" if all(l > 0 for l in losses if not math.isnan(l)) else "linear")
+    ax_loss.set_ylabel("val loss")
+    ax_loss.set_xlabel("outer step")
+    if test_success is not None and any(t is not None for t in test_success):
+        ax2 = ax_loss.twinx()
+        ax2.plot(range(len(history)), [np.nan if t is None else t for t in test_success], "s--", color="tab:red",
+                 label="test success")
+        ax2.set_ylim(-0.05, 1.05)
+        ax2.set_ylabel("test success")
+    ax_loss.set_xticks(range(len(history)))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_trial_losses(trials: Sequence[dict[str, Any]], path: Path) -> Path | None:
+    """Validation loss of every trained mask, sorted, so the ranking is visible at a glance."""
+    done = [t for t in trials if t.get("val_loss") is not None]
+    if not done:
+        return None
+    by_mask: dict[str, list[float]] = {}
+    for t in done:
+        by_mask.setdefault(t["mask"], []).append(t["val_loss"])
+    items = sorted(by_mask.items(), key=lambda kv: np.mean(kv[1]))
+    fig, ax = plt.subplots(figsize=(6, 0.35 * len(items) + 1.2))
+    ax.barh(range(len(items)), [np.mean(v) for _, v in items], color="tab:blue",
+            xerr=[np.std(v) if len(v) > 1 else 0 for _, v in items])
+    ax.set_yticks(range(len(items)), [m for m, _ in items])
+    ax.invert_yaxis()
+    ax.set_xscale("log" if all(np.mean(v) > 0 for _, v in items) else "linear")
+    ax.set_xlabel("validation loss (mean over repeats)")
+    ax.set_title("masks trained")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

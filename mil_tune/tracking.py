@@ -1,0 +1,146 @@
+"""MLflow: one parent run per search, one child run per trial (tag ``mlflow.parentRunId``).
+
+Children are written from the driver by a Tune callback; metrics are buffered per trial and written in
+batches (one SQL transaction per epoch would dominate a small search). No run is left RUNNING: open
+children are closed when the search ends, fails or is interrupted.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from mlflow.entities import Metric, Param, RunTag
+from mlflow.tracking import MlflowClient
+from ray.tune import Callback
+
+EPOCH_METRICS = ("train_loss", "holdout_loss", "best_holdout", "val_loss")
+
+
+def default_tracking_uri(output: Path) -> str:
+    # MLflow 3's file store is in maintenance mode; a SQLite file beside the run serves the UI.
+    return f"sqlite:///{Path(output).resolve() / 'mlflow.db'}"
+
+
+def experiment_id(client: MlflowClient, name: str) -> str:
+    exp = client.get_experiment_by_name(name)
+    return exp.experiment_id if exp is not None else client.create_experiment(name)
+
+
+def _metric(key: str, value: Any, step: int, ts: int) -> Metric | None:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return Metric(key, v, ts, step) if math.isfinite(v) else None
+
+
+def log_flat(client: MlflowClient, run_id: str, metrics: dict[str, Any] | None = None,
+             params: dict[str, Any] | None = None, step: int = 0) -> None:
+    import time
+
+    ts = int(time.time() * 1000)
+    ms = [m for k, v in (metrics or {}).items() if (m := _metric(k, v, step, ts)) is not None]
+    ps = [Param(k, str(v)[:6000]) for k, v in (params or {}).items()]
+    for i in range(0, max(len(ms), len(ps), 1), 500):
+        client.log_batch(run_id, metrics=ms[i:i + 500], params=ps[i:i + 500])
+
+
+class MlflowTrialRuns(Callback):
+    """A child MLflow run per Tune trial: the mask's bits as params, per-epoch losses as metrics."""
+
+    def __init__(self, tracking_uri: str, experiment: str, parent_run_id: str, modalities: Sequence[str],
+                 flush_every: int = 100) -> None:
+        self.tracking_uri, self.experiment, self.parent = tracking_uri, experiment, parent_run_id
+        self.names = list(modalities)
+        self.flush_every = flush_every
+        self.runs: dict[str, str] = {}
+        self.buffers: dict[str, list[Metric]] = {}
+        self._client: MlflowClient | None = None
+
+    def __getstate__(self) -> dict[str, Any]:  # Tune pickles callbacks with the run config
+        return {**self.__dict__, "_client": None, "runs": {}, "buffers": {}}
+
+    @property
+    def client(self) -> MlflowClient:
+        if self._client is None:
+            self._client = MlflowClient(self.tracking_uri)
+        return self._client
+
+    def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        mask = trial.config.get("mask", {})
+        bits = "".join(str(mask.get(n, "?")) for n in self.names)
+        repeat = trial.config.get("repeat", 0)
+        run = self.client.create_run(
+            self.experiment, run_name=f"mask-{bits}-r{repeat}",
+            tags={"mlflow.parentRunId": self.parent, "trial_id": trial.trial_id, "mask": bits})
+        self.runs[trial.trial_id] = run.info.run_id
+        self.buffers[trial.trial_id] = []
+        self.client.log_batch(run.info.run_id, params=[Param(f"mask.{n}", str(mask.get(n))) for n in self.names]
+                              + [Param("repeat", str(repeat)), Param("trial_id", trial.trial_id)])
+
+    def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
+        run = self.runs.get(trial.trial_id)
+        if run is None or result.get("done"):
+            return
+        ts, step = int(result.get("timestamp", 0) * 1000), int(result.get("epoch", 0))
+        buf = self.buffers[trial.trial_id]
+        buf.extend(m for k in EPOCH_METRICS if (m := _metric(k, result.get(k), step, ts)) is not None)
+        if len(buf) >= self.flush_every:
+            self._flush(trial.trial_id)
+
+    def _flush(self, trial_id: str) -> None:
+        run, buf = self.runs.get(trial_id), self.buffers.get(trial_id)
+        if run and buf:
+            for i in range(0, len(buf), 500):
+                self.client.log_batch(run, metrics=buf[i:i + 500])
+            buf.clear()
+
+    def _close(self, trial: Any, status: str, result: dict | None = None) -> None:
+        run = self.runs.pop(trial.trial_id, None)
+        if run is None:
+            return
+        self._flush_run(run, trial.trial_id)
+        if result:
+            final = {f"final_{k}": result.get(k) for k in ("val_loss", "best_holdout", "best_epoch",
+                                                         "train_samples_per_s")}
+            log_flat(self.client, run, final, step=int(result.get("epoch", 0)))
+        self.client.set_terminated(run, status)
+
+    def _flush_run(self, run: str, trial_id: str) -> None:
+        buf = self.buffers.pop(trial_id, [])
+        for i in range(0, len(buf), 500):
+            self.client.log_batch(run, metrics=buf[i:i + 500])
+
+    def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._close(trial, "FINISHED", trial.last_result)
+
+    def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._close(trial, "FAILED")
+
+    def close_all(self, status: str = "KILLED") -> None:
+        """Close children still open (the search was interrupted or failed)."""
+        for trial_id, run in list(self.runs.items()):
+            self._flush_run(run, trial_id)
+            self.client.set_terminated(run, status)
+        self.runs.clear()
+
+    def on_experiment_end(self, trials: list, **info: Any) -> None:
+        self.close_all()
+
+
+def close_parent(client: MlflowClient, run_id: str, status: str) -> None:
+    run = client.get_run(run_id)
+    if run.info.status == "RUNNING":
+        client.set_terminated(run_id, status)
+
+
+def reopen_parent(client: MlflowClient, run_id: str) -> None:
+    client.update_run(run_id, status="RUNNING")
+    client.set_tag(run_id, "resumed", "true")
+
+
+__all__ = ["MlflowTrialRuns", "RunTag", "close_parent", "default_tracking_uri", "experiment_id", "log_flat",
+           "reopen_parent"]

@@ -1,0 +1,260 @@
+"""Algorithm 1 of the paper (Masked Imitation Learning) as a Ray Tune searcher.
+
+Start at Psi = 1^M. For bit j, train Psi^0 (bit j = 0) and Psi^1 (bit j = 1) as two concurrent trials;
+keep the one with the lower validation loss; go to the next bit; repeat passes until a whole pass
+changes the loss by at most eps (or a pass cap is reached).
+
+Options beyond the paper:
+- ``reuse`` (default on): a mask already trained is not trained again, so a pass costs at most M+1
+  trainings instead of 2M. ``reuse=False`` retrains both masks of every comparison, as in the paper.
+- ``rule``: the coordinate rule (Wright 2015). ``cyclic`` is the paper's; ``random`` draws a new bit
+  order each pass; ``gauss_southwell`` trains every single-bit flip of the current mask concurrently,
+  moves to the best one, and stops when no flip improves by more than eps.
+- ``repeats``: each mask is trained with that many seeds and compared on the mean loss.
+
+The decision logic (`CoordinateDescent`) knows nothing of Ray; `CoordinateDescentSearcher` feeds it
+Tune's trials.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import pickle
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from ray.tune.search import Searcher
+
+Mask = tuple[int, ...]
+RULES = ("cyclic", "random", "gauss_southwell")
+
+
+def flip(mask: Mask, j: int, bit: int) -> Mask:
+    return mask[:j] + (bit,) + mask[j + 1:]
+
+
+def mask_str(mask: Mask) -> str:
+    return "".join(map(str, mask))
+
+
+@dataclass
+class Step:
+    """One outer step: the bits considered, the masks tried, the mask kept."""
+
+    index: int
+    pass_index: int
+    bits: list[int]
+    candidates: list[Mask]
+    losses: dict[Mask, float] = field(default_factory=dict)
+    kept: Mask | None = None
+    loss: float | None = None
+
+    def to_dict(self, names: Sequence[str]) -> dict[str, Any]:
+        return {"step": self.index, "pass": self.pass_index, "bits": [names[j] for j in self.bits],
+                "tried": [{"mask": mask_str(m), "loss": _finite(self.losses.get(m))} for m in self.candidates],
+                "kept": mask_str(self.kept) if self.kept is not None else None, "loss": _finite(self.loss)}
+
+
+def _finite(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+class CoordinateDescent:
+    """The outer loop, as an ask/tell state machine over masks.
+
+    >>> cd = CoordinateDescent(num_bits=3)
+    >>> while not cd.finished:
+    ...     for mask, repeat in cd.ask():
+    ...         cd.tell(mask, repeat, validation_loss(mask, repeat))
+    >>> cd.mask
+    """
+
+    def __init__(self, num_bits: int, rule: str = "cyclic", eps: float = 1e-6, reuse: bool = True,
+                 repeats: int = 1, max_passes: int = 5, seed: int = 0) -> None:
+        if rule not in RULES:
+            raise ValueError(f"unknown rule {rule!r}; choose one of {', '.join(RULES)}")
+        if num_bits < 1 or repeats < 1 or max_passes < 1:
+            raise ValueError("num_bits, repeats and max_passes must be positive")
+        self.num_bits, self.rule, self.eps, self.reuse = num_bits, rule, eps, reuse
+        self.repeats, self.max_passes = repeats, max_passes
+        self.rng = np.random.default_rng(seed)
+        self.mask: Mask = (1,) * num_bits  # Psi <- 1^M
+        self.loss_current = math.inf
+        self.loss_last = math.inf
+        self.pass_index = 0
+        self.order = self._order()
+        self.position = 0
+        self.steps: list[Step] = []
+        self.cache: dict[tuple[Mask, int], float] = {}  # (mask, repeat) -> loss, for reuse
+        self.pending: set[tuple[Mask, int]] = set()
+        self.step_results: dict[tuple[Mask, int], float] = {}
+        self.finished = False
+        self.trainings = 0
+        self._start_step()
+
+    # --- the rule -----------------------------------------------------------------------------------
+    def _order(self) -> list[int]:
+        if self.rule == "random":
+            return [int(j) for j in self.rng.permutation(self.num_bits)]
+        return list(range(self.num_bits))
+
+    def _start_step(self) -> None:
+        if self.rule == "gauss_southwell":
+            bits = list(range(self.num_bits))
+            candidates = [self.mask] + [flip(self.mask, j, 1 - self.mask[j]) for j in bits]
+        else:
+            j = self.order[self.position]
+            bits, candidates = [j], [flip(self.mask, j, 0), flip(self.mask, j, 1)]  # Psi^0, Psi^1
+        self.steps.append(Step(len(self.steps), self.pass_index, bits, candidates))
+        self.step_results = {}
+        self.pending = set()
+        for m in candidates:
+            for r in range(self.repeats):
+                if self.reuse and (m, r) in self.cache:
+                    self.step_results[(m, r)] = self.cache[(m, r)]
+                else:
+                    self.pending.add((m, r))
+        self._queue = sorted(self.pending, key=lambda mr: (candidates.index(mr[0]), mr[1]))
+        if not self.pending:
+            self._decide()
+
+    def ask(self) -> list[tuple[Mask, int]]:
+        """Masks (with repeat index) to train now; they may all run concurrently."""
+        out, self._queue = self._queue, []
+        return out
+
+    def tell(self, mask: Mask, repeat: int, loss: float) -> None:
+        """Report a trained mask's validation loss (inf for a failed training)."""
+        key = (tuple(mask), int(repeat))
+        if key not in self.pending:
+            return
+        loss = float(loss) if loss is not None and math.isfinite(float(loss)) else math.inf
+        self.pending.discard(key)
+        self.trainings += 1
+        self.cache[key] = loss
+        self.step_results[key] = loss
+        if not self.pending:
+            self._decide()
+
+    def _mean(self, mask: Mask) -> float:
+        vals = [self.step_results[(mask, r)] for r in range(self.repeats)]
+        return math.inf if any(math.isinf(v) for v in vals) else float(np.mean(vals))
+
+    def _decide(self) -> None:
+        step = self.steps[-1]
+        step.losses = {m: self._mean(m) for m in step.candidates}
+        if self.rule == "gauss_southwell":
+            current = step.losses[self.mask]
+            best = min(step.candidates[1:], key=lambda m: step.losses[m])
+            improves = step.losses[best] < current - self.eps
+            step.kept = best if improves else self.mask
+            step.loss = step.losses[step.kept]
+            self.mask, self.loss_current = step.kept, step.loss
+            if not improves or len(self.steps) >= self.max_passes * self.num_bits:
+                self.finished = True
+                return
+            self.pass_index += 1
+            self._start_step()
+            return
+        psi0, psi1 = step.candidates
+        # Algorithm 1, lines 19-25: keep Psi^0 only if it is strictly better.
+        step.kept = psi0 if step.losses[psi0] < step.losses[psi1] else psi1
+        step.loss = step.losses[step.kept]
+        self.mask, self.loss_current = step.kept, step.loss
+        self.position += 1
+        if self.position == self.num_bits:  # end of a pass: until |L_current - L_last| <= eps
+            converged = (math.isfinite(self.loss_last) and abs(self.loss_current - self.loss_last) <= self.eps) or (
+                math.isinf(self.loss_current) and math.isinf(self.loss_last) and self.pass_index > 0)
+            self.pass_index += 1
+            if converged or self.pass_index >= self.max_passes:
+                self.finished = True
+                return
+            self.loss_last = self.loss_current
+            self.order, self.position = self._order(), 0
+        self._start_step()
+
+    def history(self, names: Sequence[str]) -> list[dict[str, Any]]:
+        return [s.to_dict(names) for s in self.steps if s.kept is not None]
+
+
+class CoordinateDescentSearcher(Searcher):
+    """Coordinate descent over the mask (Algorithm 1), as a Tune searcher.
+
+    Each suggested config is ``{"mask": {modality: 0|1}, "repeat": r}``; the two masks of a comparison
+    (or all flips, under Gauss-Southwell) are suggested together, so run with
+    ``TuneConfig(max_concurrent_trials=k)``. Failed trials count as an infinite loss.
+
+    >>> searcher = CoordinateDescentSearcher(["proprio", "goal", "goal_copy"], metric="val_loss", mode="min")
+    >>> tuner = tune.Tuner(trainable, tune_config=tune.TuneConfig(search_alg=searcher,
+    ...                    max_concurrent_trials=2, num_samples=-1))
+    """
+
+    def __init__(self, modalities: Sequence[str], metric: str = "val_loss", mode: str = "min",
+                 rule: str = "cyclic", eps: float = 1e-6, reuse: bool = True, repeats: int = 1,
+                 max_passes: int = 5, seed: int = 0, state_file: str | os.PathLike | None = None) -> None:
+        if mode != "min":
+            raise ValueError("coordinate descent minimises a validation loss: mode must be 'min'")
+        super().__init__(metric=metric, mode=mode)
+        self.names = list(modalities)
+        self.algo = CoordinateDescent(len(self.names), rule, eps, reuse, repeats, max_passes, seed)
+        self.queue: deque[tuple[Mask, int]] = deque()
+        self.live: dict[str, tuple[Mask, int]] = {}
+        self.state_file = str(Path(state_file).resolve()) if state_file else None
+        self._write_state()
+
+    def suggest(self, trial_id: str) -> dict[str, Any] | str | None:
+        self.queue.extend(self.algo.ask())
+        if not self.queue:
+            return Searcher.FINISHED if self.algo.finished and not self.live else None
+        mask, repeat = self.queue.popleft()
+        self.live[trial_id] = (mask, repeat)
+        return {"mask": dict(zip(self.names, mask)), "repeat": repeat}
+
+    def on_trial_complete(self, trial_id: str, result: dict | None = None, error: bool = False) -> None:
+        if trial_id not in self.live:
+            return
+        mask, repeat = self.live.pop(trial_id)
+        loss = math.inf if error or not result or self.metric not in result else float(result[self.metric])
+        self.algo.tell(mask, repeat, loss)
+        self._write_state()
+
+    def summary(self) -> dict[str, Any]:
+        a = self.algo
+        return {"finished": a.finished, "mask": dict(zip(self.names, a.mask)), "loss": _finite(a.loss_current),
+                "passes": a.pass_index, "trainings": a.trainings, "rule": a.rule, "reuse": a.reuse,
+                "repeats": a.repeats, "mask_history": a.history(self.names)}
+
+    def _write_state(self) -> None:
+        """Decisions so far, for the run's report and for anyone watching a long search."""
+        if self.state_file is None:
+            return
+        tmp = f"{self.state_file}.tmp"
+        with open(tmp, "w") as f:
+            json.dump(self.summary(), f, indent=1)
+        os.replace(tmp, self.state_file)
+
+    # --- save/restore: Tuner.restore resumes a search from here ---------------------------------------
+    def get_state(self) -> dict[str, Any]:
+        return {"names": self.names, "algo": self.algo, "queue": list(self.queue), "live": dict(self.live),
+                "state_file": self.state_file, "metric": self.metric, "mode": self.mode}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        self.names, self.algo = state["names"], state["algo"]
+        self.queue, self.live = deque(state["queue"]), dict(state["live"])
+        self.state_file, self._metric, self._mode = state["state_file"], state["metric"], state["mode"]
+
+    def save(self, checkpoint_path: str) -> None:
+        tmp = f"{checkpoint_path}.tmp"
+        with open(tmp, "wb") as f:
+            pickle.dump(self.get_state(), f)
+        os.replace(tmp, checkpoint_path)
+
+    def restore(self, checkpoint_path: str) -> None:
+        with open(checkpoint_path, "rb") as f:
+            self.set_state(pickle.load(f))

@@ -1,0 +1,109 @@
+"""One trial = one mask: the BC inner loop on D_train, then the mask's validation loss on D_val.
+
+Everything a trial needs but the mask comes in one `SearchContext`, put once into Ray's object store
+(`tune.with_parameters`), so the dataset and the forward model are shared, not copied per trial.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from ray import tune
+
+from mil_tune.bc import EpochLog, TrainConfig, fit
+from mil_tune.data import Dataset, Mask, mask_str
+from mil_tune.dynamics import ForwardModel
+from mil_tune.losses import action_loss, dynamics_loss
+from mil_tune.policy import MaskedPolicy, Normalizer, PolicyConfig
+
+METRIC = "val_loss"
+
+
+@dataclass
+class SearchContext:
+    """What every trial of a search shares: data, networks, inner-loop settings, the outer loss."""
+
+    dataset: Dataset
+    policy: PolicyConfig
+    train: TrainConfig
+    seed: int
+    normalizer: Normalizer
+    forward_model: ForwardModel | None = None
+    online_loss: Callable[[MaskedPolicy, int], float] | None = None  # MIL-online: rollouts in e_val
+    continuous_mask: bool = False  # ContinuousMask baseline
+    report_every: int = 1
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.dataset.config.names
+
+    def mask_of(self, config: dict[str, Any]) -> Mask:
+        bits = config.get("mask", {})
+        missing = [n for n in self.names if n not in bits]
+        if missing:
+            raise ValueError(f"trial config has no bit for modality {missing[0]!r}")
+        return tuple(int(bits[n]) for n in self.names)
+
+    def training_seed(self, repeat: int) -> int:
+        """The same seed for every mask of a repeat: comparisons differ in the mask alone."""
+        return int(np.random.SeedSequence([self.seed, repeat]).generate_state(1)[0])
+
+    def validation_loss(self, policy: MaskedPolicy, seed: int, device: torch.device) -> float:
+        if self.online_loss is not None:
+            return self.online_loss(policy, seed)
+        if self.dataset.config.validation.loss == "dynamics":
+            assert self.forward_model is not None, "the dynamics loss needs a forward model"
+            return dynamics_loss(policy, self.forward_model, self.dataset.val, device)
+        return action_loss(policy, self.dataset.val, device)
+
+
+def build_policy(context: SearchContext, mask: Mask) -> MaskedPolicy:
+    ds = context.dataset
+    return MaskedPolicy(ds.config.modalities, ds.features, ds.action_dim, mask, context.policy,
+                        context.normalizer, continuous=context.continuous_mask)
+
+
+def train_mask(config: dict[str, Any], context: SearchContext) -> None:
+    """Tune function trainable: train one mask, report each epoch, then the final loss and the policy."""
+    torch.set_num_threads(1)  # trials share the machine's cores; more threads per trial only contend
+    device = torch.device("cuda" if torch.cuda.is_available() and tune.get_context().get_trial_resources()
+                          .required_resources.get("GPU", 0) > 0 else "cpu")
+    mask = context.mask_of(config)
+    repeat = int(config.get("repeat", 0))
+    seed = context.training_seed(repeat)
+    torch.manual_seed(seed)
+    policy = build_policy(context, mask)
+    base = {"mask": mask_str(mask), "repeat": repeat}
+
+    def on_epoch(log: EpochLog) -> None:
+        if log.epoch % context.report_every == 0:
+            tune.report({**base, "epoch": log.epoch, "train_loss": log.train_loss, "holdout_loss": log.holdout_loss,
+                         "best_holdout": log.best_holdout, METRIC: _num(log.val_loss), "done": False})
+
+    result = fit(policy, context.dataset.train, context.train, seed,
+                 val_loss=lambda p: context.validation_loss(p, seed, device), on_epoch=on_epoch, device=device)
+    final = {**base, "epoch": result.epochs - 1, "best_epoch": result.best_epoch,
+             "best_holdout": result.best_holdout, METRIC: _num(result.val_loss), "trained": True, "done": True,
+             "train_samples_per_s": result.samples / max(result.train_s, 1e-9)}
+    if context.continuous_mask:
+        final["continuous_mask"] = [float(b) for b in policy.bits().detach().cpu()]
+    with tempfile.TemporaryDirectory() as d:
+        torch.save({"spec": policy.spec(), "state_dict": policy.cpu().state_dict()}, os.path.join(d, "policy.pt"))
+        tune.report(final, checkpoint=tune.Checkpoint.from_directory(d))
+
+
+def _num(x: float | None) -> float:
+    return float("inf") if x is None or not math.isfinite(x) else float(x)
+
+
+def load_policy(checkpoint_dir: str) -> MaskedPolicy:
+    """The policy a trial saved."""
+    blob = torch.load(os.path.join(checkpoint_dir, "policy.pt"), map_location="cpu", weights_only=False)
+    return MaskedPolicy.from_spec(blob["spec"], blob["state_dict"]).eval()
