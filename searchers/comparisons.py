@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from ray import tune
 from ray.tune.search import BasicVariantGenerator, Searcher
 from ray.tune.search.optuna import OptunaSearch
@@ -30,8 +31,17 @@ class SearchPlan:
 
 
 def default_budget(num_bits: int) -> int:
-    """Trainings for random and Optuna: the exhaustive count for small M, else four per bit."""
-    return min(2 ** num_bits, 4 * num_bits)
+    """Trainings for random and Optuna: what coord_descent with reuse spends on two passes (M+1, then M)."""
+    return min(2 ** num_bits, 2 * num_bits + 1)
+
+
+def random_masks(names: Sequence[str], budget: int, seed: int) -> list[dict[str, int]]:
+    """`budget` distinct masks drawn uniformly without replacement (as scikit-learn's ParameterSampler
+    does for a finite grid): a random search that draws the same mask twice wastes a training."""
+    rng = np.random.default_rng(seed)
+    n = 2 ** len(names)
+    picks = rng.choice(n, size=min(budget, n), replace=False)
+    return [{name: (int(p) >> (len(names) - 1 - j)) & 1 for j, name in enumerate(names)} for p in picks]
 
 
 def build_searcher(name: str, modalities: Sequence[str], *, seed: int = 0, metric: str = "val_loss",
@@ -53,7 +63,8 @@ def build_searcher(name: str, modalities: Sequence[str], *, seed: int = 0, metri
                                              state_file=state_file)
         return SearchPlan(searcher, {}, -1)  # it stops itself (Searcher.FINISHED)
     if name == "random":
-        return SearchPlan(BasicVariantGenerator(random_state=seed), {"mask": bits, "repeat": 0}, budget)
+        space = {"mask": tune.grid_search(random_masks(names, budget, seed)), "repeat": 0}
+        return SearchPlan(BasicVariantGenerator(random_state=seed), space, 1)
     if name == "optuna":
         import optuna
 

@@ -1,0 +1,96 @@
+"""Loading and validating robomimic-layout splits: every problem is one clear DataError."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+
+from mil_tune.data import DataConfig, Kind, load_dataset, write_split
+from mil_tune.errors import ConfigError, DataError
+from tests.helpers import demos, empty_split, write_config
+
+
+def test_round_trip_keeps_demo_boundaries(tmp_path):
+    cfg = DataConfig.from_yaml(write_config(tmp_path, train=demos(5, t=7), val=demos(2, t=4)))
+    ds = load_dataset(cfg)
+    assert ds.train.num_demos == 5 and len(ds.train) == 35
+    assert list(ds.train.starts) == [0, 7, 14, 21, 28]
+    assert ds.features["eef_pos"].kind is Kind.LOW_DIM and ds.features["eef_pos"].shape == (3,)
+    assert ds.action_dim == 2
+    assert cfg.splits["train"].is_absolute()
+
+
+def test_kinds_are_inferred_from_shape_and_dtype(tmp_path):
+    cfg = DataConfig.from_yaml(write_config(tmp_path, train=demos(3, image=True), val=demos(2, image=True),
+                                            modalities={"proprio": ["eef_pos"], "rgb": ["side_image"]}))
+    assert load_dataset(cfg).features["side_image"].kind is Kind.RGB
+
+
+def test_write_is_atomic_no_temp_left(tmp_path):
+    write_split(tmp_path / "x.hdf5", demos(2))
+    assert [p.name for p in tmp_path.iterdir()] == ["x.hdf5"]
+
+
+@pytest.mark.parametrize("case, message", [
+    ("missing_key", "lacks obs key 'gripper'"),
+    ("shapes_disagree", "shapes/dtypes that disagree across demos"),
+    ("nan", "contains NaN or inf"),
+    ("empty", "holds no demonstrations"),
+    ("corrupt", "is not a readable HDF5 file"),
+    ("missing_file", "file not found"),
+    ("split_shapes", "has shape (4,) in the val split but (3,) in the train split"),
+    ("length", "has 5 steps but actions has 6"),
+])
+def test_bad_data_is_one_clear_error(tmp_path, case, message):
+    path = write_config(tmp_path)
+    val = tmp_path / "demos" / "val.hdf5"
+    if case == "missing_key":
+        with h5py.File(val, "a") as f:
+            del f["data/demo_1/obs/gripper"]
+    elif case == "shapes_disagree":
+        with h5py.File(val, "a") as f:
+            del f["data/demo_1/obs/gripper"]
+            f["data/demo_1/obs/gripper"] = np.zeros((6, 5), np.float32)
+    elif case == "nan":
+        with h5py.File(val, "a") as f:
+            f["data/demo_0/obs/eef_pos"][2, 1] = np.nan
+    elif case == "empty":
+        empty_split(val)
+    elif case == "corrupt":
+        val.write_bytes(b"not an hdf5 file at all" * 10)
+    elif case == "missing_file":
+        val.unlink()
+    elif case == "split_shapes":
+        bad = demos(2)
+        for d in bad:
+            d.obs["eef_pos"] = np.zeros((6, 4), np.float32)
+        write_split(val, bad)
+    elif case == "length":
+        with h5py.File(val, "a") as f:
+            del f["data/demo_0/obs/eef_pos"]
+            f["data/demo_0/obs/eef_pos"] = np.zeros((5, 3), np.float32)
+    with pytest.raises(DataError) as err:
+        load_dataset(DataConfig.from_yaml(path))
+    assert message in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("modalities, extra, message", [
+    ({"proprio": ["eef_pos"], "again": ["eef_pos"]}, {}, "is in both"),
+    ({"proprio": []}, {}, "lists no obs keys"),
+    ({"proprio": ["eef_pos"]}, {"validation": {"loss": "dynamics"}}, "needs state_keys"),
+    ({"proprio": ["eef_pos"]}, {"validation": {"loss": "reward"}}, "unknown validation loss"),
+    ({"proprio": ["eef_pos"]}, {"oracle_mask": {"proprio": 1, "rgb": 0}}, "unknown modality 'rgb'"),
+    ({"proprio": ["eef_pos"]}, {"kinds": {"eef_pos": "lidar"}}, "unknown kind"),
+    ({"proprio": ["eef_pos"]}, {"extra_field": 1}, "unknown config field"),
+])
+def test_bad_config_is_one_clear_error(tmp_path, modalities, extra, message):
+    with pytest.raises(ConfigError, match=message):
+        DataConfig.from_yaml(write_config(tmp_path, modalities=modalities, **extra))
+
+
+def test_unknown_obs_key_in_config(tmp_path):
+    cfg = DataConfig.from_yaml(write_config(tmp_path, modalities={"proprio": ["eef_pos"], "cam": ["wrist_image"]}))
+    with pytest.raises(DataError, match="lacks obs key 'wrist_image'"):
+        load_dataset(cfg)

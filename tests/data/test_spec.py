@@ -1,0 +1,35 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mil_tune.data import Kind, infer_kind, mask_dict, mask_str, parse_mask
+from mil_tune.errors import ConfigError
+
+NAMES = ["proprio", "goal", "goal_copy"]
+
+
+def test_parse_mask_forms():
+    assert parse_mask("proprio=1, goal=0,goal_copy=1", NAMES) == (1, 0, 1)
+    assert parse_mask({"proprio": 0, "goal": 0, "goal_copy": 0}, NAMES) == (0, 0, 0)  # all-zero is legal
+    assert mask_str((1, 0, 1)) == "101"
+    assert mask_dict((1, 0, 1), NAMES) == {"proprio": 1, "goal": 0, "goal_copy": 1}
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("proprio=1,goal=0", "does not name modality 'goal_copy'"),
+    ("proprio=1,goal=0,goal_copy=1,wrist=0", "unknown modality 'wrist'"),
+    ("proprio=1,goal=2,goal_copy=1", "not 0 or 1"),
+    ("proprio", "is not NAME=0|1"),
+])
+def test_bad_masks(spec, message):
+    with pytest.raises(ConfigError, match=message):
+        parse_mask(spec, NAMES)
+
+
+def test_infer_kind():
+    assert infer_kind((64, 64, 3), np.dtype(np.uint8)) is Kind.RGB
+    assert infer_kind((64, 64, 1), np.dtype(np.float32)) is Kind.DEPTH
+    assert infer_kind((7,), np.dtype(np.float32)) is Kind.LOW_DIM
+    with pytest.raises(ConfigError, match="declare it under 'kinds:'"):
+        infer_kind((2, 3, 4, 5), np.dtype(np.float32))

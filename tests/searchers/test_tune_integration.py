@@ -1,0 +1,48 @@
+"""The searcher inside a real Tuner: pairs run concurrently, a failing trial does not stop the search."""
+
+from __future__ import annotations
+
+import time
+
+from ray import tune
+
+from searchers import CoordinateDescentSearcher, build_searcher
+
+LOSSES = {"111": 0.5, "011": 0.8, "101": 2.0, "110": 0.1, "010": 0.9, "100": 0.6}
+
+
+def scripted(config):
+    bits = "".join(str(config["mask"][n]) for n in "abc")
+    start = time.time()
+    time.sleep(1.5)  # longer than a worker takes to start, so a pair must overlap
+    if bits == "110":
+        raise RuntimeError("this mask's training diverged")
+    tune.report({"val_loss": LOSSES.get(bits, 1.0), "mask": bits, "start": start, "end": time.time()})
+
+
+def test_coord_descent_in_tuner_with_a_failing_trial(ray_session, tmp_path):
+    searcher = CoordinateDescentSearcher(list("abc"), metric="val_loss", mode="min")
+    tuner = tune.Tuner(
+        tune.with_resources(scripted, {"cpu": 1}),
+        tune_config=tune.TuneConfig(search_alg=searcher, num_samples=-1, max_concurrent_trials=2, reuse_actors=True),
+        run_config=tune.RunConfig(storage_path=str(tmp_path), name="t", verbose=0),
+    )
+    results = tuner.fit()
+    # 110 failed: it counts as an infinite loss, so bit c stays on and 111 is kept.
+    assert searcher.algo.finished
+    assert searcher.algo.mask == (1, 1, 1)
+    errors = [r for r in results if r.error is not None]
+    assert len(errors) == 1
+    first_two = sorted((r for r in results if r.error is None), key=lambda r: r.metrics["start"])[:2]
+    assert {r.metrics["mask"] for r in first_two} == {"011", "111"}
+    # The pair Psi^0 / Psi^1 of the first comparison overlapped in time.
+    a, b = first_two
+    assert a.metrics["start"] < b.metrics["end"] and b.metrics["start"] < a.metrics["end"]
+
+
+def test_random_search_draws_distinct_masks():
+    plan = build_searcher("random", list("abcd"), seed=0, num_samples=9)
+    masks = plan.param_space["mask"]["grid_search"]
+    assert len(masks) == 9 and len({tuple(m.values()) for m in masks}) == 9
+    again = build_searcher("random", list("abcd"), seed=0, num_samples=9).param_space["mask"]["grid_search"]
+    assert masks == again
