@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         print("mil_tune: interrupted; finished trials are kept. Continue with --resume --output DIR",
               file=sys.stderr)
         return 130
-    return 0 if summary is not None else 1
+    return 0 if summary is not None else 130  # interrupted: resumable
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ import json
 import logging
 import math
 import re
+import sys
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -92,6 +93,8 @@ def resolve_data(opts: SearchOptions, progress: bool = True) -> tuple[DataConfig
             raise ConfigError(f"unknown task {name!r}; choose one of {', '.join(sorted(TASKS))}")
         task = get_task(name, **_coerce_task_options(TASKS[name], opts.task_options))
         cache = Path(opts.cache or "runs/cache").resolve()
+        if opts.mask:  # a wrong mask fails before minutes of synthesis, not after
+            parse_mask(opts.mask, task.data_config(cache).names)
         cfg = task.prepare(cache, opts.seed, progress=progress)
     if opts.validation and opts.validation != cfg.validation.loss:
         if opts.validation == "dynamics":
@@ -144,7 +147,9 @@ def _make_progress(names: list[str], state_file: Path | None, quiet: bool):
 
         def __init__(self) -> None:
             self.done = 0
-            self.steps_shown = 0
+            # On --resume, the steps decided before the interruption were already shown.
+            self.steps_shown = (len(json.loads(state_file.read_text())["mask_history"])
+                                if state_file is not None and state_file.exists() else 0)
             self.start = time.time()
 
         def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
@@ -191,6 +196,8 @@ def collect_trials(results: Any, names: list[str]) -> list[dict[str, Any]]:
     rows = []
     for r in results:
         metrics = r.metrics or {}
+        if not r.config or "mask" not in r.config:  # a trial Tune created but never started
+            continue
         mask = tuple(int(r.config["mask"][n]) for n in names)
         done = bool(metrics.get("done")) and r.error is None
         loss = metrics.get("val_loss") if done else None
@@ -256,8 +263,13 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
 
     from mil_tune.dynamics import fit_forward_model
     from mil_tune.policy import Normalizer
-    from mil_tune.tracking import (MlflowTrialRuns, close_parent, default_tracking_uri, experiment_id,
-                                   log_flat, reopen_parent)
+    from mil_tune.tracking import (
+        MlflowTrialRuns,
+        close_parent,
+        default_tracking_uri,
+        log_flat,
+        reopen_parent,
+    )
     from searchers import build_searcher
     from searchers.comparisons import SEARCHERS
     from trainables import SearchContext, train_mask
@@ -270,8 +282,11 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
         if saved.get("status") == "finished":
             raise ConfigError(f"the search in {output} already finished; its summary is {output / 'summary.json'}")
         resume_state = saved
+        elapsed_before = float(saved.get("wall_s", 0.0))
         opts = dataclasses.replace(SearchOptions(**saved["options"]), resume=True, output=str(output),
                                    address=opts.address or saved["options"].get("address"))
+    if not opts.resume:
+        elapsed_before = 0.0
     started = time.time()
     cfg, task = resolve_data(opts, progress=not opts.quiet)
     dataset = load_dataset(cfg)
@@ -360,8 +375,10 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
         if interrupted:
             status = "KILLED"
             write_json(output / RUN_STATE, {"status": "interrupted", "options": dataclasses.asdict(opts),
-                                            "mlflow": mlflow_info})
-            print(f"mil_tune: search interrupted; continue with: python -m mil_tune.run --resume --output {output}")
+                                            "mlflow": mlflow_info,
+                                            "wall_s": elapsed_before + time.time() - started})
+            print(f"mil_tune: search interrupted; continue with: python -m mil_tune.run --resume --output {output}",
+                  file=sys.stderr)
             return None
 
         if search_state is not None:
@@ -384,7 +401,7 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
             "val_loss": val_loss, "validation_loss": cfg.validation.loss,
             "trials": len(trials), "trainings": sum(t["trained"] for t in trials),
             "failed_trials": sum(t["error"] is not None for t in trials),
-            "wall_s": round(time.time() - started, 2), "mask_history": history, "test": test,
+            "wall_s": round(elapsed_before + time.time() - started, 2), "mask_history": history, "test": test,
             "rule": opts.rule if opts.searcher == "coord_descent" else None,
             "reuse": opts.reuse if opts.searcher == "coord_descent" else None, "repeats": opts.repeats,
             "mlflow": mlflow_info, "output": str(output),

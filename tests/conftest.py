@@ -14,8 +14,6 @@ import torch
 
 torch.set_num_threads(1)  # two cores: tests and Ray workers share them
 
-SMALL_TOY = {"n_train": "40", "n_val": "10", "n_test": "5", "test_episodes": "30"}
-
 
 @pytest.fixture(scope="session")
 def ray_session():

@@ -32,7 +32,7 @@ def write_config(root: Path, train: list[Demo] | None = None, val: list[Demo] | 
     cfg = {"data": {"train": "demos/train.hdf5", "val": "demos/val.hdf5"},
            "modalities": modalities or {"proprio": ["eef_pos"], "gripper": ["gripper"]}, **extra}
     path = root / "config.yaml"
-    path.write_text(yaml.safe_dump(cfg))
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     return path
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import torch
 
 from mil_tune.bc import TrainConfig, fit, split_holdout
-from mil_tune.losses import action_loss, dynamics_loss
 from mil_tune.dynamics import fit_forward_model
+from mil_tune.losses import action_loss, dynamics_loss
 from mil_tune.policy import MaskedPolicy, Normalizer
 
 FAST = TrainConfig(max_epochs=40, patience=5)

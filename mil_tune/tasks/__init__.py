@@ -6,10 +6,11 @@ from typing import Any
 
 from mil_tune.errors import ConfigError
 from mil_tune.tasks.base import Controller, EvalResult, Task
+from mil_tune.tasks.bookshelf import BookshelfReach
 from mil_tune.tasks.toy import ToyReach
 
-TASKS: dict[str, type[Task]] = {ToyReach.name: ToyReach}
-DEFAULT_TASK = "toy"
+TASKS: dict[str, type[Task]] = {BookshelfReach.name: BookshelfReach, ToyReach.name: ToyReach}
+DEFAULT_TASK = "bookshelf"
 
 
 def get_task(name: str, **options: Any) -> Task:
@@ -19,4 +20,4 @@ def get_task(name: str, **options: Any) -> Task:
     return TASKS[name](**options)
 
 
-__all__ = ["DEFAULT_TASK", "TASKS", "Controller", "EvalResult", "Task", "ToyReach", "get_task"]
+__all__ = ["DEFAULT_TASK", "TASKS", "BookshelfReach", "Controller", "EvalResult", "Task", "ToyReach", "get_task"]

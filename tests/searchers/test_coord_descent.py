@@ -208,7 +208,7 @@ def test_save_and_restore_mid_search(tmp_path):
     b.restore(str(tmp_path / "searcher.pkl"))
     assert b.metric == "val_loss" and b.names == list("pgcd")
     # Tune re-runs the unfinished trial under its old id, then the search goes on.
-    for tid, (mask, r) in list(b.live.items()):
+    for tid, (mask, _repeat) in list(b.live.items()):
         b.on_trial_complete(tid, {"val_loss": loss(mask)})
     assert _drive_searcher(b, loss, start=n) >= 0
     assert b.summary()["mask_history"] == full.summary()["mask_history"]
