@@ -80,3 +80,19 @@ def dynamics_loss(policy: MaskedPolicy, model: ForwardModel, split: Split,
     err = torch.stack(errors, 1).cpu()
     v = torch.as_tensor(valid)
     return float(err[v].mean())
+
+
+class OnlineLoss:
+    """MIL-online's outer loss from rollouts in the validation environment (the paper's upper bound: it
+    needs a simulator of e_val, which an offline user does not have): minus the mean return where the task
+    has a dense reward, else minus the success rate. A success rate alone is flat (0 for every mask) wherever
+    no policy succeeds yet, and a flat loss gives coordinate descent nothing to descend."""
+
+    def __init__(self, task, episodes: int = 20) -> None:
+        self.task, self.episodes = task, episodes
+
+    def __call__(self, policy: MaskedPolicy, seed: int) -> float:
+        from mil_tune.policy import PolicyController
+
+        result = self.task.evaluate(PolicyController(policy), seed=seed, episodes=self.episodes, env="val")
+        return -float(result.mean_return if result.mean_return is not None else result.success_rate)

@@ -58,6 +58,12 @@ class SearchOptions:
     resume: bool = False
     quiet: bool = False
     train_overrides: dict[str, Any] = field(default_factory=dict)
+    # Used by mil_tune.compare: explicit trial configs, the online outer loss, nesting in MLflow.
+    points: list[dict[str, Any]] | None = None
+    online_validation: bool = False
+    online_episodes: int = 20
+    parent_run_id: str | None = None
+    evaluate_all: bool = False
 
     @property
     def source(self) -> str:
@@ -202,6 +208,8 @@ def collect_trials(results: Any, names: list[str]) -> list[dict[str, Any]]:
         done = bool(metrics.get("done")) and r.error is None
         loss = metrics.get("val_loss") if done else None
         rows.append({"trial_id": metrics.get("trial_id") or Path(r.path).name, "mask": mask_str(mask),
+                     "variant": r.config.get("variant", "none"), "method": r.config.get("method"),
+                     "end_ts": metrics.get("timestamp"),
                      "repeat": int(r.config.get("repeat", 0)), "val_loss": None if loss is None or not math.isfinite(
                          loss) else float(loss), "trained": done, "error": None if r.error is None else
                      str(r.error).splitlines()[0][:300], "epochs": metrics.get("epoch", -1) + 1,
@@ -271,10 +279,11 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
         reopen_parent,
     )
     from searchers import build_searcher
-    from searchers.comparisons import SEARCHERS
+    from searchers.comparisons import POINTS, SEARCHERS
     from trainables import SearchContext, train_mask
 
-    if opts.searcher not in SEARCHERS:
+    logging.getLogger("mlflow").setLevel(logging.WARNING)  # no "Creating initial MLflow database tables"
+    if opts.searcher not in (*SEARCHERS, POINTS):
         raise ConfigError(f"unknown searcher {opts.searcher!r}; choose one of {', '.join(SEARCHERS)}")
     output = resolve_output(opts)
     if opts.resume:
@@ -307,8 +316,15 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
             print(f"  forward model on {', '.join(cfg.validation.state_keys)}: held-out MSE {err:.3g}", flush=True)
     from mil_tune.policy import PolicyConfig
 
+    online = None
+    if opts.online_validation:
+        if task is None:
+            raise ConfigError("the online validation loss needs a task with a validation environment")
+        from mil_tune.losses import OnlineLoss
+
+        online = OnlineLoss(task, opts.online_episodes)
     context = SearchContext(dataset=dataset, policy=policy_cfg or PolicyConfig(), train=train_cfg, seed=opts.seed,
-                            normalizer=Normalizer.fit(dataset), forward_model=forward)
+                            normalizer=Normalizer.fit(dataset), forward_model=forward, online_loss=online)
 
     # MLflow parent run (reopened on --resume).
     tracking_uri = opts.tracking_uri or default_tracking_uri(output)
@@ -321,8 +337,10 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
         exp = client.get_experiment_by_name(exp_name)
         exp_id = exp.experiment_id if exp else client.create_experiment(
             exp_name, artifact_location=(output / "mlartifacts").as_uri() if not opts.tracking_uri else None)
-        parent = client.create_run(exp_id, run_name=f"{opts.searcher}-{opts.source}-seed{opts.seed}",
-                                   tags={"searcher": opts.searcher, "task": opts.source, "output": str(output)})
+        tags = {"searcher": opts.searcher, "task": opts.source, "output": str(output)}
+        if opts.parent_run_id:
+            tags["mlflow.parentRunId"] = opts.parent_run_id
+        parent = client.create_run(exp_id, run_name=f"{opts.searcher}-{opts.source}-seed{opts.seed}", tags=tags)
         parent_id = parent.info.run_id
         log_flat(client, parent_id, params={
             "searcher": opts.searcher, "task": opts.source, "seed": opts.seed, "rule": opts.rule,
@@ -357,7 +375,8 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
         else:
             plan = build_searcher(opts.searcher, names, seed=opts.seed, rule=opts.rule, reuse=opts.reuse,
                                   repeats=opts.repeats, eps=opts.eps, max_passes=opts.max_passes,
-                                  num_samples=opts.num_samples, fixed_mask=fixed, state_file=state_file)
+                                  num_samples=opts.num_samples, fixed_mask=fixed, state_file=state_file,
+                                  points=opts.points)
             tuner = tune.Tuner(
                 trainable, param_space=plan.param_space,
                 tune_config=tune.TuneConfig(search_alg=plan.search_alg, num_samples=plan.num_samples,
@@ -389,8 +408,16 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
         if final is None:
             raise MilTuneError("no trial finished: every mask failed to train (see the trials' errors in "
                                f"{exp_dir})")
-        test_episodes = opts.test_episodes
-        test = evaluate_mask(task, dataset, trials, final, opts.seed, test_episodes)
+        test = evaluate_mask(task, dataset, trials, final, opts.seed, opts.test_episodes)
+        if opts.evaluate_all and task is not None:
+            from mil_tune.policy import PolicyController
+            from trainables import load_policy
+
+            for t in trials:
+                if t["checkpoint"]:
+                    res = task.evaluate(PolicyController(load_policy(t["checkpoint"])), seed=opts.seed,
+                                        episodes=opts.test_episodes)
+                    t["test_success"] = res.success_rate
         final_mask = tuple(int(c) for c in final)
         oracle = cfg.oracle()
         summary = {
@@ -398,15 +425,18 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
             "mask": mask_dict(final_mask, names),
             "oracle_mask": mask_dict(oracle, names) if oracle else None,
             "found_oracle": (final_mask == oracle) if oracle else None,
-            "val_loss": val_loss, "validation_loss": cfg.validation.loss,
+            "val_loss": val_loss,
+            "validation_loss": "online (rollouts in e_val)" if online is not None else cfg.validation.loss,
+            "started_at": started,
             "trials": len(trials), "trainings": sum(t["trained"] for t in trials),
             "failed_trials": sum(t["error"] is not None for t in trials),
             "wall_s": round(elapsed_before + time.time() - started, 2), "mask_history": history, "test": test,
             "rule": opts.rule if opts.searcher == "coord_descent" else None,
             "reuse": opts.reuse if opts.searcher == "coord_descent" else None, "repeats": opts.repeats,
             "mlflow": mlflow_info, "output": str(output),
-            "trial_table": [{k: t[k] for k in ("trial_id", "mask", "repeat", "val_loss", "epochs", "error")}
-                            for t in trials],
+            "trial_table": [{k: t.get(k) for k in ("trial_id", "mask", "repeat", "variant", "method", "val_loss",
+                                                   "epochs", "error", "end_ts", "checkpoint", "test_success",
+                                                   "continuous_mask")} for t in trials],
         }
         plots = output / "plots"
         plots.mkdir(exist_ok=True)

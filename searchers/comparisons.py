@@ -19,6 +19,7 @@ from ray.tune.search.optuna import OptunaSearch
 from searchers.coord_descent import CoordinateDescentSearcher
 
 SEARCHERS = ("coord_descent", "random", "optuna", "exhaustive", "fixed")
+POINTS = "points"  # explicit trial configs (the baselines of mil_tune.compare); not a CLI choice
 
 
 @dataclass
@@ -47,7 +48,8 @@ def random_masks(names: Sequence[str], budget: int, seed: int) -> list[dict[str,
 def build_searcher(name: str, modalities: Sequence[str], *, seed: int = 0, metric: str = "val_loss",
                    rule: str = "cyclic", reuse: bool = True, repeats: int = 1, eps: float = 1e-6,
                    max_passes: int = 5, num_samples: int | None = None,
-                   fixed_mask: Sequence[int] | None = None, state_file: str | Path | None = None) -> SearchPlan:
+                   fixed_mask: Sequence[int] | None = None, state_file: str | Path | None = None,
+                   points: Sequence[dict[str, Any]] | None = None) -> SearchPlan:
     """The search algorithm, param space and sample count for searcher `name`.
 
     >>> plan = build_searcher("optuna", ["proprio", "goal"], seed=0)
@@ -80,4 +82,10 @@ def build_searcher(name: str, modalities: Sequence[str], *, seed: int = 0, metri
         space = {"mask": dict(zip(names, (int(b) for b in fixed_mask))),
                  "repeat": tune.grid_search(list(range(repeats)))}
         return SearchPlan(BasicVariantGenerator(random_state=seed), space, 1)
+    if name == POINTS:
+        if not points:
+            raise ValueError("the points searcher needs trial configs")
+        space = {"mask": bits, "repeat": 0, "variant": "none", "method": ""}
+        return SearchPlan(BasicVariantGenerator(points_to_evaluate=list(points), random_state=seed), space,
+                          len(points))
     raise ValueError(f"unknown searcher {name!r}")

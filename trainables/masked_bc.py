@@ -6,6 +6,7 @@ Everything a trial needs but the mask comes in one `SearchContext`, put once int
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import tempfile
@@ -37,7 +38,6 @@ class SearchContext:
     normalizer: Normalizer
     forward_model: ForwardModel | None = None
     online_loss: Callable[[MaskedPolicy, int], float] | None = None  # MIL-online: rollouts in e_val
-    continuous_mask: bool = False  # ContinuousMask baseline
     report_every: int = 1
 
     @property
@@ -64,10 +64,14 @@ class SearchContext:
         return action_loss(policy, self.dataset.val, device)
 
 
-def build_policy(context: SearchContext, mask: Mask) -> MaskedPolicy:
+VARIANTS = ("none", "dropout", "continuous")
+
+
+def build_policy(context: SearchContext, mask: Mask, variant: str = "none") -> MaskedPolicy:
+    """`variant`: "none" (MIL, BC-NoMask, ...), "dropout" (MaskDropout), "continuous" (ContinuousMask)."""
     ds = context.dataset
     return MaskedPolicy(ds.config.modalities, ds.features, ds.action_dim, mask, context.policy,
-                        context.normalizer, continuous=context.continuous_mask)
+                        context.normalizer, continuous=variant == "continuous")
 
 
 def train_mask(config: dict[str, Any], context: SearchContext) -> None:
@@ -77,22 +81,33 @@ def train_mask(config: dict[str, Any], context: SearchContext) -> None:
                           .required_resources.get("GPU", 0) > 0 else "cpu")
     mask = context.mask_of(config)
     repeat = int(config.get("repeat", 0))
+    variant = str(config.get("variant", "none"))
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown training variant {variant!r}; choose one of {', '.join(VARIANTS)}")
     seed = context.training_seed(repeat)
     torch.manual_seed(seed)
-    policy = build_policy(context, mask)
-    base = {"mask": mask_str(mask), "repeat": repeat}
+    policy = build_policy(context, mask, variant)
+    train_cfg = context.train
+    if variant == "dropout" and train_cfg.mask_dropout == 0:
+        train_cfg = dataclasses.replace(train_cfg, mask_dropout=0.5)
+    base = {"mask": mask_str(mask), "repeat": repeat, "variant": variant}
 
     def on_epoch(log: EpochLog) -> None:
         if log.epoch % context.report_every == 0:
             tune.report({**base, "epoch": log.epoch, "train_loss": log.train_loss, "holdout_loss": log.holdout_loss,
                          "best_holdout": log.best_holdout, METRIC: _num(log.val_loss), "done": False})
 
-    result = fit(policy, context.dataset.train, context.train, seed,
-                 val_loss=lambda p: context.validation_loss(p, seed, device), on_epoch=on_epoch, device=device)
+    # Rollouts are costly: the online loss is measured once, on the early-stopped policy.
+    per_epoch_val = None if context.online_loss is not None else (
+        lambda p: context.validation_loss(p, seed, device))
+    result = fit(policy, context.dataset.train, train_cfg, seed, val_loss=per_epoch_val, on_epoch=on_epoch,
+                 device=device)
+    if per_epoch_val is None:
+        result.val_loss = context.validation_loss(result.policy, seed, device)
     final = {**base, "epoch": result.epochs - 1, "best_epoch": result.best_epoch,
              "best_holdout": result.best_holdout, METRIC: _num(result.val_loss), "trained": True, "done": True,
              "train_samples_per_s": result.samples / max(result.train_s, 1e-9)}
-    if context.continuous_mask:
+    if variant == "continuous":
         final["continuous_mask"] = [float(b) for b in policy.bits().detach().cpu()]
     with tempfile.TemporaryDirectory() as d:
         torch.save({"spec": policy.spec(), "state_dict": policy.cpu().state_dict()}, os.path.join(d, "policy.pt"))
