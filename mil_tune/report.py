@@ -47,15 +47,22 @@ def plot_mask_history(history: Sequence[dict[str, Any]], names: Sequence[str], p
     ax_mask.imshow(kept.T, cmap="Greens", vmin=-0.3, vmax=1.2, aspect="auto", interpolation="nearest")
     for s, step in enumerate(history):
         for j in range(len(names)):
-            ax_mask.text(s, j, str(kept[s, j]), ha="center", va="center", fontsize=8)
+            ax_mask.text(s, j, str(kept[s, j]), ha="center", va="center", fontsize=8,
+                         color="white" if kept[s, j] else "black")
         for b in step.get("bits", []):
             if b in names:
                 ax_mask.add_patch(plt.Rectangle((s - 0.5, names.index(b) - 0.5), 1, 1, fill=False, lw=1.5,
                                                 ec="tab:orange"))
     ax_mask.set_yticks(range(len(names)), names)
     ax_mask.set_title(title or "mask kept after each outer step (orange: bit considered)")
-    ax_loss.plot(range(len(history)), losses, "o-", color="tab:blue", label="validation loss")
-    ax_loss.set_yscale("log" if all(l > 0 for l in losses if not math.isnan(l)) else "linear")
+    for s, step in enumerate(history):  # the masks tried and not kept
+        others = [t["loss"] for t in step.get("tried", []) if t["mask"] != step["kept"] and t["loss"] is not None]
+        ax_loss.scatter([s] * len(others), others, marker="x", color="tab:gray", zorder=3,
+                        label="tried, not kept" if s == 0 else None)
+    ax_loss.plot(range(len(history)), losses, "o-", color="tab:blue", label="kept (validation loss)")
+    ax_loss.legend(fontsize=7, loc="best")
+    tried = [t["loss"] for step in history for t in step.get("tried", []) if t["loss"] is not None]
+    ax_loss.set_yscale("log" if all(v > 0 for v in tried + [x for x in losses if not math.isnan(x)]) else "linear")
     ax_loss.set_ylabel("val loss")
     ax_loss.set_xlabel("outer step")
     if test_success is not None and any(t is not None for t in test_success):
