@@ -193,3 +193,18 @@ def test_prepare_caches(task, prepared, monkeypatch):
 def test_preview_writes_pngs(tmp_path):
     paths = B.preview(tmp_path, seed=1, episodes=1, size=48)
     assert len(paths) == 3 and all(p.exists() and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths)
+
+
+def test_short_end_to_end_search(ray_session, tmp_path):
+    """A small Bookshelf through the whole pipeline: coord_descent masks the top camera, the test env scores it."""
+    from mil_tune.search import SearchOptions, run_search
+
+    opts = {k: str(v) for k, v in dict(SMALL, n_train=80, n_val=10, test_episodes=12, workers=2).items()}
+    s = run_search(SearchOptions(task="bookshelf", task_options=opts, max_epochs=30, output=str(tmp_path / "run"),
+                                 cache=str(tmp_path / "cache"), quiet=True))
+    assert s["modalities"] == ["rgb_top", "rgb_side", "proprio"]
+    assert s["mask"]["rgb_top"] == 0
+    assert s["trainings"] <= 2 * (3 + 1)
+    assert s["test"]["episodes"] == 12 and set(s["test"]["per_section"]) == {"left", "center", "right"}
+    assert s["test"]["success_rate"] >= 0.5
+    assert (tmp_path / "run" / "plots" / "mask_history.png").exists()
