@@ -117,7 +117,7 @@ def run_compare(task: str, seeds: int, methods: Sequence[str] = METHODS, searche
     from mlflow.tracking import MlflowClient
 
     from mil_tune.search import SearchOptions, resolve_data
-    from mil_tune.tracking import close_parent, default_tracking_uri, log_flat
+    from mil_tune.tracking import close_parent, default_tracking_uri, experiment_id, log_flat
 
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
@@ -139,9 +139,7 @@ def run_compare(task: str, seeds: int, methods: Sequence[str] = METHODS, searche
     client = MlflowClient(uri)
     state_path = out / "compare.json"
     state = json.loads(state_path.read_text()) if state_path.exists() else {}
-    exp = client.get_experiment_by_name(f"mil_tune-compare-{task}")
-    exp_id = exp.experiment_id if exp else client.create_experiment(
-        f"mil_tune-compare-{task}", artifact_location=(out / "mlartifacts").as_uri())
+    exp_id = experiment_id(client, f"mil_tune-compare-{task}", out / "mlartifacts")
     if "parent_run_id" in state:
         parent = state["parent_run_id"]
         client.update_run(parent, status="RUNNING")

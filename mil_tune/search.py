@@ -275,6 +275,7 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
         MlflowTrialRuns,
         close_parent,
         default_tracking_uri,
+        experiment_id,
         log_flat,
         reopen_parent,
     )
@@ -334,9 +335,7 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
         exp_id, parent_id = resume_state["mlflow"]["experiment_id"], resume_state["mlflow"]["parent_run_id"]
         reopen_parent(client, parent_id)
     else:
-        exp = client.get_experiment_by_name(exp_name)
-        exp_id = exp.experiment_id if exp else client.create_experiment(
-            exp_name, artifact_location=(output / "mlartifacts").as_uri() if not opts.tracking_uri else None)
+        exp_id = experiment_id(client, exp_name, None if opts.tracking_uri else output / "mlartifacts")
         tags = {"searcher": opts.searcher, "task": opts.source, "output": str(output)}
         if opts.parent_run_id:
             tags["mlflow.parentRunId"] = opts.parent_run_id

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from mlflow.entities import Metric, Param, RunTag
+from mlflow.entities import Metric, Param
 from mlflow.tracking import MlflowClient
 from ray.tune import Callback
 
@@ -24,9 +24,12 @@ def default_tracking_uri(output: Path) -> str:
     return f"sqlite:///{Path(output).resolve() / 'mlflow.db'}"
 
 
-def experiment_id(client: MlflowClient, name: str) -> str:
+def experiment_id(client: MlflowClient, name: str, artifacts: Path | None = None) -> str:
+    """The experiment's id, created on first use (artifacts beside the SQLite store, not in the cwd)."""
     exp = client.get_experiment_by_name(name)
-    return exp.experiment_id if exp is not None else client.create_experiment(name)
+    if exp is not None:
+        return exp.experiment_id
+    return client.create_experiment(name, artifact_location=artifacts.resolve().as_uri() if artifacts else None)
 
 
 def _metric(key: str, value: Any, step: int, ts: int) -> Metric | None:
@@ -99,20 +102,17 @@ class MlflowTrialRuns(Callback):
             buf.clear()
 
     def _close(self, trial: Any, status: str, result: dict | None = None) -> None:
-        run = self.runs.pop(trial.trial_id, None)
+        run = self.runs.get(trial.trial_id)
         if run is None:
             return
-        self._flush_run(run, trial.trial_id)
+        self._flush(trial.trial_id)
+        self.runs.pop(trial.trial_id)
+        self.buffers.pop(trial.trial_id, None)
         if result:
             final = {f"final_{k}": result.get(k) for k in ("val_loss", "best_holdout", "best_epoch",
                                                          "train_samples_per_s")}
             log_flat(self.client, run, final, step=int(result.get("epoch", 0)))
         self.client.set_terminated(run, status)
-
-    def _flush_run(self, run: str, trial_id: str) -> None:
-        buf = self.buffers.pop(trial_id, [])
-        for i in range(0, len(buf), 500):
-            self.client.log_batch(run, metrics=buf[i:i + 500])
 
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         self._close(trial, "FINISHED", trial.last_result)
@@ -123,9 +123,10 @@ class MlflowTrialRuns(Callback):
     def close_all(self, status: str = "KILLED") -> None:
         """Close children still open (the search was interrupted or failed)."""
         for trial_id, run in list(self.runs.items()):
-            self._flush_run(run, trial_id)
+            self._flush(trial_id)
             self.client.set_terminated(run, status)
         self.runs.clear()
+        self.buffers.clear()
 
     def on_experiment_end(self, trials: list, **info: Any) -> None:
         self.close_all()
@@ -142,5 +143,5 @@ def reopen_parent(client: MlflowClient, run_id: str) -> None:
     client.set_tag(run_id, "resumed", "true")
 
 
-__all__ = ["MlflowTrialRuns", "RunTag", "close_parent", "default_tracking_uri", "experiment_id", "log_flat",
+__all__ = ["MlflowTrialRuns", "close_parent", "default_tracking_uri", "experiment_id", "log_flat",
            "reopen_parent"]
