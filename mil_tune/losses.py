@@ -3,9 +3,13 @@
 - `action_loss`: per-step action L2 (Eq. 3).
 - `dynamics_loss`: roll the policy out through a learned forward model from each validation initial
   state for that trajectory's length and take the mean squared state distance (Eq. 4-6).
+- `augmented_loss`: MIL-aug (S/F), the same rollouts scored against the closest successful and the
+  closest failed validation trajectory.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import torch
@@ -48,12 +52,13 @@ def action_loss(policy: MaskedPolicy, split: Split, device: torch.device | str =
 
 
 @torch.no_grad()
-def dynamics_loss(policy: MaskedPolicy, model: ForwardModel, split: Split,
-                  device: torch.device | str = "cpu") -> float:
-    """Eq. 5-6: s_0 from D_val, s_{t+1} = T(s_t, pi(s_t)), loss = mean ||s_bar_t - s_t||^2.
+def rollout(policy: MaskedPolicy, model: ForwardModel, split: Split,
+            device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
+    """Eq. 5: from each demo's s_0, s_bar_{t+1} = T(s_bar_t, pi(s_bar_t)) for that demo's length.
 
     Only the state keys are predicted (the paper learns dynamics of proprioception); the policy sees
-    the predicted state and, for every other key, the validation trajectory's own observation at t.
+    the predicted state and, for every other key, the demo's own observation at t.
+    Returns the rolled-out states and the recorded ones, both (D, Tmax, S), and the valid-step mask.
     """
     device = torch.device(device)
     policy.eval()
@@ -61,25 +66,57 @@ def dynamics_loss(policy: MaskedPolicy, model: ForwardModel, split: Split,
     keys = [k for m in policy.modalities for k in m.keys]
     rows, valid = _padded(split)
     states = torch.as_tensor(np.concatenate([split.obs[k] for k in model.state_keys], -1)[rows],
-                             dtype=torch.float32, device=device)  # (D, T, S)
-    s_bar = states[:, 0]
+                             dtype=torch.float32, device=device)
+    s_bar = [states[:, 0]]
     lstm_state = None
-    errors = [torch.zeros(len(rows), device=device)]
     for t in range(rows.shape[1] - 1):
         obs = {k: torch.as_tensor(split.obs[k][rows[:, t]]).to(device) for k in keys}
         for k, sl in model.slices().items():
             if k in obs:
-                obs[k] = s_bar[:, sl]
+                obs[k] = s_bar[-1][:, sl]
         if policy.is_recurrent:
             a, lstm_state = policy({k: v.unsqueeze(1) for k, v in obs.items()}, state=lstm_state)
             a = a[:, 0]
         else:
             a = policy(obs)
-        s_bar = model(s_bar, a)
-        errors.append(((s_bar - states[:, t + 1]) ** 2).sum(-1))
-    err = torch.stack(errors, 1).cpu()
-    v = torch.as_tensor(valid)
-    return float(err[v].mean())
+        s_bar.append(model(s_bar[-1], a))
+    return torch.stack(s_bar, 1).cpu(), states.cpu(), valid
+
+
+def dynamics_loss(policy: MaskedPolicy, model: ForwardModel, split: Split,
+                  device: torch.device | str = "cpu") -> float:
+    """Eq. 6: the mean over D_val's steps of ||s_bar_t - s_t||^2."""
+    s_bar, states, valid = rollout(policy, model, split, device)
+    return float(((s_bar - states) ** 2).sum(-1)[torch.as_tensor(valid)].mean())
+
+
+def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: float = 0.2, t2: float = 1.0,
+                   device: torch.device | str = "cpu") -> float:
+    """MIL-aug (S/F): exp(L_s / t1) - exp(L_f / t2), averaged over validation start states.
+
+    D_val holds successful and failed trajectories (demo attribute ``success``) that share start states.
+    From each start the policy is rolled out through the forward model; L_s (L_f) is its mean squared
+    state distance to the closest successful (failed) trajectory from that start. Near success is
+    rewarded, near failure penalised, and far from both is not the smallest loss (t1 < t2).
+    """
+    if split.success is None:
+        raise ValueError("the augmented loss needs a 'success' attribute on the validation demos")
+    s_bar, states, valid = rollout(policy, model, split, device)
+    v = torch.as_tensor(valid, dtype=torch.float32)
+    groups: dict[bytes, list[int]] = {}
+    for d, start in enumerate(np.round(states[:, 0].numpy(), 5)):
+        groups.setdefault(start.tobytes(), []).append(d)
+    losses = []
+    for members in groups.values():
+        ref = members[0]  # the members share their start state: one rollout serves them all
+        per = [float((((s_bar[ref] - states[d]) ** 2).sum(-1) * v[d]).sum() / v[d].sum()) for d in members]
+        succ = [x for x, d in zip(per, members) if split.success[d]]
+        fail = [x for x, d in zip(per, members) if not split.success[d]]
+        loss = math.exp(min(succ) / t1) if succ else math.exp(1.0 / t1)
+        if fail:
+            loss -= math.exp(min(fail) / t2)
+        losses.append(loss)
+    return float(np.mean(losses))
 
 
 class OnlineLoss:

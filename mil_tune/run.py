@@ -48,7 +48,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--max-passes", type=int, default=5)
     p.add_argument("--num-samples", type=int, help="trials for random/optuna (default min(2^M, 4M))")
     p.add_argument("--mask", help="for --searcher fixed: NAME=0|1,... naming every modality")
-    p.add_argument("--validation", choices=["action", "dynamics"], help="override the task's validation loss")
+    p.add_argument("--validation", choices=["action", "dynamics", "dynamics_aug"],
+                   help="override the task's validation loss (dynamics_aug: MIL-aug, needs success labels in D_val)")
     p.add_argument("--seed", type=int, default=0, help="fixes data, initialisation and so the mask chosen")
     p.add_argument("--output", help="run directory (default runs/<task>-<searcher>-seed<seed>)")
     p.add_argument("--cache", help="where synthesized datasets are cached (default runs/cache)")

@@ -103,11 +103,12 @@ def resolve_data(opts: SearchOptions, progress: bool = True) -> tuple[DataConfig
             parse_mask(opts.mask, task.data_config(cache).names)
         cfg = task.prepare(cache, opts.seed, progress=progress)
     if opts.validation and opts.validation != cfg.validation.loss:
-        if opts.validation == "dynamics":
+        if opts.validation in ("dynamics", "dynamics_aug"):
             keys = cfg.validation.state_keys or (task.state_keys if task is not None else ())
             if not keys:
-                raise ConfigError("--validation dynamics needs state_keys in the config's 'validation' section")
-            cfg = dataclasses.replace(cfg, validation=ValidationSpec("dynamics", tuple(keys)))
+                raise ConfigError(f"--validation {opts.validation} needs state_keys in the config's 'validation' "
+                                  "section")
+            cfg = dataclasses.replace(cfg, validation=ValidationSpec(opts.validation, tuple(keys)))
         else:
             cfg = dataclasses.replace(cfg, validation=ValidationSpec(opts.validation))
     return cfg, task
@@ -311,7 +312,7 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
               f"{dataset.train.num_demos} train / {dataset.val.num_demos} val demos; "
               f"validation loss {cfg.validation.loss}; output {output}", flush=True)
     forward = None
-    if cfg.validation.loss == "dynamics":
+    if cfg.validation.uses_dynamics:
         forward, err = fit_forward_model([dataset.train, dataset.val], cfg.validation.state_keys, opts.seed)
         if not opts.quiet:
             print(f"  forward model on {', '.join(cfg.validation.state_keys)}: held-out MSE {err:.3g}", flush=True)

@@ -21,7 +21,7 @@ from ray import tune
 from mil_tune.bc import EpochLog, TrainConfig, fit
 from mil_tune.data import Dataset, Mask, mask_str
 from mil_tune.dynamics import ForwardModel
-from mil_tune.losses import action_loss, dynamics_loss
+from mil_tune.losses import action_loss, augmented_loss, dynamics_loss
 from mil_tune.policy import MaskedPolicy, Normalizer, PolicyConfig
 
 METRIC = "val_loss"
@@ -58,8 +58,11 @@ class SearchContext:
     def validation_loss(self, policy: MaskedPolicy, seed: int, device: torch.device) -> float:
         if self.online_loss is not None:
             return self.online_loss(policy, seed)
-        if self.dataset.config.validation.loss == "dynamics":
-            assert self.forward_model is not None, "the dynamics loss needs a forward model"
+        spec = self.dataset.config.validation
+        if spec.uses_dynamics:
+            assert self.forward_model is not None, "the dynamics losses need a forward model"
+            if spec.loss == "dynamics_aug":
+                return augmented_loss(policy, self.forward_model, self.dataset.val, spec.t1, spec.t2, device)
             return dynamics_loss(policy, self.forward_model, self.dataset.val, device)
         return action_loss(policy, self.dataset.val, device)
 

@@ -78,6 +78,7 @@ class Split:
     starts: np.ndarray
     lengths: np.ndarray
     attrs: dict[str, Any]
+    success: np.ndarray | None = None  # per demo, from the demo attribute 'success' (MIL-aug's labels)
 
     @property
     def num_demos(self) -> int:
@@ -93,7 +94,7 @@ class Split:
         starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
         return Split(name or self.name, self.path, {k: v[idx] for k, v in self.obs.items()},
                      {k: v[idx] for k, v in self.next_obs.items()}, self.actions[idx], starts, lengths,
-                     dict(self.attrs))
+                     dict(self.attrs), None if self.success is None else self.success[demo_ids])
 
 
 @dataclass
@@ -137,7 +138,7 @@ def _read_split(name: str, path: Path, keys: tuple[str, ...], state_keys: tuple[
             raise DataError(f"{name} split: {path} holds no demonstrations (empty split)")
         obs: dict[str, list[np.ndarray]] = {k: [] for k in keys}
         nxt: dict[str, list[np.ndarray]] = {k: [] for k in state_keys}
-        actions, lengths = [], []
+        actions, lengths, success = [], [], []
         has_next = True
         try:
             for d in demos:
@@ -162,6 +163,7 @@ def _read_split(name: str, path: Path, keys: tuple[str, ...], state_keys: tuple[
                         has_next = False
                 actions.append(a)
                 lengths.append(len(a))
+                success.append(int(g.attrs["success"]) if "success" in g.attrs else None)
         except (OSError, KeyError, RuntimeError) as e:
             raise DataError(f"{name} split: {path} is corrupt ({type(e).__name__}: {e})") from None
         attrs = {k: (v.item() if hasattr(v, "item") and np.ndim(v) == 0 else v) for k, v in f["data"].attrs.items()}
@@ -177,7 +179,8 @@ def _read_split(name: str, path: Path, keys: tuple[str, ...], state_keys: tuple[
     starts = np.concatenate([[0], np.cumsum(lengths_arr)[:-1]]).astype(np.int64)
     cat = {k: np.concatenate(v) for k, v in obs.items()}
     next_obs = {k: np.concatenate(v) for k, v in nxt.items()} if has_next and state_keys else {}
-    return Split(name, path, cat, next_obs, np.concatenate(actions), starts, lengths_arr, attrs)
+    labels = None if any(x is None for x in success) else np.asarray(success, dtype=bool)
+    return Split(name, path, cat, next_obs, np.concatenate(actions), starts, lengths_arr, attrs, labels)
 
 
 def _check_finite(split: Split) -> None:
@@ -196,8 +199,7 @@ def load_dataset(config: DataConfig, splits: Iterable[str] = ("train", "val")) -
     for name in splits:
         if name not in config.splits:
             raise DataError(f"data config names no {name!r} split")
-        split = _read_split(name, config.splits[name], keys, state_keys if config.validation.loss == "dynamics"
-                            else ())
+        split = _read_split(name, config.splits[name], keys, state_keys if config.validation.uses_dynamics else ())
         _check_finite(split)
         loaded[name] = split
     features: dict[str, Feature] = {}
@@ -216,6 +218,9 @@ def load_dataset(config: DataConfig, splits: Iterable[str] = ("train", "val")) -
         if split.actions.shape[1] != ref.actions.shape[1]:
             raise DataError(f"actions have dimension {split.actions.shape[1]} in the {split.name} split but "
                             f"{ref.actions.shape[1]} in the {ref.name} split")
+    if config.validation.loss == "dynamics_aug" and "val" in loaded and loaded["val"].success is None:
+        raise DataError(f"validation loss 'dynamics_aug' needs a 'success' attribute (0 or 1) on every demo of "
+                        f"the val split ({loaded['val'].path})")
     for k in state_keys:
         if features[k].kind is not Kind.LOW_DIM:
             raise DataError(f"state key {k!r} of the dynamics loss must be low-dim, not {features[k].kind.value}")

@@ -7,6 +7,7 @@ A YAML config (paths relative to the file) names the splits and groups the keys:
       proprio: [robot0_eef_pos, robot0_gripper_qpos]
       rgb_side: [side_image]
     validation: {loss: action}          # or {loss: dynamics, state_keys: [robot0_eef_pos]}
+                                        # or {loss: dynamics_aug, ...}: val demos carry attr success=0|1
     oracle_mask: {proprio: 1, rgb_side: 1}
     kinds: {side_image: rgb}            # optional; otherwise inferred from shape and dtype
 """
@@ -25,7 +26,7 @@ import yaml
 from mil_tune.errors import ConfigError
 
 Mask = tuple[int, ...]
-VALIDATION_LOSSES = ("action", "dynamics")
+VALIDATION_LOSSES = ("action", "dynamics", "dynamics_aug")
 
 
 class Kind(str, enum.Enum):
@@ -71,16 +72,23 @@ class Modality:
 
 @dataclass(frozen=True)
 class ValidationSpec:
-    """The outer loss: per-step action L2 (Eq. 3) or rollouts through a forward model (Eq. 4-6)."""
+    """The outer loss: per-step action L2 (Eq. 3), rollouts through a forward model (Eq. 4-6), or those
+    rollouts scored against successful and failed validation trajectories (MIL-aug, temperatures t1, t2)."""
 
     loss: str = "action"
     state_keys: tuple[str, ...] = ()
+    t1: float = 0.2
+    t2: float = 1.0
 
     def __post_init__(self) -> None:
         if self.loss not in VALIDATION_LOSSES:
             raise ConfigError(f"unknown validation loss {self.loss!r}; choose one of {', '.join(VALIDATION_LOSSES)}")
-        if self.loss == "dynamics" and not self.state_keys:
-            raise ConfigError("validation loss 'dynamics' needs state_keys (the proprioceptive obs keys)")
+        if self.uses_dynamics and not self.state_keys:
+            raise ConfigError(f"validation loss {self.loss!r} needs state_keys (the proprioceptive obs keys)")
+
+    @property
+    def uses_dynamics(self) -> bool:
+        return self.loss in ("dynamics", "dynamics_aug")
 
 
 @dataclass(frozen=True)
@@ -149,8 +157,8 @@ class DataConfig:
                 raise ConfigError(f"modality {name!r} must list obs keys")
             modalities.append(Modality(str(name), tuple(keys)))
         val = raw.get("validation") or {}
-        if not isinstance(val, Mapping) or set(val) - {"loss", "state_keys"}:
-            raise ConfigError("'validation' takes {loss: action|dynamics, state_keys: [...]}")
+        if not isinstance(val, Mapping) or set(val) - {"loss", "state_keys", "t1", "t2"}:
+            raise ConfigError("'validation' takes {loss: action|dynamics|dynamics_aug, state_keys: [...], t1, t2}")
         kinds = {}
         for key, kind in (raw.get("kinds") or {}).items():
             try:
@@ -160,7 +168,8 @@ class DataConfig:
         return cls(
             splits={str(s): (base / str(p)).resolve() for s, p in data.items()},
             modalities=tuple(modalities),
-            validation=ValidationSpec(str(val.get("loss", "action")), tuple(val.get("state_keys") or ())),
+            validation=ValidationSpec(str(val.get("loss", "action")), tuple(val.get("state_keys") or ()),
+                                      float(val.get("t1", 0.2)), float(val.get("t2", 1.0))),
             oracle_mask=raw.get("oracle_mask"),
             kinds=kinds,
         )

@@ -42,6 +42,7 @@ class ToyOptions:
     gain: float = 0.3
     action_noise: float = 0.03
     success_radius: float = 0.1
+    val_augment: int = 0  # MIL-aug: noisy rollouts per val demo, from its start, labelled success or failure
 
 
 class ToyReach(Task):
@@ -85,9 +86,11 @@ class ToyReach(Task):
     def expert(self, pos: np.ndarray, goal: np.ndarray) -> np.ndarray:
         return self._clip(self.options.gain * (goal - pos))
 
-    def _demo(self, rng: np.random.Generator, env: str) -> Demo:
+    def _demo(self, rng: np.random.Generator, env: str, start: tuple | None = None, noise: float = 0.0) -> Demo:
+        """The expert's demo; with `noise` > 0, an augmented one: uniform action noise, actions as executed."""
         o = self.options
-        pos, goal, distractor = self._reset(rng, env)
+        pos, goal, distractor = start if start is not None else self._reset(rng, env)
+        pos, goal, distractor = pos.copy(), goal.copy(), distractor.copy()
         vel = np.zeros(2)
         steps: list[dict[str, np.ndarray]] = []
         nexts: list[dict[str, np.ndarray]] = []
@@ -97,23 +100,32 @@ class ToyReach(Task):
             a = self.expert(pos, goal)
             # The expert's action is recorded; a perturbed one is executed, so demos cover recoveries.
             executed = self._clip(a + o.action_noise * rng.standard_normal(2))
+            if noise > 0:
+                executed = self._clip(a + rng.uniform(-noise, noise, 2))
             pos, vel = pos + executed, executed
             steps.append(obs)
             nexts.append(self._obs(pos, vel, goal, distractor, env))
-            actions.append(a)
+            actions.append(executed if noise > 0 else a)
             rewards.append(-float(np.linalg.norm(goal - pos)))
         stack = lambda rows: {k: np.stack([r[k] for r in rows]) for k in rows[0]}  # noqa: E731
         dones = np.zeros(o.horizon, np.int64)
         dones[-1] = 1
-        return Demo(stack(steps), np.asarray(actions, np.float32), stack(nexts), np.asarray(rewards), dones)
+        success = int(np.linalg.norm(goal - pos) < o.success_radius)
+        return Demo(stack(steps), np.asarray(actions, np.float32), stack(nexts), np.asarray(rewards), dones,
+                    attrs={"success": success})
 
     def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
         o = self.options
         sizes = {"train": o.n_train, "val": o.n_val, "test": o.n_test}
         for split, n in sizes.items():
             rng = np.random.default_rng([seed, SPLIT_SEEDS[split]])
-            demos = [self._demo(rng, split) for _ in tqdm(range(n), desc=f"toy {split}", disable=not progress,
-                                                          leave=False)]
+            demos = []
+            for _ in tqdm(range(n), desc=f"toy {split}", disable=not progress, leave=False):
+                start = self._reset(rng, split)
+                demos.append(self._demo(rng, split, start))
+                if split == "val":  # the paper's alphas, as fractions of the largest step
+                    for k in range(o.val_augment):
+                        demos.append(self._demo(rng, split, start, noise=(0.1, 0.5, 1.0)[k % 3] * o.max_step))
             env = ENVIRONMENTS[split]
             write_split(Path(root) / f"{split}.hdf5", demos,
                         {"env": split, "task": self.name, "seed": seed,
