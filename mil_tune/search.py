@@ -408,6 +408,8 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
         if final is None:
             raise MilTuneError("no trial finished: every mask failed to train (see the trials' errors in "
                                f"{exp_dir})")
+        if not opts.quiet and task is not None:
+            print(f"  evaluating mask {final} closed-loop in the test environment", flush=True)
         test = evaluate_mask(task, dataset, trials, final, opts.seed, opts.test_episodes)
         if opts.evaluate_all and task is not None:
             from mil_tune.policy import PolicyController
