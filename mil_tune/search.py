@@ -23,7 +23,7 @@ from mil_tune.bc import TrainConfig
 from mil_tune.data import DataConfig, Dataset, ValidationSpec, load_dataset, mask_dict, mask_str, parse_mask
 from mil_tune.errors import ConfigError, MilTuneError
 from mil_tune.report import plot_mask_history, plot_trial_losses, write_json
-from mil_tune.tasks import DEFAULT_TASK, Task, get_task
+from mil_tune.tasks import DEFAULT_TASK, EvalResult, Task, get_task
 
 log = logging.getLogger("mil_tune")
 RUN_STATE = "run.json"
@@ -239,10 +239,29 @@ def best_by_mean(trials: list[dict[str, Any]]) -> tuple[str | None, float | None
     return final, (None if math.isinf(means[final]) else means[final]), history
 
 
+def _evaluate_one(task: Task, checkpoint: str, seed: int, episodes: int | None) -> EvalResult:
+    import torch
+
+    from mil_tune.policy import PolicyController
+    from trainables import load_policy
+
+    torch.set_num_threads(1)
+    return task.evaluate(PolicyController(load_policy(checkpoint)), seed=seed, episodes=episodes)
+
+
+def evaluate_checkpoints(task: Task, checkpoints: list[str], seed: int, episodes: int | None) -> list[EvalResult]:
+    """Closed-loop evaluation of saved policies, as concurrent Ray tasks (one CPU each)."""
+    import ray
+
+    if len(checkpoints) == 1 or not ray.is_initialized():
+        return [_evaluate_one(task, c, seed, episodes) for c in checkpoints]
+    remote = ray.remote(num_cpus=1)(_evaluate_one)
+    return ray.get([remote.remote(task, c, seed, episodes) for c in checkpoints])
+
+
 def evaluate_mask(task: Task | None, dataset: Dataset, trials: list[dict[str, Any]], mask: str, seed: int,
                   episodes: int | None) -> dict[str, Any] | None:
     """Closed-loop test success of the chosen mask's policies (one per repeat), or None without a test env."""
-    from mil_tune.policy import PolicyController
     from trainables import load_policy
 
     ckpts = [t["checkpoint"] for t in trials if t["mask"] == mask and t["checkpoint"]]
@@ -256,7 +275,7 @@ def evaluate_mask(task: Task | None, dataset: Dataset, trials: list[dict[str, An
         test = load_dataset(dataset.config, ("train", "test")).splits["test"]
         losses = [action_loss(load_policy(c), test) for c in ckpts]
         return {"offline_action_loss": float(np.mean(losses)), "per_repeat": losses, "episodes": test.num_demos}
-    per = [task.evaluate(PolicyController(load_policy(c)), seed=seed, episodes=episodes) for c in ckpts]
+    per = evaluate_checkpoints(task, ckpts, seed, episodes)
     out = per[0].to_dict()
     out["success_rate"] = float(np.mean([p.success_rate for p in per]))
     out["per_repeat"] = [p.success_rate for p in per]
@@ -412,14 +431,10 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
             print(f"  evaluating mask {final} closed-loop in the test environment", flush=True)
         test = evaluate_mask(task, dataset, trials, final, opts.seed, opts.test_episodes)
         if opts.evaluate_all and task is not None:
-            from mil_tune.policy import PolicyController
-            from trainables import load_policy
-
-            for t in trials:
-                if t["checkpoint"]:
-                    res = task.evaluate(PolicyController(load_policy(t["checkpoint"])), seed=opts.seed,
-                                        episodes=opts.test_episodes)
-                    t["test_success"] = res.success_rate
+            done = [t for t in trials if t["checkpoint"]]
+            for t, res in zip(done, evaluate_checkpoints(task, [t["checkpoint"] for t in done], opts.seed,
+                                                         opts.test_episodes)):
+                t["test_success"] = res.success_rate
         final_mask = tuple(int(c) for c in final)
         oracle = cfg.oracle()
         summary = {
