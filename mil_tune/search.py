@@ -429,12 +429,16 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
                                f"{exp_dir})")
         if not opts.quiet and task is not None:
             print(f"  evaluating mask {final} closed-loop in the test environment", flush=True)
-        test = evaluate_mask(task, dataset, trials, final, opts.seed, opts.test_episodes)
-        if opts.evaluate_all and task is not None:
+        if opts.evaluate_all and task is not None:  # every trial's policy (the baselines of mil_tune.compare)
             done = [t for t in trials if t["checkpoint"]]
             for t, res in zip(done, evaluate_checkpoints(task, [t["checkpoint"] for t in done], opts.seed,
                                                          opts.test_episodes)):
                 t["test_success"] = res.success_rate
+            rates = [t["test_success"] for t in done if t["mask"] == final]
+            test = {"success_rate": float(np.mean(rates)), "per_repeat": rates,
+                    "episodes": opts.test_episodes or getattr(task.options, "test_episodes", None)}
+        else:
+            test = evaluate_mask(task, dataset, trials, final, opts.seed, opts.test_episodes)
         final_mask = tuple(int(c) for c in final)
         oracle = cfg.oracle()
         summary = {
