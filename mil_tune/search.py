@@ -296,7 +296,8 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
         close_parent,
         default_tracking_uri,
         experiment_id,
-        log_flat,
+        log_search,
+        open_parent,
         reopen_parent,
     )
     from searchers import build_searcher
@@ -356,17 +357,16 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
         reopen_parent(client, parent_id)
     else:
         exp_id = experiment_id(client, exp_name, None if opts.tracking_uri else output / "mlartifacts")
-        tags = {"searcher": opts.searcher, "task": opts.source, "output": str(output)}
-        if opts.parent_run_id:
-            tags["mlflow.parentRunId"] = opts.parent_run_id
-        parent = client.create_run(exp_id, run_name=f"{opts.searcher}-{opts.source}-seed{opts.seed}", tags=tags)
-        parent_id = parent.info.run_id
-        log_flat(client, parent_id, params={
-            "searcher": opts.searcher, "task": opts.source, "seed": opts.seed, "rule": opts.rule,
-            "reuse": opts.reuse, "repeats": opts.repeats, "eps": opts.eps, "modalities": ",".join(names),
-            "validation_loss": cfg.validation.loss, "train_demos": dataset.train.num_demos,
-            "val_demos": dataset.val.num_demos, "train_config": json.dumps(train_cfg.to_dict()),
-            "oracle_mask": mask_str(cfg.oracle()) if cfg.oracle() else "none", "mask_fixed": opts.mask or ""})
+        parent_id = open_parent(client, exp_id, f"{opts.searcher}-{opts.source}-seed{opts.seed}", opts.parent_run_id,
+                                tags={"searcher": opts.searcher, "task": opts.source, "output": str(output)},
+                                params={"searcher": opts.searcher, "task": opts.source, "seed": opts.seed,
+                                        "rule": opts.rule, "reuse": opts.reuse, "repeats": opts.repeats,
+                                        "eps": opts.eps, "modalities": ",".join(names),
+                                        "validation_loss": cfg.validation.loss,
+                                        "train_demos": dataset.train.num_demos, "val_demos": dataset.val.num_demos,
+                                        "train_config": json.dumps(train_cfg.to_dict()),
+                                        "oracle_mask": mask_str(cfg.oracle()) if cfg.oracle() else "none",
+                                        "mask_fixed": opts.mask or ""})
     state_file = output / "search_state.json" if opts.searcher == "coord_descent" else None
     mlflow_info = {"tracking_uri": tracking_uri, "experiment_id": exp_id, "parent_run_id": parent_id}
     write_json(output / RUN_STATE, {"status": "running", "options": dataclasses.asdict(opts), "mlflow": mlflow_info})
@@ -465,17 +465,7 @@ def run_search(opts: SearchOptions) -> dict[str, Any] | None:
                                   f"{opts.searcher} on {opts.source} (seed {opts.seed})"),
                 plot_trial_losses(trials, plots / "trial_losses.png")]
         write_json(output / "summary.json", summary)
-        for i, step in enumerate(history):
-            metrics = {"step_val_loss": step["loss"], **{f"mask.{n}": int(step["kept"][j])
-                                                         for j, n in enumerate(names)}}
-            log_flat(client, parent_id, metrics, step=i)
-        final_metrics = {"val_loss": val_loss, "trials": summary["trials"], "trainings": summary["trainings"],
-                         "wall_s": summary["wall_s"], **{f"final_mask.{n}": b for n, b in summary["mask"].items()}}
-        if test:
-            final_metrics.update({f"test_{k}": v for k, v in test.items() if isinstance(v, (int, float))})
-        log_flat(client, parent_id, final_metrics, params={"final_mask": final}, step=len(history))
-        for p in [output / "summary.json", *[m for m in made if m is not None]]:
-            client.log_artifact(parent_id, str(p))
+        log_search(client, parent_id, summary, [output / "summary.json", *[m for m in made if m is not None]])
         write_json(output / RUN_STATE, {"status": "finished", "options": dataclasses.asdict(opts),
                                         "mlflow": mlflow_info})
         status = "FINISHED"

@@ -132,6 +132,31 @@ class MlflowTrialRuns(Callback):
         self.close_all()
 
 
+def open_parent(client: MlflowClient, experiment: str, name: str, nested_in: str | None, tags: dict[str, str],
+                params: dict[str, Any]) -> str:
+    """A search's parent run (itself a child of `nested_in`, a comparison's run, where given)."""
+    if nested_in:
+        tags = {**tags, "mlflow.parentRunId": nested_in}
+    run_id = client.create_run(experiment, run_name=name, tags=tags).info.run_id
+    log_flat(client, run_id, params=params)
+    return run_id
+
+
+def log_search(client: MlflowClient, run_id: str, summary: dict[str, Any], artifacts: Sequence[Path]) -> None:
+    """The outcome on the parent run: the mask and loss at each outer step, the final mask, test success."""
+    names = summary["modalities"]
+    for i, step in enumerate(summary["mask_history"]):
+        log_flat(client, run_id, {"step_val_loss": step["loss"],
+                                  **{f"mask.{n}": int(step["kept"][j]) for j, n in enumerate(names)}}, step=i)
+    final = {"val_loss": summary["val_loss"], "trials": summary["trials"], "trainings": summary["trainings"],
+             "wall_s": summary["wall_s"], **{f"final_mask.{n}": b for n, b in summary["mask"].items()}}
+    final.update({f"test_{k}": v for k, v in (summary["test"] or {}).items() if isinstance(v, (int, float))})
+    log_flat(client, run_id, final, params={"final_mask": "".join(str(summary["mask"][n]) for n in names)},
+             step=len(summary["mask_history"]))
+    for path in artifacts:
+        client.log_artifact(run_id, str(path))
+
+
 def close_parent(client: MlflowClient, run_id: str, status: str) -> None:
     run = client.get_run(run_id)
     if run.info.status == "RUNNING":
@@ -143,5 +168,5 @@ def reopen_parent(client: MlflowClient, run_id: str) -> None:
     client.set_tag(run_id, "resumed", "true")
 
 
-__all__ = ["MlflowTrialRuns", "close_parent", "default_tracking_uri", "experiment_id", "log_flat",
-           "reopen_parent"]
+__all__ = ["MlflowTrialRuns", "close_parent", "default_tracking_uri", "experiment_id", "log_flat", "log_search",
+           "open_parent", "reopen_parent"]
