@@ -56,3 +56,16 @@ def test_mask_dropout_trains(toy_dataset):
     ds = toy_dataset
     r = fit(make(ds, (1, 1, 1, 1)), ds.train, TrainConfig(max_epochs=5, mask_dropout=0.5), seed=0)
     assert r.epochs == 5 and torch.isfinite(torch.tensor(r.best_holdout))
+
+
+def test_lstm_head_trains_on_windows_and_scores_whole_demos(toy_dataset):
+    from mil_tune.policy import PolicyConfig
+
+    ds = toy_dataset
+    torch.manual_seed(0)
+    policy = MaskedPolicy(ds.config.modalities, ds.features, ds.action_dim, (1, 1, 0, 0),
+                          PolicyConfig(head="lstm", hidden=32), normalizer=Normalizer.fit(ds))
+    before = action_loss(policy, ds.val)
+    r = fit(policy, ds.train, TrainConfig(max_epochs=25, patience=25, seq_len=8, lr=3e-3), seed=0,
+            val_loss=lambda p: action_loss(p, ds.val))
+    assert r.epochs == 25 and r.val_loss < 0.5 * before
