@@ -39,9 +39,8 @@ def default_budget(num_bits: int) -> int:
 def random_masks(names: Sequence[str], budget: int, seed: int) -> list[dict[str, int]]:
     """`budget` distinct masks drawn uniformly without replacement (as scikit-learn's ParameterSampler
     does for a finite grid): a random search that draws the same mask twice wastes a training."""
-    rng = np.random.default_rng(seed)
-    n = 2 ** len(names)
-    picks = rng.choice(n, size=min(budget, n), replace=False)
+    # A prefix of one seeded permutation: a larger budget tries a superset of the masks a smaller one tries.
+    picks = np.random.default_rng(seed).permutation(2 ** len(names))[:budget]
     return [{name: (int(p) >> (len(names) - 1 - j)) & 1 for j, name in enumerate(names)} for p in picks]
 
 

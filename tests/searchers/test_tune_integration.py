@@ -46,3 +46,9 @@ def test_random_search_draws_distinct_masks():
     assert len(masks) == 9 and len({tuple(m.values()) for m in masks}) == 9
     again = build_searcher("random", list("abcd"), seed=0, num_samples=9).param_space["mask"]["grid_search"]
     assert masks == again
+
+
+def test_a_larger_random_budget_tries_a_superset():
+    small = build_searcher("random", list("abcd"), seed=3, num_samples=5).param_space["mask"]["grid_search"]
+    large = build_searcher("random", list("abcd"), seed=3, num_samples=12).param_space["mask"]["grid_search"]
+    assert large[:5] == small
