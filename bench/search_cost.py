@@ -42,6 +42,8 @@ class Config:
     searcher: str
     rule: str = "cyclic"
     reuse: bool = True
+    task: str = "toy"
+    extra: tuple[tuple[str, Any], ...] = ()  # further SearchOptions fields
 
 
 def configs(quick: bool) -> list[Config]:
@@ -62,9 +64,9 @@ def run_one(cfg: Config, seed: int, output: Path, cache: Path, max_concurrent: i
     start = time.perf_counter()
     try:  # Tune prints its banner to stdout whatever `verbose` is: keep stdout for the table
         with contextlib.redirect_stdout(sys.stderr):
-            s = run_search(SearchOptions(searcher=cfg.searcher, task="toy", rule=cfg.rule, reuse=cfg.reuse,
+            s = run_search(SearchOptions(searcher=cfg.searcher, task=cfg.task, rule=cfg.rule, reuse=cfg.reuse,
                                          seed=seed, max_concurrent=max_concurrent, quiet=True, output=str(out),
-                                         cache=str(cache)))
+                                         cache=str(cache), **dict(cfg.extra)))
     except Exception:
         row["error"] = traceback.format_exc()
         print(f"  {cfg.label} seed {seed}: FAILED\n{row['error']}", flush=True)
@@ -126,7 +128,11 @@ def main(argv: list[str] | None = None) -> int:
         # Exhaustive's 16 trainings are independent: the upper bound of what concurrency can give.
         rules = ("cyclic", "gauss_southwell")
         pairs = [(r, Config(f"coord_descent {r} reuse", "coord_descent", r, True)) for r in rules]
-        for rule, cfg in [*pairs, ("exhaustive", Config("exhaustive", "exhaustive"))]:
+        # A toy training takes about a second, so Tune's per-trial work in the driver dominates there;
+        # two Bookshelf trainings of the all-ones mask (about 25 s each) show what concurrency buys.
+        bookshelf = Config("bookshelf fixed 111 x2", "fixed", task="bookshelf",
+                           extra=(("mask", "rgb_top=1,rgb_side=1,proprio=1"), ("repeats", 2)))
+        for rule, cfg in [*pairs, ("exhaustive", Config("exhaustive", "exhaustive")), ("bookshelf x2", bookshelf)]:
             seq = run_one(cfg, 0, args.output, args.cache, max_concurrent=1)
             par = run_one(cfg, 0, args.output, args.cache, max_concurrent=2)
             ok = "error" not in seq and "error" not in par

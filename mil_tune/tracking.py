@@ -1,8 +1,8 @@
 """MLflow: one parent run per search, one child run per trial (tag ``mlflow.parentRunId``).
 
-Children are written from the driver by a Tune callback; metrics are buffered per trial and written in
-batches (one SQL transaction per epoch would dominate a small search). No run is left RUNNING: open
-children are closed when the search ends, fails or is interrupted.
+Children are written from the driver by a Tune callback: the epochs a trial reports while it trains,
+then, when it ends, every epoch in one batch (one SQL transaction per epoch would dominate a small search).
+No run is left RUNNING: open children are closed when the search ends, fails or is interrupted.
 """
 
 from __future__ import annotations
@@ -54,17 +54,15 @@ def log_flat(client: MlflowClient, run_id: str, metrics: dict[str, Any] | None =
 class MlflowTrialRuns(Callback):
     """A child MLflow run per Tune trial: the mask's bits as params, per-epoch losses as metrics."""
 
-    def __init__(self, tracking_uri: str, experiment: str, parent_run_id: str, modalities: Sequence[str],
-                 flush_every: int = 100) -> None:
+    def __init__(self, tracking_uri: str, experiment: str, parent_run_id: str, modalities: Sequence[str]) -> None:
         self.tracking_uri, self.experiment, self.parent = tracking_uri, experiment, parent_run_id
         self.names = list(modalities)
-        self.flush_every = flush_every
         self.runs: dict[str, str] = {}
-        self.buffers: dict[str, list[Metric]] = {}
+        self.logged: dict[str, set[int]] = {}  # epochs already written, per trial
         self._client: MlflowClient | None = None
 
     def __getstate__(self) -> dict[str, Any]:  # Tune pickles callbacks with the run config
-        return {**self.__dict__, "_client": None, "runs": {}, "buffers": {}}
+        return {**self.__dict__, "_client": None, "runs": {}, "logged": {}}
 
     @property
     def client(self) -> MlflowClient:
@@ -80,39 +78,35 @@ class MlflowTrialRuns(Callback):
             self.experiment, run_name=f"mask-{bits}-r{repeat}",
             tags={"mlflow.parentRunId": self.parent, "trial_id": trial.trial_id, "mask": bits})
         self.runs[trial.trial_id] = run.info.run_id
-        self.buffers[trial.trial_id] = []
         self.client.log_batch(run.info.run_id, params=[Param(f"mask.{n}", str(mask.get(n))) for n in self.names]
                               + [Param("repeat", str(repeat)), Param("trial_id", trial.trial_id)])
 
     def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
+        """Epochs sampled while the trial trains (the trainable throttles them); the rest come at the end."""
         run = self.runs.get(trial.trial_id)
-        if run is None or result.get("done"):
-            return
-        ts, step = int(result.get("timestamp", 0) * 1000), int(result.get("epoch", 0))
-        buf = self.buffers[trial.trial_id]
-        buf.extend(m for k in EPOCH_METRICS if (m := _metric(k, result.get(k), step, ts)) is not None)
-        if len(buf) >= self.flush_every:
-            self._flush(trial.trial_id)
+        if run is not None and not result.get("done"):
+            self._log_epochs(trial.trial_id, [result], int(result.get("timestamp", 0) * 1000))
 
-    def _flush(self, trial_id: str) -> None:
-        run, buf = self.runs.get(trial_id), self.buffers.get(trial_id)
-        if run and buf:
-            for i in range(0, len(buf), 500):
-                self.client.log_batch(run, metrics=buf[i:i + 500])
-            buf.clear()
+    def _log_epochs(self, trial_id: str, rows: list[dict], ts: int) -> None:
+        seen = self.logged.setdefault(trial_id, set())
+        metrics = [m for row in rows if int(row.get("epoch", -1)) not in seen
+                   for k in EPOCH_METRICS if (m := _metric(k, row.get(k), int(row.get("epoch", 0)), ts)) is not None]
+        seen.update(int(row.get("epoch", -1)) for row in rows)
+        for i in range(0, len(metrics), 500):
+            self.client.log_batch(self.runs[trial_id], metrics=metrics[i:i + 500])
 
     def _close(self, trial: Any, status: str, result: dict | None = None) -> None:
         run = self.runs.get(trial.trial_id)
         if run is None:
             return
-        self._flush(trial.trial_id)
-        self.runs.pop(trial.trial_id)
-        self.buffers.pop(trial.trial_id, None)
         if result:
+            self._log_epochs(trial.trial_id, result.get("history", []), int(result.get("timestamp", 0) * 1000))
             final = {f"final_{k}": result.get(k) for k in ("val_loss", "best_holdout", "best_epoch",
                                                          "train_samples_per_s")}
             log_flat(self.client, run, final, step=int(result.get("epoch", 0)))
         self.client.set_terminated(run, status)
+        self.runs.pop(trial.trial_id)
+        self.logged.pop(trial.trial_id, None)
 
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         self._close(trial, "FINISHED", trial.last_result)
@@ -122,11 +116,10 @@ class MlflowTrialRuns(Callback):
 
     def close_all(self, status: str = "KILLED") -> None:
         """Close children still open (the search was interrupted or failed)."""
-        for trial_id, run in list(self.runs.items()):
-            self._flush(trial_id)
+        for run in self.runs.values():
             self.client.set_terminated(run, status)
         self.runs.clear()
-        self.buffers.clear()
+        self.logged.clear()
 
     def on_experiment_end(self, trials: list, **info: Any) -> None:
         self.close_all()

@@ -10,6 +10,7 @@ import dataclasses
 import math
 import os
 import tempfile
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -38,7 +39,7 @@ class SearchContext:
     normalizer: Normalizer
     forward_model: ForwardModel | None = None
     online_loss: Callable[[MaskedPolicy, int], float] | None = None  # MIL-online: rollouts in e_val
-    report_every: int = 1
+    report_interval_s: float = 1.0  # Tune gets an epoch's metrics at most this often; all epochs come at the end
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -95,10 +96,19 @@ def train_mask(config: dict[str, Any], context: SearchContext) -> None:
         train_cfg = dataclasses.replace(train_cfg, mask_dropout=0.5)
     base = {"mask": mask_str(mask), "repeat": repeat, "variant": variant}
 
+    history: list[dict[str, float]] = []
+    last_report = time.monotonic()
+
     def on_epoch(log: EpochLog) -> None:
-        if log.epoch % context.report_every == 0:
-            tune.report({**base, "epoch": log.epoch, "train_loss": log.train_loss, "holdout_loss": log.holdout_loss,
-                         "best_holdout": log.best_holdout, METRIC: _num(log.val_loss), "done": False})
+        # A report is a round trip to the driver; on small data an epoch is shorter than that, so the
+        # epochs are reported in time-throttled samples while training and all together at the end.
+        nonlocal last_report
+        row = {"epoch": log.epoch, "train_loss": log.train_loss, "holdout_loss": log.holdout_loss,
+               "best_holdout": log.best_holdout, METRIC: _num(log.val_loss)}
+        history.append(row)
+        if time.monotonic() - last_report >= context.report_interval_s:
+            last_report = time.monotonic()
+            tune.report({**base, **row, "done": False})
 
     # Rollouts are costly: the online loss is measured once, on the early-stopped policy.
     per_epoch_val = None if context.online_loss is not None else (
@@ -109,7 +119,7 @@ def train_mask(config: dict[str, Any], context: SearchContext) -> None:
         result.val_loss = context.validation_loss(result.policy, seed, device)
     final = {**base, "epoch": result.epochs - 1, "best_epoch": result.best_epoch,
              "best_holdout": result.best_holdout, METRIC: _num(result.val_loss), "trained": True, "done": True,
-             "train_samples_per_s": result.samples / max(result.train_s, 1e-9)}
+             "train_samples_per_s": result.samples / max(result.train_s, 1e-9), "history": history}
     if variant == "continuous":
         final["continuous_mask"] = [float(b) for b in policy.bits().detach().cpu()]
     with tempfile.TemporaryDirectory() as d:
