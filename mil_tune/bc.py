@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from mil_tune.data import Split
+from mil_tune.losses import action_loss
 from mil_tune.policy import MaskedPolicy
 
 
@@ -116,15 +117,6 @@ def bc_loss(policy: MaskedPolicy, obs: Mapping[str, torch.Tensor], actions: torc
     return ((pred - actions) ** 2).sum(-1).mean()
 
 
-@torch.no_grad()
-def mean_loss(policy: MaskedPolicy, split: Split, device: torch.device, batch: int = 2048) -> float:
-    """Eq. 2/3 evaluated on a whole split (each step once)."""
-    from mil_tune.losses import predict_actions
-
-    pred = predict_actions(policy, split, device, batch)
-    return float(((pred - torch.as_tensor(split.actions)) ** 2).sum(-1).mean())
-
-
 def fit(policy: MaskedPolicy, train: Split, cfg: TrainConfig, seed: int,
         val_loss: Callable[[MaskedPolicy], float] | None = None,
         on_epoch: Callable[[EpochLog], None] | None = None,
@@ -166,7 +158,7 @@ def fit(policy: MaskedPolicy, train: Split, cfg: TrainConfig, seed: int,
         samples += count
         train_loss = total / max(count, 1)
         policy.eval()
-        held = mean_loss(policy, holdout, device) if holdout is not None else train_loss
+        held = action_loss(policy, holdout, device) if holdout is not None else train_loss  # Eq. 2 on held-out demos
         if held < best or best_state is None:
             best, best_epoch = held, epoch
             best_state = copy.deepcopy(policy.state_dict())

@@ -25,7 +25,6 @@ from mil_tune.errors import ConfigError, MilTuneError
 from mil_tune.report import plot_mask_history, plot_trial_losses, write_json
 from mil_tune.tasks import DEFAULT_TASK, EvalResult, Task, get_task
 
-log = logging.getLogger("mil_tune")
 RUN_STATE = "run.json"
 
 
