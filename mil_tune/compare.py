@@ -131,12 +131,12 @@ def run_compare(task: str, seeds: int, methods: Sequence[str] = METHODS, searche
     if seeds < 1:
         raise ConfigError("--seeds must be at least 1")
     out = Path(output or f"runs/compare-{task}").resolve()
-    out.mkdir(parents=True, exist_ok=True)
     started = time.time()
     common = {"task": task, "max_epochs": max_epochs, "test_episodes": test_episodes,
               "task_options": dict(task_options or {}), "cache": cache, "quiet": True}
     cfg, _ = resolve_data(SearchOptions(**common, seed=0), progress=False)
     names, oracle = list(cfg.names), cfg.oracle()
+    out.mkdir(parents=True, exist_ok=True)  # only once the input is known to be good
 
     uri = default_tracking_uri(out)
     client = MlflowClient(uri)
@@ -339,7 +339,7 @@ def _test_by_step(summary: dict[str, Any], cfg) -> list[float | None]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mil_tune.run import _Parser
+    from mil_tune.run import _Parser, parse_task_options
     from mil_tune.tasks import TASKS
 
     p = _Parser(prog="python -m mil_tune.compare", description="MIL against the paper's baselines and against "
@@ -357,9 +357,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
     try:
-        task_options = dict(kv.split("=", 1) for kv in args.task_option if "=" in kv)
-        if len(task_options) != len(args.task_option):
-            raise ConfigError("--task-option takes KEY=VALUE")
+        task_options = parse_task_options(args.task_option)
         run_compare(args.task, args.seeds, [m.strip() for m in args.methods.split(",") if m.strip()],
                     [s.strip() for s in args.searchers.split(",") if s.strip()], args.output, args.max_epochs,
                     args.test_episodes, task_options, args.cache, args.online_episodes, args.quiet)

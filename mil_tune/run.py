@@ -67,13 +67,19 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def options_from_args(args: argparse.Namespace) -> SearchOptions:
-    task_options = {}
-    for item in args.task_option:
+def parse_task_options(items: list[str]) -> dict[str, str]:
+    """`--task-option KEY=VALUE`, repeatable; values are typed later against the task's options."""
+    out = {}
+    for item in items:
         key, sep, value = item.partition("=")
         if not sep:
             raise ConfigError(f"--task-option {item!r} is not KEY=VALUE")
-        task_options[key.strip()] = value.strip()
+        out[key.strip()] = value.strip()
+    return out
+
+
+def options_from_args(args: argparse.Namespace) -> SearchOptions:
+    task_options = parse_task_options(args.task_option)
     if args.repeats < 1:
         raise ConfigError("--repeats must be at least 1")
     if args.searcher == "fixed" and not args.mask:

@@ -74,8 +74,9 @@ def _coerce_task_options(task_cls: type[Task], raw: Mapping[str, Any]) -> dict[s
     fields = {f.name: f for f in dataclasses.fields(task_cls.Options)}
     out = {}
     for k, v in raw.items():
-        if k not in fields:
-            raise ConfigError(f"task {task_cls.name!r} has no option {k!r}; options: {', '.join(sorted(fields))}")
+        if k not in fields:  # Task.__init__ names the unknown option and lists the known ones
+            out[k] = v
+            continue
         default = fields[k].default
         try:
             out[k] = type(default)(v) if not isinstance(v, type(default)) else v

@@ -8,6 +8,7 @@ No run is left RUNNING: open children are closed when the search ends, fails or 
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -42,8 +43,6 @@ def _metric(key: str, value: Any, step: int, ts: int) -> Metric | None:
 
 def log_flat(client: MlflowClient, run_id: str, metrics: dict[str, Any] | None = None,
              params: dict[str, Any] | None = None, step: int = 0) -> None:
-    import time
-
     ts = int(time.time() * 1000)
     ms = [m for k, v in (metrics or {}).items() if (m := _metric(k, v, step, ts)) is not None]
     ps = [Param(k, str(v)[:6000]) for k, v in (params or {}).items()]

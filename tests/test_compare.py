@@ -50,3 +50,9 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
 def test_compare_rejects_unknown_method(capsys):
     assert main(["--task", "toy", "--methods", "MIL,Magic"]) == 2
     assert "unknown method 'Magic'" in capsys.readouterr().err
+
+
+def test_compare_bad_task_option_writes_nothing(capsys, tmp_path):
+    assert main(["--task", "toy", "--task-option", "n_trainx=3", "--output", str(tmp_path / "out")]) == 2
+    assert "has no option 'n_trainx'" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
