@@ -3,8 +3,10 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 ARGS    ?=
+CONFIG  ?= configs/bookshelf.yaml
+RUN     ?=
 
-.PHONY: setup run test lint bench clean
+.PHONY: setup run test lint ui bench clean
 
 setup: $(STAMP)
 
@@ -15,7 +17,10 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 run: setup
-	$(BIN)/python -m mil_tune.run --searcher coord_descent $(ARGS)
+	$(BIN)/python -m mil_tune.run --config $(CONFIG) $(ARGS)
+
+ui: setup
+	$(BIN)/python -m mil_tune.ui $(RUN)
 
 test: setup
 	$(BIN)/python -m pytest -q tests

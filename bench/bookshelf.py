@@ -50,15 +50,18 @@ def time_synthesis(n_train: int) -> dict[str, Any]:
 
 def run_one(searcher: str, seed: int, output: Path, cache: Path) -> dict[str, Any]:
     """One search; a row of the JSON (an error is recorded, not raised, so the rest still runs)."""
-    from mil_tune.search import SearchOptions, run_search
+    from mil_tune.config import builtin_config, load_experiment
+    from mil_tune.pipeline import RunOptions, run_search
 
     out = Path(tempfile.mkdtemp(prefix=f"{searcher}-seed{seed}-", dir=output / "searches"))
     row: dict[str, Any] = {"searcher": searcher, "seed": seed, "output": str(out)}
     try:  # Tune prints its banner to stdout whatever `verbose` is: keep stdout for the table
         with contextlib.redirect_stdout(sys.stderr):
-            s = run_search(SearchOptions(searcher=searcher, task="bookshelf", seed=seed,
-                                         mask=ALL_ON if searcher == "fixed" else None, quiet=True,
-                                         output=str(out), cache=str(cache)))
+            changes = [("search.searcher", searcher), ("seed", seed)]
+            if searcher == "fixed":
+                changes.append(("search.mask", ALL_ON))
+            exp = load_experiment(builtin_config("bookshelf"), changes)
+            s = run_search(exp, RunOptions(output=str(out), cache=str(cache), quiet=True))
     except Exception:
         row["error"] = traceback.format_exc()
         print(f"  {searcher} seed {seed}: FAILED\n{row['error']}", flush=True)

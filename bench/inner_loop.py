@@ -63,13 +63,17 @@ class Case:
 
 def make_case(name: str, task_name: str, options: dict[str, Any], mask: Mask | None, epochs: int,
               cache: Path) -> Case:
-    task = get_task(task_name, **options)
+    """The task's experiment (configs/<task>.yaml: its policy and training settings) on its data."""
+    from mil_tune.config import builtin_config, load_experiment
+
+    exp = load_experiment(builtin_config(task_name))
+    task = get_task(task_name, **{**exp.task.options, **options})
     cfg = task.prepare(cache, seed=0, progress=False)
     dataset = load_dataset(cfg)
     mask = mask if mask is not None else cfg.oracle()
     assert mask is not None
-    train = dataclasses.replace(task.train_config(), max_epochs=epochs, patience=epochs)
-    return Case(name, dataset, mask, task.policy_config(), train, Normalizer.fit(dataset))
+    train = dataclasses.replace(exp.train, max_epochs=epochs, patience=epochs)
+    return Case(name, dataset, mask, exp.policy, train, Normalizer.fit(dataset))
 
 
 def time_fit(case: Case, seed: int, epochs: int) -> dict[str, float]:

@@ -43,7 +43,7 @@ class Config:
     rule: str = "cyclic"
     reuse: bool = True
     task: str = "toy"
-    extra: tuple[tuple[str, Any], ...] = ()  # further SearchOptions fields
+    extra: tuple[tuple[str, Any], ...] = ()  # further experiment keys ("train.max_epochs", 20)
 
 
 def configs(quick: bool) -> list[Config]:
@@ -56,7 +56,8 @@ def configs(quick: bool) -> list[Config]:
 
 def run_one(cfg: Config, seed: int, output: Path, cache: Path, max_concurrent: int | None = None) -> dict[str, Any]:
     """One search; a row of the JSON (an error is recorded, not raised, so the rest still runs)."""
-    from mil_tune.search import SearchOptions, run_search
+    from mil_tune.config import builtin_config, load_experiment
+    from mil_tune.pipeline import RunOptions, run_search
 
     out = Path(tempfile.mkdtemp(prefix=f"{cfg.label.replace(' ', '_')}-seed{seed}-", dir=output / "searches"))
     row: dict[str, Any] = {"config": cfg.label, "searcher": cfg.searcher, "rule": cfg.rule, "reuse": cfg.reuse,
@@ -64,9 +65,10 @@ def run_one(cfg: Config, seed: int, output: Path, cache: Path, max_concurrent: i
     start = time.perf_counter()
     try:  # Tune prints its banner to stdout whatever `verbose` is: keep stdout for the table
         with contextlib.redirect_stdout(sys.stderr):
-            s = run_search(SearchOptions(searcher=cfg.searcher, task=cfg.task, rule=cfg.rule, reuse=cfg.reuse,
-                                         seed=seed, max_concurrent=max_concurrent, quiet=True, output=str(out),
-                                         cache=str(cache), **dict(cfg.extra)))
+            changes = [("search.searcher", cfg.searcher), ("search.rule", cfg.rule), ("search.reuse", cfg.reuse),
+                       ("seed", seed), ("resources.max_concurrent", max_concurrent), *cfg.extra]
+            exp = load_experiment(builtin_config(cfg.task), changes)
+            s = run_search(exp, RunOptions(output=str(out), cache=str(cache), quiet=True))
     except Exception:
         row["error"] = traceback.format_exc()
         print(f"  {cfg.label} seed {seed}: FAILED\n{row['error']}", flush=True)

@@ -12,29 +12,33 @@ import copy
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
+from typing import Annotated
 
 import numpy as np
 import torch
+from pydantic import Field
 
 from mil_tune.data import Split
+from mil_tune.fields import Fraction, NonNegFloat, NonNegInt, PosFloat, PosInt, spec
 from mil_tune.losses import action_loss
 from mil_tune.policy import MaskedPolicy
 
 
-@dataclass(frozen=True)
+@spec
 class TrainConfig:
-    """Inner-loop settings. `frame_stride` > 1 trains on every k-th frame of each demo."""
+    """Inner-loop settings. `holdout`: the fraction of training demos held out for early stopping.
+    `frame_stride` > 1 trains on every k-th frame of each demo. `mask_dropout` > 0 is MaskDropout: each
+    modality is dropped with this probability per sample and update."""
 
-    lr: float = 1e-3
-    batch_size: int = 256
-    max_epochs: int = 200
-    patience: int = 10
-    holdout: float = 0.1
-    min_epochs: int = 1
-    seq_len: int = 10
-    frame_stride: int = 1
-    weight_decay: float = 0.0
-    mask_dropout: float = 0.0  # > 0: MaskDropout, a modality is dropped with this probability per sample
+    lr: PosFloat = 1e-3
+    batch_size: PosInt = 256
+    max_epochs: PosInt = 200
+    patience: NonNegInt = 10
+    holdout: Annotated[float, Field(ge=0, le=0.5)] = 0.1
+    min_epochs: PosInt = 1
+    frame_stride: PosInt = 1
+    weight_decay: NonNegFloat = 0.0
+    mask_dropout: Fraction = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -89,12 +93,12 @@ def split_holdout(split: Split, fraction: float, seed: int) -> tuple[Split, Spli
             split.select_demos(np.sort(order[:n_hold]), "holdout"))
 
 
-def _sample_index(split: Split, cfg: TrainConfig, recurrent: bool) -> np.ndarray:
-    """Row indices of training samples (MLP), or of window starts (LSTM)."""
+def _sample_index(split: Split, cfg: TrainConfig, seq_len: int | None) -> np.ndarray:
+    """Row indices of training samples (MLP), or of window starts (LSTM: every window inside a demo)."""
     rows = []
     for s, n in zip(split.starts, split.lengths):
-        if recurrent:
-            L = min(cfg.seq_len, int(n))
+        if seq_len is not None:
+            L = min(seq_len, int(n))
             rows.append(np.arange(s, s + n - L + 1, cfg.frame_stride))
         else:
             rows.append(np.arange(s, s + n, cfg.frame_stride))
@@ -128,9 +132,8 @@ def fit(policy: MaskedPolicy, train: Split, cfg: TrainConfig, seed: int,
     dropout = cfg.mask_dropout > 0
     keys = active_keys(policy, dropout)
     data = to_tensors(fit_split, keys, device)
-    recurrent = policy.is_recurrent
-    index = torch.as_tensor(_sample_index(fit_split, cfg, recurrent), device=device)
-    seq = min(cfg.seq_len, int(fit_split.lengths.min())) if recurrent else None
+    seq = min(policy.seq_len, int(fit_split.lengths.min())) if policy.is_recurrent else None
+    index = torch.as_tensor(_sample_index(fit_split, cfg, seq), device=device)
     gen = torch.Generator(device="cpu").manual_seed(seed)
     params = [p for p in policy.parameters() if p.requires_grad]
     opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)

@@ -1,24 +1,20 @@
 """The paper's comparison (Table I): MIL against its baselines, and the mask searches against each other.
 
-    python -m mil_tune.compare --task bookshelf --seeds 5
+    python -m mil_tune.compare --config configs/bookshelf.yaml --seeds 5
     python -m mil_tune.compare --task toy --seeds 1 --methods MIL,BC-NoMask --searchers coord_descent,random
+    python -m mil_tune.compare --config my_data.yaml            # your own data: offline test loss
 
-Baselines share MIL's encoders, head, data and inner loop (Appendix C):
-- BC-NoMask: the all-ones mask.            - OracleMask: the mask the task's designer declares.
-- MaskAverage: the mean over fixed masks (every non-zero mask when there are at most 7, else 5 draws).
-- MaskDropout: a fresh random mask per sample and update; tested with every modality on.
-- ContinuousMask: a mask in [0, 1] (a sigmoid per modality) learnt jointly with the policy.
-- MIL: coord_descent with the task's validation loss.
-- MIL-online: coord_descent whose outer loss is minus the success rate of rollouts in e_val (an upper bound).
-
-Each seed's baselines train as concurrent trials of one Tune run; every search is a `run_search`. A run
-directory that holds a finished summary is reused, an interrupted one is resumed: rerunning the same
+A loop over the experiment's methods (`mil_tune.methods`) per seed, each through the search pipeline:
+the fixed-mask baselines of a seed train as concurrent trials of one session and each policy is tested;
+every search method and every mask searcher is a `run_search`. The number of a method is the task's test
+metric (success rate, or mean reward), or for your own data the offline action loss on the test split.
+A run directory that holds a finished summary is reused, an interrupted one resumed: rerunning the same
 command continues where it stopped. Everything is logged under one MLflow parent run.
 """
 
 from __future__ import annotations
 
-import itertools
+import dataclasses
 import json
 import math
 import sys
@@ -30,74 +26,110 @@ from typing import Any
 
 import numpy as np
 
-from mil_tune.errors import ConfigError, MilTuneError
+from mil_tune.config import Experiment, TrackingSpec
+from mil_tune.errors import MilTuneError
+from mil_tune.methods import Method, baseline_trainings, check_methods
+from mil_tune.pipeline.rundir import RunOptions, resume_experiment
 from mil_tune.report import write_json
+from mil_tune.tasks import Metric
 
-METHODS = ("BC-NoMask", "MaskDropout", "MaskAverage", "OracleMask", "ContinuousMask", "MIL", "MIL-online")
-BASELINES = ("BC-NoMask", "MaskDropout", "MaskAverage", "OracleMask", "ContinuousMask")
-SEARCHERS = ("coord_descent", "random", "optuna")
-MASK_AVERAGE_DRAWS = 5
+OFFLINE = Metric("offline_action_loss", higher_is_better=False, label="offline test action loss", percent=False)
 
 
-def mask_average_masks(num_bits: int, seed: int) -> list[tuple[int, ...]]:
-    """Every non-zero mask when there are at most 7 of them (the paper's Bookshelf), else 5 seeded draws."""
-    masks = [m for m in itertools.product((0, 1), repeat=num_bits) if any(m)]
-    if len(masks) <= 7:
-        return masks
-    rng = np.random.default_rng([seed, 17])
-    return [masks[i] for i in sorted(rng.choice(len(masks), MASK_AVERAGE_DRAWS, replace=False))]
+@dataclasses.dataclass
+class Comparison:
+    """Where a comparison writes, what it measures, and how its runs nest in MLflow."""
+
+    out: Path
+    cache: str | None
+    names: list[str]
+    metric: Metric
+    parent: str = ""
+    quiet: bool = False
+    started: float = dataclasses.field(default_factory=time.time)
+
+    @property
+    def tracking(self) -> TrackingSpec:
+        from mil_tune.tracking import default_tracking_uri
+
+        return TrackingSpec(uri=default_tracking_uri(self.out), experiment=f"mil_tune-compare-{self.out.name}")
+
+    def options(self, out: Path, resume: bool = False) -> RunOptions:
+        return RunOptions(output=str(out), cache=self.cache, resume=resume, quiet=True)
+
+    def say(self, what: str) -> None:
+        if not self.quiet:
+            print(f"[{time.time() - self.started:7.1f}s] {what}", flush=True)
+
+    def reuse_or_run(self, out: Path, run: Any) -> dict[str, Any]:
+        """A finished run directory is read back, an interrupted one resumed, a missing one run."""
+        from mil_tune.pipeline import run_search
+
+        if (out / "summary.json").exists():
+            return json.loads((out / "summary.json").read_text())
+        if (out / "run.json").exists() and (out / "experiment.yaml").exists():
+            summary = run_search(resume_experiment(out), self.options(out, resume=True))
+        else:
+            summary = run()
+        if summary is None:
+            raise KeyboardInterrupt
+        return summary
 
 
-def baseline_points(names: Sequence[str], oracle: tuple[int, ...] | None, seed: int,
-                    methods: Sequence[str]) -> tuple[list[dict[str, Any]], dict[str, list[int]]]:
-    """Trial configs for the baselines (a mask trained once serves every method that needs it)."""
-    ones = (1,) * len(names)
-    wanted: dict[str, list[tuple[tuple[int, ...], str]]] = {
-        "BC-NoMask": [(ones, "none")], "MaskDropout": [(ones, "dropout")], "ContinuousMask": [(ones, "continuous")],
-        "MaskAverage": [(m, "none") for m in mask_average_masks(len(names), seed)]}
-    if oracle is not None:
-        wanted["OracleMask"] = [(oracle, "none")]
-    points: list[dict[str, Any]] = []
-    index: dict[tuple[tuple[int, ...], str], int] = {}
-    uses: dict[str, list[int]] = {}
-    for method in methods:
-        for mask, variant in wanted.get(method, []):
-            if (mask, variant) not in index:
-                index[(mask, variant)] = len(points)
-                points.append({"mask": dict(zip(names, mask)), "repeat": 0, "variant": variant, "method": method})
-            uses.setdefault(method, []).append(index[(mask, variant)])
-    return points, uses
+def test_each(prepared: Any, trials: Sequence[dict[str, Any]], metric: Metric) -> list[float | None]:
+    """Every trained trial's test number (closed loop, or offline for your own data)."""
+    from mil_tune.pipeline.evaluate import evaluate_policies, offline_test
+
+    done = [t for t in trials if t["checkpoint"]]
+    if prepared.task is None:
+        values = [offline_test(prepared, [t["checkpoint"]])["offline_action_loss"] for t in done]
+    else:
+        exp = prepared.experiment
+        res = evaluate_policies(prepared.task, [t["checkpoint"] for t in done], exp.seed, exp.evaluation.episodes)
+        values = [r.to_dict().get(metric.key) for r in res]
+    by_index = {t["index"]: v for t, v in zip(done, values)}
+    return [by_index.get(t["index"]) for t in trials]
 
 
-def _search(opts_kw: dict[str, Any], out: Path) -> dict[str, Any]:
-    """A finished run is read back, an interrupted one resumed, a missing one run."""
-    from mil_tune.search import SearchOptions, run_search
+def run_baselines(exp: Experiment, out: Path, trainings: list, c: Comparison) -> dict[str, Any]:
+    """The fixed-mask baselines of one seed: one session of concurrent trials, then every policy tested."""
+    from mil_tune.pipeline import open_session
 
-    if (out / "summary.json").exists():
-        return json.loads((out / "summary.json").read_text())
-    resume = (out / "run.json").exists()
-    opts = SearchOptions(output=str(out), resume=resume, **({} if resume else opts_kw))
-    summary = run_search(opts)
-    if summary is None:
-        raise KeyboardInterrupt
+    with open_session(exp, c.options(out), c.parent) as s:
+        if not s.fit(s.plan([(mask, 0, variant) for mask, variant in trainings])):
+            raise KeyboardInterrupt
+        trials = s.trials()
+        for t, value in zip(trials, test_each(s.prepared, trials, c.metric)):
+            t["test"] = value
+        summary = {"seed": exp.seed, "modalities": s.names, "metric": c.metric.key, "trial_table": trials,
+                   "wall_s": round(s.wall_s, 2), "mlflow": s.tracking.info}
+        write_json(out / "summary.json", summary)
+        s.finish()
     return summary
+
+
+def _search_exp(exp: Experiment, seed: int, tracking: TrackingSpec, **changes: Any) -> Experiment:
+    search = dataclasses.replace(exp.search, **{k: v for k, v in changes.items() if k == "searcher"})
+    validation = dataclasses.replace(exp.validation, loss=changes.get("loss", exp.validation.loss))
+    return dataclasses.replace(exp, seed=seed, tracking=tracking, search=search, validation=validation)
+
+
+def _mask(summary: dict[str, Any]) -> str:
+    return "".join(str(summary["mask"][n]) for n in summary["modalities"])
+
+
+def _test_value(summary: dict[str, Any], metric: Metric) -> float | None:
+    return (summary.get("test") or {}).get(metric.key)
 
 
 def _to_best(summary: dict[str, Any]) -> tuple[int, float]:
     """Trainings and wall time until the trial that first trained the final mask finished."""
-    final = "".join(str(summary["mask"][n]) for n in summary["modalities"])
-    rows = sorted((t for t in summary["trial_table"] if t.get("end_ts")), key=lambda t: t["end_ts"])
+    final = _mask(summary)
+    rows = sorted((t for t in summary["trial_table"] if t.get("ended")), key=lambda t: t["ended"])
     for i, t in enumerate(rows):
         if t["mask"] == final:
-            return i + 1, float(t["end_ts"] - summary["started_at"])
+            return i + 1, float(t["ended"] - summary["started_at"])
     return summary["trainings"], float(summary["wall_s"])
-
-
-def _masks_str(masks: Sequence[str]) -> str:
-    counts: dict[str, int] = {}
-    for m in masks:
-        counts[m] = counts.get(m, 0) + 1
-    return ", ".join(f"{m}×{c}" if c > 1 else m for m, c in sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
 def welch_p(a: Sequence[float], b: Sequence[float]) -> float | None:
@@ -112,255 +144,293 @@ def welch_p(a: Sequence[float], b: Sequence[float]) -> float | None:
     return None if math.isnan(p) else p
 
 
-def run_compare(task: str, seeds: int, methods: Sequence[str] = METHODS, searchers: Sequence[str] = SEARCHERS,
-                output: str | None = None, max_epochs: int | None = None, test_episodes: int | None = None,
-                task_options: dict[str, Any] | None = None, cache: str | None = None,
-                online_episodes: int = 20, quiet: bool = False) -> dict[str, Any]:
-    import ray
-    from mlflow.tracking import MlflowClient
+@dataclasses.dataclass
+class Tally:
+    """Per seed, what each method and each searcher scored."""
 
-    from mil_tune.search import SearchOptions, resolve_data
-    from mil_tune.tracking import close_parent, default_tracking_uri, experiment_id, log_flat
+    methods: dict[str, dict[str, list]]
+    searchers: dict[str, dict[str, list]]
+    mil: list[dict[str, Any]] = dataclasses.field(default_factory=list)
 
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown:
-        raise ConfigError(f"unknown method {unknown[0]!r}; choose from {', '.join(METHODS)}")
-    bad = [s for s in searchers if s not in SEARCHERS]
-    if bad:
-        raise ConfigError(f"unknown searcher {bad[0]!r} for the comparison; choose from {', '.join(SEARCHERS)}")
-    if seeds < 1:
-        raise ConfigError("--seeds must be at least 1")
-    out = Path(output or f"runs/compare-{task}").resolve()
-    started = time.time()
-    common = {"task": task, "max_epochs": max_epochs, "test_episodes": test_episodes,
-              "task_options": dict(task_options or {}), "cache": cache, "quiet": True}
-    cfg, _ = resolve_data(SearchOptions(**common, seed=0), progress=False)
-    names, oracle = list(cfg.names), cfg.oracle()
-    out.mkdir(parents=True, exist_ok=True)  # only once the input is known to be good
+    @classmethod
+    def empty(cls, methods: Sequence[str], searchers: Sequence[str]) -> Tally:
+        return cls({m: {"per_seed": [], "masks": []} for m in methods},
+                   {s: {k: [] for k in ("trainings", "wall_s", "masks", "test", "trainings_to_best",
+                                        "wall_s_to_best", "found_oracle")} for s in searchers})
 
-    uri = default_tracking_uri(out)
-    client = MlflowClient(uri)
-    state_path = out / "compare.json"
-    state = json.loads(state_path.read_text()) if state_path.exists() else {}
-    exp_id = experiment_id(client, f"mil_tune-compare-{task}", out / "mlartifacts")
-    if "parent_run_id" in state:
-        parent = state["parent_run_id"]
-        client.update_run(parent, status="RUNNING")
-    else:
-        parent = client.create_run(exp_id, run_name=f"compare-{task}-{seeds}seeds",
-                                   tags={"task": task, "kind": "comparison"}).info.run_id
-        log_flat(client, parent, params={"task": task, "seeds": seeds, "methods": ",".join(methods),
-                                         "searchers": ",".join(searchers), "modalities": ",".join(names)})
-    write_json(state_path, {"parent_run_id": parent, "task": task})
-    shared = {**common, "tracking_uri": uri, "experiment": f"mil_tune-compare-{task}", "parent_run_id": parent}
-
-    status = "FAILED"
-    try:
-        if not ray.is_initialized():
-            ray.init(include_dashboard=False, log_to_driver=False, logging_level="ERROR")
-        per_method: dict[str, dict[str, list]] = {m: {"per_seed": [], "masks": []} for m in methods}
-        per_search: dict[str, dict[str, list]] = {s: {"trainings": [], "wall_s": [], "masks": [], "test": [],
-                                                      "trainings_to_best": [], "wall_s_to_best": [],
-                                                      "found_oracle": []} for s in searchers}
-        mil_summaries: list[dict[str, Any]] = []
-        for seed in range(seeds):
-            def say(what: str, seed: int = seed) -> None:
-                if not quiet:
-                    print(f"[{time.time() - started:7.1f}s] seed {seed}: {what}", flush=True)
-
-            base = [m for m in methods if m in BASELINES]
-            if base:
-                points, uses = baseline_points(names, oracle, seed, base)
-                say(f"baselines ({len(points)} trainings: {', '.join(base)})")
-                s = _search({**shared, "searcher": "points", "points": points, "seed": seed, "evaluate_all": True},
-                            out / f"seed{seed}" / "baselines")
-                rows = {(t["mask"], t["variant"]): t for t in s["trial_table"]}
-                for method, idx in uses.items():
-                    trials = [rows[("".join(str(points[i]["mask"][n]) for n in names), points[i]["variant"])]
-                              for i in idx]
-                    rates = [t["test_success"] if t.get("test_success") is not None else 0.0 for t in trials]
-                    per_method[method]["per_seed"].append(float(np.mean(rates)))
-                    if method == "ContinuousMask" and trials[0].get("continuous_mask"):
-                        per_method[method]["masks"].append(
-                            "[" + ", ".join(f"{v:.2f}" for v in trials[0]["continuous_mask"]) + "]")
-                    else:
-                        per_method[method]["masks"].extend(t["mask"] for t in trials)
-            need_mil = "MIL" in methods or "coord_descent" in searchers
-            if need_mil:
-                say("MIL (coord_descent)")
-                s = _search({**shared, "searcher": "coord_descent", "seed": seed}, out / f"seed{seed}" / "MIL")
-                mil_summaries.append(s)
-                if "MIL" in methods:
-                    per_method["MIL"]["per_seed"].append(s["test"]["success_rate"])
-                    per_method["MIL"]["masks"].append(_mask(s))
-            if "MIL-online" in methods:
-                say("MIL-online (coord_descent, rollouts in e_val)")
-                s = _search({**shared, "searcher": "coord_descent", "seed": seed, "online_validation": True,
-                             "online_episodes": online_episodes}, out / f"seed{seed}" / "MIL-online")
-                per_method["MIL-online"]["per_seed"].append(s["test"]["success_rate"])
-                per_method["MIL-online"]["masks"].append(_mask(s))
-            for name in searchers:
-                if name == "coord_descent":
-                    s = mil_summaries[-1]
-                else:
-                    say(f"{name} mask search")
-                    s = _search({**shared, "searcher": name, "seed": seed}, out / f"seed{seed}" / name)
-                n_best, w_best = _to_best(s)
-                row = per_search[name]
-                row["trainings"].append(s["trainings"])
-                row["wall_s"].append(s["wall_s"])
-                row["trainings_to_best"].append(n_best)
-                row["wall_s_to_best"].append(w_best)
-                row["masks"].append(_mask(s))
-                row["test"].append(s["test"]["success_rate"])
-                row["found_oracle"].append(s["found_oracle"])
-
-        result = _aggregate(task, seeds, names, oracle, per_method, per_search)
-        result["wall_s"] = round(time.time() - started, 1)
-        write_json(out / "comparison.json", result)
-        plots = _plots(result, mil_summaries[:1], names, out, cfg)
-        (out / "comparison.md").write_text(render_markdown(result))
-        metrics = {f"{m}.mean": r["mean"] for m, r in result["methods"].items()}
-        log_flat(client, parent, metrics)
-        for p in [out / "comparison.md", out / "comparison.json", *plots]:
-            client.log_artifact(parent, str(p))
-        status = "FINISHED"
-        if not quiet:
-            print(render_markdown(result))
-            print(f"written: {out / 'comparison.md'}, {out / 'comparison.json'}")
-        return result
-    except KeyboardInterrupt:
-        status = "KILLED"
-        raise
-    finally:
-        close_parent(client, parent, status)
+    def add_search(self, name: str, s: dict[str, Any], metric: Metric) -> None:
+        n_best, w_best = _to_best(s)
+        row = self.searchers[name]
+        for k, v in (("trainings", s["trainings"]), ("wall_s", s["wall_s"]), ("trainings_to_best", n_best),
+                     ("wall_s_to_best", w_best), ("masks", _mask(s)), ("test", _test_value(s, metric)),
+                     ("found_oracle", s["found_oracle"])):
+            row[k].append(v)
 
 
-def _mask(summary: dict[str, Any]) -> str:
-    return "".join(str(summary["mask"][n]) for n in summary["modalities"])
+def _baselines(exp: Experiment, methods: list[Method], seed: int, c: Comparison, tally: Tally) -> None:
+    trainings, uses = baseline_trainings(methods, c.names, exp, seed)
+    if not trainings:
+        return
+    c.say(f"seed {seed}: baselines ({len(trainings)} trainings: {', '.join(uses)})")
+    base, out = _search_exp(exp, seed, c.tracking), c.out / f"seed{seed}" / "baselines"
+    s = c.reuse_or_run(out, lambda: run_baselines(base, out, trainings, c))
+    rows = {(t["mask"], t["variant"]): t for t in s["trial_table"]}
+    for name, idx in uses.items():
+        picked = [rows.get(("".join(map(str, trainings[i][0])), trainings[i][1])) for i in idx]
+        values = [t["test"] for t in picked if t is not None and t.get("test") is not None]
+        tally.methods[name]["per_seed"].append(float(np.mean(values)) if values else None)
+        cm = picked[0].get("continuous_mask") if picked and picked[0] else None
+        tally.methods[name]["masks"].extend(
+            ["[" + ", ".join(f"{v:.2f}" for v in cm) + "]"] if cm else [t["mask"] for t in picked if t])
 
 
-def _aggregate(task, seeds, names, oracle, per_method, per_search) -> dict[str, Any]:
+def _searches(exp: Experiment, methods: list[Method], seed: int, c: Comparison, tally: Tally) -> None:
+    from mil_tune.methods import METHODS
+    from mil_tune.pipeline import run_search
+
+    mil_loss = METHODS["MIL"].validation(exp)  # type: ignore[misc]
+    runs = [(m.name, _search_exp(exp, seed, c.tracking, searcher="coord_descent", loss=m.validation(exp)))
+            for m in methods if m.validation is not None]
+    if "coord_descent" in tally.searchers and "MIL" not in [n for n, _ in runs]:
+        runs.append(("MIL", _search_exp(exp, seed, c.tracking, searcher="coord_descent", loss=mil_loss)))
+    # The other searchers search with MIL's validation loss, so only the search differs.
+    runs += [(s, _search_exp(exp, seed, c.tracking, searcher=s, loss=mil_loss))
+             for s in tally.searchers if s != "coord_descent"]
+    for name, e in runs:
+        c.say(f"seed {seed}: {name} ({e.search.searcher}, validation {e.validation.loss})")
+        d = c.out / f"seed{seed}" / name
+        s = c.reuse_or_run(d, lambda e=e, d=d: run_search(e, c.options(d), c.parent))
+        if name in tally.methods:
+            tally.methods[name]["per_seed"].append(_test_value(s, c.metric))
+            tally.methods[name]["masks"].append(_mask(s))
+        if name == "MIL":
+            tally.mil.append(s)
+        searcher = "coord_descent" if name == "MIL" else name
+        if searcher in tally.searchers:
+            tally.add_search(searcher, s, c.metric)
+
+
+def _mean_std(values: Sequence[float | None]) -> tuple[float | None, float | None]:
+    v = [x for x in values if x is not None]
+    return (float(np.mean(v)), float(np.std(v))) if v else (None, None)
+
+
+def aggregate(exp: Experiment, names: Sequence[str], tally: Tally, metric: Metric) -> dict[str, Any]:
+    mil = [x for x in tally.methods.get("MIL", {}).get("per_seed", []) if x is not None]
     methods = {}
-    mil = per_method.get("MIL", {}).get("per_seed", [])
-    for m, r in per_method.items():
-        v = r["per_seed"]
-        methods[m] = {"mean": float(np.mean(v)) if v else None, "std": float(np.std(v)) if v else None,
-                      "per_seed": v, "masks": r["masks"],
-                      "p_vs_MIL": None if m == "MIL" or not mil else welch_p(mil, v)}
+    for m, r in tally.methods.items():
+        mean, std = _mean_std(r["per_seed"])
+        vals = [x for x in r["per_seed"] if x is not None]
+        methods[m] = {"mean": mean, "std": std, "per_seed": r["per_seed"], "masks": r["masks"],
+                      "p_vs_MIL": None if m == "MIL" or not mil else welch_p(mil, vals)}
     searchers = {}
-    for s, r in per_search.items():
-        searchers[s] = {"trainings": float(np.mean(r["trainings"])), "wall_s": float(np.mean(r["wall_s"])),
-                        "trainings_to_best": float(np.mean(r["trainings_to_best"])),
-                        "wall_s_to_best": float(np.mean(r["wall_s_to_best"])), "masks": r["masks"],
-                        "test_mean": float(np.mean(r["test"])), "found_oracle": int(sum(bool(x) for x in
-                                                                                         r["found_oracle"])),
-                        "per_seed": {k: r[k] for k in ("trainings", "wall_s", "test")}}
-    return {"task": task, "seeds": seeds, "modalities": names,
-            "oracle_mask": "".join(map(str, oracle)) if oracle else None, "methods": methods,
-            "searchers": searchers}
+    for s, r in tally.searchers.items():
+        searchers[s] = {k: float(np.mean(r[k])) for k in ("trainings", "wall_s", "trainings_to_best",
+                                                          "wall_s_to_best")}
+        searchers[s].update(test_mean=_mean_std(r["test"])[0], masks=r["masks"],
+                            found_oracle=int(sum(bool(x) for x in r["found_oracle"])),
+                            per_seed={k: r[k] for k in ("trainings", "wall_s", "test")})
+    oracle = exp.oracle_mask
+    return {"task": exp.source, "seeds": exp.compare.seeds, "modalities": list(names),
+            "metric": dataclasses.asdict(metric),
+            "oracle_mask": "".join(str(oracle[n]) for n in names) if isinstance(oracle, dict) else None,
+            "methods": methods, "searchers": searchers}
+
+
+def _masks_str(masks: Sequence[str]) -> str:
+    counts: dict[str, int] = {}
+    for m in masks:
+        counts[m] = counts.get(m, 0) + 1
+    return ", ".join(f"{m}×{c}" if c > 1 else m for m, c in sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
 def render_markdown(r: dict[str, Any]) -> str:
-    order = " ".join(r["modalities"])
+    metric = Metric(**r["metric"])
+    unit = " %" if metric.percent else ""
     lines = [f"# Masked Imitation Learning on `{r['task']}`: {r['seeds']} seed(s)", "",
-             f"Test success (%) of each method; masks are bits in the order `{order}`"
+             f"{metric.label} of each method ({'higher' if metric.higher_is_better else 'lower'} is better); "
+             f"masks are bits in the order `{' '.join(r['modalities'])}`"
              + (f" (oracle `{r['oracle_mask']}`)." if r["oracle_mask"] else "."), "",
-             "| method | test success % (mean ± std) | per seed | masks | p (Welch, MIL vs method) |",
+             f"| method | {metric.label}{unit} (mean ± std) | per seed | masks | p (Welch, MIL vs method) |",
              "|---|---|---|---|---|"]
     for m, row in r["methods"].items():
         if row["mean"] is None:
             continue
         p = row["p_vs_MIL"]
-        lines.append(f"| {m} | {100 * row['mean']:.1f} ± {100 * row['std']:.1f} | "
-                     f"{', '.join(f'{100 * x:.0f}' for x in row['per_seed'])} | {_masks_str(row['masks'])} | "
+        lines.append(f"| {m} | {metric.show(row['mean'])} ± {metric.show(row['std'])} | "
+                     f"{', '.join(metric.show(x) for x in row['per_seed'])} | {_masks_str(row['masks'])} | "
                      f"{'—' if p is None else f'{p:.3g}'} |")
     if r["searchers"]:
         lines += ["", "Mask searches through the same trainable (means over seeds):", "",
                   "| searcher | found oracle | trainings | trainings to best | wall s | wall s to best | "
-                  "test success % | masks |", "|---|---|---|---|---|---|---|---|"]
+                  f"{metric.label} | masks |", "|---|---|---|---|---|---|---|---|"]
         for s, row in r["searchers"].items():
             lines.append(f"| {s} | {row['found_oracle']}/{r['seeds']} | {row['trainings']:.1f} | "
                          f"{row['trainings_to_best']:.1f} | {row['wall_s']:.0f} | {row['wall_s_to_best']:.0f} | "
-                         f"{100 * row['test_mean']:.1f} | {_masks_str(row['masks'])} |")
+                         f"{metric.show(row['test_mean'])} | {_masks_str(row['masks'])} |")
     return "\n".join(lines) + "\n"
 
 
-def _plots(result: dict[str, Any], mil: list[dict[str, Any]], names: list[str], out: Path, cfg) -> list[Path]:
+def _plots(result: dict[str, Any], mil: list[dict[str, Any]], c: Comparison, prepared_task: Any) -> list[Path]:
     import matplotlib.pyplot as plt
 
     from mil_tune.report import plot_mask_history
 
-    made = []
+    metric, made = c.metric, []
     rows = [(m, r) for m, r in result["methods"].items() if r["mean"] is not None]
     if rows:
+        scale = 100 if metric.percent else 1
         fig, ax = plt.subplots(figsize=(1.1 * len(rows) + 2, 3.6))
-        ax.bar(range(len(rows)), [100 * r["mean"] for _, r in rows], yerr=[100 * r["std"] for _, r in rows],
+        ax.bar(range(len(rows)), [scale * r["mean"] for _, r in rows], yerr=[scale * r["std"] for _, r in rows],
                capsize=4, color=["tab:green" if m.startswith("MIL") else "tab:gray" for m, _ in rows])
         ax.set_xticks(range(len(rows)), [m for m, _ in rows], rotation=25, ha="right")
-        ax.set_ylabel("test success %")
-        ax.set_ylim(0, 105)
+        ax.set_ylabel(metric.label)
         ax.set_title(f"{result['task']}: {result['seeds']} seed(s)")
         fig.tight_layout()
-        fig.savefig(out / "comparison_bars.png", dpi=110)
+        fig.savefig(c.out / "comparison_bars.png", dpi=110)
         plt.close(fig)
-        made.append(out / "comparison_bars.png")
-    if mil:  # Fig. 5: the mask after each outer step, its validation loss and its test success
+        made.append(c.out / "comparison_bars.png")
+    if mil:  # Fig. 5: the mask after each outer step, its validation loss and its test result
         s = mil[0]
-        test_by_mask = _test_by_step(s, cfg)
-        p = plot_mask_history(s["mask_history"], names, out / "mil_trajectory.png",
-                              f"MIL on {result['task']} (seed {s['seed']}): mask, val loss, test success",
-                              test_success=test_by_mask)
+        p = plot_mask_history(s["mask_history"], c.names, c.out / "mil_trajectory.png",
+                              f"MIL on {result['task']} (seed {s['seed']}): mask, val loss, {metric.label}",
+                              test_success=_test_by_step(s, prepared_task, c.metric) if metric.percent else None)
         if p:
             made.append(p)
     return made
 
 
-def _test_by_step(summary: dict[str, Any], cfg) -> list[float | None]:
-    """Test success of the mask kept after each outer step (each was trained by the search)."""
-    from mil_tune.policy import PolicyController
-    from mil_tune.tasks import get_task
-    from trainables import load_policy
+def _test_by_step(summary: dict[str, Any], task: Any, metric: Metric) -> list[float | None]:
+    """The test result of the mask kept after each outer step (each was trained by the search)."""
+    from mil_tune.pipeline.evaluate import evaluate_policies, policies_of
 
-    try:
-        task = get_task(summary["task"])
-    except MilTuneError:
+    if task is None:
         return [None] * len(summary["mask_history"])
-    ckpt = {t["mask"]: t["checkpoint"] for t in summary["trial_table"] if t.get("checkpoint")}
-    cache: dict[str, float | None] = {}
-    out = []
-    for step in summary["mask_history"]:
-        m = step["kept"]
-        if m not in cache:
-            cache[m] = (task.evaluate(PolicyController(load_policy(ckpt[m])), seed=summary["seed"]).success_rate
-                        if m in ckpt else None)
-        out.append(cache[m])
-    return out
+    kept = list(dict.fromkeys(step["kept"] for step in summary["mask_history"]))
+    ckpts = {m: policies_of(summary["trial_table"], m)[:1] for m in kept}
+    wanted = [m for m in kept if ckpts[m]]
+    episodes = json.loads(Path(summary["output"], "summary.json").read_text())["test"]["episodes"] \
+        if Path(summary["output"], "summary.json").exists() else 50
+    res = evaluate_policies(task, [ckpts[m][0] for m in wanted], summary["seed"], episodes)
+    value = {m: r.to_dict().get(metric.key) for m, r in zip(wanted, res)}
+    return [value.get(step["kept"]) for step in summary["mask_history"]]
 
 
-def main(argv: list[str] | None = None) -> int:
-    from mil_tune.run import _Parser, parse_task_options
+def _open_parent(c: Comparison, exp: Experiment, methods: list[Method]) -> Any:
+    from mlflow.tracking import MlflowClient
+
+    from mil_tune.tracking import experiment_id, log_flat
+
+    client = MlflowClient(c.tracking.uri)
+    state_path = c.out / "compare.json"
+    state = json.loads(state_path.read_text()) if state_path.exists() else {}
+    exp_id = experiment_id(client, c.tracking.experiment, c.out / "mlartifacts")
+    if "parent_run_id" in state:
+        c.parent = state["parent_run_id"]
+        client.update_run(c.parent, status="RUNNING")
+    else:
+        c.parent = client.create_run(exp_id, run_name=f"compare-{exp.source}-{exp.compare.seeds}seeds",
+                                     tags={"task": exp.source, "kind": "comparison"}).info.run_id
+        log_flat(client, c.parent, params={"task": exp.source, "seeds": exp.compare.seeds,
+                                           "methods": ",".join(m.name for m in methods),
+                                           "searchers": ",".join(exp.compare.searchers),
+                                           "modalities": ",".join(c.names)})
+    write_json(state_path, {"parent_run_id": c.parent, "task": exp.source})
+    return client
+
+
+def run_compare(exp: Experiment, output: str | None = None, cache: str | None = None,
+                quiet: bool = False) -> dict[str, Any]:
+    """Every method and searcher of `exp.compare` over its seeds; writes comparison.{md,json} and plots."""
+    from mil_tune.config import dump_experiment
+    from mil_tune.pipeline.prepare import data_config, make_task, resolve
+    from mil_tune.pipeline.tuner import connect_ray
+    from mil_tune.tracking import close_parent, log_flat
+
+    task = make_task(exp)
+    cache_dir = RunOptions(cache=cache).cache_dir
+    exp = resolve(exp, data_config(exp, task, cache_dir), task)
+    names = list(data_config(exp, task, cache_dir).names)
+    methods = check_methods(names, exp, has_env=task is not None)
+    c = Comparison(Path(output or f"runs/compare-{exp.source}").resolve(), cache, names,
+                   task.metric if task is not None else OFFLINE, quiet=quiet)
+    connect_ray(exp.resources)
+    c.out.mkdir(parents=True, exist_ok=True)  # only once the input is known to be good
+    dump_experiment(exp, c.out / "experiment.yaml")
+    client = _open_parent(c, exp, methods)
+    status = "FAILED"
+    try:
+        tally = Tally.empty([m.name for m in methods], exp.compare.searchers)
+        for seed in range(exp.compare.seeds):
+            _baselines(exp, methods, seed, c, tally)
+            _searches(exp, methods, seed, c, tally)
+        result = aggregate(exp, names, tally, c.metric)
+        result["wall_s"] = round(time.time() - c.started, 1)
+        write_json(c.out / "comparison.json", result)
+        (c.out / "comparison.md").write_text(render_markdown(result))
+        plots = _plots(result, tally.mil[:1], c, task)
+        log_flat(client, c.parent, {f"{m}.mean": r["mean"] for m, r in result["methods"].items()})
+        for p in [c.out / "comparison.md", c.out / "comparison.json", c.out / "experiment.yaml", *plots]:
+            client.log_artifact(c.parent, str(p))
+        status = "FINISHED"
+        if not quiet:
+            print(render_markdown(result))
+            print(f"written: {c.out / 'comparison.md'}, {c.out / 'comparison.json'}")
+        return result
+    except KeyboardInterrupt:
+        status = "KILLED"
+        raise
+    finally:
+        close_parent(client, c.parent, status)
+
+
+def parser() -> Any:
+    from mil_tune.config import COMPARE_SEARCHERS, METHODS
+    from mil_tune.run import Parser
     from mil_tune.tasks import TASKS
 
-    p = _Parser(prog="python -m mil_tune.compare", description="MIL against the paper's baselines and against "
-                "random and Optuna mask searches; writes comparison.md, comparison.json and plots.")
-    p.add_argument("--task", default="bookshelf", choices=sorted(TASKS))
-    p.add_argument("--seeds", type=int, default=5)
-    p.add_argument("--methods", default=",".join(METHODS), help=f"comma list of {', '.join(METHODS)}")
-    p.add_argument("--searchers", default=",".join(SEARCHERS), help="comma list (empty for none)")
-    p.add_argument("--output", help="default runs/compare-<task>")
+    p = Parser(prog="python -m mil_tune.compare", description="MIL against the paper's baselines and against "
+               "random and Optuna mask searches; writes comparison.md, comparison.json and plots.")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--config", help="an experiment YAML file (default configs/bookshelf.yaml)")
+    src.add_argument("--task", choices=sorted(TASKS), help="a built-in task: configs/<task>.yaml")
+    p.add_argument("--seeds", type=int, help="seeds 0..N-1 (default: compare.seeds)")
+    p.add_argument("--methods", help=f"comma list of {', '.join(METHODS)}")
+    p.add_argument("--searchers", help=f"comma list of {', '.join(COMPARE_SEARCHERS)} (empty for none)")
+    p.add_argument("--output", help="default runs/compare-<name>")
     p.add_argument("--cache", help="dataset cache (default runs/cache)")
     p.add_argument("--max-epochs", type=int)
     p.add_argument("--test-episodes", type=int)
-    p.add_argument("--online-episodes", type=int, default=20, help="validation rollouts per MIL-online trial")
     p.add_argument("--task-option", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE")
     p.add_argument("--quiet", action="store_true")
-    args = p.parse_args(argv)
+    return p
+
+
+def _overrides(args: Any) -> list[tuple[str, Any]]:
+    from mil_tune.config import parse_value
+    from mil_tune.run import pairs
+
+    out: list[tuple[str, Any]] = []
+    for flag, key in (("seeds", "compare.seeds"), ("max_epochs", "train.max_epochs"),
+                      ("test_episodes", "evaluation.episodes")):
+        if getattr(args, flag) is not None:
+            out.append((key, getattr(args, flag)))
+    for flag in ("methods", "searchers"):
+        if getattr(args, flag) is not None:
+            out.append((f"compare.{flag}", [x.strip() for x in getattr(args, flag).split(",") if x.strip()]))
+    out += [(f"task.options.{k}", parse_value(v)) for k, v in pairs(args.task_option, "--task-option")]
+    return out + [(k, parse_value(v)) for k, v in pairs(args.sets, "--set")]
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
     try:
-        task_options = parse_task_options(args.task_option)
-        run_compare(args.task, args.seeds, [m.strip() for m in args.methods.split(",") if m.strip()],
-                    [s.strip() for s in args.searchers.split(",") if s.strip()], args.output, args.max_epochs,
-                    args.test_episodes, task_options, args.cache, args.online_episodes, args.quiet)
+        from mil_tune.config import builtin_config, load_experiment
+        from mil_tune.tasks import DEFAULT_TASK
+
+        exp = load_experiment(args.config or builtin_config(args.task or DEFAULT_TASK), _overrides(args))
+        run_compare(exp, args.output, args.cache, args.quiet)
     except MilTuneError as e:
         print(f"mil_tune: error: {e}", file=sys.stderr)
         return 2

@@ -1,5 +1,8 @@
 """The forward model T(s, a) -> s' of Eq. 4, learned once per search from the proprioceptive state keys
-of the train and val splits, then shared (read-only) with every trial."""
+of the train and val splits, then shared (read-only) with every trial.
+
+Its early stopping holds out whole demonstrations (neighbouring steps of one demo would leak into a
+random held-out set of transitions), as the inner loop does for the policy."""
 
 from __future__ import annotations
 
@@ -26,7 +29,7 @@ class ForwardModel(nn.Module):
                                  nn.Linear(hidden, s))
         stats = stats or {}
         for name, size in (("s_mean", s), ("s_std", s), ("a_mean", action_dim), ("a_std", action_dim),
-                           ("d_std", s)):
+                           ("d_std", s), ("key_scale", s)):
             default = np.zeros(size) if "mean" in name else np.ones(size)
             self.register_buffer(name, torch.as_tensor(stats.get(name, default), dtype=torch.float32))
 
@@ -42,15 +45,37 @@ class ForwardModel(nn.Module):
         return s + self.net(x) * self.d_std
 
 
-def transitions(split: Split, state_keys: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(s_t, a_t, s_{t+1}): from next_obs where the file has it, else from the following step."""
+def transitions(split: Split, state_keys: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(s_t, a_t, s_{t+1}, demo index): from next_obs where the file has it, else from the following step."""
     s = np.concatenate([split.obs[k] for k in state_keys], -1).astype(np.float32)
+    demo = np.repeat(np.arange(split.num_demos), split.lengths)
     if split.next_obs and all(k in split.next_obs for k in state_keys):
-        return s, split.actions, np.concatenate([split.next_obs[k] for k in state_keys], -1).astype(np.float32)
+        s2 = np.concatenate([split.next_obs[k] for k in state_keys], -1).astype(np.float32)
+        return s, split.actions, s2, demo
     keep = np.ones(len(s), bool)
     keep[split.starts + split.lengths - 1] = False
     idx = np.flatnonzero(keep)
-    return s[idx], split.actions[idx], s[idx + 1]
+    return s[idx], split.actions[idx], s[idx + 1], demo[idx]
+
+
+def key_scales(s: np.ndarray, dims: Sequence[int]) -> np.ndarray:
+    """Per state dimension, the spread (RMS std) of the key it belongs to: one unit per key."""
+    std = np.asarray(s, np.float64).std(0)
+    out, i = [], 0
+    for d in dims:
+        out.append(np.full(d, max(float(np.sqrt(np.mean(std[i:i + d] ** 2))), 1e-6)))
+        i += d
+    return np.concatenate(out)
+
+
+def _demo_holdout(demo_ids: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Transition indices to fit on and to hold out: a tenth of the demos (at least one) held out whole."""
+    demos = np.unique(demo_ids)
+    n_hold = max(1, len(demos) // 10) if len(demos) > 1 else 0
+    held = np.random.default_rng(seed).permutation(demos)[:n_hold]
+    mask = np.isin(demo_ids, held)
+    fit = np.flatnonzero(~mask)
+    return fit, (np.flatnonzero(mask) if n_hold else fit)
 
 
 def fit_forward_model(splits: Sequence[Split], state_keys: Sequence[str], seed: int, epochs: int = 300,
@@ -58,16 +83,16 @@ def fit_forward_model(splits: Sequence[Split], state_keys: Sequence[str], seed: 
     """Fit T on the transitions of `splits` (train + val); returns the model and its held-out MSE."""
     parts = [transitions(sp, state_keys) for sp in splits]
     s, a, s2 = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    offsets = np.cumsum([0] + [sp.num_demos for sp in splits[:-1]])
+    demo_ids = np.concatenate([p[3] + off for p, off in zip(parts, offsets)])
     d = s2 - s
-    stats = {"s_mean": s.mean(0), "s_std": np.maximum(s.std(0), 1e-3), "a_mean": a.mean(0),
-             "a_std": np.maximum(a.std(0), 1e-3), "d_std": np.maximum(d.std(0), 1e-6)}
     dims = [splits[0].obs[k].shape[1] for k in state_keys]
+    stats = {"s_mean": s.mean(0), "s_std": np.maximum(s.std(0), 1e-3), "a_mean": a.mean(0),
+             "a_std": np.maximum(a.std(0), 1e-3), "d_std": np.maximum(d.std(0), 1e-6),
+             "key_scale": key_scales(s, dims)}
     torch.manual_seed(seed)
     model = ForwardModel(state_keys, dims, a.shape[1], stats=stats)
-    rng = np.random.default_rng(seed)
-    order = rng.permutation(len(s))
-    n_hold = max(1, len(s) // 10)
-    hold, fit = order[:n_hold], order[n_hold:]
+    fit, hold = _demo_holdout(demo_ids, seed)
     S, A, S2 = (torch.as_tensor(x, dtype=torch.float32) for x in (s, a, s2))
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     gen = torch.Generator().manual_seed(seed)

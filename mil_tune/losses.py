@@ -4,12 +4,19 @@
 - `dynamics_loss`: roll the policy out through a learned forward model from each validation initial
   state for that trajectory's length and take the mean squared state distance (Eq. 4-6).
 - `augmented_loss`: MIL-aug (S/F), the same rollouts scored against the closest successful and the
-  closest failed validation trajectory.
+  closest failed validation trajectory from the same start.
+- `OnlineLoss`: MIL-online, rollouts in the validation environment itself.
+
+Eq. 6 measures states in their own units, as the paper does. MIL-aug's exponentials make the scale of
+its distances matter, so there each key is measured in units of its spread (`ForwardModel.key_scale`)
+and the distance is the mean over state dimensions: a state that mixes radians and metres weighs each key
+alike, and t1 = 0.2, t2 = 1 mean "within about half a spread per dimension" whatever the units.
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -17,6 +24,11 @@ import torch
 from mil_tune.data import Split
 from mil_tune.dynamics import ForwardModel
 from mil_tune.policy import MaskedPolicy
+
+if TYPE_CHECKING:
+    from mil_tune.tasks.base import Task
+
+EXP_CAP = 50.0  # exp(50) ~ 5e21: MIL-aug's exponentials stay finite (exp overflows a double past ~709)
 
 
 def _padded(split: Split) -> tuple[np.ndarray, np.ndarray]:
@@ -26,23 +38,37 @@ def _padded(split: Split) -> tuple[np.ndarray, np.ndarray]:
     return rows, t[None] < split.lengths[:, None]
 
 
+def _windows(split: Split, length: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each demo cut into consecutive `length`-step windows: (W, length) row indices (clamped) and valid mask."""
+    rows, valid = [], []
+    for s, n in zip(split.starts, split.lengths):
+        for w in range(0, int(n), length):
+            t = np.arange(length)
+            rows.append(s + np.minimum(w + t, n - 1))
+            valid.append(w + t < n)
+    return np.stack(rows), np.stack(valid)
+
+
+def _obs(split: Split, keys: list[str], rows: np.ndarray, device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: torch.as_tensor(split.obs[k][rows]).to(device) for k in keys}
+
+
 @torch.no_grad()
 def predict_actions(policy: MaskedPolicy, split: Split, device: torch.device | str = "cpu",
                     batch: int = 2048) -> torch.Tensor:
-    """pi(s) for every step of `split` (the LSTM head runs each demo from its start)."""
+    """pi(s) for every step of `split`, in order. The LSTM head runs `seq_len`-step windows from a zero
+    state, as it was trained, in batches of windows."""
     device = torch.device(device)
     keys = [k for m in policy.modalities for k in m.keys]
     policy.eval()
     if not policy.is_recurrent:
-        out = []
-        for i in range(0, len(split), batch):
-            obs = {k: torch.as_tensor(split.obs[k][i:i + batch]).to(device) for k in keys}
-            out.append(policy(obs).cpu())
-        return torch.cat(out)
-    rows, valid = _padded(split)
-    obs = {k: torch.as_tensor(split.obs[k][rows]).to(device) for k in keys}
-    pred, _ = policy(obs)
-    return pred.cpu()[torch.as_tensor(valid)]
+        return torch.cat([policy(_obs(split, keys, np.arange(i, min(i + batch, len(split))), device)).cpu()
+                          for i in range(0, len(split), batch)])
+    rows, valid = _windows(split, policy.seq_len)
+    per = max(1, batch // policy.seq_len)
+    out = [policy(_obs(split, keys, rows[i:i + per], device))[0].cpu()[torch.as_tensor(valid[i:i + per])]
+           for i in range(0, len(rows), per)]
+    return torch.cat(out)
 
 
 def action_loss(policy: MaskedPolicy, split: Split, device: torch.device | str = "cpu") -> float:
@@ -57,7 +83,8 @@ def rollout(policy: MaskedPolicy, model: ForwardModel, split: Split,
     """Eq. 5: from each demo's s_0, s_bar_{t+1} = T(s_bar_t, pi(s_bar_t)) for that demo's length.
 
     Only the state keys are predicted (the paper learns dynamics of proprioception); the policy sees
-    the predicted state and, for every other key, the demo's own observation at t.
+    the predicted state and, for every other key, the demo's own observation at t. The LSTM head's state
+    restarts every `seq_len` steps, as in training.
     Returns the rolled-out states and the recorded ones, both (D, Tmax, S), and the valid-step mask.
     """
     device = torch.device(device)
@@ -70,11 +97,13 @@ def rollout(policy: MaskedPolicy, model: ForwardModel, split: Split,
     s_bar = [states[:, 0]]
     lstm_state = None
     for t in range(rows.shape[1] - 1):
-        obs = {k: torch.as_tensor(split.obs[k][rows[:, t]]).to(device) for k in keys}
+        obs = _obs(split, keys, rows[:, t], device)
         for k, sl in model.slices().items():
             if k in obs:
                 obs[k] = s_bar[-1][:, sl]
         if policy.is_recurrent:
+            if t % policy.seq_len == 0:
+                lstm_state = None
             a, lstm_state = policy({k: v.unsqueeze(1) for k, v in obs.items()}, state=lstm_state)
             a = a[:, 0]
         else:
@@ -83,11 +112,27 @@ def rollout(policy: MaskedPolicy, model: ForwardModel, split: Split,
     return torch.stack(s_bar, 1).cpu(), states.cpu(), valid
 
 
+def _step_distances(s_bar: torch.Tensor, states: torch.Tensor, scale: torch.Tensor | None = None) -> torch.Tensor:
+    """Squared distance at each step: ||s_bar - s||^2, or with `scale` the mean over dimensions of the
+    squared error in units of each key's spread. NaN (a diverged rollout) becomes inf."""
+    err = (s_bar - states).double()
+    d = (err ** 2).sum(-1) if scale is None else ((err / scale.double()) ** 2).mean(-1)
+    return torch.nan_to_num(d, nan=math.inf, posinf=math.inf)
+
+
 def dynamics_loss(policy: MaskedPolicy, model: ForwardModel, split: Split,
                   device: torch.device | str = "cpu") -> float:
     """Eq. 6: the mean over D_val's steps of ||s_bar_t - s_t||^2."""
     s_bar, states, valid = rollout(policy, model, split, device)
-    return float(((s_bar - states) ** 2).sum(-1)[torch.as_tensor(valid)].mean())
+    return float(_step_distances(s_bar, states)[torch.as_tensor(valid)].mean())
+
+
+def _start_groups(states: torch.Tensor, scale: torch.Tensor) -> list[list[int]]:
+    """Demos that share a start state (an original val demo and its noisy copies)."""
+    groups: dict[bytes, list[int]] = {}
+    for d, start in enumerate(np.round((states[:, 0] / scale).numpy().astype(np.float64), 4)):
+        groups.setdefault(start.tobytes(), []).append(d)
+    return list(groups.values())
 
 
 def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: float = 0.2, t2: float = 1.0,
@@ -97,24 +142,28 @@ def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: 
     D_val holds successful and failed trajectories (demo attribute ``success``) that share start states.
     From each start the policy is rolled out through the forward model; L_s (L_f) is its mean squared
     state distance to the closest successful (failed) trajectory from that start. Near success is
-    rewarded, near failure penalised, and far from both is not the smallest loss (t1 < t2).
+    rewarded, near failure penalised, and far from both is not the smallest loss (t1 < t2). Distances are
+    per-key normalised (see the module docstring).
+    Well defined for any input: a start with no successful trajectory has no L_s and is left out; a diverged
+    rollout is infinitely far; the exponents are capped at EXP_CAP so the loss stays finite.
     """
-    if split.success is None:
-        raise ValueError("the augmented loss needs a 'success' attribute on the validation demos")
+    if split.success is None or not split.success.any():
+        raise ValueError("the augmented loss needs validation demos labelled success=1 (and failures)")
     s_bar, states, valid = rollout(policy, model, split, device)
-    v = torch.as_tensor(valid, dtype=torch.float32)
-    groups: dict[bytes, list[int]] = {}
-    for d, start in enumerate(np.round(states[:, 0].numpy(), 5)):
-        groups.setdefault(start.tobytes(), []).append(d)
+    scale = model.key_scale.cpu()
+    v = torch.as_tensor(valid, dtype=torch.float64)
     losses = []
-    for members in groups.values():
+    for members in _start_groups(states, scale):
         ref = members[0]  # the members share their start state: one rollout serves them all
-        per = [float((((s_bar[ref] - states[d]) ** 2).sum(-1) * v[d]).sum() / v[d].sum()) for d in members]
-        succ = [x for x, d in zip(per, members) if split.success[d]]
-        fail = [x for x, d in zip(per, members) if not split.success[d]]
-        loss = math.exp(min(succ) / t1) if succ else math.exp(1.0 / t1)
+        per = {d: float((_step_distances(s_bar[ref], states[d], scale) * v[d] * v[ref]).nansum()
+                        / (v[d] * v[ref]).sum()) for d in members}
+        succ = [x for d, x in per.items() if split.success[d]]
+        if not succ:
+            continue
+        fail = [x for d, x in per.items() if not split.success[d]]
+        loss = math.exp(min(min(succ) / t1, EXP_CAP))
         if fail:
-            loss -= math.exp(min(fail) / t2)
+            loss -= math.exp(min(min(fail) / t2, EXP_CAP))
         losses.append(loss)
     return float(np.mean(losses))
 
@@ -125,7 +174,7 @@ class OnlineLoss:
     has a dense reward, else minus the success rate. A success rate alone is flat (0 for every mask) wherever
     no policy succeeds yet, and a flat loss gives coordinate descent nothing to descend."""
 
-    def __init__(self, task, episodes: int = 20) -> None:
+    def __init__(self, task: Task, episodes: int = 20) -> None:
         self.task, self.episodes = task, episodes
 
     def __call__(self, policy: MaskedPolicy, seed: int) -> float:

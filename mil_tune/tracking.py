@@ -1,23 +1,31 @@
 """MLflow: one parent run per search, one child run per trial (tag ``mlflow.parentRunId``).
 
 Children are written from the driver by a Tune callback: the epochs a trial reports while it trains,
-then, when it ends, every epoch in one batch (one SQL transaction per epoch would dominate a small search).
-No run is left RUNNING: open children are closed when the search ends, fails or is interrupted.
+then, when it ends, every epoch in one batch, each with the time it was trained (MLflow orders a metric's
+history by timestamp). The splits are logged as dataset inputs of the parent and of each child. No run is
+left RUNNING: `SearchTracking.close` ends the open children and the parent whatever way the search ends,
+and a resumed search first ends (KILLED) the children its interrupted attempt left open.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import logging
 import math
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from mlflow.entities import Metric, Param
+from mlflow.entities import Dataset as MlflowDataset
+from mlflow.entities import DatasetInput, InputTag, Metric, Param
 from mlflow.tracking import MlflowClient
 from ray.tune import Callback
 
 EPOCH_METRICS = ("train_loss", "holdout_loss", "best_holdout", "val_loss")
+CONTEXTS = {"train": "training", "val": "validation", "test": "test"}
+logging.getLogger("mlflow").setLevel(logging.WARNING)  # no "Creating initial MLflow database tables"
 
 
 def default_tracking_uri(output: Path) -> str:
@@ -50,18 +58,39 @@ def log_flat(client: MlflowClient, run_id: str, metrics: dict[str, Any] | None =
         client.log_batch(run_id, metrics=ms[i:i + 500], params=ps[i:i + 500])
 
 
+def file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+def dataset_inputs(splits: dict[str, Any], name: str) -> dict[str, DatasetInput]:
+    """Each split (a `mil_tune.data.Split`) as an MLflow dataset input: name, content digest, source file."""
+    out = {}
+    for split, s in splits.items():
+        profile = json.dumps({"demos": int(s.num_demos), "steps": int(len(s))})
+        ds = MlflowDataset(name=f"{name}-{split}", digest=file_digest(s.path), source_type="local",
+                           source=json.dumps({"uri": Path(s.path).resolve().as_uri()}), profile=profile)
+        out[split] = DatasetInput(ds, tags=[InputTag("mlflow.data.context", CONTEXTS.get(split, split))])
+    return out
+
+
 class MlflowTrialRuns(Callback):
     """A child MLflow run per Tune trial: the mask's bits as params, per-epoch losses as metrics."""
 
-    def __init__(self, tracking_uri: str, experiment: str, parent_run_id: str, modalities: Sequence[str]) -> None:
+    def __init__(self, tracking_uri: str, experiment: str, parent_run_id: str, modalities: Sequence[str],
+                 inputs: Sequence[DatasetInput] = ()) -> None:
         self.tracking_uri, self.experiment, self.parent = tracking_uri, experiment, parent_run_id
         self.names = list(modalities)
+        self.inputs = list(inputs)
         self.runs: dict[str, str] = {}
         self.logged: dict[str, set[int]] = {}  # epochs already written, per trial
         self._client: MlflowClient | None = None
 
-    def __getstate__(self) -> dict[str, Any]:  # Tune pickles callbacks with the run config
-        return {**self.__dict__, "_client": None, "runs": {}, "logged": {}}
+    def __getstate__(self) -> dict[str, Any]:  # Tune pickles callbacks with the run config: no open client
+        return {**self.__dict__, "_client": None}
 
     @property
     def client(self) -> MlflowClient:
@@ -72,39 +101,45 @@ class MlflowTrialRuns(Callback):
     def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         mask = trial.config.get("mask", {})
         bits = "".join(str(mask.get(n, "?")) for n in self.names)
-        repeat = trial.config.get("repeat", 0)
+        repeat, variant = trial.config.get("repeat", 0), trial.config.get("variant", "none")
         run = self.client.create_run(
-            self.experiment, run_name=f"mask-{bits}-r{repeat}",
+            self.experiment, run_name=f"mask-{bits}-r{repeat}" + ("" if variant == "none" else f"-{variant}"),
             tags={"mlflow.parentRunId": self.parent, "trial_id": trial.trial_id, "mask": bits})
         self.runs[trial.trial_id] = run.info.run_id
         self.client.log_batch(run.info.run_id, params=[Param(f"mask.{n}", str(mask.get(n))) for n in self.names]
-                              + [Param("repeat", str(repeat)), Param("trial_id", trial.trial_id)])
+                              + [Param("repeat", str(repeat)), Param("variant", str(variant)),
+                                 Param("trial_id", trial.trial_id)])
+        if self.inputs:
+            self.client.log_inputs(run.info.run_id, datasets=self.inputs)
 
     def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
         """Epochs sampled while the trial trains (the trainable throttles them); the rest come at the end."""
         run = self.runs.get(trial.trial_id)
         if run is not None and not result.get("done"):
-            self._log_epochs(trial.trial_id, [result], int(result.get("timestamp", 0) * 1000))
+            self._log_epochs(run, trial.trial_id, [result])
 
-    def _log_epochs(self, trial_id: str, rows: list[dict], ts: int) -> None:
+    def _log_epochs(self, run: str, trial_id: str, rows: list[dict]) -> None:
         seen = self.logged.setdefault(trial_id, set())
-        metrics = [m for row in rows if int(row.get("epoch", -1)) not in seen
-                   for k in EPOCH_METRICS if (m := _metric(k, row.get(k), int(row.get("epoch", 0)), ts)) is not None]
+        metrics = [m for row in rows if int(row.get("epoch", -1)) not in seen for k in EPOCH_METRICS
+                   if (m := _metric(k, row.get(k), int(row.get("epoch", 0)),
+                                    int(1000 * row.get("time", time.time())))) is not None]
         seen.update(int(row.get("epoch", -1)) for row in rows)
         for i in range(0, len(metrics), 500):
-            self.client.log_batch(self.runs[trial_id], metrics=metrics[i:i + 500])
+            self.client.log_batch(run, metrics=metrics[i:i + 500])
 
     def _close(self, trial: Any, status: str, result: dict | None = None) -> None:
-        run = self.runs.get(trial.trial_id)
+        run = self.runs.pop(trial.trial_id, None)
         if run is None:
             return
         if result:
-            self._log_epochs(trial.trial_id, result.get("history", []), int(result.get("timestamp", 0) * 1000))
+            self._log_epochs(run, trial.trial_id, result.get("history", []))
             final = {f"final_{k}": result.get(k) for k in ("val_loss", "best_holdout", "best_epoch",
                                                          "train_samples_per_s")}
             log_flat(self.client, run, final, step=int(result.get("epoch", 0)))
+            if result.get("error"):
+                status = "FAILED"
+                self.client.set_tag(run, "error", str(result["error"])[:5000])
         self.client.set_terminated(run, status)
-        self.runs.pop(trial.trial_id)
         self.logged.pop(trial.trial_id, None)
 
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
@@ -134,6 +169,15 @@ def open_parent(client: MlflowClient, experiment: str, name: str, nested_in: str
     return run_id
 
 
+def close_stale_children(client: MlflowClient, experiment: str, parent: str) -> int:
+    """End (KILLED) the child runs an interrupted attempt left RUNNING; returns how many."""
+    stale = client.search_runs([experiment], f"tags.mlflow.parentRunId = '{parent}' and attributes.status = "
+                               "'RUNNING'", max_results=10000)
+    for run in stale:
+        client.set_terminated(run.info.run_id, "KILLED")
+    return len(stale)
+
+
 def log_search(client: MlflowClient, run_id: str, summary: dict[str, Any], artifacts: Sequence[Path]) -> None:
     """The outcome on the parent run: the mask and loss at each outer step, the final mask, test success."""
     names = summary["modalities"]
@@ -160,5 +204,5 @@ def reopen_parent(client: MlflowClient, run_id: str) -> None:
     client.set_tag(run_id, "resumed", "true")
 
 
-__all__ = ["MlflowTrialRuns", "close_parent", "default_tracking_uri", "experiment_id", "log_flat", "log_search",
-           "open_parent", "reopen_parent"]
+__all__ = ["MlflowTrialRuns", "close_parent", "close_stale_children", "dataset_inputs", "default_tracking_uri",
+           "experiment_id", "file_digest", "log_flat", "log_search", "open_parent", "reopen_parent"]

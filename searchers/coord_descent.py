@@ -13,7 +13,9 @@ Options beyond the paper:
 - ``repeats``: each mask is trained with that many seeds and compared on the mean loss.
 
 The decision logic (`CoordinateDescent`) knows nothing of Ray; `CoordinateDescentSearcher` feeds it
-Tune's trials.
+Tune's trials. The searcher's whole state is the list of losses it was told, in order: replaying them
+through a fresh `CoordinateDescent` (same settings, same seed) rebuilds every decision. That list is what
+`save` writes (as JSON, nothing executable) and what a resumed search starts from.
 """
 
 from __future__ import annotations
@@ -21,9 +23,8 @@ from __future__ import annotations
 import json
 import math
 import os
-import pickle
-from collections import deque
-from collections.abc import Sequence
+from collections import defaultdict, deque
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,16 +32,10 @@ from typing import Any
 import numpy as np
 from ray.tune.search import Searcher
 
-Mask = tuple[int, ...]
+from mil_tune.masks import Mask, flip, mask_str
+from mil_tune.scores import as_loss, finite_or_none
+
 RULES = ("cyclic", "random", "gauss_southwell")
-
-
-def flip(mask: Mask, j: int, bit: int) -> Mask:
-    return mask[:j] + (bit,) + mask[j + 1:]
-
-
-def mask_str(mask: Mask) -> str:
-    return "".join(map(str, mask))
 
 
 @dataclass
@@ -57,12 +52,8 @@ class Step:
 
     def to_dict(self, names: Sequence[str]) -> dict[str, Any]:
         return {"step": self.index, "pass": self.pass_index, "bits": [names[j] for j in self.bits],
-                "tried": [{"mask": mask_str(m), "loss": _finite(self.losses.get(m))} for m in self.candidates],
-                "kept": mask_str(self.kept) if self.kept is not None else None, "loss": _finite(self.loss)}
-
-
-def _finite(x: float | None) -> float | None:
-    return None if x is None or not math.isfinite(x) else float(x)
+                "tried": [{"mask": mask_str(m), "loss": finite_or_none(self.losses.get(m))} for m in self.candidates],
+                "kept": mask_str(self.kept) if self.kept is not None else None, "loss": finite_or_none(self.loss)}
 
 
 class CoordinateDescent:
@@ -134,7 +125,7 @@ class CoordinateDescent:
         key = (tuple(mask), int(repeat))
         if key not in self.pending:
             return
-        loss = float(loss) if loss is not None and math.isfinite(float(loss)) else math.inf
+        loss = as_loss(loss)
         self.pending.discard(key)
         self.trainings += 1
         self.cache[key] = loss
@@ -188,7 +179,8 @@ class CoordinateDescentSearcher(Searcher):
 
     Each suggested config is ``{"mask": {modality: 0|1}, "repeat": r}``; the two masks of a comparison
     (or all flips, under Gauss-Southwell) are suggested together, so run with
-    ``TuneConfig(max_concurrent_trials=k)``. Failed trials count as an infinite loss.
+    ``TuneConfig(max_concurrent_trials=k)``. Failed trials count as an infinite loss. `told` replays losses
+    already known (a resumed search): masks whose loss is known are not trained again.
 
     >>> searcher = CoordinateDescentSearcher(["proprio", "goal", "goal_copy"], metric="val_loss", mode="min")
     >>> tuner = tune.Tuner(trainable, tune_config=tune.TuneConfig(search_alg=searcher,
@@ -197,16 +189,37 @@ class CoordinateDescentSearcher(Searcher):
 
     def __init__(self, modalities: Sequence[str], metric: str = "val_loss", mode: str = "min",
                  rule: str = "cyclic", eps: float = 1e-6, reuse: bool = True, repeats: int = 1,
-                 max_passes: int = 5, seed: int = 0, state_file: str | os.PathLike | None = None) -> None:
+                 max_passes: int = 5, seed: int = 0, state_file: str | os.PathLike | None = None,
+                 told: Iterable[tuple[Mask, int, float]] = ()) -> None:
         if mode != "min":
             raise ValueError("coordinate descent minimises a validation loss: mode must be 'min'")
         super().__init__(metric=metric, mode=mode)
         self.names = list(modalities)
-        self.algo = CoordinateDescent(len(self.names), rule, eps, reuse, repeats, max_passes, seed)
-        self.queue: deque[tuple[Mask, int]] = deque()
-        self.live: dict[str, tuple[Mask, int]] = {}
+        self.settings = {"rule": rule, "eps": eps, "reuse": reuse, "repeats": repeats, "max_passes": max_passes,
+                         "seed": seed}
         self.state_file = str(Path(state_file).resolve()) if state_file else None
+        self.live: dict[str, tuple[Mask, int]] = {}
+        self._rebuild(list(told))
+
+    def _rebuild(self, told: list[tuple[Mask, int, float]]) -> None:
+        """A fresh algorithm with `told` replayed: every decision they allow is made again, in order."""
+        self.algo = CoordinateDescent(len(self.names), **self.settings)
+        self.told: list[tuple[Mask, int, float]] = []
+        self.queue: deque[tuple[Mask, int]] = deque()
+        known: dict[tuple[Mask, int], deque[float]] = defaultdict(deque)
+        for mask, repeat, loss in told:
+            known[(tuple(mask), int(repeat))].append(as_loss(loss))
+        while batch := self.algo.ask():
+            for mask, repeat in batch:
+                if known[(mask, repeat)]:
+                    self._tell(mask, repeat, known[(mask, repeat)].popleft())
+                else:
+                    self.queue.append((mask, repeat))
         self._write_state()
+
+    def _tell(self, mask: Mask, repeat: int, loss: float) -> None:
+        self.told.append((mask, repeat, loss))
+        self.algo.tell(mask, repeat, loss)
 
     def suggest(self, trial_id: str) -> dict[str, Any] | str | None:
         self.queue.extend(self.algo.ask())
@@ -220,41 +233,55 @@ class CoordinateDescentSearcher(Searcher):
         if trial_id not in self.live:
             return
         mask, repeat = self.live.pop(trial_id)
-        loss = math.inf if error or not result or self.metric not in result else float(result[self.metric])
-        self.algo.tell(mask, repeat, loss)
+        loss = math.inf if error or not result or self.metric not in result else as_loss(result[self.metric])
+        self._tell(mask, repeat, loss)
         self._write_state()
 
     def summary(self) -> dict[str, Any]:
         a = self.algo
-        return {"finished": a.finished, "mask": dict(zip(self.names, a.mask)), "loss": _finite(a.loss_current),
+        return {"finished": a.finished, "mask": dict(zip(self.names, a.mask)), "loss": finite_or_none(a.loss_current),
                 "passes": a.pass_index, "trainings": a.trainings, "rule": a.rule, "reuse": a.reuse,
                 "repeats": a.repeats, "mask_history": a.history(self.names)}
 
     def _write_state(self) -> None:
         """Decisions so far, for the run's report and for anyone watching a long search."""
-        if self.state_file is None:
-            return
-        tmp = f"{self.state_file}.tmp"
-        with open(tmp, "w") as f:
-            json.dump(self.summary(), f, indent=1)
-        os.replace(tmp, self.state_file)
+        if self.state_file is not None:
+            _write_json(self.state_file, self.summary())
 
-    # --- save/restore: Tuner.restore resumes a search from here ---------------------------------------
+    # --- save/restore (Tune's searcher checkpoint): the told losses, as JSON ------------------------------
     def get_state(self) -> dict[str, Any]:
-        return {"names": self.names, "algo": self.algo, "queue": list(self.queue), "live": dict(self.live),
-                "state_file": self.state_file, "metric": self.metric, "mode": self.mode}
+        return {"names": self.names, "settings": self.settings, "metric": self.metric, "mode": self.mode,
+                "state_file": self.state_file,
+                "told": [[mask_str(m), r, finite_or_none(x)] for m, r, x in self.told],
+                "live": {tid: [mask_str(m), r] for tid, (m, r) in self.live.items()}}
 
     def set_state(self, state: dict[str, Any]) -> None:
-        self.names, self.algo = state["names"], state["algo"]
-        self.queue, self.live = deque(state["queue"]), dict(state["live"])
-        self.state_file, self._metric, self._mode = state["state_file"], state["metric"], state["mode"]
+        if (state["metric"], state["mode"]) != (self.metric, self.mode):
+            raise ValueError(f"the saved search minimised {state['metric']!r}, this searcher {self.metric!r}")
+        self.names, self.settings = list(state["names"]), dict(state["settings"])
+        self.state_file = state["state_file"]
+        self._rebuild([(_bits(m), int(r), as_loss(x)) for m, r, x in state["told"]])
+        # Trials that were running when the state was saved are re-run by Tune under their old ids.
+        self.live = {tid: (_bits(m), int(r)) for tid, (m, r) in state["live"].items()}
+        self.queue.extend(self.algo.ask())
+        for key in self.live.values():
+            if key in self.queue:
+                self.queue.remove(key)
 
     def save(self, checkpoint_path: str) -> None:
-        tmp = f"{checkpoint_path}.tmp"
-        with open(tmp, "wb") as f:
-            pickle.dump(self.get_state(), f)
-        os.replace(tmp, checkpoint_path)
+        _write_json(checkpoint_path, self.get_state())
 
     def restore(self, checkpoint_path: str) -> None:
-        with open(checkpoint_path, "rb") as f:
-            self.set_state(pickle.load(f))
+        with open(checkpoint_path) as f:
+            self.set_state(json.load(f))
+
+
+def _bits(mask: str) -> Mask:
+    return tuple(int(c) for c in mask)
+
+
+def _write_json(path: str, obj: Any) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1)
+    os.replace(tmp, path)

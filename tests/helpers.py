@@ -39,3 +39,46 @@ def write_config(root: Path, train: list[Demo] | None = None, val: list[Demo] | 
 def empty_split(path: Path) -> None:
     with h5py.File(path, "w") as f:
         f.create_group("data")
+
+
+def experiment(source: str | Path, *overrides: tuple[str, object], **sets: object):
+    """An experiment: a built-in task's (configs/<task>.yaml) or a YAML file, with `section__key=value`
+    overrides (double underscores for dots)."""
+    from mil_tune.config import builtin_config, load_experiment
+
+    path = Path(source) if str(source).endswith((".yaml", ".yml")) else builtin_config(str(source))
+    changes = list(overrides) + [(k.replace("__", "."), v) for k, v in sets.items()]
+    return load_experiment(path, changes)
+
+
+def search(source: str | Path, output: Path, cache: Path | None = None, *overrides: tuple[str, object],
+           **sets: object):
+    """run_search on an experiment, quietly, into `output`."""
+    from mil_tune.pipeline import RunOptions, run_search
+
+    return run_search(experiment(source, *overrides, **sets),
+                      RunOptions(output=str(output), cache=None if cache is None else str(cache), quiet=True))
+
+
+def data_config_of(path: Path):
+    """The DataConfig of an own-data experiment file, checked as a search checks it (no Ray, no MLflow)."""
+    from mil_tune.config import load_experiment
+    from mil_tune.pipeline.prepare import data_config, resolve
+
+    exp = load_experiment(path)
+    cfg = data_config(exp, None, Path("unused-cache"))
+    resolve(exp, cfg, None)
+    return cfg
+
+
+def dataset_of(path: Path, splits=("train", "val")):
+    """load_experiment -> load_dataset, as a search does before any trial."""
+    from mil_tune.config import load_experiment
+    from mil_tune.pipeline.prepare import load
+
+    exp, ds = load(load_experiment(path), None, Path("unused-cache"), progress=False)
+    if tuple(splits) != ("train", "val"):
+        from mil_tune.data import load_dataset
+
+        return load_dataset(ds.config, splits)
+    return ds

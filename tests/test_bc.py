@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from mil_tune.bc import TrainConfig, fit, split_holdout
@@ -58,14 +59,41 @@ def test_mask_dropout_trains(toy_dataset):
     assert r.epochs == 5 and torch.isfinite(torch.tensor(r.best_holdout))
 
 
-def test_lstm_head_trains_on_windows_and_scores_whole_demos(toy_dataset):
+def _lstm(ds, seq_len=8):
     from mil_tune.policy import PolicyConfig
 
-    ds = toy_dataset
     torch.manual_seed(0)
-    policy = MaskedPolicy(ds.config.modalities, ds.features, ds.action_dim, (1, 1, 0, 0),
-                          PolicyConfig(head="lstm", hidden=32), normalizer=Normalizer.fit(ds))
+    return MaskedPolicy(ds.config.modalities, ds.features, ds.action_dim, (1, 1, 0, 0),
+                        PolicyConfig(head="lstm", hidden=32, seq_len=seq_len), normalizer=Normalizer.fit(ds))
+
+
+def test_lstm_head_trains_on_windows(toy_dataset):
+    ds = toy_dataset
+    policy = _lstm(ds)
     before = action_loss(policy, ds.val)
-    r = fit(policy, ds.train, TrainConfig(max_epochs=25, patience=25, seq_len=8, lr=3e-3), seed=0,
+    r = fit(policy, ds.train, TrainConfig(max_epochs=25, patience=25, lr=3e-3), seed=0,
             val_loss=lambda p: action_loss(p, ds.val))
     assert r.epochs == 25 and r.val_loss < 0.5 * before
+
+
+def test_lstm_is_scored_and_run_as_it_is_trained(toy_dataset):
+    """Scoring a demo (batched windows) and closed-loop control (step by step) give the same actions:
+    both restart the LSTM state every seq_len steps, as the training windows start from a zero state."""
+    from mil_tune.losses import predict_actions
+    from mil_tune.policy import PolicyController
+
+    ds = toy_dataset
+    policy = _lstm(ds, seq_len=7)  # 30-step demos: windows of 7, 7, 7, 7, 2
+    demos = ds.val.select_demos([0, 1, 2])
+    batched = predict_actions(policy, demos, batch=14).numpy()
+    ctrl = PolicyController(policy)
+    stepped = []
+    for d in range(demos.num_demos):
+        ctrl.reset()
+        for t in range(demos.starts[d], demos.starts[d] + demos.lengths[d]):
+            stepped.append(ctrl.act({k: v[t] for k, v in demos.obs.items()}))
+    assert batched.shape == (len(demos), ds.action_dim)
+    assert np.allclose(batched, np.stack(stepped), atol=1e-5)
+    # A window boundary matters: carrying the state across it would change the actions.
+    carried = policy({k: torch.as_tensor(v[:30]).unsqueeze(0) for k, v in demos.obs.items()})[0][0].detach()
+    assert not np.allclose(carried.numpy()[7:], batched[7:30], atol=1e-4)

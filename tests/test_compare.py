@@ -1,58 +1,119 @@
-"""The comparison command on toy with one seed: every method appears and the table has its structure."""
+"""The comparison: the methods registry, and the command on toy (one seed) and on your own data."""
 
 from __future__ import annotations
 
 import json
+import shutil
+from pathlib import Path
 
-from mil_tune.compare import METHODS, SEARCHERS, baseline_points, main, mask_average_masks
+import pytest
+import yaml
+
+from mil_tune.compare import main
+from mil_tune.config import COMPARE_SEARCHERS
+from mil_tune.methods import METHODS, baseline_trainings, check_methods, mask_average_masks
+from tests.helpers import experiment
+
+DEFAULT_METHODS = ["BC-NoMask", "MaskDropout", "MaskAverage", "OracleMask", "ContinuousMask", "MIL", "MIL-online"]
 
 
-def test_baseline_points_share_trainings():
-    points, uses = baseline_points(["a", "b", "c"], (0, 1, 1), 0, ["BC-NoMask", "MaskAverage", "OracleMask",
-                                                                   "MaskDropout", "ContinuousMask"])
-    assert len(mask_average_masks(3, 0)) == 7  # every non-zero mask, as the paper's Bookshelf
-    assert len(mask_average_masks(4, 0)) == 5  # else five draws
+def resolved(exp):
+    from mil_tune.pipeline.prepare import data_config, make_task, resolve
+
+    task = make_task(exp)
+    return resolve(exp, data_config(exp, task, Path("unused-cache")), task)
+
+
+def test_baselines_share_trainings_and_mask_average_comes_from_the_config():
+    exp = resolved(experiment("bookshelf"))
+    names = ["rgb_top", "rgb_side", "proprio"]
+    # The experiment varies the camera bits with proprioception on.
+    assert mask_average_masks(names, exp, 0) == [(1, 1, 1), (0, 1, 1), (1, 0, 1)]
+    methods = check_methods(names, exp, has_env=True)
+    trainings, uses = baseline_trainings(methods, names, exp, 0)
     # BC-NoMask's and OracleMask's masks are among MaskAverage's: trained once, used twice.
-    assert len(points) == 7 + 2
-    assert uses["BC-NoMask"][0] in uses["MaskAverage"] and uses["OracleMask"][0] in uses["MaskAverage"]
-    assert {p["variant"] for p in points} == {"none", "dropout", "continuous"}
+    assert len(trainings) == 3 + 2 and uses["BC-NoMask"][0] in uses["MaskAverage"]
+    assert uses["OracleMask"][0] in uses["MaskAverage"]
+    assert {v for _, v in trainings} == {"none", "dropout", "continuous"}
+    toy = experiment("toy")
+    draws = mask_average_masks(["a", "b", "c", "d"], toy, 0)
+    assert len(draws) == 5 and all(any(m) for m in draws)  # default: five seeded draws of non-zero masks
+    assert draws == mask_average_masks(["a", "b", "c", "d"], toy, 0)
 
 
-def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
+def test_methods_that_cannot_run_are_refused():
+    from mil_tune.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="MIL-online rolls policies out"):
+        check_methods(["a"], experiment("toy", ("compare.methods", ["MIL", "MIL-online"])), has_env=False)
+    with pytest.raises(ConfigError, match="OracleMask needs the experiment's oracle_mask"):
+        check_methods(["a"], experiment("toy", ("compare.methods", ["OracleMask"])), has_env=True)
+    assert set(METHODS) >= set(DEFAULT_METHODS) | {"MIL-aug"}
+
+
+def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path):
     out = tmp_path / "cmp"
-    code = main(["--task", "toy", "--seeds", "1", "--max-epochs", "25", "--output", str(out), "--cache",
-                 str(cache_dir), "--quiet"])
-    assert code == 0
+    args = ["--task", "toy", "--seeds", "1", "--max-epochs", "25", "--output", str(out), "--cache", str(cache_dir),
+            "--quiet"]
+    assert main(args) == 0
     result = json.loads((out / "comparison.json").read_text())
-    assert result["task"] == "toy" and result["seeds"] == 1
-    assert set(result["methods"]) == set(METHODS)
+    assert result["task"] == "toy" and result["seeds"] == 1 and result["metric"]["key"] == "success_rate"
+    assert set(result["methods"]) == set(DEFAULT_METHODS)
     for row in result["methods"].values():
         assert set(row) >= {"mean", "std", "per_seed", "masks"} and len(row["per_seed"]) == 1
         assert 0.0 <= row["mean"] <= 1.0
-    assert set(result["searchers"]) == set(SEARCHERS)
+    assert set(result["searchers"]) == set(COMPARE_SEARCHERS)
     for row in result["searchers"].values():
         assert row["trainings"] >= row["trainings_to_best"] >= 1 and row["wall_s"] >= row["wall_s_to_best"]
     assert result["methods"]["MIL"]["masks"] == ["1100"]
     assert result["methods"]["OracleMask"]["mean"] > result["methods"]["BC-NoMask"]["mean"]
     table = (out / "comparison.md").read_text()
-    for method in METHODS:
-        assert f"| {method} |" in table
-    for searcher in SEARCHERS:
-        assert f"| {searcher} |" in table
+    for name in [*DEFAULT_METHODS, *COMPARE_SEARCHERS]:
+        assert f"| {name} |" in table
     assert (out / "comparison_bars.png").exists() and (out / "mil_trajectory.png").exists()
     # Rerunning the same command reuses every finished run: nothing is trained again.
     before = sorted(p.stat().st_mtime for p in out.glob("seed0/*/summary.json"))
-    assert main(["--task", "toy", "--seeds", "1", "--max-epochs", "25", "--output", str(out), "--cache",
-                 str(cache_dir), "--quiet"]) == 0
+    assert main(args) == 0
     assert sorted(p.stat().st_mtime for p in out.glob("seed0/*/summary.json")) == before
 
 
-def test_compare_rejects_unknown_method(capsys):
-    assert main(["--task", "toy", "--methods", "MIL,Magic"]) == 2
-    assert "unknown method 'Magic'" in capsys.readouterr().err
+def test_compare_on_your_own_data_reports_the_offline_test_loss(ray_session, toy_config, tmp_path):
+    data = tmp_path / "mine" / "demos"
+    data.mkdir(parents=True)
+    for split in ("train", "val", "test"):
+        shutil.copy(toy_config.splits[split], data / f"{split}.hdf5")
+    cfg = {"data": {"train": "demos/train.hdf5", "val": "demos/val.hdf5", "test": "demos/test.hdf5"},
+           "modalities": {"proprio": ["pos", "vel"], "target": ["goal"], "marker": ["goal_marker"]},
+           "train": {"max_epochs": 25},
+           "compare": {"seeds": 1, "methods": ["BC-NoMask", "MaskDropout", "MaskAverage", "ContinuousMask", "MIL"],
+                       "searchers": ["coord_descent"]}}
+    path = tmp_path / "mine" / "own.yaml"
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    assert main(["--config", str(path), "--output", str(tmp_path / "cmp"), "--quiet"]) == 0
+    result = json.loads((tmp_path / "cmp" / "comparison.json").read_text())
+    assert result["metric"]["key"] == "offline_action_loss" and result["metric"]["higher_is_better"] is False
+    assert set(result["methods"]) == set(cfg["compare"]["methods"])
+    assert all(row["mean"] is not None and row["mean"] >= 0 for row in result["methods"].values())
+    assert result["methods"]["MIL"]["masks"] == ["110"]  # the marker is the shortcut in your data too
+    assert "offline test action loss" in (tmp_path / "cmp" / "comparison.md").read_text()
+
+
+def test_compare_rejects_unknown_method(capsys, tmp_path):
+    assert main(["--task", "toy", "--methods", "MIL,Magic", "--output", str(tmp_path / "o")]) == 2
+    assert "compare.methods[1]: Input should be" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 def test_compare_bad_task_option_writes_nothing(capsys, tmp_path):
     assert main(["--task", "toy", "--task-option", "n_trainx=3", "--output", str(tmp_path / "out")]) == 2
     assert "has no option 'n_trainx'" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_compare_own_data_refuses_online_methods(capsys, tmp_path):
+    from tests.helpers import write_config
+
+    path = write_config(tmp_path / "d", compare={"methods": ["MIL-online"]})
+    assert main(["--config", str(path), "--output", str(tmp_path / "out")]) == 2
+    assert "MIL-online rolls policies out in a validation environment" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
 import torch
 
 from mil_tune.bc import TrainConfig, fit
-from mil_tune.data import ValidationSpec, load_dataset
-from mil_tune.dynamics import fit_forward_model
+from mil_tune.data import load_dataset
+from mil_tune.dynamics import _demo_holdout, fit_forward_model, key_scales
 from mil_tune.errors import DataError
 from mil_tune.losses import augmented_loss, dynamics_loss, rollout
 from mil_tune.policy import MaskedPolicy, Normalizer
@@ -20,8 +21,7 @@ from mil_tune.tasks import get_task
 @pytest.fixture(scope="module")
 def augmented(cache_dir):
     cfg = get_task("toy", n_train=60, val_augment=3).prepare(cache_dir, 0, progress=False)
-    cfg = dataclasses.replace(cfg, validation=ValidationSpec("dynamics_aug", ("pos", "vel")))
-    ds = load_dataset(cfg)
+    ds = load_dataset(cfg, state_keys=("pos", "vel"), need_labels=True)
     model, _ = fit_forward_model([ds.train, ds.val], ("pos", "vel"), seed=0)
     return ds, model
 
@@ -57,14 +57,67 @@ def test_augmented_loss_ranks_the_oracle_first(augmented):
 
 
 def test_augmented_loss_needs_success_labels(tmp_path):
-    import yaml
+    from tests.helpers import dataset_of, write_config
 
-    from mil_tune.data import DataConfig
-    from tests.helpers import write_config
-
-    path = write_config(tmp_path)
-    raw = yaml.safe_load(path.read_text())
-    raw["validation"] = {"loss": "dynamics_aug", "state_keys": ["eef_pos"]}
-    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    path = write_config(tmp_path, validation={"loss": "dynamics_aug", "state_keys": ["eef_pos"]})
     with pytest.raises(DataError, match="needs a 'success' attribute"):
-        load_dataset(DataConfig.from_yaml(path))
+        dataset_of(path)
+
+
+class Scripted(torch.nn.Module):
+    """A forward model that ignores the policy: the rollout is whatever `path(t)` says."""
+
+    def __init__(self, model, path):
+        super().__init__()
+        self.inner, self.path, self.t = model, path, 0
+        self.state_keys, self.key_scale = model.state_keys, model.key_scale
+
+    def slices(self):
+        return self.inner.slices()
+
+    def forward(self, s, a):
+        self.t += 1
+        return self.path(s, self.t)
+
+
+def test_augmented_loss_is_finite_and_defined_for_any_input(augmented):
+    ds, model = augmented
+    policy = trained(ds, (1, 1, 0, 0))
+    far = Scripted(model, lambda s, t: s + 1e6)  # L/t1 far beyond exp's range (709)
+    assert math.isfinite(augmented_loss(policy, far, ds.val))
+    nan = Scripted(model, lambda s, t: s * float("nan"))  # a diverged rollout: infinitely far, capped
+    assert math.isfinite(augmented_loss(policy, nan, ds.val))
+    # Starts without a successful trajectory are left out; with none at all the loss is refused.
+    no_success = dataclasses.replace(ds.val, success=np.zeros_like(ds.val.success))
+    with pytest.raises(ValueError, match="success=1"):
+        augmented_loss(policy, model, no_success)
+    only_first = ds.val.success.copy()
+    first_group = np.flatnonzero(np.isclose(ds.val.obs["pos"][ds.val.starts], ds.val.obs["pos"][0]).all(1))
+    keep = np.zeros_like(only_first)
+    keep[first_group] = only_first[first_group]
+    part = augmented_loss(policy, model, dataclasses.replace(ds.val, success=keep))
+    assert math.isfinite(part)
+
+
+def test_state_distances_are_per_key_and_unit_free(augmented):
+    """MIL-aug measures each key in units of its own spread: pos in millimetres instead of metres gives the
+    same distances, and a key with a large unit does not drown the others."""
+    from mil_tune.losses import _step_distances
+
+    ds, _ = augmented
+    s = np.concatenate([ds.train.obs["pos"], ds.train.obs["vel"]], -1)
+    to_mm = np.array([1000.0, 1000.0, 1.0, 1.0])
+    scale, scale_mm = key_scales(s, [2, 2]), key_scales(s * to_mm, [2, 2])
+    assert np.allclose(scale_mm / scale, to_mm) and scale[0] == scale[1] and scale[2] == scale[3]
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(5, 8, 4)), rng.normal(size=(5, 8, 4))
+    d = _step_distances(torch.as_tensor(a), torch.as_tensor(b), torch.as_tensor(scale))
+    d_mm = _step_distances(torch.as_tensor(a * to_mm), torch.as_tensor(b * to_mm), torch.as_tensor(scale_mm))
+    assert torch.allclose(d, d_mm)
+
+
+def test_forward_model_holds_out_whole_demos():
+    demo_ids = np.repeat(np.arange(20), 7)
+    fit, hold = _demo_holdout(demo_ids, seed=0)
+    assert set(demo_ids[fit]).isdisjoint(demo_ids[hold]) and len(set(demo_ids[hold])) == 2
+    assert len(fit) + len(hold) == len(demo_ids)

@@ -16,33 +16,40 @@ import yaml
 from mlflow.tracking import MlflowClient
 
 from mil_tune.run import main
-from mil_tune.search import SearchOptions, run_search
+from tests.helpers import search
 
 ROOT = Path(__file__).resolve().parents[1]
+ORACLE = {"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0}
 
 
 @pytest.fixture(scope="module")
 def toy_search(ray_session, cache_dir, tmp_path_factory):
-    out = tmp_path_factory.mktemp("search") / "run"
-    summary = run_search(SearchOptions(task="toy", output=str(out), cache=str(cache_dir), quiet=True))
-    return summary
+    return search("toy", tmp_path_factory.mktemp("search") / "run", cache_dir)
 
 
 def test_coord_descent_finds_the_toy_oracle_within_m_plus_1_per_pass(toy_search):
     s = toy_search
-    assert s["mask"] == {"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0}
-    assert s["found_oracle"] is True
+    assert s["mask"] == ORACLE and s["found_oracle"] is True
     m = len(s["modalities"])
     passes = max(h["pass"] for h in s["mask_history"]) + 1
     assert s["trainings"] <= passes * (m + 1)
     assert s["trainings"] == s["trials"] == len({t["mask"] for t in s["trial_table"]})  # reuse: none twice
+    assert [t["index"] for t in s["trial_table"]] == list(range(1, s["trials"] + 1))
     assert s["test"]["success_rate"] >= 0.9
     for key in ("task", "searcher", "seed", "modalities", "mask", "oracle_mask", "val_loss", "trials",
-                "trainings", "wall_s", "mask_history", "test", "mlflow"):
+                "trainings", "wall_s", "mask_history", "test", "mlflow", "experiment"):
         assert key in s
     on_disk = json.loads((Path(s["output"]) / "summary.json").read_text())
     assert on_disk["mask"] == s["mask"]
     assert (Path(s["output"]) / "plots" / "mask_history.png").stat().st_size > 1000
+
+
+def _check_epoch_order(client: MlflowClient, run_id: str, key: str) -> list:
+    """MLflow does not promise the order of a history: sort by step, then the times must follow."""
+    hist = sorted(client.get_metric_history(run_id, key), key=lambda m: m.step)
+    assert [m.step for m in hist] == list(range(len(hist)))
+    assert all(a.timestamp <= b.timestamp for a, b in zip(hist, hist[1:]))
+    return hist
 
 
 def test_mlflow_run_structure(toy_search):
@@ -53,38 +60,85 @@ def test_mlflow_run_structure(toy_search):
     children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == info["parent_run_id"]]
     assert len(children) == toy_search["trials"]
     assert all(r.info.status == "FINISHED" for r in runs)
-    assert parent.data.params["searcher"] == "coord_descent"
+    assert parent.data.params["search.searcher"] == "coord_descent" and parent.data.params["train.max_epochs"]
     assert parent.data.params["final_mask"] == "1100"
-    hist = client.get_metric_history(parent.info.run_id, "step_val_loss")
-    assert len(hist) == len(toy_search["mask_history"])
-    assert [m.value for m in client.get_metric_history(parent.info.run_id, "mask.goal_copy")][-1] == 0
+    assert len(client.get_metric_history(parent.info.run_id, "step_val_loss")) == len(toy_search["mask_history"])
+    last = max(client.get_metric_history(parent.info.run_id, "mask.goal_copy"), key=lambda m: m.step)
+    assert last.value == 0
     arts = {a.path for a in client.list_artifacts(parent.info.run_id)}
-    assert {"summary.json", "mask_history.png"} <= arts
+    assert {"summary.json", "mask_history.png", "experiment.yaml"} <= arts
     child = children[0]
     assert set(child.data.params) >= {"mask.proprio", "mask.goal", "mask.goal_copy", "mask.distractor", "repeat"}
-    epochs = client.get_metric_history(child.info.run_id, "train_loss")
-    assert len(epochs) > 3 and epochs[0].step == 0
+    for key in ("train_loss", "val_loss"):
+        assert len(_check_epoch_order(client, child.info.run_id, key)) > 3
 
 
-def test_same_seed_same_search(toy_search, cache_dir, tmp_path, ray_session):
-    again = run_search(SearchOptions(task="toy", output=str(tmp_path / "again"), cache=str(cache_dir), quiet=True))
-    assert again["mask_history"] == toy_search["mask_history"]
+def test_datasets_are_mlflow_inputs(toy_search):
+    info = toy_search["mlflow"]
+    client = MlflowClient(info["tracking_uri"])
+    parent = client.get_run(info["parent_run_id"])
+    names = {d.dataset.name: d for d in parent.inputs.dataset_inputs}
+    assert set(names) == {"toy-train", "toy-val"}
+    assert {t.value for d in names.values() for t in d.tags} == {"training", "validation"}
+    assert all(len(d.dataset.digest) == 16 and "train" in d.dataset.source or "val" in d.dataset.source
+               for d in names.values())
+    child = client.search_runs([info["experiment_id"]], f"tags.mlflow.parentRunId = '{info['parent_run_id']}'")[0]
+    assert {d.dataset.digest for d in child.inputs.dataset_inputs} == {d.dataset.digest for d in names.values()}
+
+
+def test_chosen_policy_is_an_mlflow_model_loaded_in_a_fresh_process(toy_search, cache_dir):
+    from mil_tune.data import load_dataset
+    from mil_tune.losses import predict_actions
+    from trainables import load_policy
+
+    s = toy_search
+    model_id = s["mlflow"]["model_id"]
+    test_file = Path(s["output"]) / "test_obs.npz"
+    from mil_tune.config import builtin_config, load_experiment
+    from mil_tune.pipeline.prepare import data_config, make_task
+
+    exp = load_experiment(builtin_config("toy"))
+    cfg = data_config(exp, make_task(exp), cache_dir)
+    test = load_dataset(cfg, ("train", "test")).splits["test"]
+    demo = test.select_demos([0])
+    import numpy as np
+
+    np.savez(test_file, **demo.obs)
+    code = (f"import mlflow, numpy as np; mlflow.set_tracking_uri({s['mlflow']['tracking_uri']!r}); "
+            f"m = mlflow.pyfunc.load_model('models:/{model_id}'); "
+            f"obs = dict(np.load({str(test_file)!r})); print(repr(m.predict(obs).tolist()))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert out.returncode == 0, out.stderr[-2000:]
+    got = np.array(eval(out.stdout.strip().splitlines()[-1]))  # a list of floats printed by the child
+    ckpt = [t for t in s["trial_table"] if t["mask"] == "1100"][0]["checkpoint"]
+    want = predict_actions(load_policy(ckpt), demo).numpy()
+    assert got.shape == want.shape and np.allclose(got, want, atol=1e-6)
+
+
+def test_same_seed_same_search_and_config_equals_task(toy_search, cache_dir, tmp_path, ray_session):
+    again = search(ROOT / "configs" / "toy.yaml", tmp_path / "again", cache_dir)
+    assert again["mask_history"] == toy_search["mask_history"] and again["val_loss"] == toy_search["val_loss"]
+    # The resolved experiment.yaml the run wrote reproduces it.
+    replay = search(Path(toy_search["experiment"]), tmp_path / "replay", cache_dir)
+    assert replay["mask_history"] == toy_search["mask_history"] and replay["val_loss"] == toy_search["val_loss"]
 
 
 def test_comparison_searchers_share_the_accounting(ray_session, cache_dir, tmp_path):
-    s = run_search(SearchOptions(searcher="random", task="toy", num_samples=3, max_epochs=15, output=str(
-        tmp_path / "r"), cache=str(cache_dir), quiet=True))
+    s = search("toy", tmp_path / "r", cache_dir, search__searcher="random", search__num_samples=3,
+               train__max_epochs=15)
     assert s["trials"] == 3 and s["trainings"] == 3 and len(s["mask_history"]) == 3
-    assert s["mask"] == {n: int(b) for n, b in zip(s["modalities"], min(
-        s["trial_table"], key=lambda t: t["val_loss"])["mask"])}
-    f = run_search(SearchOptions(searcher="fixed", mask="proprio=1,goal=1,goal_copy=0,distractor=0", repeats=2,
-                                 task="toy", max_epochs=15, output=str(tmp_path / "f"), cache=str(cache_dir),
-                                 quiet=True))
+    best = min(s["trial_table"], key=lambda t: t["val_loss"])["mask"]
+    assert s["mask"] == {n: int(b) for n, b in zip(s["modalities"], best)}
+    assert s["mask_history"][-1]["kept"] == best
+    f = search("toy", tmp_path / "f", cache_dir, search__searcher="fixed", search__repeats=2,
+               search__mask="proprio=1,goal=1,goal_copy=0,distractor=0", train__max_epochs=15)
     assert f["trials"] == 2 and len(f["test"]["per_repeat"]) == 2
 
 
 def test_bring_your_own_data_yaml(ray_session, toy_config, tmp_path):
-    # A user's files: other key names, paths relative to the YAML file, a test split, the dynamics loss.
+    # A user's files: other key names, paths relative to the YAML file, a test split, the dynamics loss;
+    # a data-only file (no other section) is a whole experiment.
     data = tmp_path / "mine" / "demos"
     data.mkdir(parents=True)
     for split in ("train", "val", "test"):
@@ -95,37 +149,78 @@ def test_bring_your_own_data_yaml(ray_session, toy_config, tmp_path):
            "oracle_mask": {"proprio": 1, "target": 1, "marker": 0}}
     path = tmp_path / "mine" / "config.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
-    s = run_search(SearchOptions(config=str(path), max_epochs=40, output=str(tmp_path / "out"), quiet=True))
+    s = search(path, tmp_path / "out", None, train__max_epochs=40)
     assert s["modalities"] == ["proprio", "target", "marker"]
     assert s["validation_loss"] == "dynamics"
     assert s["mask"] == {"proprio": 1, "target": 1, "marker": 0}
     assert s["test"]["offline_action_loss"] >= 0
 
 
+def test_task_registry_imports_no_simulator_for_toy(tmp_path, cache_dir):
+    code = ("import sys; from mil_tune.config import builtin_config, load_experiment; "
+            "from mil_tune.pipeline.prepare import load, make_task; import mil_tune.run, mil_tune.compare; "
+            "e = load_experiment(builtin_config('toy')); from pathlib import Path; "
+            f"load(e, make_task(e), Path({str(cache_dir)!r}), progress=False); "
+            "assert 'pybullet' not in sys.modules, 'toy imported pybullet'; print('ok')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--searcher", "bayes"], "invalid choice: 'bayes'"),
     (["--task", "kitchen"], "invalid choice: 'kitchen'"),
-    (["--searcher", "fixed", "--task", "toy"], "needs --mask"),
+    (["--searcher", "fixed", "--task", "toy"], "needs search.mask"),
     (["--searcher", "fixed", "--task", "toy", "--mask", "proprio=1,goal=1"], "does not name modality 'goal_copy'"),
     (["--searcher", "fixed", "--task", "toy", "--mask", "proprio=1,goal=1,goal_copy=0,distractor=0,lidar=1"],
      "unknown modality 'lidar'"),
     (["--task", "toy", "--task-option", "n_trains=3"], "has no option 'n_trains'"),
-    (["--task", "toy", "--repeats", "0"], "--repeats must be at least 1"),
-    (["--searcher", "optuna", "--task", "toy", "--repeats", "2"], "--repeats applies to"),
+    (["--task", "toy", "--task-option", "n_train=-3"], "option n_train: Input should be greater than 0"),
+    (["--task", "toy", "--repeats", "0"], "search.repeats: Input should be greater than 0"),
+    (["--searcher", "optuna", "--task", "toy", "--repeats", "2"], "search.repeats applies to"),
     (["--config", "/nonexistent/config.yaml"], "cannot read config"),
+    (["--task", "toy", "--set", "train.max_epoch=3"], "unknown key 'train.max_epoch'; did you mean "
+                                                      "'train.max_epochs'?"),
+    (["--task", "toy", "--set", "policy.head=transformer"], "policy.head: Input should be 'mlp' or 'lstm'"),
+    (["--task", "toy", "--set", "train.lr=fast"], "train.lr: Input should be a valid number"),
+    (["--task", "toy", "--set", "validation.state_keys=[wrist]"], "validation.state_keys: 'wrist' is in no "
+                                                                  "modality"),
+    (["--task", "toy", "--set", "compare.mask_average=[lidar=1]"], "compare.mask_average: mask names unknown"),
+    (["--task", "toy", "--set", "compare.mask_average=[101]"], "command line: compare.mask_average[0]: Input "
+                                                               "should be a valid string"),
 ])
 def test_bad_cli_input_is_one_line_and_exit_2(argv, message, capsys, tmp_path):
     extra = ["--output", str(tmp_path / "out")]
     if "--config" not in argv:
-        extra += ["--cache", str(tmp_path / "cache"), "--task-option", "n_train=5"]
-    try:
-        code = main([*argv, *extra])
-    except SystemExit as e:  # argparse's own errors
-        code = e.code
+        extra += ["--cache", str(tmp_path / "cache")]
+    code = main([*argv, *extra]) if "invalid choice" not in message else None
+    if code is None:
+        with pytest.raises(SystemExit) as e:  # argparse's own errors
+            main([*argv, *extra])
+        code = e.value.code
     err = capsys.readouterr().err.strip()
     assert code == 2
-    assert err.splitlines() == [f"mil_tune: error: {err.split('error: ', 1)[1]}"] and message in err
+    assert err.splitlines() == [f"mil_tune: error: {err.split('error: ', 1)[1]}"] and message in err, err
     assert not (tmp_path / "out").exists(), "nothing is written for bad input"
+
+
+@pytest.mark.parametrize("body, message", [
+    ("task: {name: toy}\ntrain: {max_epochs: 0}\n", "x.yaml: train.max_epochs: Input should be greater than 0"),
+    ("task: {name: toy}\nvalidaton: {loss: action}\n", "x.yaml: unknown key 'validaton'; did you mean 'validation'?"),
+    ("task: {name: toy}\npolicy: {encoders: {rgb: {type: conv, chanels: [8]}}}\n",
+     "unknown key 'policy.encoders.rgb.chanels'; did you mean 'policy.encoders.rgb.channels'?"),
+    ("task: {name: toy}\nsearch: {eps: -1}\n", "search.eps: Input should be greater than or equal to 0"),
+    ("task: {name: toy}\nseed: -1\n", "seed: Input should be greater than or equal to 0"),
+    ("data: {train: nope.hdf5, val: nope.hdf5}\nmodalities: {a: [x]}\n", "data.train: file not found"),
+    ("task: [toy]\n", "task: Input should be"),
+    ("- just a list\n", "must be a mapping"),
+])
+def test_bad_experiment_file_names_the_file_and_key(body, message, tmp_path, capsys):
+    path = tmp_path / "x.yaml"
+    path.write_text(body)
+    assert main(["--config", str(path), "--output", str(tmp_path / "out"), "--cache", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+    assert not (tmp_path / "out").exists()
 
 
 def _cli(*args: str, **kw) -> subprocess.Popen:
@@ -146,24 +241,28 @@ def test_corrupt_data_through_the_cli(tmp_path):
                                         "HDF5 file"]
 
 
-def test_interrupted_search_resumes(tmp_path, cache_dir):
-    out = tmp_path / "run"
-    opts = ["--task", "toy", "--cache", str(cache_dir), "--output", str(out), "--max-concurrent", "2"]
-    proc = _cli(*opts, start_new_session=True)
-    state = out / "search_state.json"
+def _wait_for_decisions(state: Path, proc: subprocess.Popen, n: int) -> None:
     deadline = time.time() + 240
     while time.time() < deadline:
-        if state.exists() and len(json.loads(state.read_text())["mask_history"]) >= 2:
-            break
+        if state.exists() and len(json.loads(state.read_text())["mask_history"]) >= n:
+            return
         time.sleep(0.5)
-    else:
-        proc.kill()
-        pytest.fail("the search made no progress")
+    proc.kill()
+    pytest.fail("the search made no progress")
+
+
+def test_interrupted_search_resumes_from_a_new_process(tmp_path, cache_dir):
+    out = tmp_path / "run"
+    proc = _cli("--task", "toy", "--cache", str(cache_dir), "--output", str(out), "--max-concurrent", "2",
+                start_new_session=True)
+    state = out / "search_state.json"
+    _wait_for_decisions(state, proc, 2)
     os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 or "interrupted" in err, err[-2000:]
     assert json.loads((out / "run.json").read_text())["status"] == "interrupted"
     decided = json.loads(state.read_text())["mask_history"]
+    before = sorted((json.loads(x) for x in (out / "trials.jsonl").read_text().splitlines()), key=lambda t: t["index"])
     info = json.loads((out / "run.json").read_text())["mlflow"]
     client = MlflowClient(info["tracking_uri"])
     assert all(r.info.status != "RUNNING" for r in client.search_runs([info["experiment_id"]]))
@@ -173,8 +272,58 @@ def test_interrupted_search_resumes(tmp_path, cache_dir):
     assert proc.returncode == 0, err[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mask_history"][:len(decided)] == decided  # finished work was kept, not redone
-    assert summary["mask"] == {"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0}
+    assert summary["mask"] == ORACLE
+    trained = [t["mask"] for t in summary["trial_table"]]
+    assert trained[:len(before)] == [t["mask"] for t in before] and len(set(trained)) == len(trained)
+    assert [t["index"] for t in summary["trial_table"]] == list(range(1, len(trained) + 1))  # one numbering
     runs = client.search_runs([info["experiment_id"]])
     assert all(r.info.status in ("FINISHED", "KILLED") for r in runs)
     assert len([r for r in runs if r.info.status == "FINISHED" and "mlflow.parentRunId" in r.data.tags]) == \
         summary["trials"]
+
+
+def test_resume_in_process_keeps_decisions(ray_session, cache_dir, tmp_path, toy_search):
+    """A search stopped after some trials (here: its trial records cut short) resumes in this process."""
+    from mil_tune.pipeline import RunOptions, resume_experiment, run_search
+
+    out = tmp_path / "copy"
+    shutil.copytree(toy_search["output"], out, ignore=shutil.ignore_patterns("summary.json", "mlflow.db",
+                                                                              "mlartifacts"))
+    lines = (out / "trials.jsonl").read_text().splitlines()
+    (out / "trials.jsonl").write_text("\n".join(lines[:3]) + "\n")
+    state = json.loads((out / "run.json").read_text())
+    (out / "run.json").write_text(json.dumps({"status": "interrupted", "attempt": state["attempt"]}))
+    s = run_search(resume_experiment(out), RunOptions(output=str(out), cache=str(cache_dir), resume=True,
+                                                      quiet=True))
+    assert s["mask_history"] == toy_search["mask_history"]
+    assert [t["mask"] for t in s["trial_table"]] == [t["mask"] for t in toy_search["trial_table"]]
+    assert {t["attempt"] for t in s["trial_table"][3:]} == {state["attempt"] + 1}
+
+
+def test_ui_serves_the_search_on_loopback(toy_search):
+    """`python -m mil_tune.ui RUN_DIR`: a real MLflow server on 127.0.0.1; the link's run is served."""
+    import re
+    import urllib.request
+
+    proc = subprocess.Popen([sys.executable, "-m", "mil_tune.ui", toy_search["output"], "--port", "0"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = ""
+        deadline = time.time() + 120
+        while "search:" not in line and time.time() < deadline and proc.poll() is None:
+            line = proc.stdout.readline()
+        m = re.search(r"(http://127\.0\.0\.1:(\d+))/#/experiments/(\d+)/runs/(\w+)\?workflowType=machine_learning",
+                      line)
+        assert m, f"no link printed: {line!r} {proc.stderr.read() if proc.poll() is not None else ''}"
+        base, _, exp_id, run_id = m.groups()
+        assert exp_id == toy_search["mlflow"]["experiment_id"] and run_id == toy_search["mlflow"]["parent_run_id"]
+        with urllib.request.urlopen(f"{base}/api/2.0/mlflow/runs/get?run_id={run_id}", timeout=10) as r:
+            run = json.loads(r.read())["run"]
+        assert run["info"]["status"] == "FINISHED" and run["data"]["tags"]
+        with urllib.request.urlopen(f"{base}/", timeout=10) as r:
+            assert r.status == 200 and b"<html" in r.read().lower()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0
+    with pytest.raises(OSError):  # the server went with it
+        urllib.request.urlopen(f"{base}/health", timeout=3)

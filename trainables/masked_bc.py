@@ -7,23 +7,29 @@ Everything a trial needs but the mask comes in one `SearchContext`, put once int
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import ray
 import torch
 from ray import tune
 
 from mil_tune.bc import EpochLog, TrainConfig, fit
-from mil_tune.data import Dataset, Mask, mask_str
+from mil_tune.config import ValidationSpec
+from mil_tune.data import Dataset
 from mil_tune.dynamics import ForwardModel
 from mil_tune.losses import action_loss, augmented_loss, dynamics_loss
+from mil_tune.masks import Mask, mask_str
 from mil_tune.policy import MaskedPolicy, Normalizer, PolicyConfig
+from mil_tune.policy.checkpoint import load_policy as load_policy_dir
+from mil_tune.policy.checkpoint import save_policy
+from mil_tune.scores import as_loss
 
 METRIC = "val_loss"
 
@@ -35,6 +41,7 @@ class SearchContext:
     dataset: Dataset
     policy: PolicyConfig
     train: TrainConfig
+    validation: ValidationSpec
     seed: int
     normalizer: Normalizer
     forward_model: ForwardModel | None = None
@@ -59,7 +66,7 @@ class SearchContext:
     def validation_loss(self, policy: MaskedPolicy, seed: int, device: torch.device) -> float:
         if self.online_loss is not None:
             return self.online_loss(policy, seed)
-        spec = self.dataset.config.validation
+        spec = self.validation
         if spec.uses_dynamics:
             assert self.forward_model is not None, "the dynamics losses need a forward model"
             if spec.loss == "dynamics_aug":
@@ -104,7 +111,7 @@ def train_mask(config: dict[str, Any], context: SearchContext) -> None:
         # epochs are reported in time-throttled samples while training and all together at the end.
         nonlocal last_report
         row = {"epoch": log.epoch, "train_loss": log.train_loss, "holdout_loss": log.holdout_loss,
-               "best_holdout": log.best_holdout, METRIC: _num(log.val_loss)}
+               "best_holdout": log.best_holdout, METRIC: as_loss(log.val_loss), "time": time.time()}
         history.append(row)
         if time.monotonic() - last_report >= context.report_interval_s:
             last_report = time.monotonic()
@@ -118,20 +125,20 @@ def train_mask(config: dict[str, Any], context: SearchContext) -> None:
     if per_epoch_val is None:
         result.val_loss = context.validation_loss(result.policy, seed, device)
     final = {**base, "epoch": result.epochs - 1, "best_epoch": result.best_epoch,
-             "best_holdout": result.best_holdout, METRIC: _num(result.val_loss), "trained": True, "done": True,
-             "train_samples_per_s": result.samples / max(result.train_s, 1e-9), "history": history}
+             "best_holdout": result.best_holdout, METRIC: as_loss(result.val_loss), "trained": True, "done": True,
+             "train_samples_per_s": result.samples / max(result.train_s, 1e-9), "history": history,
+             "node": ray.get_runtime_context().get_node_id(), "device": str(device)}
     if variant == "continuous":
         final["continuous_mask"] = [float(b) for b in policy.bits().detach().cpu()]
     with tempfile.TemporaryDirectory() as d:
-        torch.save({"spec": policy.spec(), "state_dict": policy.cpu().state_dict()}, os.path.join(d, "policy.pt"))
+        save_policy(policy, Path(d))
         tune.report(final, checkpoint=tune.Checkpoint.from_directory(d))
 
 
-def _num(x: float | None) -> float:
-    return float("inf") if x is None or not math.isfinite(x) else float(x)
-
-
-def load_policy(checkpoint_dir: str) -> MaskedPolicy:
-    """The policy a trial saved."""
-    blob = torch.load(os.path.join(checkpoint_dir, "policy.pt"), map_location="cpu", weights_only=False)
-    return MaskedPolicy.from_spec(blob["spec"], blob["state_dict"]).eval()
+def load_policy(checkpoint: str | os.PathLike | tune.Checkpoint) -> MaskedPolicy:
+    """The policy a trial saved, from its Tune checkpoint (read through the Checkpoint API, so the storage
+    may be remote) or from a local checkpoint directory."""
+    if isinstance(checkpoint, tune.Checkpoint):
+        with checkpoint.as_directory() as d:
+            return load_policy_dir(d)
+    return load_policy_dir(checkpoint)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -192,35 +192,60 @@ def _check_finite(split: Split) -> None:
                 raise DataError(f"{split.name} split: {split.path}: {group}/{k} contains NaN or inf")
 
 
-def load_dataset(config: DataConfig, splits: Iterable[str] = ("train", "val")) -> Dataset:
-    """Load and validate the named splits; shapes must agree across demos and across splits."""
-    keys, state_keys = config.keys, config.validation.state_keys
-    loaded: dict[str, Split] = {}
-    for name in splits:
-        if name not in config.splits:
-            raise DataError(f"data config names no {name!r} split")
-        split = _read_split(name, config.splits[name], keys, state_keys if config.validation.uses_dynamics else ())
-        _check_finite(split)
-        loaded[name] = split
+def _features(config: DataConfig, ref: Split) -> dict[str, Feature]:
     features: dict[str, Feature] = {}
-    ref = loaded["train"] if "train" in loaded else next(iter(loaded.values()))
-    for k in keys:
+    for k in config.keys:
         v = ref.obs[k]
         kind = config.kinds.get(k) or infer_kind(v.shape[1:], v.dtype)
         if kind is Kind.LOW_DIM and v.ndim != 2:
             raise DataError(f"obs key {k!r} is declared low_dim but has per-step shape {v.shape[1:]}")
+        if kind is Kind.RGB and v.dtype != np.uint8:
+            raise DataError(f"obs key {k!r} is declared rgb but holds {v.dtype}, not uint8 (0-255) pixels")
         features[k] = Feature(k, kind, tuple(int(s) for s in v.shape[1:]))
+    return features
+
+
+def _check_agreement(loaded: dict[str, Split], ref: Split, features: dict[str, Feature]) -> None:
     for split in loaded.values():
         for k, feat in features.items():
             if split.obs[k].shape[1:] != feat.shape:
                 raise DataError(f"obs key {k!r} has shape {split.obs[k].shape[1:]} in the {split.name} split but "
                                 f"{feat.shape} in the {ref.name} split")
+            if split.obs[k].dtype != ref.obs[k].dtype:
+                raise DataError(f"obs key {k!r} is {split.obs[k].dtype} in the {split.name} split but "
+                                f"{ref.obs[k].dtype} in the {ref.name} split")
         if split.actions.shape[1] != ref.actions.shape[1]:
             raise DataError(f"actions have dimension {split.actions.shape[1]} in the {split.name} split but "
                             f"{ref.actions.shape[1]} in the {ref.name} split")
-    if config.validation.loss == "dynamics_aug" and "val" in loaded and loaded["val"].success is None:
+
+
+def load_dataset(config: DataConfig, splits: Iterable[str] = ("train", "val"), state_keys: Sequence[str] = (),
+                 need_labels: bool = False) -> Dataset:
+    """Load and validate the named splits; shapes and dtypes must agree across demos and across splits.
+
+    `state_keys`: low-dim keys whose `next_obs` is read (for the forward model). `need_labels`: every val
+    demo must carry a `success` attribute (MIL-aug).
+    """
+    keys, state_keys = config.keys, tuple(state_keys)
+    for k in state_keys:
+        if k not in keys:
+            raise DataError(f"state key {k!r} of the dynamics loss is in no modality")
+    loaded: dict[str, Split] = {}
+    for name in splits:
+        if name not in config.splits:
+            raise DataError(f"data names no {name!r} split")
+        split = _read_split(name, config.splits[name], keys, state_keys)
+        _check_finite(split)
+        loaded[name] = split
+    ref = loaded["train"] if "train" in loaded else next(iter(loaded.values()))
+    features = _features(config, ref)
+    _check_agreement(loaded, ref, features)
+    if need_labels and "val" in loaded and loaded["val"].success is None:
         raise DataError(f"validation loss 'dynamics_aug' needs a 'success' attribute (0 or 1) on every demo of "
                         f"the val split ({loaded['val'].path})")
+    if need_labels and "val" in loaded and not loaded["val"].success.any():
+        raise DataError(f"validation loss 'dynamics_aug' needs successful val demos (success=1); "
+                        f"{loaded['val'].path} has none")
     for k in state_keys:
         if features[k].kind is not Kind.LOW_DIM:
             raise DataError(f"state key {k!r} of the dynamics loss must be low-dim, not {features[k].kind.value}")

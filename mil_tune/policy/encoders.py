@@ -1,28 +1,74 @@
-"""Encoders per kind of obs key, in a registry (robomimic's idea): a mask bit multiplies each modality's feature.
+"""Encoders per kind of obs key (robomimic's idea): each kind names an encoder type and its sizes.
 
-``ENCODERS[kind](feature, cfg)`` builds an ``nn.Module`` mapping a batch of that key to ``(B, out_dim)``.
+    policy:
+      encoders:
+        low_dim: {type: identity}                 # the paper's choice for state vectors; or {type: mlp, hidden: 64}
+        rgb: {type: conv, channels: [16, 16, 32, 32, 64, 64], strides: [2, 1, 2, 1, 2, 1], feature: 64}
+        depth: {type: conv, channels: [16, 32, 32], strides: [2, 2, 1], feature: 32}
+
+``build_encoder(feature, spec)`` returns an ``nn.Module`` mapping a batch of that key to ``(B, out_dim)``;
+``check_encoder`` says, before any training, whether a key's shape fits the encoder its kind names.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from typing import Annotated, Literal
 
 import torch
+from pydantic import Field, model_validator
 from torch import nn
 
 from mil_tune.data import Feature, Kind
+from mil_tune.errors import ConfigError
+from mil_tune.fields import PosInt, spec
 
 
-@dataclass(frozen=True)
+@spec
+class IdentityEncoder:
+    """The key's values as they are (flattened)."""
+
+    type: Literal["identity"] = "identity"
+
+
+@spec
+class MLPEncoder:
+    """Two LeakyReLU layers of `hidden` units."""
+
+    type: Literal["mlp"] = "mlp"
+    hidden: PosInt = 64
+
+
+@spec
+class ConvEncoder:
+    """The paper's image encoder: 3x3 convolutions with LeakyReLU (one per channel count), then a linear feature."""
+
+    type: Literal["conv"] = "conv"
+    channels: tuple[PosInt, ...] = (16, 16, 32, 32, 64, 64)
+    strides: tuple[PosInt, ...] = (2, 1, 2, 1, 2, 1)
+    feature: PosInt = 64
+
+    @model_validator(mode="after")
+    def _same_length(self) -> ConvEncoder:
+        if len(self.channels) != len(self.strides) or not self.channels:
+            raise ValueError(f"channels ({len(self.channels)}) and strides ({len(self.strides)}) need one entry "
+                             "per layer")
+        return self
+
+
+EncoderSpec = Annotated[IdentityEncoder | MLPEncoder | ConvEncoder, Field(discriminator="type")]
+
+
+@spec
 class EncoderConfig:
-    """Encoder sizes. `low_dim="identity"` is the paper's choice for state vectors."""
+    """The encoder each kind of key goes through."""
 
-    low_dim: str = "identity"  # identity | mlp
-    low_dim_hidden: int = 64
-    image_channels: tuple[int, ...] = (16, 16, 32, 32, 64, 64)  # the paper's six-layer CNN
-    image_strides: tuple[int, ...] = (2, 1, 2, 1, 2, 1)
-    image_feature: int = 64
+    low_dim: EncoderSpec = IdentityEncoder()
+    rgb: EncoderSpec = ConvEncoder()
+    depth: EncoderSpec = ConvEncoder()
+
+    def for_kind(self, kind: Kind) -> IdentityEncoder | MLPEncoder | ConvEncoder:
+        return getattr(self, kind.value)
 
 
 class Identity(nn.Module):
@@ -31,7 +77,7 @@ class Identity(nn.Module):
         self.out_dim = feature.dim
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x.flatten(1)
+        return x.flatten(1).float()
 
 
 class LowDimMLP(nn.Module):
@@ -41,18 +87,18 @@ class LowDimMLP(nn.Module):
         self.net = nn.Sequential(nn.Linear(feature.dim, hidden), nn.LeakyReLU(), nn.Linear(hidden, hidden))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x.flatten(1))
+        return self.net(x.flatten(1).float())
 
 
-class ConvEncoder(nn.Module):
-    """The paper's image encoder: a stack of 3x3 convolutions with LeakyReLU, then a linear feature."""
+class Conv(nn.Module):
+    """A stack of 3x3 convolutions with LeakyReLU, then a linear feature. RGB is scaled from 0-255 to 0-1."""
 
     def __init__(self, feature: Feature, channels: tuple[int, ...], strides: tuple[int, ...], out_dim: int) -> None:
         super().__init__()
         h, w = feature.shape[:2]
         c_in = feature.shape[2] if len(feature.shape) == 3 else 1
         layers: list[nn.Module] = []
-        for c, s in zip(channels, strides):
+        for c, s in zip(channels, strides, strict=True):
             layers += [nn.Conv2d(c_in, c, 3, stride=s, padding=1), nn.LeakyReLU()]
             c_in = c
             h, w = (h + 2 - 3) // s + 1, (w + 2 - 3) // s + 1
@@ -68,16 +114,35 @@ class ConvEncoder(nn.Module):
         return self.fc(self.conv(x).flatten(1))
 
 
-def _low_dim(feature: Feature, cfg: EncoderConfig) -> nn.Module:
-    return Identity(feature) if cfg.low_dim == "identity" else LowDimMLP(feature, cfg.low_dim_hidden)
+def _vector_only(feature: Feature, kind: str) -> str | None:
+    return None if len(feature.shape) == 1 else f"a {kind} encoder takes a vector, not shape {feature.shape}"
 
 
-def _image(feature: Feature, cfg: EncoderConfig) -> nn.Module:
-    return ConvEncoder(feature, cfg.image_channels, cfg.image_strides, cfg.image_feature)
+def _image_only(feature: Feature, kind: str) -> str | None:
+    s = feature.shape
+    if len(s) == 2 or (len(s) == 3 and s[2] in (1, 3, 4)):
+        return None if min(s[:2]) >= 1 else f"image of shape {s} is empty"
+    return f"a conv encoder takes HxW or HxWxC (C = 1, 3 or 4) images, not shape {s}"
 
 
-ENCODERS: dict[Kind, Callable[[Feature, EncoderConfig], nn.Module]] = {
-    Kind.LOW_DIM: _low_dim,
-    Kind.RGB: _image,
-    Kind.DEPTH: _image,
+# type -> (what shapes it accepts, how it is built)
+ENCODERS: dict[str, tuple[Callable[[Feature, str], str | None], Callable[[Feature, object], nn.Module]]] = {
+    "identity": (_vector_only, lambda f, s: Identity(f)),
+    "mlp": (_vector_only, lambda f, s: LowDimMLP(f, s.hidden)),  # type: ignore[attr-defined]
+    "conv": (_image_only, lambda f, s: Conv(f, s.channels, s.strides, s.feature)),  # type: ignore[attr-defined]
 }
+
+
+def check_encoder(feature: Feature, config: EncoderConfig) -> None:
+    """Raise a ConfigError naming the key if its per-step shape does not fit its kind's encoder."""
+    enc = config.for_kind(feature.kind)
+    problem = ENCODERS[enc.type][0](feature, enc.type)
+    if problem:
+        raise ConfigError(f"obs key {feature.key!r} ({feature.kind.value}): {problem}; set "
+                          f"policy.encoders.{feature.kind.value} or declare the key's kind under 'kinds:'")
+
+
+def build_encoder(feature: Feature, config: EncoderConfig) -> nn.Module:
+    check_encoder(feature, config)
+    enc = config.for_kind(feature.kind)
+    return ENCODERS[enc.type][1](feature, enc)

@@ -3,39 +3,45 @@
 Bits are fixed per policy (the outer loop chooses them) unless the mask is `continuous` (the
 ContinuousMask baseline) or dropped out per update (MaskDropout). A masked modality's encoder is not
 run: 0 * G(s) is a zero vector whatever G computes, and its gradient is zero too.
+
+The LSTM head sees `seq_len`-step windows that start from a zero state, in training and at every use
+(scoring a demo, a rollout, closed-loop control): the state is reset every `seq_len` steps, as robomimic
+resets its RNN every horizon, so the policy is never run on longer histories than it was trained on.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
+from typing import Literal
 
 import numpy as np
 import torch
+from pydantic import TypeAdapter
 from torch import nn
 
-from mil_tune.data import Dataset, Feature, Kind, Mask, Modality
-from mil_tune.policy.encoders import ENCODERS, EncoderConfig
+from mil_tune.data import Dataset, Feature, Kind, Modality
+from mil_tune.fields import PosInt, spec
+from mil_tune.masks import Mask
+from mil_tune.policy.encoders import EncoderConfig, build_encoder
 
 
-@dataclass(frozen=True)
+@spec
 class PolicyConfig:
-    """Network shape. `head="mlp"` is the paper's three-layer tanh MLP; `"lstm"` is for sequence data."""
+    """Network shape. `head="mlp"` is the paper's three-layer tanh MLP; `"lstm"` (robomimic's choice for its
+    tasks) runs over `seq_len`-step windows."""
 
-    head: str = "mlp"  # mlp | lstm
-    hidden: int = 128
-    encoders: EncoderConfig = field(default_factory=EncoderConfig)
+    head: Literal["mlp", "lstm"] = "mlp"
+    hidden: PosInt = 128
+    seq_len: PosInt = 10
+    encoders: EncoderConfig = EncoderConfig()
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: Mapping) -> PolicyConfig:
-        enc = dict(d.get("encoders", {}))
-        for k in ("image_channels", "image_strides"):
-            if k in enc:
-                enc[k] = tuple(enc[k])
-        return cls(head=d.get("head", "mlp"), hidden=int(d.get("hidden", 128)), encoders=EncoderConfig(**enc))
+        return TypeAdapter(cls).validate_python(dict(d))
 
 
 @dataclass(frozen=True)
@@ -53,10 +59,14 @@ class Normalizer:
         mean, std = {}, {}
         for k, f in dataset.features.items():
             if f.kind is Kind.LOW_DIM:
-                mean[k] = tr.obs[k].mean(0).astype(np.float32)
-                std[k] = np.maximum(tr.obs[k].std(0), 1e-3).astype(np.float32)
-        return cls(mean, std, tr.actions.mean(0).astype(np.float32),
-                   np.maximum(tr.actions.std(0), 1e-3).astype(np.float32))
+                mean[k], std[k] = _moments(tr.obs[k])
+        act_mean, act_std = _moments(tr.actions)
+        return cls(mean, std, act_mean, act_std)
+
+
+def _moments(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    x = np.asarray(x, np.float64)  # float32 sums of large values overflow
+    return x.mean(0).astype(np.float32), np.maximum(x.std(0), 1e-3).astype(np.float32)
 
 
 class MaskedPolicy(nn.Module):
@@ -80,7 +90,7 @@ class MaskedPolicy(nn.Module):
         self.continuous = continuous
         # ContinuousMask: sigmoid(logit) in [0, 1], learned with the policy; starts near 1 (all on).
         self.mask_logits = nn.Parameter(torch.full((len(mask),), 2.0)) if continuous else None
-        self.encoders = nn.ModuleDict({k: ENCODERS[self.features[k].kind](self.features[k], self.config.encoders)
+        self.encoders = nn.ModuleDict({k: build_encoder(self.features[k], self.config.encoders)
                                        for m in self.modalities for k in m.keys})
         self.dims = [sum(self.encoders[k].out_dim for k in m.keys) for m in self.modalities]
         width = sum(self.dims)
@@ -93,7 +103,10 @@ class MaskedPolicy(nn.Module):
             self.head = nn.Linear(h, action_dim)
         else:
             raise ValueError(f"unknown head {self.config.head!r}")
-        norm = normalizer
+        self._register_normalizer(normalizer)
+
+    def _register_normalizer(self, norm: Normalizer | None) -> None:
+        action_dim = self.action_dim
         for k, f in self.features.items():
             if f.kind is Kind.LOW_DIM:
                 m = norm.obs_mean[k] if norm else np.zeros(f.shape, np.float32)
@@ -106,6 +119,10 @@ class MaskedPolicy(nn.Module):
     @property
     def is_recurrent(self) -> bool:
         return self.config.head == "lstm"
+
+    @property
+    def seq_len(self) -> int:
+        return self.config.seq_len
 
     def bits(self) -> torch.Tensor:
         """The mask applied now: fixed bits, or sigmoid(logits) for ContinuousMask."""
@@ -164,21 +181,28 @@ class MaskedPolicy(nn.Module):
 
 
 class PolicyController:
-    """Runs a MaskedPolicy step by step in an environment (the `Controller` protocol of tasks)."""
+    """Runs a MaskedPolicy step by step in an environment (the `Controller` protocol of tasks).
+
+    The LSTM head's state starts from zero every `seq_len` steps, as in training.
+    """
 
     def __init__(self, policy: MaskedPolicy, device: str | torch.device = "cpu") -> None:
         self.policy = policy.to(device).eval()
         self.device = torch.device(device)
         self.keys = [k for m in policy.modalities for k in m.keys]
         self.state = None
+        self.steps = 0
 
     def reset(self) -> None:
-        self.state = None
+        self.state, self.steps = None, 0
 
     @torch.no_grad()
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         batch = {k: torch.as_tensor(np.asarray(obs[k])).unsqueeze(0).to(self.device) for k in self.keys}
-        if self.policy.is_recurrent:
-            a, self.state = self.policy({k: v.unsqueeze(1) for k, v in batch.items()}, state=self.state)
-            return a[0, 0].cpu().numpy()
-        return self.policy(batch)[0].cpu().numpy()
+        if not self.policy.is_recurrent:
+            return self.policy(batch)[0].cpu().numpy()
+        if self.steps % self.policy.seq_len == 0:
+            self.state = None
+        self.steps += 1
+        a, self.state = self.policy({k: v.unsqueeze(1) for k, v in batch.items()}, state=self.state)
+        return a[0, 0].cpu().numpy()

@@ -1,23 +1,36 @@
-"""Tasks synthesize their splits and evaluate policies in their test environment."""
+"""Tasks synthesize their splits and evaluate policies in their test environment.
+
+The registry names each task's class by import path: a task's simulator (pybullet, mujoco, robosuite) is
+imported only when that task is used, so `--task toy` needs none of them.
+"""
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 from mil_tune.errors import ConfigError
-from mil_tune.tasks.base import Controller, EvalResult, Task
-from mil_tune.tasks.bookshelf import BookshelfReach
-from mil_tune.tasks.toy import ToyReach
+from mil_tune.tasks.base import SUCCESS, Controller, EvalResult, Metric, Task
 
-TASKS: dict[str, type[Task]] = {BookshelfReach.name: BookshelfReach, ToyReach.name: ToyReach}
+TASKS: dict[str, str] = {
+    "bookshelf": "mil_tune.tasks.bookshelf:BookshelfReach",
+    "toy": "mil_tune.tasks.toy:ToyReach",
+}
 DEFAULT_TASK = "bookshelf"
+
+
+def task_class(name: str) -> type[Task]:
+    """The class registered under `name` (its module is imported now, not before)."""
+    if name not in TASKS:
+        raise ConfigError(f"unknown task {name!r}; choose one of {', '.join(sorted(TASKS))}")
+    module, _, cls = TASKS[name].partition(":")
+    return getattr(importlib.import_module(module), cls)
 
 
 def get_task(name: str, **options: Any) -> Task:
     """The task registered under `name`, built with `options`."""
-    if name not in TASKS:
-        raise ConfigError(f"unknown task {name!r}; choose one of {', '.join(sorted(TASKS))}")
-    return TASKS[name](**options)
+    return task_class(name)(**options)
 
 
-__all__ = ["DEFAULT_TASK", "TASKS", "BookshelfReach", "Controller", "EvalResult", "Task", "ToyReach", "get_task"]
+__all__ = ["DEFAULT_TASK", "SUCCESS", "TASKS", "Controller", "EvalResult", "Metric", "Task", "get_task",
+           "task_class"]

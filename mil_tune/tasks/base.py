@@ -1,5 +1,11 @@
 """What a task is: it synthesizes train/val/test splits (one environment each) and evaluates a policy
-closed-loop in its test environment. Data are cached by (task, options, seed)."""
+closed-loop in its test environment. Data are cached by (task, options, seed).
+
+A new task is one module plus one YAML file (see the README, "Adding a task"): a `Task` subclass with a
+`name`, an `Options` dataclass (decorated with `mil_tune.fields.spec`, so bad options are refused with
+their key), the proprioceptive `state_keys` of the dynamics loss, its test `metric`, and three methods.
+Everything else about the experiment (policy, training, validation, search) lives in `configs/<name>.yaml`.
+"""
 
 from __future__ import annotations
 
@@ -15,11 +21,10 @@ from pathlib import Path
 from typing import Any, ClassVar, Protocol
 
 import numpy as np
+from pydantic import TypeAdapter, ValidationError
 
-from mil_tune.bc import TrainConfig
 from mil_tune.data import DataConfig
 from mil_tune.errors import ConfigError
-from mil_tune.policy import PolicyConfig
 
 
 class Controller(Protocol):
@@ -28,6 +33,24 @@ class Controller(Protocol):
     def reset(self) -> None: ...
 
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class Metric:
+    """What a task's test environment measures: a key of `EvalResult.to_dict()`, and its direction."""
+
+    key: str = "success_rate"
+    higher_is_better: bool = True
+    label: str = "test success %"
+    percent: bool = True
+
+    def show(self, value: float | None) -> str:
+        if value is None:
+            return "—"
+        return f"{100 * value:.1f}" if self.percent else f"{value:.3f}"
+
+
+SUCCESS = Metric()
 
 
 @dataclass
@@ -52,14 +75,22 @@ class Task(abc.ABC):
     name: ClassVar[str]
     Options: ClassVar[type]
     splits: ClassVar[tuple[str, ...]] = ("train", "val", "test")
+    state_keys: ClassVar[tuple[str, ...]] = ()  # proprioceptive keys for the dynamics loss
+    metric: ClassVar[Metric] = SUCCESS
+    data_version: ClassVar[int] = 1  # bump when synthesis changes, so cached data are not reused
 
     def __init__(self, **options: Any) -> None:
         fields = {f.name for f in dataclasses.fields(self.Options)}
-        unknown = set(options) - fields
+        unknown = sorted(set(options) - fields)
         if unknown:
-            raise ConfigError(f"task {self.name!r} has no option {sorted(unknown)[0]!r}; options: "
+            raise ConfigError(f"task {self.name!r} has no option {unknown[0]!r}; options: "
                               f"{', '.join(sorted(fields))}")
-        self.options = self.Options(**options)
+        try:
+            self.options = TypeAdapter(self.Options).validate_python(options)
+        except ValidationError as e:
+            err = e.errors()[0]
+            key = ".".join(str(k) for k in err["loc"])
+            raise ConfigError(f"task {self.name!r} option {key}: {err['msg']} (got {err.get('input')!r})") from None
 
     @abc.abstractmethod
     def data_config(self, root: Path) -> DataConfig:
@@ -70,28 +101,21 @@ class Task(abc.ABC):
         """Write one HDF5 file per split into `root` (train.hdf5, val.hdf5, test.hdf5)."""
 
     @abc.abstractmethod
-    def evaluate(self, controller: Controller, seed: int, episodes: int | None = None,
-                 env: str = "test") -> EvalResult:
-        """Roll the controller out closed-loop in environment `env` ('test' or 'val')."""
-
-    state_keys: ClassVar[tuple[str, ...]] = ()  # proprioceptive keys for the dynamics loss
-
-    def train_config(self) -> TrainConfig:
-        """Inner-loop settings that suit this task's data."""
-        return TrainConfig()
-
-    def policy_config(self) -> PolicyConfig:
-        """Network sizes that suit this task's data."""
-        return PolicyConfig()
+    def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
+        """Roll the controller out closed-loop for `episodes` episodes in environment `env` ('test' or 'val')."""
 
     def fingerprint(self, seed: int) -> str:
         blob = json.dumps({"task": self.name, "options": dataclasses.asdict(self.options), "seed": seed,
-                           "version": getattr(self, "data_version", 1)}, sort_keys=True)
+                           "version": self.data_version}, sort_keys=True, default=str)
         return hashlib.sha1(blob.encode()).hexdigest()[:12]
+
+    def data_root(self, cache: Path, seed: int) -> Path:
+        """Where this task's data for `seed` live in `cache` (one folder per options and seed)."""
+        return Path(cache).resolve() / f"{self.name}-{self.fingerprint(seed)}"
 
     def prepare(self, cache: Path, seed: int, progress: bool = True) -> DataConfig:
         """The task's data for `seed`, synthesized once into `cache` and reused afterwards."""
-        root = Path(cache).resolve() / f"{self.name}-{self.fingerprint(seed)}"
+        root = self.data_root(cache, seed)
         if not (root / "COMPLETE").exists():
             tmp = root.with_name(f".{root.name}.{os.getpid()}.tmp")
             shutil.rmtree(tmp, ignore_errors=True)
@@ -99,7 +123,8 @@ class Task(abc.ABC):
             try:
                 self.synthesize(tmp, seed, progress=progress)
                 (tmp / "COMPLETE").write_text(json.dumps(
-                    {"task": self.name, "seed": seed, "options": dataclasses.asdict(self.options)}, indent=1))
+                    {"task": self.name, "seed": seed, "options": dataclasses.asdict(self.options)}, indent=1,
+                    default=str))
                 shutil.rmtree(root, ignore_errors=True)
                 os.replace(tmp, root)
             finally:

@@ -66,16 +66,15 @@ import re
 import shutil
 import tempfile
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
-from mil_tune.bc import TrainConfig
-from mil_tune.data import DataConfig, Demo, Modality, ValidationSpec, write_split
-from mil_tune.policy import EncoderConfig, PolicyConfig
+from mil_tune.data import DataConfig, Demo, Modality, write_split
+from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
 from mil_tune.tasks.base import Controller, EvalResult, Task
 
 SECTIONS = ("left", "center", "right")
@@ -104,22 +103,21 @@ STAND_HALF = (0.08, 0.015, 0.11)
 LYING_HALF = (0.07, 0.09, 0.015)
 
 
-@dataclass(frozen=True)
+@spec
 class BookshelfOptions:
-    n_train: int = 150
-    n_val: int = 30
-    n_test: int = 30
-    horizon: int = 30
-    frame_skip: int = 2             # store every k-th step of a demo
-    test_episodes: int = 60
-    image_size: int = 32
-    label_size: float = 0.045       # side of the coloured label on the standing cover (m)
-    max_step: float = 0.03
-    gain: float = 0.35
-    action_noise: float = 0.006
-    start_noise: float = 0.03
-    success_radius: float = 0.05
-    workers: int = 2
+    n_train: PosInt = 150
+    n_val: PosInt = 30
+    n_test: PosInt = 30
+    horizon: PosInt = 30
+    frame_skip: PosInt = 2             # store every k-th step of a demo
+    image_size: PosInt = 32
+    label_size: PosFloat = 0.045       # side of the coloured label on the standing cover (m)
+    max_step: PosFloat = 0.03
+    gain: PosFloat = 0.35
+    action_noise: NonNegFloat = 0.006
+    start_noise: NonNegFloat = 0.03
+    success_radius: PosFloat = 0.05
+    workers: PosInt = 2
 
 
 # --- the scene ---------------------------------------------------------------------------------------
@@ -356,22 +354,13 @@ class BookshelfReach(Task):
     name = "bookshelf"
     Options = BookshelfOptions
     options: BookshelfOptions
-    data_version = 1
     state_keys = ("eef_pos", "joint_pos")
-
-    def train_config(self) -> TrainConfig:
-        # Images make each epoch costly; the cue is learnt in a few epochs (see the module docstring).
-        return TrainConfig(max_epochs=40, patience=6)
-
-    def policy_config(self) -> PolicyConfig:
-        return PolicyConfig(encoders=EncoderConfig(image_channels=(16, 16, 32, 32, 32, 32)))
 
     def data_config(self, root: Path) -> DataConfig:
         return DataConfig(
             splits={s: Path(root) / f"{s}.hdf5" for s in self.splits},
             modalities=(Modality("rgb_top", ("top_image",)), Modality("rgb_side", ("side_image",)),
                         Modality("proprio", ("joint_pos", "eef_pos"))),
-            validation=ValidationSpec("action"),
             oracle_mask={"rgb_top": 0, "rgb_side": 1, "proprio": 1},
         )
 
@@ -387,10 +376,8 @@ class BookshelfReach(Task):
                          "binding": PAIRINGS[split][0] >= 0, "sections": ",".join(SECTIONS),
                          "label_colours": np.array(LABEL_COLOURS), "lying_colours": np.array(LYING_COLOURS)})
 
-    def evaluate(self, controller: Controller, seed: int, episodes: int | None = None,
-                 env: str = "test") -> EvalResult:
+    def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
         o = self.options
-        episodes = episodes or o.test_episodes
         scene = _scene(o)
         rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 7, 7])
         per = {s: [0, 0] for s in SECTIONS}

@@ -13,13 +13,13 @@ The oracle mask is ``proprio=1, goal=1, goal_copy=0, distractor=0``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from mil_tune.data import DataConfig, Demo, Modality, ValidationSpec, write_split
+from mil_tune.data import DataConfig, Demo, Modality, write_split
+from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
 from mil_tune.tasks.base import Controller, EvalResult, Task
 
 # Per environment: where the goal marker sits relative to the goal, and the distractor's mean.
@@ -31,18 +31,17 @@ ENVIRONMENTS: dict[str, dict[str, np.ndarray]] = {
 SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
 
 
-@dataclass(frozen=True)
+@spec
 class ToyOptions:
-    n_train: int = 100
-    n_val: int = 20
-    n_test: int = 20
-    horizon: int = 30
-    test_episodes: int = 100
-    max_step: float = 0.3
-    gain: float = 0.3
-    action_noise: float = 0.03
-    success_radius: float = 0.1
-    val_augment: int = 0  # MIL-aug: noisy rollouts per val demo, from its start, labelled success or failure
+    n_train: PosInt = 100
+    n_val: PosInt = 20
+    n_test: PosInt = 20
+    horizon: PosInt = 30
+    max_step: PosFloat = 0.3
+    gain: PosFloat = 0.3
+    action_noise: NonNegFloat = 0.03
+    success_radius: PosFloat = 0.1
+    val_augment: NonNegInt = 0  # MIL-aug: noisy rollouts per val demo, from its start, labelled success or failure
 
 
 class ToyReach(Task):
@@ -58,7 +57,6 @@ class ToyReach(Task):
             splits={s: Path(root) / f"{s}.hdf5" for s in self.splits},
             modalities=(Modality("proprio", ("pos", "vel")), Modality("goal", ("goal",)),
                         Modality("goal_copy", ("goal_marker",)), Modality("distractor", ("distractor",))),
-            validation=ValidationSpec("action"),
             oracle_mask={"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0},
         )
 
@@ -131,10 +129,8 @@ class ToyReach(Task):
                         {"env": split, "task": self.name, "seed": seed,
                          "marker_offset": env["marker_offset"], "distractor_mean": env["distractor_mean"]})
 
-    def evaluate(self, controller: Controller, seed: int, episodes: int | None = None,
-                 env: str = "test") -> EvalResult:
+    def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
         o = self.options
-        episodes = episodes or o.test_episodes
         rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 7])
         successes, returns, dists = 0, [], []
         for _ in range(episodes):

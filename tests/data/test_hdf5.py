@@ -6,13 +6,13 @@ import h5py
 import numpy as np
 import pytest
 
-from mil_tune.data import DataConfig, Kind, load_dataset, write_split
-from mil_tune.errors import ConfigError, DataError
-from tests.helpers import demos, empty_split, write_config
+from mil_tune.data import Kind, load_dataset, write_split
+from mil_tune.errors import ConfigError, DataError, MilTuneError
+from tests.helpers import data_config_of, dataset_of, demos, empty_split, write_config
 
 
 def test_round_trip_keeps_demo_boundaries(tmp_path):
-    cfg = DataConfig.from_yaml(write_config(tmp_path, train=demos(5, t=7), val=demos(2, t=4)))
+    cfg = data_config_of(write_config(tmp_path, train=demos(5, t=7), val=demos(2, t=4)))
     ds = load_dataset(cfg)
     assert ds.train.num_demos == 5 and len(ds.train) == 35
     assert list(ds.train.starts) == [0, 7, 14, 21, 28]
@@ -22,8 +22,8 @@ def test_round_trip_keeps_demo_boundaries(tmp_path):
 
 
 def test_kinds_are_inferred_from_shape_and_dtype(tmp_path):
-    cfg = DataConfig.from_yaml(write_config(tmp_path, train=demos(3, image=True), val=demos(2, image=True),
-                                            modalities={"proprio": ["eef_pos"], "rgb": ["side_image"]}))
+    cfg = data_config_of(write_config(tmp_path, train=demos(3, image=True), val=demos(2, image=True),
+                                      modalities={"proprio": ["eef_pos"], "rgb": ["side_image"]}))
     assert load_dataset(cfg).features["side_image"].kind is Kind.RGB
 
 
@@ -70,8 +70,8 @@ def test_bad_data_is_one_clear_error(tmp_path, case, message):
         with h5py.File(val, "a") as f:
             del f["data/demo_0/obs/eef_pos"]
             f["data/demo_0/obs/eef_pos"] = np.zeros((5, 3), np.float32)
-    with pytest.raises(DataError) as err:
-        load_dataset(DataConfig.from_yaml(path))
+    with pytest.raises(MilTuneError) as err:
+        dataset_of(path)
     assert message in str(err.value)
     assert "\n" not in str(err.value)
 
@@ -79,18 +79,41 @@ def test_bad_data_is_one_clear_error(tmp_path, case, message):
 @pytest.mark.parametrize("modalities, extra, message", [
     ({"proprio": ["eef_pos"], "again": ["eef_pos"]}, {}, "is in both"),
     ({"proprio": []}, {}, "lists no obs keys"),
-    ({"proprio": ["eef_pos"]}, {"validation": {"loss": "dynamics"}}, "needs state_keys"),
-    ({"proprio": ["eef_pos"]}, {"validation": {"loss": "reward"}}, "unknown validation loss"),
-    ({"proprio": ["eef_pos"]}, {"oracle_mask": {"proprio": 1, "rgb": 0}}, "unknown modality 'rgb'"),
-    ({"proprio": ["eef_pos"]}, {"kinds": {"eef_pos": "lidar"}}, "unknown kind"),
-    ({"proprio": ["eef_pos"]}, {"extra_field": 1}, "unknown config field"),
+    ({"proprio": ["eef_pos"]}, {"validation": {"loss": "dynamics"}}, "needs validation.state_keys"),
+    ({"proprio": ["eef_pos"]}, {"validation": {"loss": "reward"}}, "validation.loss: Input should be 'action'"),
+    ({"proprio": ["eef_pos"]}, {"oracle_mask": {"proprio": 1, "rgb": 0}}, "oracle_mask: mask names unknown "
+                                                                          "modality 'rgb'"),
+    ({"proprio": ["eef_pos"]}, {"kinds": {"eef_pos": "lidar"}}, "kinds.eef_pos: Input should be 'low_dim'"),
+    ({"proprio": ["eef_pos"]}, {"extra_field": 1}, "unknown key 'extra_field'"),
+    ({"proprio": ["eef_pos"]}, {"validation": {"loss": "dynamics", "state_keys": ["gripper"]}},
+     "validation.state_keys: 'gripper' is in no modality"),
 ])
 def test_bad_config_is_one_clear_error(tmp_path, modalities, extra, message):
     with pytest.raises(ConfigError, match=message):
-        DataConfig.from_yaml(write_config(tmp_path, modalities=modalities, **extra))
+        data_config_of(write_config(tmp_path, modalities=modalities, **extra))
 
 
 def test_unknown_obs_key_in_config(tmp_path):
-    cfg = DataConfig.from_yaml(write_config(tmp_path, modalities={"proprio": ["eef_pos"], "cam": ["wrist_image"]}))
+    path = write_config(tmp_path, modalities={"proprio": ["eef_pos"], "cam": ["wrist_image"]})
     with pytest.raises(DataError, match="lacks obs key 'wrist_image'"):
-        load_dataset(cfg)
+        dataset_of(path)
+
+
+@pytest.mark.parametrize("case, message", [
+    ("float_rgb", "declared rgb but holds float64, not uint8"),
+    ("dtype_across_splits", "is int16 in the val split but uint8 in the train split"),
+])
+def test_image_dtypes_are_checked(tmp_path, case, message):
+    train, val = demos(3, image=True), demos(2, image=True)
+    kinds = {}
+    if case == "float_rgb":
+        for d in train + val:
+            d.obs["side_image"] = d.obs["side_image"].astype(np.float64)
+        kinds = {"side_image": "rgb"}
+    else:
+        for d in val:
+            d.obs["side_image"] = d.obs["side_image"].astype(np.int16)
+    path = write_config(tmp_path, train=train, val=val, modalities={"p": ["eef_pos"], "cam": ["side_image"]},
+                        kinds=kinds)
+    with pytest.raises(DataError, match=message):
+        dataset_of(path)

@@ -3,8 +3,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mil_tune.data import Kind, infer_kind, mask_dict, mask_str, parse_mask
+from mil_tune.data import Kind, infer_kind
 from mil_tune.errors import ConfigError
+from mil_tune.masks import flip, mask_dict, mask_str, parse_mask
 
 NAMES = ["proprio", "goal", "goal_copy"]
 
@@ -14,6 +15,8 @@ def test_parse_mask_forms():
     assert parse_mask({"proprio": 0, "goal": 0, "goal_copy": 0}, NAMES) == (0, 0, 0)  # all-zero is legal
     assert mask_str((1, 0, 1)) == "101"
     assert mask_dict((1, 0, 1), NAMES) == {"proprio": 1, "goal": 0, "goal_copy": 1}
+    assert parse_mask("101", NAMES) == (1, 0, 1)  # a bit string in the modalities' order
+    assert flip((1, 0, 1), 1, 1) == (1, 1, 1)
 
 
 @pytest.mark.parametrize("spec, message", [
@@ -21,6 +24,8 @@ def test_parse_mask_forms():
     ("proprio=1,goal=0,goal_copy=1,wrist=0", "unknown modality 'wrist'"),
     ("proprio=1,goal=2,goal_copy=1", "not 0 or 1"),
     ("proprio", "is not NAME=0|1"),
+    ("1012", "is not NAME=0|1"),
+    ({"proprio": True, "goal": 0, "goal_copy": 1}, "not 0 or 1"),
 ])
 def test_bad_masks(spec, message):
     with pytest.raises(ConfigError, match=message):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import math
 
 import pytest
@@ -203,13 +204,48 @@ def test_save_and_restore_mid_search(tmp_path):
     a = CoordinateDescentSearcher(list("pgcd"), metric="val_loss", mode="min")
     # Three trials finished, one suggested but not finished when the "crash" happens.
     n = _drive_searcher(a, loss, stop_after=3)
-    a.save(str(tmp_path / "searcher.pkl"))
-    b = CoordinateDescentSearcher(["z"], metric="other", mode="min")
-    b.restore(str(tmp_path / "searcher.pkl"))
-    assert b.metric == "val_loss" and b.names == list("pgcd")
+    a.save(str(tmp_path / "searcher.json"))
+    saved = json.loads((tmp_path / "searcher.json").read_text())  # plain JSON: nothing executable
+    assert len(saved["told"]) == 3 and saved["live"]
+    b = CoordinateDescentSearcher(["z"], metric="val_loss", mode="min")
+    b.restore(str(tmp_path / "searcher.json"))
+    assert b.names == list("pgcd")
     # Tune re-runs the unfinished trial under its old id, then the search goes on.
     for tid, (mask, _repeat) in list(b.live.items()):
         b.on_trial_complete(tid, {"val_loss": loss(mask)})
     assert _drive_searcher(b, loss, start=n) >= 0
     assert b.summary()["mask_history"] == full.summary()["mask_history"]
     assert b.algo.trainings == full.algo.trainings
+
+
+def test_restore_refuses_another_metric(tmp_path):
+    a = CoordinateDescentSearcher(list("ab"), metric="val_loss", mode="min")
+    a.save(str(tmp_path / "s.json"))
+    with pytest.raises(ValueError, match="minimised 'val_loss'"):
+        CoordinateDescentSearcher(list("ab"), metric="other", mode="min").restore(str(tmp_path / "s.json"))
+
+
+def test_replaying_told_losses_rebuilds_every_decision():
+    loss = lambda m: TOY[m]  # noqa: E731
+    full = CoordinateDescentSearcher(list("pgcd"), metric="val_loss", mode="min")
+    _drive_searcher(full, loss)
+    for k in (0, 3, len(full.told)):
+        again = CoordinateDescentSearcher(list("pgcd"), metric="val_loss", mode="min", told=full.told[:k])
+        assert again.told == full.told[:k]
+        _drive_searcher(again, loss)
+        assert again.summary()["mask_history"] == full.summary()["mask_history"]
+        assert again.algo.trainings == full.algo.trainings
+
+
+def test_replay_without_reuse_consumes_repeated_trainings_in_order():
+    calls = itertools.count()
+    full = CoordinateDescent(2, reuse=False, max_passes=3)
+    told = []
+    while not full.finished:
+        for m, r in full.ask():
+            x = float(next(calls) % 5)
+            told.append((m, r, x))
+            full.tell(m, r, x)
+    again = CoordinateDescentSearcher(list("ab"), metric="val_loss", mode="min", reuse=False, max_passes=3,
+                                      told=told)
+    assert again.algo.finished and again.algo.history("ab") == full.history("ab")

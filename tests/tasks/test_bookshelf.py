@@ -15,7 +15,7 @@ from mil_tune.data.spec import Kind
 from mil_tune.tasks import bookshelf as B
 from mil_tune.tasks.bookshelf import PAIRINGS, BookshelfReach
 
-SMALL = dict(n_train=6, n_val=4, n_test=3, horizon=30, test_episodes=6, image_size=32, workers=1)
+SMALL = dict(n_train=6, n_val=4, n_test=3, horizon=30, image_size=32, workers=1)
 
 
 @pytest.fixture(scope="module")
@@ -197,11 +197,11 @@ def test_preview_writes_pngs(tmp_path):
 
 def test_short_end_to_end_search(ray_session, tmp_path):
     """A small Bookshelf through the whole pipeline: coord_descent masks the top camera, the test env scores it."""
-    from mil_tune.search import SearchOptions, run_search
+    from tests.helpers import search
 
-    opts = {k: str(v) for k, v in dict(SMALL, n_train=80, n_val=10, test_episodes=12, workers=2).items()}
-    s = run_search(SearchOptions(task="bookshelf", task_options=opts, max_epochs=30, output=str(tmp_path / "run"),
-                                 cache=str(tmp_path / "cache"), quiet=True))
+    opts = dict(SMALL, n_train=80, n_val=10, workers=2)
+    s = search("bookshelf", tmp_path / "run", tmp_path / "cache", *[(f"task.options.{k}", v) for k, v in opts.items()],
+               train__max_epochs=30, evaluation__episodes=12)
     assert s["modalities"] == ["rgb_top", "rgb_side", "proprio"]
     assert s["mask"]["rgb_top"] == 0
     assert s["trainings"] <= 2 * (3 + 1)

@@ -1,0 +1,63 @@
+# Your own robomimic-style HDF5 demonstrations: a template. Copy it next to your data and edit.
+#   python -m mil_tune.run --config path/to/own_data.yaml
+#   python -m mil_tune.compare --config path/to/own_data.yaml --seeds 3
+#
+# One file per environment, robomimic's layout: data/<demo>/obs/<key> (T, ...), data/<demo>/actions (T, A),
+# optionally data/<demo>/next_obs/<key>. Images uint8 HxWx3 (rgb) or HxW[x1] (depth); low-dim as float.
+# D_val should come from a *shifted* environment (another lab, operator or object set): the validation
+# loss can only expose a spurious modality where its shortcut breaks.
+name: my_robot
+
+data:                       # paths relative to this file
+  train: demos/train.hdf5
+  val: demos/val.hdf5
+  test: demos/test.hdf5     # optional: reported as the offline action loss of the chosen policy
+
+modalities:                 # one mask bit per modality; a modality groups obs keys
+  proprio: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]
+  object: [object]
+  rgb_agentview: [agentview_image]
+  rgb_wrist: [robot0_eye_in_hand_image]
+
+kinds: {}                   # optional, e.g. {agentview_image: rgb}; otherwise inferred from shape and dtype
+oracle_mask: null           # optional, only for reporting, e.g. "proprio=1,object=1,rgb_agentview=0,rgb_wrist=1"
+
+policy:
+  head: lstm                # robomimic's choice for its tasks; mlp for memoryless experts
+  hidden: 256
+  seq_len: 10               # LSTM windows, in training and at every use (the state resets every seq_len steps)
+  encoders:
+    low_dim: {type: identity}
+    rgb: {type: conv, channels: [16, 16, 32, 32, 64, 64], strides: [2, 1, 2, 1, 2, 1], feature: 64}
+    depth: {type: conv, channels: [16, 32, 32], strides: [2, 2, 1], feature: 32}
+
+train: {lr: 1.0e-3, batch_size: 256, max_epochs: 200, patience: 10, holdout: 0.1}
+
+validation:
+  loss: dynamics            # action (Eq. 3) | dynamics (Eq. 4-6) | dynamics_aug (MIL-aug: val demos need attr success=0|1)
+  state_keys: [robot0_eef_pos, robot0_gripper_qpos]
+  t1: 0.2                   # MIL-aug temperatures
+  t2: 1.0
+
+search:
+  searcher: coord_descent   # coord_descent | random | optuna | exhaustive | fixed (with mask: ...)
+  rule: cyclic              # cyclic | random | gauss_southwell
+  reuse: true
+  repeats: 1
+  eps: 1.0e-6
+  max_passes: 5
+
+resources:
+  cpus_per_trial: 1
+  gpus_per_trial: null      # default: 1 where the cluster has GPUs
+  max_concurrent: null      # default: the CPUs Ray sees
+  address: null             # a Ray cluster (ray://host:10001 or host:6379); default: local Ray
+
+tracking:
+  uri: null                 # default: sqlite:///<run dir>/mlflow.db; or http://your-mlflow:5000
+  experiment: null          # default: mil_tune-<name>
+
+compare:                    # offline: MIL-online and closed-loop success need an environment
+  seeds: 3
+  methods: [BC-NoMask, MaskDropout, MaskAverage, ContinuousMask, MIL]
+  searchers: [coord_descent, random]

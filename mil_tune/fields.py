@@ -1,0 +1,37 @@
+"""Typed config fields. Every section of an experiment is a frozen dataclass validated by pydantic:
+unknown keys, wrong types and values out of range are refused where the value is read, with its path.
+
+    @spec
+    class TrainConfig:
+        lr: PosFloat = 1e-3
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, TypeVar
+
+from pydantic import ConfigDict, Field
+from pydantic.dataclasses import dataclass
+
+T = TypeVar("T")
+
+# Integers are strict: YAML's `true` is not an epoch count, and 2.5 is not a batch size.
+PosInt = Annotated[int, Field(gt=0, strict=True)]
+NonNegInt = Annotated[int, Field(ge=0, strict=True)]
+PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Fraction = Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)]
+
+SPEC_CONFIG = ConfigDict(extra="forbid", arbitrary_types_allowed=False)
+
+
+def spec(cls: type[T]) -> type[T]:
+    """A frozen, validated dataclass that refuses unknown keys."""
+    return dataclass(frozen=True, config=SPEC_CONFIG)(cls)  # type: ignore[return-value]
+
+
+def field_names(cls: Any) -> list[str]:
+    return list(getattr(cls, "__dataclass_fields__", {}))
+
+
+__all__ = ["Fraction", "NonNegFloat", "NonNegInt", "PosFloat", "PosInt", "field_names", "spec"]

@@ -1,0 +1,112 @@
+"""The paper's methods (Table I, Appendix C) as a registry: what each trains, and how its number is made.
+
+Every method shares MIL's encoders, head, data and inner loop:
+- BC-NoMask: the all-ones mask.              - OracleMask: the mask the experiment declares (`oracle_mask`).
+- MaskAverage: the mean over fixed masks (`compare.mask_average`; default five seeded draws of non-zero masks).
+- MaskDropout: a fresh random mask per sample and update; tested with every modality on.
+- ContinuousMask: a mask in [0, 1] (a sigmoid per modality) learnt jointly with the policy.
+- MIL: coordinate descent with the offline validation loss (action, or dynamics where the experiment
+  uses MIL-aug). - MIL-aug: coordinate descent with the success/failure-augmented loss.
+- MIL-online: coordinate descent whose outer loss comes from rollouts in e_val (an upper bound).
+
+A *fixed* method is a list of (mask, training variant) trainings whose test results are averaged; a
+*search* method is a coordinate-descent search with its own validation loss, scored by its chosen mask.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mil_tune.config import Experiment
+from mil_tune.errors import ConfigError
+from mil_tune.masks import Mask, parse_mask
+
+Training = tuple[Mask, str]  # (mask, variant)
+MASK_AVERAGE_DRAWS = 5
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    trainings: Callable[[Sequence[str], Experiment, int], list[Training]] | None = None  # fixed methods
+    validation: Callable[[Experiment], str] | None = None  # search methods: their outer loss
+    needs_env: bool = False
+
+    @property
+    def is_search(self) -> bool:
+        return self.validation is not None
+
+
+def mask_average_masks(names: Sequence[str], exp: Experiment, seed: int) -> list[Mask]:
+    """The experiment's `compare.mask_average`, else five seeded draws of non-zero masks (all of them where
+    there are at most five)."""
+    if exp.compare.mask_average:
+        return [parse_mask(m, names) for m in exp.compare.mask_average]
+    masks = [m for m in itertools.product((0, 1), repeat=len(names)) if any(m)]
+    if len(masks) <= MASK_AVERAGE_DRAWS:
+        return masks
+    rng = np.random.default_rng([seed, 17])
+    return [masks[i] for i in sorted(rng.choice(len(masks), MASK_AVERAGE_DRAWS, replace=False))]
+
+
+def _ones(names: Sequence[str]) -> Mask:
+    return (1,) * len(names)
+
+
+def _oracle(names: Sequence[str], exp: Experiment, seed: int) -> list[Training]:
+    if exp.oracle_mask is None:
+        raise ConfigError("OracleMask needs the experiment's oracle_mask; drop it from compare.methods")
+    return [(parse_mask(exp.oracle_mask, names), "none")]
+
+
+def _offline_loss(exp: Experiment) -> str:
+    return exp.validation.loss if exp.validation.loss in ("action", "dynamics") else (
+        "dynamics" if exp.validation.uses_dynamics else "action")
+
+
+METHODS: dict[str, Method] = {m.name: m for m in (
+    Method("BC-NoMask", trainings=lambda n, e, s: [(_ones(n), "none")]),
+    Method("MaskDropout", trainings=lambda n, e, s: [(_ones(n), "dropout")]),
+    Method("MaskAverage", trainings=lambda n, e, s: [(m, "none") for m in mask_average_masks(n, e, s)]),
+    Method("OracleMask", trainings=_oracle),
+    Method("ContinuousMask", trainings=lambda n, e, s: [(_ones(n), "continuous")]),
+    Method("MIL", validation=_offline_loss),
+    Method("MIL-aug", validation=lambda e: "dynamics_aug"),
+    Method("MIL-online", validation=lambda e: "online", needs_env=True),
+)}
+
+
+def check_methods(names: Sequence[str], exp: Experiment, has_env: bool) -> list[Method]:
+    """The experiment's methods, refusing the ones it cannot run."""
+    out = []
+    for name in exp.compare.methods:
+        m = METHODS[name]
+        if m.needs_env and not has_env:
+            raise ConfigError(f"{name} rolls policies out in a validation environment; your own data has none: "
+                              "drop it from compare.methods")
+        if m.trainings is not None:
+            m.trainings(names, exp, 0)  # raises for OracleMask without an oracle
+        out.append(m)
+    return out
+
+
+def baseline_trainings(methods: Sequence[Method], names: Sequence[str], exp: Experiment,
+                       seed: int) -> tuple[list[Training], dict[str, list[int]]]:
+    """The fixed methods' trainings, each (mask, variant) once, and which of them each method averages."""
+    trainings: list[Training] = []
+    uses: dict[str, list[int]] = {}
+    for m in methods:
+        if m.trainings is None:
+            continue
+        for t in m.trainings(names, exp, seed):
+            if t not in trainings:
+                trainings.append(t)
+            uses.setdefault(m.name, []).append(trainings.index(t))
+    return trainings, uses
+
+
+__all__ = ["METHODS", "Method", "baseline_trainings", "check_methods", "mask_average_masks"]

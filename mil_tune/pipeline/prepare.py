@@ -1,0 +1,132 @@
+"""Prepare a search: the task, the data (synthesized and cached, or your own files), the checks that need
+the data, the forward model and the context every trial shares. Nothing is written to the run directory
+here, and neither Ray nor MLflow has started: bad input ends the run before either.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+from mil_tune.config import Experiment, TaskSpec, ValidationSpec
+from mil_tune.data import DataConfig, Dataset, Modality, load_dataset
+from mil_tune.errors import ConfigError
+from mil_tune.masks import Mask, mask_dict, parse_mask
+from mil_tune.tasks import Task, get_task
+from trainables import SearchContext
+
+
+@dataclass
+class Prepared:
+    """Everything a search needs before Ray starts."""
+
+    experiment: Experiment  # resolved: the task's full options, state keys, oracle mask
+    task: Task | None
+    dataset: Dataset
+    context: SearchContext
+    forward_error: float | None = None
+
+    @property
+    def names(self) -> list[str]:
+        return list(self.dataset.config.names)
+
+    @property
+    def oracle(self) -> Mask | None:
+        return self.dataset.config.oracle()
+
+    @property
+    def fixed_mask(self) -> Mask | None:
+        s = self.experiment.search
+        return parse_mask(s.mask, self.names) if s.mask is not None else None
+
+
+def make_task(exp: Experiment) -> Task | None:
+    return None if exp.task is None else get_task(exp.task.name, **exp.task.options)
+
+
+def data_config(exp: Experiment, task: Task | None, cache: Path) -> DataConfig:
+    """The splits and modalities, before any synthesis (a task's files need not exist yet)."""
+    if task is not None:
+        return task.data_config(task.data_root(cache, exp.seed))
+    assert exp.data is not None and exp.modalities is not None
+    mods = tuple(Modality(n, (k,) if isinstance(k, str) else tuple(k)) for n, k in exp.modalities.items())
+    return DataConfig({s: Path(p) for s, p in exp.data.items()}, mods, exp.oracle_mask, dict(exp.kinds))
+
+
+def _masks(where: str, specs, names: list[str]) -> list[Mask]:
+    try:
+        return [parse_mask(s, names) for s in specs]
+    except ConfigError as e:
+        raise ConfigError(f"{where}: {e}") from None
+
+
+def _validation(v: ValidationSpec, cfg: DataConfig, task: Task | None) -> ValidationSpec:
+    keys = v.state_keys or (task.state_keys if task is not None else ())
+    if v.uses_dynamics and not keys:
+        raise ConfigError(f"validation.loss {v.loss!r} needs validation.state_keys (the proprioceptive obs keys)")
+    for k in keys:
+        if k not in cfg.keys:
+            raise ConfigError(f"validation.state_keys: {k!r} is in no modality (obs keys: {', '.join(cfg.keys)})")
+    return dataclasses.replace(v, state_keys=tuple(keys))
+
+
+def resolve(exp: Experiment, cfg: DataConfig, task: Task | None) -> Experiment:
+    """The experiment with the task's defaults filled in and every mask checked against the modalities."""
+    names = list(cfg.names)
+    oracle = exp.oracle_mask if exp.oracle_mask is not None else cfg.oracle_mask
+    oracle_mask = mask_dict(_masks("oracle_mask", [oracle], names)[0], names) if oracle is not None else None
+    _masks("search.mask", [exp.search.mask] if exp.search.mask is not None else [], names)
+    _masks("compare.mask_average", exp.compare.mask_average or (), names)
+    task_spec = exp.task
+    if task is not None:
+        task_spec = TaskSpec(task.name, dataclasses.asdict(task.options))
+    return dataclasses.replace(exp, task=task_spec, oracle_mask=oracle_mask,
+                               validation=_validation(exp.validation, cfg, task))
+
+
+def _check_encoders(exp: Experiment, dataset: Dataset) -> None:
+    from mil_tune.policy import check_encoder
+
+    for feature in dataset.features.values():
+        try:
+            check_encoder(feature, exp.policy.encoders)
+        except ConfigError as e:
+            modality = dataset.config.modality_of(feature.key)
+            raise ConfigError(f"modality {modality!r}: {e}") from None
+
+
+def load(exp: Experiment, task: Task | None, cache: Path, progress: bool = True) -> tuple[Experiment, Dataset]:
+    """Resolve, synthesize where needed, load and validate the data."""
+    cfg = data_config(exp, task, cache)
+    exp = resolve(exp, cfg, task)
+    if exp.oracle_mask is not None:
+        cfg = dataclasses.replace(cfg, oracle_mask=exp.oracle_mask)
+    if task is not None:
+        cfg = dataclasses.replace(task.prepare(cache, exp.seed, progress=progress), oracle_mask=exp.oracle_mask)
+    v = exp.validation
+    dataset = load_dataset(cfg, ("train", "val"), v.state_keys if v.uses_dynamics else (),
+                           need_labels=v.loss == "dynamics_aug")
+    _check_encoders(exp, dataset)
+    return exp, dataset
+
+
+def prepare(exp: Experiment, cache: Path, progress: bool = True) -> Prepared:
+    """The task, data, forward model and trial context of `exp`."""
+    from mil_tune.dynamics import fit_forward_model
+    from mil_tune.losses import OnlineLoss
+    from mil_tune.policy import Normalizer
+
+    task = make_task(exp)
+    exp, dataset = load(exp, task, cache, progress)
+    v = exp.validation
+    forward, err = None, None
+    if v.uses_dynamics:
+        forward, err = fit_forward_model([dataset.train, dataset.val], v.state_keys, exp.seed)
+    online = OnlineLoss(task, v.episodes) if v.loss == "online" and task is not None else None
+    context = SearchContext(dataset=dataset, policy=exp.policy, train=exp.train, validation=v, seed=exp.seed,
+                            normalizer=Normalizer.fit(dataset), forward_model=forward, online_loss=online)
+    return Prepared(exp, task, dataset, context, err)
+
+
+__all__ = ["Prepared", "data_config", "load", "make_task", "prepare", "resolve"]

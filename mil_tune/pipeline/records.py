@@ -1,0 +1,122 @@
+"""The trials of a search as the driver records them: one JSON line per finished trial, appended as each
+ends, with one trial numbering across attempts. A progress line per trial, and per decision of the searcher.
+
+The records are the search's memory: a resumed search starts its searcher from them (a trained mask is
+never trained again) and its report reads them, whatever Tune's own files say.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from ray.tune import Callback
+
+from mil_tune.scores import as_loss, finite_or_none, fmt_loss
+
+ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def error_line(text: str | None) -> str | None:
+    """The exception line of a Ray error report (not its banner)."""
+    if not text:
+        return None
+    lines = [ANSI.sub("", x).strip() for x in str(text).splitlines()]
+    lines = [x for x in lines if x and not x.startswith(("Failure #", "Traceback", "File ", "^"))]
+    errors = [x for x in lines if re.match(r"^[\w.]+(Error|Exception|Interrupt)\b", x)]
+    return (errors[-1] if errors else lines[-1] if lines else "unknown error")[:500]
+
+
+def _record(trial: Any, index: int, attempt: int, names: Sequence[str], started: float) -> dict[str, Any]:
+    r = trial.last_result or {}
+    mask = trial.config.get("mask", {})
+    ckpt = trial.checkpoint
+    error = r.get("error")
+    return {"index": index, "attempt": attempt, "trial_id": trial.trial_id,
+            "mask": "".join(str(int(mask[n])) for n in names), "repeat": int(trial.config.get("repeat", 0)),
+            "variant": trial.config.get("variant", "none"),
+            "val_loss": finite_or_none(r.get("val_loss")) if r.get("done") and not error else None,
+            "trained": bool(r.get("done")) and not error, "error": error, "epochs": int(r.get("epoch", -1)) + 1,
+            "best_epoch": r.get("best_epoch"), "started": started, "ended": time.time(),
+            "checkpoint": ckpt.path if ckpt is not None and r.get("done") and not error else None,
+            "storage": getattr(getattr(ckpt, "filesystem", None), "type_name", None) if ckpt else None,
+            "node": r.get("node"), "device": r.get("device"), "retries": int(trial.num_failures),
+            "train_samples_per_s": r.get("train_samples_per_s"), "continuous_mask": r.get("continuous_mask")}
+
+
+class TrialRecords(Callback):
+    """Appends each finished trial to `path` and prints a progress line; `decisions` gives the searcher's
+    outer steps so far (printed as they happen)."""
+
+    def __init__(self, path: Path, names: Sequence[str], attempt: int, first_index: int, quiet: bool = False,
+                 decisions: Callable[[], list[dict[str, Any]]] | None = None, steps_shown: int = 0) -> None:
+        self.path, self.names, self.attempt, self.quiet = Path(path), list(names), attempt, quiet
+        self.next_index, self.decisions, self.steps_shown = first_index, decisions, steps_shown
+        self.index: dict[str, tuple[int, float]] = {}
+        self.start = time.time()
+
+    def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        if trial.trial_id not in self.index:  # a retried trial keeps its number
+            self.index[trial.trial_id] = (self.next_index, time.time())
+            self.next_index += 1
+
+    def _finish(self, trial: Any, error: str | None = None) -> None:
+        index, started = self.index.pop(trial.trial_id, (self.next_index, time.time()))
+        row = _record(trial, index, self.attempt, self.names, started)
+        if error is not None:
+            row.update(error=error, trained=False, val_loss=None, checkpoint=None)
+        with open(self.path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+        if not self.quiet:
+            print(_line(row, time.time() - self.start), flush=True)
+            self._show_decisions()
+
+    def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._finish(trial)
+
+    def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._finish(trial, error_line(trial.get_error()) or "the trial failed")
+
+    def _show_decisions(self) -> None:
+        if self.decisions is None:
+            return
+        steps = self.decisions()
+        for step in steps[self.steps_shown:]:
+            tried = ", ".join(f"{t['mask']}={fmt_loss(t['loss'])}" for t in step["tried"])
+            print(f"  step {step['step']} (pass {step['pass'] + 1}, bit {'/'.join(step['bits'])}): {tried}"
+                  f" -> keep {step['kept']}", flush=True)
+        self.steps_shown = len(steps)
+
+
+def _line(row: dict[str, Any], elapsed: float) -> str:
+    head = f"  [{elapsed:6.1f}s] trial {row['index']:3d}  mask {row['mask']} r{row['repeat']}"
+    if row["variant"] != "none":
+        head += f" {row['variant']}"
+    if row["error"]:
+        return f"{head}  FAILED (counted as an infinite loss): {row['error']}"
+    return f"{head}  val_loss {fmt_loss(row['val_loss'], 5)}  ({row['epochs']} epochs)"
+
+
+def best_by_mean(trials: Sequence[dict[str, Any]]) -> tuple[str | None, float | None, list[dict[str, Any]]]:
+    """For the comparison searchers: after each trial, the mask with the lowest mean loss so far (ties keep
+    the one tried first); the last of these is the final mask. A mask with a failed repeat has mean inf."""
+    by_mask: dict[str, list[float]] = {}
+    history = []
+    for i, t in enumerate(trials):
+        by_mask.setdefault(t["mask"], []).append(as_loss(t["val_loss"]))
+        means = {m: (math.inf if any(math.isinf(x) for x in v) else sum(v) / len(v)) for m, v in by_mask.items()}
+        best = min(means, key=lambda m: means[m])
+        history.append({"step": i, "pass": 0, "bits": ["all"],
+                        "tried": [{"mask": t["mask"], "loss": t["val_loss"]}], "kept": best,
+                        "loss": finite_or_none(means[best])})
+    if not history:
+        return None, None, history
+    return history[-1]["kept"], history[-1]["loss"], history
+
+
+__all__ = ["TrialRecords", "best_by_mean", "error_line"]

@@ -1,0 +1,130 @@
+"""A search session: the phases every search shares, in order, as `run` and `compare` call them.
+
+    with open_session(experiment, RunOptions(...)) as s:     # run dir -> prepare -> Ray -> tracking
+        plan = s.plan()                                      # the searcher, started from recorded trials
+        if s.fit(plan):                                      # the Tuner
+            trials = s.trials()                              # collect
+            ...                                              # evaluate, report (mil_tune.pipeline.search)
+
+Opening checks everything that can be checked (the experiment, the data, the encoders, the cluster's
+resources) before the run directory is created, and closing ends every MLflow run it opened.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from mil_tune.config import Experiment
+from mil_tune.masks import Mask
+from mil_tune.pipeline import tuner
+from mil_tune.pipeline.prepare import Prepared, prepare
+from mil_tune.pipeline.records import TrialRecords
+from mil_tune.pipeline.rundir import RunDir, RunOptions, locate_run
+from mil_tune.pipeline.tracking import SearchTracking, open_tracking
+from mil_tune.scores import as_loss, fmt_loss
+from searchers import CoordinateDescentSearcher, SearchPlan, build_searcher, list_plan
+
+
+@dataclass
+class SearchSession:
+    prepared: Prepared
+    run: RunDir
+    tracking: SearchTracking
+    opts: RunOptions
+    started: float
+
+    @property
+    def experiment(self) -> Experiment:
+        return self.prepared.experiment
+
+    @property
+    def names(self) -> list[str]:
+        return self.prepared.names
+
+    @property
+    def wall_s(self) -> float:
+        return float(self.run.state.get("wall_before_s", 0.0)) + time.time() - self.started
+
+    def say(self, message: str) -> None:
+        if not self.opts.quiet:
+            print(message, flush=True)
+
+    def _done(self) -> list[tuple[Mask, int, str, float]]:
+        return [(tuple(int(c) for c in t["mask"]), t["repeat"], t["variant"], as_loss(t["val_loss"]))
+                for t in self.run.trials()]
+
+    def plan(self, trainings: Sequence[tuple[Mask, int, str]] | None = None) -> SearchPlan:
+        """The experiment's searcher, or explicit `trainings` (mask, repeat, variant); either way, trials
+        already recorded in the run directory are not trained again."""
+        if trainings is not None:
+            return list_plan(self.names, list(trainings), self._done())
+        s = self.experiment.search
+        return build_searcher(s.searcher, self.names, seed=self.experiment.seed, rule=s.rule, reuse=s.reuse,
+                              repeats=s.repeats, eps=s.eps, max_passes=s.max_passes, num_samples=s.num_samples,
+                              fixed_mask=self.prepared.fixed_mask, state_file=self.run.path / "search_state.json",
+                              done=self._done())
+
+    def fit(self, plan: SearchPlan) -> bool:
+        """Train the plan's trials; False (and the run marked interrupted) if the search was stopped."""
+        decisions = None
+        if isinstance(plan.search_alg, CoordinateDescentSearcher):
+            searcher = plan.search_alg
+            decisions = lambda: searcher.summary()["mask_history"]  # noqa: E731
+        recorded = self.run.trials()
+        records = TrialRecords(self.run.trials_file, self.names, self.run.attempt,
+                               1 + max((t["index"] for t in recorded), default=0), self.opts.quiet, decisions,
+                               steps_shown=len(decisions()) if decisions else 0)
+        finished = tuner.fit(self.prepared, self.run, plan, [self.tracking.trial_runs, records])
+        if not finished:
+            self.run.mark("interrupted", wall_before_s=self.wall_s)
+            self.tracking.status = "KILLED"
+            print(f"mil_tune: search interrupted; continue with: python -m mil_tune.run --resume --output "
+                  f"{self.run.path}", file=sys.stderr, flush=True)
+        return finished
+
+    def trials(self) -> list[dict[str, Any]]:
+        return self.run.trials()
+
+    def finish(self) -> None:
+        self.run.mark("finished", wall_before_s=0.0, wall_s=round(self.wall_s, 2))
+        self.tracking.status = "FINISHED"
+
+
+def _announce(session: SearchSession) -> None:
+    p, exp = session.prepared, session.experiment
+    v = exp.validation
+    verb = "resuming" if session.run.resume else "output"
+    session.say(f"mil_tune: {exp.search.searcher} on {exp.source}: modalities {', '.join(p.names)}; "
+                f"{p.dataset.train.num_demos} train / {p.dataset.val.num_demos} val demos; validation loss "
+                f"{v.loss}; {verb} {session.run.path}")
+    if p.forward_error is not None:
+        session.say(f"  forward model on {', '.join(v.state_keys)}: held-out MSE {fmt_loss(p.forward_error, 3)}")
+
+
+@contextlib.contextmanager
+def open_session(exp: Experiment, opts: RunOptions, nested_in: str | None = None) -> Iterator[SearchSession]:
+    """Open the phases that precede the Tuner, and close what they opened when the block ends."""
+    run = locate_run(exp, opts)
+    prepared = prepare(exp, opts.cache_dir, progress=not opts.quiet)
+    tuner.connect_ray(prepared.experiment.resources)
+    run.create(prepared.experiment)
+    tracking = open_tracking(prepared, run, nested_in)
+    run.mark("running", mlflow=tracking.info)
+    session = SearchSession(prepared, run, tracking, opts, time.time())
+    _announce(session)
+    try:
+        yield session
+    except KeyboardInterrupt:
+        run.mark("interrupted", wall_before_s=session.wall_s)
+        tracking.status = "KILLED"
+        raise
+    finally:
+        tracking.close()
+
+
+__all__ = ["SearchSession", "open_session"]

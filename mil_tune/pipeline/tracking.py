@@ -1,0 +1,93 @@
+"""The tracking phase of a search: its MLflow parent run (opened, or reopened on resume), the trial callback,
+and the one place that closes them, whatever way the search ends."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+from mlflow.tracking import MlflowClient
+
+from mil_tune.config import to_plain
+from mil_tune.pipeline.prepare import Prepared
+from mil_tune.pipeline.rundir import EXPERIMENT_FILE, RunDir
+from mil_tune.tracking import (
+    MlflowTrialRuns,
+    close_parent,
+    close_stale_children,
+    dataset_inputs,
+    default_tracking_uri,
+    experiment_id,
+    log_flat,
+    open_parent,
+    reopen_parent,
+)
+
+
+def flat_params(obj: Any, prefix: str = "") -> dict[str, str]:
+    """A nested experiment as MLflow params: 'train.lr' -> '0.001'; lists as JSON."""
+    out: dict[str, str] = {}
+    for k, v in obj.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            out.update(flat_params(v, key + "."))
+        else:
+            out[key] = json.dumps(v) if isinstance(v, (list, dict)) else str(v)
+    return out
+
+
+@dataclass
+class SearchTracking:
+    client: MlflowClient
+    uri: str
+    experiment_id: str
+    parent_id: str
+    trial_runs: MlflowTrialRuns
+    status: str = "FAILED"  # what the parent run is closed with unless the search says otherwise
+    inputs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def info(self) -> dict[str, str]:
+        return {"tracking_uri": self.uri, "experiment_id": self.experiment_id, "parent_run_id": self.parent_id}
+
+    def close(self) -> None:
+        self.trial_runs.close_all("KILLED")
+        close_parent(self.client, self.parent_id, self.status)
+
+
+def _new_parent(client: MlflowClient, prepared: Prepared, exp_id: str, nested_in: str | None, run: RunDir) -> str:
+    exp, ds = prepared.experiment, prepared.dataset
+    params = {**flat_params(to_plain(exp)), "modalities": ",".join(prepared.names),
+              "train_demos": ds.train.num_demos, "val_demos": ds.val.num_demos}
+    parent = open_parent(client, exp_id, f"{exp.search.searcher}-{exp.source}-seed{exp.seed}", nested_in,
+                         tags={"searcher": exp.search.searcher, "task": exp.source, "output": str(run.path),
+                               "mlflow.note.content": f"mil_tune search; experiment file {run.path / EXPERIMENT_FILE}"},
+                         params={})
+    log_flat(client, parent, params=params)
+    client.log_artifact(parent, str(run.path / EXPERIMENT_FILE))
+    return parent
+
+
+def open_tracking(prepared: Prepared, run: RunDir, nested_in: str | None = None) -> SearchTracking:
+    """The parent run of this search: created (with the experiment and the datasets), or reopened."""
+    exp = prepared.experiment
+    uri = exp.tracking.uri or default_tracking_uri(run.path)
+    client = MlflowClient(uri)
+    saved = run.state.get("mlflow")
+    if run.resume and saved:
+        exp_id, parent = saved["experiment_id"], saved["parent_run_id"]
+        reopen_parent(client, parent)
+        close_stale_children(client, exp_id, parent)
+    else:
+        name = exp.tracking.experiment or f"mil_tune-{exp.source}"
+        exp_id = experiment_id(client, name, None if exp.tracking.uri else run.path / "mlartifacts")
+        parent = _new_parent(client, prepared, exp_id, nested_in, run)
+    inputs = dataset_inputs(prepared.dataset.splits, exp.source)
+    if not (run.resume and saved):
+        client.log_inputs(parent, datasets=list(inputs.values()))
+    trial_runs = MlflowTrialRuns(uri, exp_id, parent, prepared.names, [inputs[s] for s in ("train", "val")])
+    return SearchTracking(client, uri, exp_id, parent, trial_runs, inputs=inputs)
+
+
+__all__ = ["SearchTracking", "flat_params", "open_tracking"]

@@ -1,0 +1,67 @@
+"""Ray and the Tuner: one place for starting (or joining) Ray, each trial's resources, storage, and the run.
+
+Each attempt of a search is a fresh Tuner whose searcher starts from the trials already recorded
+(`mil_tune.pipeline.records`): a resumed search never goes through `Tuner.restore`, which would unpickle
+files from the run directory.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from typing import Any
+
+from mil_tune.config import ResourcesSpec
+from mil_tune.pipeline.prepare import Prepared
+from mil_tune.pipeline.rundir import RunDir
+from searchers import CoordinateDescentSearcher, SearchPlan
+
+MAX_FAILURES = 2  # a trial whose worker or node dies is retried; a trial that raises is recorded, not retried
+
+
+def connect_ray(resources: ResourcesSpec) -> dict[str, float]:
+    """Start Ray locally (or join `resources.address`) unless it runs already; the cluster's resources."""
+    import ray
+
+    if not ray.is_initialized():
+        ray.init(address=resources.address, include_dashboard=False, log_to_driver=False,
+                 logging_level=logging.ERROR, configure_logging=True)
+    return dict(ray.cluster_resources())
+
+
+def trial_resources(resources: ResourcesSpec, cluster: dict[str, float]) -> tuple[dict[str, float], int]:
+    """What each trial asks for, and how many run at once."""
+    gpus = resources.gpus_per_trial if resources.gpus_per_trial is not None else (
+        1.0 if cluster.get("GPU", 0) else 0.0)
+    cpus = resources.cpus_per_trial
+    concurrent = resources.max_concurrent or max(1, int(cluster.get("CPU", 1) // cpus))
+    return {"cpu": cpus, "gpu": gpus}, concurrent
+
+
+def fit(prepared: Prepared, run: RunDir, plan: SearchPlan, callbacks: Sequence[Any]) -> bool:
+    """Run the plan's trials; False if the search was interrupted before it finished."""
+    import ray
+    from ray import tune
+
+    from trainables import train_mask
+
+    if plan.num_samples == 0:  # a resumed search with nothing left to train
+        return True
+    res, concurrent = trial_resources(prepared.experiment.resources, dict(ray.cluster_resources()))
+    trainable = tune.with_resources(tune.with_parameters(train_mask, context=prepared.context), res)
+    tuner = tune.Tuner(
+        trainable, param_space=plan.param_space,
+        tune_config=tune.TuneConfig(search_alg=plan.search_alg, num_samples=plan.num_samples,
+                                    max_concurrent_trials=concurrent, reuse_actors=True),
+        run_config=tune.RunConfig(name=f"attempt-{run.attempt}", storage_path=str(run.tune_dir), verbose=0,
+                                  callbacks=list(callbacks),
+                                  failure_config=tune.FailureConfig(max_failures=MAX_FAILURES, fail_fast=False),
+                                  checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
+    results = list(tuner.fit())
+    unfinished = any(r.error is None and not (r.metrics or {}).get("done") for r in results)
+    if isinstance(plan.search_alg, CoordinateDescentSearcher):
+        return not unfinished and plan.search_alg.algo.finished
+    return not unfinished and len(results) >= plan.num_samples
+
+
+__all__ = ["MAX_FAILURES", "connect_ray", "fit", "trial_resources"]

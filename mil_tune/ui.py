@@ -1,0 +1,151 @@
+"""Open a search in MLflow's UI: a lean MLflow server on 127.0.0.1 over the run's store, and the link.
+
+    python -m mil_tune.ui runs/bookshelf-coord_descent-seed0      # or: make ui RUN=runs/...
+    python -m mil_tune.ui                                          # the newest run under runs/
+
+MLflow 3's UI opens an experiment in its GenAI view unless the URL asks for the Model training view
+(`workflowType=machine_learning`); the links printed ask for it. The server is started lean (one worker,
+no job execution): about 5 s and 0.5 GB, against 20+ s and ~3 GB for a plain `mlflow ui`. Ctrl-C stops it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+from mil_tune.errors import ConfigError, MilTuneError
+
+STATE_FILES = ("run.json", "summary.json", "compare.json")
+
+
+def find_run(path: str | None) -> Path:
+    """The run directory to show: `path`, or the newest one under runs/."""
+    if path:
+        run = Path(path).resolve()
+        if not any((run / f).exists() for f in STATE_FILES):
+            raise ConfigError(f"{run} is not a mil_tune run directory (no run.json, summary.json or compare.json)")
+        return run
+    runs = [p.parent for f in ("run.json", "compare.json") for p in Path("runs").glob(f"*/{f}")]
+    if not runs:
+        raise ConfigError("no run directory under runs/; pass one: python -m mil_tune.ui RUN_DIR")
+    return max(runs, key=lambda p: p.stat().st_mtime).resolve()
+
+
+def tracking_of(run: Path) -> dict[str, str]:
+    """The run's MLflow store, experiment and parent run."""
+    for name in STATE_FILES:
+        f = run / name
+        if f.exists():
+            state = json.loads(f.read_text())
+            if "mlflow" in state:
+                return state["mlflow"]
+            if "parent_run_id" in state:  # a comparison
+                from mlflow.tracking import MlflowClient
+
+                from mil_tune.tracking import default_tracking_uri
+
+                uri = default_tracking_uri(run)
+                info = MlflowClient(uri).get_run(state["parent_run_id"]).info
+                return {"tracking_uri": uri, "experiment_id": info.experiment_id,
+                        "parent_run_id": state["parent_run_id"]}
+    raise ConfigError(f"{run} records no MLflow run")
+
+
+def free_port(preferred: int) -> int:
+    for port in (preferred, 0):
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return s.getsockname()[1]
+    raise MilTuneError("no free port on 127.0.0.1")
+
+
+def links(base: str, info: dict[str, str]) -> tuple[str, str]:
+    """The runs table of the experiment and the search's parent run, in the Model training view."""
+    exp, run = info["experiment_id"], info["parent_run_id"]
+    return (f"{base}/#/experiments/{exp}?workflowType=machine_learning",
+            f"{base}/#/experiments/{exp}/runs/{run}?workflowType=machine_learning")
+
+
+def start_server(store: str, port: int) -> subprocess.Popen:
+    env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    cmd = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", store, "--host", "127.0.0.1",
+           "--port", str(port), "--workers", "1"]
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+
+def wait_healthy(base: str, proc: subprocess.Popen, timeout_s: float = 90) -> None:
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        if proc.poll() is not None:
+            err = (proc.stderr.read() if proc.stderr else "").strip().splitlines()
+            raise MilTuneError(f"the MLflow server exited: {err[-1] if err else 'no message'}")
+        try:
+            with urllib.request.urlopen(f"{base}/health", timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            time.sleep(0.3)
+    raise MilTuneError(f"the MLflow server did not answer on {base} within {timeout_s:.0f} s")
+
+
+def stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # SIGTERM too stops the server on the way out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from mil_tune.run import Parser
+
+    signal.signal(signal.SIGTERM, _interrupt)
+    p = Parser(prog="python -m mil_tune.ui", description=(__doc__ or "").splitlines()[0])
+    p.add_argument("run", nargs="?", help="a run (or comparison) directory; default: the newest under runs/")
+    p.add_argument("--port", type=int, default=5000, help="preferred port on 127.0.0.1 (default 5000)")
+    args = p.parse_args(argv)
+    try:
+        run = find_run(args.run)
+        info = tracking_of(run)
+        if not info["tracking_uri"].startswith("sqlite:"):
+            table, parent = links(info["tracking_uri"].rstrip("/"), info)
+            print(f"this search logged to {info['tracking_uri']}; open:\n  {parent}\n  {table}", flush=True)
+            return 0
+        port = free_port(args.port)
+        base = f"http://127.0.0.1:{port}"
+        proc = start_server(info["tracking_uri"], port)
+        try:
+            wait_healthy(base, proc)
+            table, parent = links(base, info)
+            print(f"MLflow UI for {run} (Ctrl-C stops it)\n  search: {parent}\n  trials: {table}", flush=True)
+            while proc.poll() is None:
+                time.sleep(0.5)
+            raise MilTuneError("the MLflow server stopped")
+        finally:
+            stop(proc)
+    except MilTuneError as e:
+        print(f"mil_tune: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
