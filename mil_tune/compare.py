@@ -40,6 +40,7 @@ OFFLINE = Metric("offline_action_loss", higher_is_better=False, label="offline t
 class Comparison:
     """Where a comparison writes, what it measures, and how its runs nest in MLflow."""
 
+    name: str
     out: Path
     cache: str | None
     names: list[str]
@@ -52,7 +53,7 @@ class Comparison:
     def tracking(self) -> TrackingSpec:
         from mil_tune.tracking import default_tracking_uri
 
-        return TrackingSpec(uri=default_tracking_uri(self.out), experiment=f"mil_tune-compare-{self.out.name}")
+        return TrackingSpec(uri=default_tracking_uri(self.out), experiment=f"mil_tune-compare-{self.name}")
 
     def options(self, out: Path, resume: bool = False) -> RunOptions:
         return RunOptions(output=str(out), cache=self.cache, resume=resume, quiet=True)
@@ -352,7 +353,7 @@ def run_compare(exp: Experiment, output: str | None = None, cache: str | None = 
     exp = resolve(exp, data_config(exp, task, cache_dir), task)
     names = list(data_config(exp, task, cache_dir).names)
     methods = check_methods(names, exp, has_env=task is not None)
-    c = Comparison(Path(output or f"runs/compare-{exp.source}").resolve(), cache, names,
+    c = Comparison(exp.source, Path(output or f"runs/compare-{exp.source}").resolve(), cache, names,
                    task.metric if task is not None else OFFLINE, quiet=quiet)
     connect_ray(exp.resources)
     c.out.mkdir(parents=True, exist_ok=True)  # only once the input is known to be good

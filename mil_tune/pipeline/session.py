@@ -109,13 +109,14 @@ def _announce(session: SearchSession) -> None:
 @contextlib.contextmanager
 def open_session(exp: Experiment, opts: RunOptions, nested_in: str | None = None) -> Iterator[SearchSession]:
     """Open the phases that precede the Tuner, and close what they opened when the block ends."""
+    started = time.time()  # the wall time counts the data (synthesis, forward model) too
     run = locate_run(exp, opts)
     prepared = prepare(exp, opts.cache_dir, progress=not opts.quiet)
     tuner.connect_ray(prepared.experiment.resources)
     run.create(prepared.experiment)
     tracking = open_tracking(prepared, run, nested_in)
     run.mark("running", mlflow=tracking.info)
-    session = SearchSession(prepared, run, tracking, opts, time.time())
+    session = SearchSession(prepared, run, tracking, opts, started)
     _announce(session)
     try:
         yield session
