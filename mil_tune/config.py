@@ -81,6 +81,7 @@ class SearchSpec:
     max_passes: PosInt = 5
     num_samples: PosInt | None = None  # random / optuna budget; default 2M+1
     mask: MaskField | None = None  # the fixed searcher's mask
+    order: tuple[str, ...] | None = None  # cyclic coord_descent: the modalities' visiting order
 
 
 @spec
@@ -170,6 +171,8 @@ def _check_search(s: SearchSpec) -> None:
         raise ValueError("search.mask is only for search.searcher 'fixed'")
     if s.repeats > 1 and s.searcher in ("random", "optuna"):
         raise ValueError("search.repeats applies to coord_descent, exhaustive and fixed")
+    if s.order is not None and (s.searcher != "coord_descent" or s.rule != "cyclic"):
+        raise ValueError("search.order is the visiting order of cyclic coord_descent")
 
 
 # --- reading -----------------------------------------------------------------------------------------

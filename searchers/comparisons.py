@@ -118,7 +118,7 @@ def build_searcher(name: str, modalities: Sequence[str], *, seed: int = 0, metri
                    rule: str = "cyclic", reuse: bool = True, repeats: int = 1, eps: float = 1e-6,
                    max_passes: int = 5, num_samples: int | None = None,
                    fixed_mask: Sequence[int] | None = None, state_file: str | Path | None = None,
-                   done: Sequence[Done] = ()) -> SearchPlan:
+                   done: Sequence[Done] = (), order: Sequence[str] | None = None) -> SearchPlan:
     """The search algorithm, param space and sample count for searcher `name`.
 
     >>> plan = build_searcher("optuna", ["proprio", "goal"], seed=0)
@@ -131,7 +131,7 @@ def build_searcher(name: str, modalities: Sequence[str], *, seed: int = 0, metri
         told = [(m, r, loss) for m, r, _, loss in done]
         searcher = CoordinateDescentSearcher(names, metric=metric, mode="min", rule=rule, eps=eps, reuse=reuse,
                                              repeats=repeats, max_passes=max_passes, seed=seed,
-                                             state_file=state_file, told=told)
+                                             state_file=state_file, told=told, order=order)
         return SearchPlan(searcher, {}, -1)  # it stops itself (Searcher.FINISHED)
     if name == "random":
         return list_plan(names, [(m, 0, "none") for m in random_masks(len(names), budget, seed)], done, metric)

@@ -67,11 +67,14 @@ class CoordinateDescent:
     """
 
     def __init__(self, num_bits: int, rule: str = "cyclic", eps: float = 1e-6, reuse: bool = True,
-                 repeats: int = 1, max_passes: int = 5, seed: int = 0) -> None:
+                 repeats: int = 1, max_passes: int = 5, seed: int = 0, order: Sequence[int] | None = None) -> None:
         if rule not in RULES:
             raise ValueError(f"unknown rule {rule!r}; choose one of {', '.join(RULES)}")
         if num_bits < 1 or repeats < 1 or max_passes < 1:
             raise ValueError("num_bits, repeats and max_passes must be positive")
+        if order is not None and sorted(order) != list(range(num_bits)):
+            raise ValueError(f"order {list(order)} is not a permutation of the {num_bits} bits")
+        self.fixed_order = None if order is None else [int(j) for j in order]  # cyclic: the bits' visiting order
         self.num_bits, self.rule, self.eps, self.reuse = num_bits, rule, eps, reuse
         self.repeats, self.max_passes = repeats, max_passes
         self.rng = np.random.default_rng(seed)
@@ -93,7 +96,7 @@ class CoordinateDescent:
     def _order(self) -> list[int]:
         if self.rule == "random":
             return [int(j) for j in self.rng.permutation(self.num_bits)]
-        return list(range(self.num_bits))
+        return list(self.fixed_order) if self.fixed_order is not None else list(range(self.num_bits))
 
     def _start_step(self) -> None:
         if self.rule == "gauss_southwell":
@@ -190,13 +193,13 @@ class CoordinateDescentSearcher(Searcher):
     def __init__(self, modalities: Sequence[str], metric: str = "val_loss", mode: str = "min",
                  rule: str = "cyclic", eps: float = 1e-6, reuse: bool = True, repeats: int = 1,
                  max_passes: int = 5, seed: int = 0, state_file: str | os.PathLike | None = None,
-                 told: Iterable[tuple[Mask, int, float]] = ()) -> None:
+                 told: Iterable[tuple[Mask, int, float]] = (), order: Sequence[str] | None = None) -> None:
         if mode != "min":
             raise ValueError("coordinate descent minimises a validation loss: mode must be 'min'")
         super().__init__(metric=metric, mode=mode)
         self.names = list(modalities)
         self.settings = {"rule": rule, "eps": eps, "reuse": reuse, "repeats": repeats, "max_passes": max_passes,
-                         "seed": seed}
+                         "seed": seed, "order": None if order is None else [self.names.index(n) for n in order]}
         self.state_file = str(Path(state_file).resolve()) if state_file else None
         self.live: dict[str, tuple[Mask, int]] = {}
         self._rebuild(list(told))

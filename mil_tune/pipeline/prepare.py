@@ -77,6 +77,8 @@ def resolve(exp: Experiment, cfg: DataConfig, task: Task | None) -> Experiment:
     oracle = exp.oracle_mask if exp.oracle_mask is not None else cfg.oracle_mask
     oracle_mask = mask_dict(_masks("oracle_mask", [oracle], names)[0], names) if oracle is not None else None
     _masks("search.mask", [exp.search.mask] if exp.search.mask is not None else [], names)
+    if exp.search.order is not None and sorted(exp.search.order) != sorted(names):
+        raise ConfigError(f"search.order {list(exp.search.order)} must name each modality once: {', '.join(names)}")
     _masks("compare.mask_average", exp.compare.mask_average or (), names)
     task_spec = exp.task
     if task is not None:

@@ -249,3 +249,14 @@ def test_replay_without_reuse_consumes_repeated_trainings_in_order():
     again = CoordinateDescentSearcher(list("ab"), metric="val_loss", mode="min", reuse=False, max_passes=3,
                                       told=told)
     assert again.algo.finished and again.algo.history("ab") == full.history("ab")
+
+
+def test_a_fixed_order_visits_the_bits_in_that_order():
+    cd = CoordinateDescent(4, order=[2, 0, 3, 1])
+    run(cd, table)
+    assert [h["bits"][0] for h in cd.history("pgcd")[:4]] == ["c", "p", "d", "g"]
+    assert cd.mask == (1, 1, 0, 0)
+    with pytest.raises(ValueError, match="not a permutation"):
+        CoordinateDescent(3, order=[0, 0, 1])
+    s = CoordinateDescentSearcher(list("pgcd"), order=list("cpdg"))
+    assert s.suggest("a")["mask"] == {"p": 1, "g": 1, "c": 0, "d": 1}
