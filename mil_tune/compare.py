@@ -26,55 +26,12 @@ from typing import Any
 
 import numpy as np
 
-from mil_tune.config import Experiment, TrackingSpec
+from mil_tune.campaign import Campaign, open_campaign, plan_campaign
+from mil_tune.config import Experiment
 from mil_tune.errors import MilTuneError
 from mil_tune.methods import Method, baseline_trainings, check_methods
-from mil_tune.pipeline.rundir import RunOptions, resume_experiment
 from mil_tune.report import write_json
 from mil_tune.tasks import Metric
-
-OFFLINE = Metric("offline_action_loss", higher_is_better=False, label="offline test action loss", percent=False)
-
-
-@dataclasses.dataclass
-class Comparison:
-    """Where a comparison writes, what it measures, and how its runs nest in MLflow."""
-
-    name: str
-    out: Path
-    cache: str | None
-    names: list[str]
-    metric: Metric
-    parent: str = ""
-    quiet: bool = False
-    started: float = dataclasses.field(default_factory=time.time)
-
-    @property
-    def tracking(self) -> TrackingSpec:
-        from mil_tune.tracking import default_tracking_uri
-
-        return TrackingSpec(uri=default_tracking_uri(self.out), experiment=f"mil_tune-compare-{self.name}")
-
-    def options(self, out: Path, resume: bool = False) -> RunOptions:
-        return RunOptions(output=str(out), cache=self.cache, resume=resume, quiet=True)
-
-    def say(self, what: str) -> None:
-        if not self.quiet:
-            print(f"[{time.time() - self.started:7.1f}s] {what}", flush=True)
-
-    def reuse_or_run(self, out: Path, run: Any) -> dict[str, Any]:
-        """A finished run directory is read back, an interrupted one resumed, a missing one run."""
-        from mil_tune.pipeline import run_search
-
-        if (out / "summary.json").exists():
-            return json.loads((out / "summary.json").read_text())
-        if (out / "run.json").exists() and (out / "experiment.yaml").exists():
-            summary = run_search(resume_experiment(out), self.options(out, resume=True))
-        else:
-            summary = run()
-        if summary is None:
-            raise KeyboardInterrupt
-        return summary
 
 
 def test_each(prepared: Any, trials: Sequence[dict[str, Any]], metric: Metric) -> list[float | None]:
@@ -92,7 +49,7 @@ def test_each(prepared: Any, trials: Sequence[dict[str, Any]], metric: Metric) -
     return [by_index.get(t["index"]) for t in trials]
 
 
-def run_baselines(exp: Experiment, out: Path, trainings: list, c: Comparison) -> dict[str, Any]:
+def run_baselines(exp: Experiment, out: Path, trainings: list, c: Campaign) -> dict[str, Any]:
     """The fixed-mask baselines of one seed: one session of concurrent trials, then every policy tested."""
     from mil_tune.pipeline import open_session
 
@@ -107,12 +64,6 @@ def run_baselines(exp: Experiment, out: Path, trainings: list, c: Comparison) ->
         write_json(out / "summary.json", summary)
         s.finish()
     return summary
-
-
-def _search_exp(exp: Experiment, seed: int, tracking: TrackingSpec, **changes: Any) -> Experiment:
-    search = dataclasses.replace(exp.search, **{k: v for k, v in changes.items() if k == "searcher"})
-    validation = dataclasses.replace(exp.validation, loss=changes.get("loss", exp.validation.loss))
-    return dataclasses.replace(exp, seed=seed, tracking=tracking, search=search, validation=validation)
 
 
 def _mask(summary: dict[str, Any]) -> str:
@@ -168,12 +119,12 @@ class Tally:
             row[k].append(v)
 
 
-def _baselines(exp: Experiment, methods: list[Method], seed: int, c: Comparison, tally: Tally) -> None:
-    trainings, uses = baseline_trainings(methods, c.names, exp, seed)
+def _baselines(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> None:
+    trainings, uses = baseline_trainings(methods, c.names, c.experiment, seed)
     if not trainings:
         return
     c.say(f"seed {seed}: baselines ({len(trainings)} trainings: {', '.join(uses)})")
-    base, out = _search_exp(exp, seed, c.tracking), c.out / f"seed{seed}" / "baselines"
+    base, out = c.search_experiment(seed), c.out / f"seed{seed}" / "baselines"
     s = c.reuse_or_run(out, lambda: run_baselines(base, out, trainings, c))
     rows = {(t["mask"], t["variant"]): t for t in s["trial_table"]}
     for name, idx in uses.items():
@@ -185,17 +136,18 @@ def _baselines(exp: Experiment, methods: list[Method], seed: int, c: Comparison,
             ["[" + ", ".join(f"{v:.2f}" for v in cm) + "]"] if cm else [t["mask"] for t in picked if t])
 
 
-def _searches(exp: Experiment, methods: list[Method], seed: int, c: Comparison, tally: Tally) -> None:
+def _searches(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> None:
     from mil_tune.methods import METHODS
     from mil_tune.pipeline import run_search
 
+    exp = c.experiment
     mil_loss = METHODS["MIL"].validation(exp)  # type: ignore[misc]
-    runs = [(m.name, _search_exp(exp, seed, c.tracking, searcher="coord_descent", loss=m.validation(exp)))
+    runs = [(m.name, c.search_experiment(seed, searcher="coord_descent", loss=m.validation(exp)))
             for m in methods if m.validation is not None]
     if "coord_descent" in tally.searchers and "MIL" not in [n for n, _ in runs]:
-        runs.append(("MIL", _search_exp(exp, seed, c.tracking, searcher="coord_descent", loss=mil_loss)))
+        runs.append(("MIL", c.search_experiment(seed, searcher="coord_descent", loss=mil_loss)))
     # The other searchers search with MIL's validation loss, so only the search differs.
-    runs += [(s, _search_exp(exp, seed, c.tracking, searcher=s, loss=mil_loss))
+    runs += [(s, c.search_experiment(seed, searcher=s, loss=mil_loss))
              for s in tally.searchers if s != "coord_descent"]
     for name, e in runs:
         c.say(f"seed {seed}: {name} ({e.search.searcher}, validation {e.validation.loss})")
@@ -272,7 +224,7 @@ def render_markdown(r: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _plots(result: dict[str, Any], mil: list[dict[str, Any]], c: Comparison, prepared_task: Any) -> list[Path]:
+def _plots(result: dict[str, Any], mil: list[dict[str, Any]], c: Campaign, prepared_task: Any) -> list[Path]:
     import matplotlib.pyplot as plt
 
     from mil_tune.report import plot_mask_history
@@ -317,72 +269,30 @@ def _test_by_step(summary: dict[str, Any], task: Any, metric: Metric) -> list[fl
     return [value.get(step["kept"]) for step in summary["mask_history"]]
 
 
-def _open_parent(c: Comparison, exp: Experiment, methods: list[Method]) -> Any:
-    from mlflow.tracking import MlflowClient
-
-    from mil_tune.tracking import experiment_id, log_flat
-
-    client = MlflowClient(c.tracking.uri)
-    state_path = c.out / "compare.json"
-    state = json.loads(state_path.read_text()) if state_path.exists() else {}
-    exp_id = experiment_id(client, c.tracking.experiment, c.out / "mlartifacts")
-    if "parent_run_id" in state:
-        c.parent = state["parent_run_id"]
-        client.update_run(c.parent, status="RUNNING")
-    else:
-        c.parent = client.create_run(exp_id, run_name=f"compare-{exp.source}-{exp.compare.seeds}seeds",
-                                     tags={"task": exp.source, "kind": "comparison"}).info.run_id
-        log_flat(client, c.parent, params={"task": exp.source, "seeds": exp.compare.seeds,
-                                           "methods": ",".join(m.name for m in methods),
-                                           "searchers": ",".join(exp.compare.searchers),
-                                           "modalities": ",".join(c.names)})
-    write_json(state_path, {"parent_run_id": c.parent, "task": exp.source})
-    return client
-
-
 def run_compare(exp: Experiment, output: str | None = None, cache: str | None = None,
                 quiet: bool = False) -> dict[str, Any]:
     """Every method and searcher of `exp.compare` over its seeds; writes comparison.{md,json} and plots."""
-    from mil_tune.config import dump_experiment
-    from mil_tune.pipeline.prepare import data_config, make_task, resolve
-    from mil_tune.pipeline.tuner import connect_ray
-    from mil_tune.tracking import close_parent, log_flat
-
-    task = make_task(exp)
-    cache_dir = RunOptions(cache=cache).cache_dir
-    exp = resolve(exp, data_config(exp, task, cache_dir), task)
-    names = list(data_config(exp, task, cache_dir).names)
-    methods = check_methods(names, exp, has_env=task is not None)
-    c = Comparison(exp.source, Path(output or f"runs/compare-{exp.source}").resolve(), cache, names,
-                   task.metric if task is not None else OFFLINE, quiet=quiet)
-    connect_ray(exp.resources)
-    c.out.mkdir(parents=True, exist_ok=True)  # only once the input is known to be good
-    dump_experiment(exp, c.out / "experiment.yaml")
-    client = _open_parent(c, exp, methods)
-    status = "FAILED"
-    try:
+    plan = plan_campaign(exp, cache)
+    exp = plan.experiment
+    methods = check_methods(plan.names, exp, has_env=plan.task is not None)
+    params = {"seeds": exp.compare.seeds, "methods": ",".join(m.name for m in methods),
+              "searchers": ",".join(exp.compare.searchers)}
+    with open_campaign("compare", plan, output, quiet, params) as c:
         tally = Tally.empty([m.name for m in methods], exp.compare.searchers)
         for seed in range(exp.compare.seeds):
-            _baselines(exp, methods, seed, c, tally)
-            _searches(exp, methods, seed, c, tally)
-        result = aggregate(exp, names, tally, c.metric)
+            _baselines(methods, seed, c, tally)
+            _searches(methods, seed, c, tally)
+        result = aggregate(exp, plan.names, tally, c.metric)
         result["wall_s"] = round(time.time() - c.started, 1)
         write_json(c.out / "comparison.json", result)
         (c.out / "comparison.md").write_text(render_markdown(result))
-        plots = _plots(result, tally.mil[:1], c, task)
-        log_flat(client, c.parent, {f"{m}.mean": r["mean"] for m, r in result["methods"].items()})
-        for p in [c.out / "comparison.md", c.out / "comparison.json", c.out / "experiment.yaml", *plots]:
-            client.log_artifact(c.parent, str(p))
-        status = "FINISHED"
-        if not quiet:
-            print(render_markdown(result))
-            print(f"written: {c.out / 'comparison.md'}, {c.out / 'comparison.json'}")
-        return result
-    except KeyboardInterrupt:
-        status = "KILLED"
-        raise
-    finally:
-        close_parent(client, c.parent, status)
+        plots = _plots(result, tally.mil[:1], c, plan.task)
+        c.finish({f"{m}.mean": r["mean"] for m, r in result["methods"].items()},
+                 [c.out / "comparison.md", c.out / "comparison.json", *plots])
+    if not quiet:
+        print(render_markdown(result))
+        print(f"written: {c.out / 'comparison.md'}, {c.out / 'comparison.json'}")
+    return result
 
 
 def parser() -> Any:

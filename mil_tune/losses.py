@@ -26,7 +26,7 @@ from mil_tune.dynamics import ForwardModel
 from mil_tune.policy import MaskedPolicy
 
 if TYPE_CHECKING:
-    from mil_tune.tasks.base import Task
+    from mil_tune.tasks.base import EvalResult, Task
 
 EXP_CAP = 50.0  # exp(50) ~ 5e21: MIL-aug's exponentials stay finite (exp overflows a double past ~709)
 
@@ -180,5 +180,10 @@ class OnlineLoss:
     def __call__(self, policy: MaskedPolicy, seed: int) -> float:
         from mil_tune.policy import PolicyController
 
-        result = self.task.evaluate(PolicyController(policy), seed=seed, episodes=self.episodes, env="val")
-        return -float(result.mean_return if result.mean_return is not None else result.success_rate)
+        return online_loss(self.task.evaluate(PolicyController(policy), seed=seed, episodes=self.episodes,
+                                              env="val"))
+
+
+def online_loss(result: EvalResult) -> float:
+    """MIL-online's loss of a result in e_val: minus the mean return, else minus the success rate."""
+    return -float(result.mean_return if result.mean_return is not None else result.success_rate)

@@ -13,26 +13,28 @@ from mil_tune.pipeline.prepare import Prepared
 from mil_tune.tasks import EvalResult, Task
 
 
-def _evaluate_one(task: Task, checkpoint: str, seed: int, episodes: int) -> EvalResult:
+def _evaluate_one(task: Task, checkpoint: str, seed: int, episodes: int, env: str = "test") -> EvalResult:
     import torch
 
     from mil_tune.policy import PolicyController
     from trainables import load_policy
 
     torch.set_num_threads(1)
-    return task.evaluate(PolicyController(load_policy(checkpoint)), seed=seed, episodes=episodes)
+    return task.evaluate(PolicyController(load_policy(checkpoint)), seed=seed, episodes=episodes, env=env)
 
 
-def evaluate_policies(task: Task, checkpoints: Sequence[str], seed: int, episodes: int) -> list[EvalResult]:
-    """Closed-loop results of saved policies, in order; each distinct checkpoint is rolled out once."""
+def evaluate_policies(task: Task, checkpoints: Sequence[str], seed: int, episodes: int,
+                      env: str = "test") -> list[EvalResult]:
+    """Closed-loop results of saved policies in environment `env`, in order; each distinct checkpoint is
+    rolled out once."""
     import ray
 
     distinct = list(dict.fromkeys(checkpoints))
     if len(distinct) == 1 or not ray.is_initialized():
-        results = [_evaluate_one(task, c, seed, episodes) for c in distinct]
+        results = [_evaluate_one(task, c, seed, episodes, env) for c in distinct]
     else:
         remote = ray.remote(num_cpus=1)(_evaluate_one)
-        results = ray.get([remote.remote(task, c, seed, episodes) for c in distinct])
+        results = ray.get([remote.remote(task, c, seed, episodes, env) for c in distinct])
     by_ckpt = dict(zip(distinct, results))
     return [by_ckpt[c] for c in checkpoints]
 

@@ -1,0 +1,159 @@
+"""A campaign: many searches of one experiment (a comparison, a study), in one output directory, nested
+under one MLflow parent run. Each search is a run directory of its own; a finished one is read back, an
+interrupted one resumed, so rerunning the same command continues where it stopped.
+
+    plan = plan_campaign(experiment, cache)              # checks everything; writes nothing
+    with open_campaign("compare", plan, output) as c:    # the directory, Ray, the MLflow parent run
+        s = c.reuse_or_run(c.out / "seed0" / "MIL", lambda: run_search(e, c.options(...), c.parent))
+        c.finish({"MIL.mean": ...}, [c.out / "comparison.md"])
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from mil_tune.config import Experiment, TrackingSpec, dump_experiment
+from mil_tune.pipeline.rundir import RunOptions, resume_experiment
+from mil_tune.report import write_json
+from mil_tune.tasks import Metric, Task
+
+OFFLINE = Metric("offline_action_loss", higher_is_better=False, label="offline test action loss", percent=False)
+
+
+@dataclasses.dataclass
+class CampaignPlan:
+    """A campaign's resolved experiment, its task (None for your own data), modalities and test metric."""
+
+    experiment: Experiment
+    task: Task | None
+    names: list[str]
+    metric: Metric
+    cache: str | None = None
+
+
+def plan_campaign(exp: Experiment, cache: str | None = None) -> CampaignPlan:
+    from mil_tune.pipeline.prepare import data_config, make_task, resolve
+
+    task = make_task(exp)
+    cache_dir = RunOptions(cache=cache).cache_dir
+    cfg = data_config(exp, task, cache_dir)
+    return CampaignPlan(resolve(exp, cfg, task), task, list(cfg.names),
+                        task.metric if task is not None else OFFLINE, cache)
+
+
+@dataclasses.dataclass
+class Campaign:
+    kind: str
+    plan: CampaignPlan
+    out: Path
+    quiet: bool = False
+    parent: str = ""
+    client: Any = None
+    started: float = dataclasses.field(default_factory=time.time)
+
+    @property
+    def experiment(self) -> Experiment:
+        return self.plan.experiment
+
+    @property
+    def names(self) -> list[str]:
+        return self.plan.names
+
+    @property
+    def metric(self) -> Metric:
+        return self.plan.metric
+
+    @property
+    def tracking(self) -> TrackingSpec:
+        from mil_tune.tracking import default_tracking_uri
+
+        return TrackingSpec(uri=default_tracking_uri(self.out),
+                            experiment=f"mil_tune-{self.kind}-{self.experiment.source}")
+
+    def options(self, out: Path, resume: bool = False) -> RunOptions:
+        return RunOptions(output=str(out), cache=self.plan.cache, resume=resume, quiet=True)
+
+    def search_experiment(self, seed: int, **changes: Any) -> Experiment:
+        """The campaign's experiment for one search: its seed, this campaign's MLflow store, and changes to
+        the search (`searcher`, `rule`, `order`) and the validation loss (`loss`)."""
+        exp = self.experiment
+        search = dataclasses.replace(exp.search, **{k: v for k, v in changes.items() if k != "loss"})
+        validation = dataclasses.replace(exp.validation, loss=changes.get("loss", exp.validation.loss))
+        return dataclasses.replace(exp, seed=seed, tracking=self.tracking, search=search, validation=validation)
+
+    def say(self, what: str) -> None:
+        if not self.quiet:
+            print(f"[{time.time() - self.started:7.1f}s] {what}", flush=True)
+
+    def reuse_or_run(self, out: Path, run: Callable[[], dict[str, Any] | None]) -> dict[str, Any]:
+        """A finished run directory is read back, an interrupted one resumed, a missing one run."""
+        from mil_tune.pipeline import run_search
+
+        if (out / "summary.json").exists():
+            return json.loads((out / "summary.json").read_text())
+        if (out / "run.json").exists() and (out / "experiment.yaml").exists():
+            summary = run_search(resume_experiment(out), self.options(out, resume=True))
+        else:
+            summary = run()
+        if summary is None:
+            raise KeyboardInterrupt
+        return summary
+
+    def finish(self, metrics: dict[str, Any], artifacts: Sequence[Path]) -> None:
+        from mil_tune.tracking import log_flat
+
+        log_flat(self.client, self.parent, metrics)
+        for p in [*artifacts, self.out / "experiment.yaml"]:
+            self.client.log_artifact(self.parent, str(p))
+
+
+def _open_parent(c: Campaign, params: dict[str, Any]) -> None:
+    from mlflow.tracking import MlflowClient
+
+    from mil_tune.tracking import experiment_id, log_flat
+
+    c.client = MlflowClient(c.tracking.uri)
+    state_path = c.out / f"{c.kind}.json"
+    state = json.loads(state_path.read_text()) if state_path.exists() else {}
+    exp_id = experiment_id(c.client, c.tracking.experiment, c.out / "mlartifacts")
+    if "parent_run_id" in state:
+        c.parent = state["parent_run_id"]
+        c.client.update_run(c.parent, status="RUNNING")
+    else:
+        source = c.experiment.source
+        c.parent = c.client.create_run(exp_id, run_name=f"{c.kind}-{source}",
+                                       tags={"task": source, "kind": c.kind}).info.run_id
+        log_flat(c.client, c.parent, params={"task": source, "modalities": ",".join(c.names), **params})
+    write_json(state_path, {"parent_run_id": c.parent, "task": c.experiment.source, "kind": c.kind})
+
+
+@contextlib.contextmanager
+def open_campaign(kind: str, plan: CampaignPlan, output: str | None = None, quiet: bool = False,
+                  params: dict[str, Any] | None = None) -> Iterator[Campaign]:
+    """The campaign's directory, Ray and MLflow parent run; the parent is closed however the block ends."""
+    from mil_tune.pipeline.tuner import connect_ray
+    from mil_tune.tracking import close_parent
+
+    c = Campaign(kind, plan, Path(output or f"runs/{kind}-{plan.experiment.source}").resolve(), quiet)
+    connect_ray(plan.experiment.resources)
+    c.out.mkdir(parents=True, exist_ok=True)  # only once the input is known to be good
+    dump_experiment(plan.experiment, c.out / "experiment.yaml")
+    _open_parent(c, params or {})
+    status = "FAILED"
+    try:
+        yield c
+        status = "FINISHED"
+    except KeyboardInterrupt:
+        status = "KILLED"
+        raise
+    finally:
+        close_parent(c.client, c.parent, status)
+
+
+__all__ = ["OFFLINE", "Campaign", "CampaignPlan", "open_campaign", "plan_campaign"]

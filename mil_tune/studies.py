@@ -1,0 +1,329 @@
+"""The studies that say when MIL can be trusted, one command each (tables, plots, MLflow):
+
+    python -m mil_tune.studies fidelity  --config configs/reacher_setting1.yaml --repeats 2
+    python -m mil_tune.studies ordering  --config configs/reacher_setting1.yaml --orders 4 --seeds 2
+    python -m mil_tune.studies redundant --config configs/reacher_setting1.yaml --with task.options.redundant=sincos
+
+- **fidelity**: train every non-zero mask (with `--repeats` training seeds each) and score each policy by
+  every validation loss (action, dynamics where there are state keys, online where there is a validation
+  environment) and by the test metric. The table gives, per loss, the Spearman rank correlation between the
+  loss and the test metric across masks, and whether the loss's best mask is the test's best. MIL rests on
+  this agreement.
+- **ordering** (the paper's Table "Varying Modality Order"): cyclic coordinate descent with `--orders`
+  random bit orders per seed; the masks found, their test metric, the spread.
+- **redundant** (the paper's Reacher claim): MIL with and without the experiment changes `--with` (e.g. a
+  modality derived from another), seed by seed: does the mask found reach the same test metric?
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mil_tune.campaign import Campaign, open_campaign, plan_campaign
+from mil_tune.config import Experiment
+from mil_tune.errors import ConfigError, MilTuneError
+from mil_tune.report import write_json
+
+
+def _mask(summary: dict[str, Any]) -> str:
+    return "".join(str(summary["mask"][n]) for n in summary["modalities"])
+
+
+def _metric_of(summary: dict[str, Any], key: str) -> float | None:
+    return (summary.get("test") or {}).get(key)
+
+
+# --- fidelity -----------------------------------------------------------------------------------------
+def _losses_of(session: Any, trials: list[dict[str, Any]], metric_key: str) -> None:
+    """Every validation loss and the test metric of each trained trial, in place."""
+    from mil_tune.dynamics import fit_forward_model
+    from mil_tune.losses import action_loss, dynamics_loss, online_loss
+    from mil_tune.pipeline.evaluate import evaluate_policies, offline_test
+    from trainables import load_policy
+
+    p = session.prepared
+    exp, val = p.experiment, p.dataset.val
+    keys = exp.validation.state_keys
+    forward = p.context.forward_model or (fit_forward_model([p.dataset.train, val], keys, exp.seed)[0]
+                                          if keys else None)
+    done = [t for t in trials if t["checkpoint"]]
+    for t in done:
+        policy = load_policy(t["checkpoint"])
+        t["action"] = action_loss(policy, val)
+        t["dynamics"] = dynamics_loss(policy, forward, val) if forward is not None else None
+    ckpts = [t["checkpoint"] for t in done]
+    if p.task is not None:
+        online = evaluate_policies(p.task, ckpts, exp.seed, exp.validation.episodes, env="val")
+        test = evaluate_policies(p.task, ckpts, exp.seed, exp.evaluation.episodes)
+        for t, o, r in zip(done, online, test):
+            t["online"], t["test"] = online_loss(o), r.to_dict().get(metric_key)
+    else:
+        for t in done:
+            t["online"], t["test"] = None, offline_test(p, [t["checkpoint"]])["offline_action_loss"]
+
+
+def _train_every_mask(c: Campaign, repeats: int, out: Path) -> dict[str, Any]:
+    from mil_tune.pipeline import open_session
+
+    masks = [m for m in itertools.product((0, 1), repeat=len(c.names)) if any(m)]
+    exp = c.search_experiment(c.experiment.seed, searcher="exhaustive", repeats=repeats)
+    with open_session(exp, c.options(out), c.parent) as s:
+        if not s.fit(s.plan([(m, r, "none") for m in masks for r in range(repeats)])):
+            raise KeyboardInterrupt
+        trials = s.trials()
+        c.say(f"{len(trials)} trainings done; scoring every policy by every loss")
+        _losses_of(s, trials, c.metric.key)
+        summary = {"modalities": c.names, "metric": c.metric.key, "trial_table": trials, "wall_s": s.wall_s}
+        write_json(out / "summary.json", summary)
+        s.finish()
+    return summary
+
+
+def fidelity_table(trials: Sequence[dict[str, Any]], higher_is_better: bool) -> dict[str, Any]:
+    """Per loss: Spearman rho (loss vs test, across masks: mean over repeats), and best-mask agreement."""
+    from scipy import stats
+
+    by_mask: dict[str, list[dict[str, Any]]] = {}
+    for t in trials:
+        if t.get("test") is not None:
+            by_mask.setdefault(t["mask"], []).append(t)
+    masks = sorted(by_mask)
+    test = np.array([np.mean([t["test"] for t in by_mask[m]]) for m in masks])
+    best_test = masks[int(np.argmax(test) if higher_is_better else np.argmin(test))]
+    rows = {}
+    for loss in ("action", "dynamics", "online"):
+        values = [[t.get(loss) for t in by_mask[m]] for m in masks]
+        if any(v is None for vs in values for v in vs):
+            continue
+        mean = np.array([np.mean(vs) for vs in values])
+        rho = float(stats.spearmanr(mean, test).statistic)
+        best = masks[int(np.argmin(mean))]
+        rows[loss] = {"spearman": None if math.isnan(rho) else rho, "best_mask": best,
+                      "best_mask_test": float(test[masks.index(best)]), "agrees": best == best_test}
+    return {"masks": masks, "test": test.tolist(), "best_test_mask": best_test,
+            "best_test": float(test[masks.index(best_test)]), "losses": rows,
+            "per_mask": {m: {k: float(np.mean([t[k] for t in by_mask[m]])) for k in ("action", "dynamics",
+                                                                                     "online", "test")
+                             if all(t.get(k) is not None for t in by_mask[m])} for m in masks}}
+
+
+def render_fidelity(r: dict[str, Any], c: Campaign) -> str:
+    m = c.metric
+    good = "−1" if m.higher_is_better else "+1"
+    lines = [f"# Validation fidelity on `{c.experiment.source}`: {len(r['masks'])} masks", "",
+             f"Spearman ρ between each validation loss and the {m.label} across masks (means over repeats); "
+             f"a perfect loss has ρ = {good}. The test's best mask is `{r['best_test_mask']}` "
+             f"({m.show(r['best_test'])}). Bits in the order `{' '.join(c.names)}`.", "",
+             f"| validation loss | Spearman ρ | loss's best mask | its {m.label} | the test's best? |",
+             "|---|---|---|---|---|"]
+    for loss, row in r["losses"].items():
+        rho = "—" if row["spearman"] is None else f"{row['spearman']:+.2f}"
+        lines.append(f"| {loss} | {rho} | {row['best_mask']} | {m.show(row['best_mask_test'])} | "
+                     f"{'yes' if row['agrees'] else 'no'} |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot_fidelity(r: dict[str, Any], c: Campaign) -> Path:
+    import matplotlib.pyplot as plt
+
+    losses = list(r["losses"])
+    fig, axes = plt.subplots(1, max(1, len(losses)), figsize=(4.2 * max(1, len(losses)), 3.6), squeeze=False)
+    for ax, loss in zip(axes[0], losses):
+        xs = [r["per_mask"][m][loss] for m in r["masks"]]
+        ax.scatter(xs, r["test"], s=18)
+        for x, y, m in zip(xs, r["test"], r["masks"]):
+            ax.annotate(m, (x, y), fontsize=6, alpha=0.7)
+        if all(x > 0 for x in xs):
+            ax.set_xscale("log")
+        rho = r["losses"][loss]["spearman"]
+        ax.set_title(f"{loss} (ρ = {'—' if rho is None else f'{rho:+.2f}'})")
+        ax.set_xlabel(f"{loss} validation loss")
+        ax.set_ylabel(c.metric.label)
+    fig.tight_layout()
+    path = c.out / "fidelity.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def fidelity(exp: Experiment, output: str | None, cache: str | None, repeats: int, quiet: bool) -> dict[str, Any]:
+    plan = plan_campaign(exp, cache)
+    with open_campaign("fidelity", plan, output, quiet, {"repeats": repeats}) as c:
+        s = c.reuse_or_run(c.out / "masks", lambda: _train_every_mask(c, repeats, c.out / "masks"))
+        result = fidelity_table(s["trial_table"], c.metric.higher_is_better)
+        write_json(c.out / "fidelity.json", result)
+        (c.out / "fidelity.md").write_text(render_fidelity(result, c))
+        c.finish({f"{k}.spearman": v["spearman"] for k, v in result["losses"].items()},
+                 [c.out / "fidelity.md", c.out / "fidelity.json", _plot_fidelity(result, c)])
+    if not quiet:
+        print(render_fidelity(result, c))
+    return result
+
+
+# --- ordering -----------------------------------------------------------------------------------------
+def ordering(exp: Experiment, output: str | None, cache: str | None, seeds: int, orders: int,
+             quiet: bool) -> dict[str, Any]:
+    from mil_tune.pipeline import run_search
+
+    plan = plan_campaign(exp, cache)
+    rows = []
+    with open_campaign("ordering", plan, output, quiet, {"seeds": seeds, "orders": orders}) as c:
+        for seed in range(seeds):
+            rng = np.random.default_rng([seed, 1234])
+            for k in range(orders):
+                order = tuple(c.names[j] for j in rng.permutation(len(c.names)))
+                e = c.search_experiment(seed, searcher="coord_descent", rule="cyclic", order=order)
+                d = c.out / f"seed{seed}" / f"order{k}"
+                c.say(f"seed {seed}, order {k + 1}/{orders}: {' '.join(order)}")
+                s = c.reuse_or_run(d, lambda e=e, d=d: run_search(e, c.options(d), c.parent))
+                rows.append({"seed": seed, "order": list(order), "mask": _mask(s), "trainings": s["trainings"],
+                             "test": _metric_of(s, c.metric.key)})
+        result = {"rows": rows, "per_seed": {str(sd): _spread([r["test"] for r in rows if r["seed"] == sd])
+                                             for sd in range(seeds)}, "all": _spread([r["test"] for r in rows])}
+        write_json(c.out / "ordering.json", result)
+        (c.out / "ordering.md").write_text(render_ordering(result, c))
+        c.finish({"mean": result["all"]["mean"], "std": result["all"]["std"]},
+                 [c.out / "ordering.md", c.out / "ordering.json"])
+    if not quiet:
+        print(render_ordering(result, c))
+    return result
+
+
+def _spread(values: Sequence[float | None]) -> dict[str, float | None]:
+    v = [x for x in values if x is not None]
+    return {"mean": float(np.mean(v)) if v else None, "std": float(np.std(v)) if v else None}
+
+
+def render_ordering(r: dict[str, Any], c: Campaign) -> str:
+    m = c.metric
+    lines = [f"# Modality order on `{c.experiment.source}` (cyclic coordinate descent)", "",
+             f"Masks are shown in the experiment's order `{' '.join(c.names)}`, whatever order the bits were "
+             "visited in.", "", f"| seed | visiting order | mask found | trainings | {m.label} | seed mean ± std |",
+             "|---|---|---|---|---|---|"]
+    for row in r["rows"]:
+        sp = r["per_seed"][str(row["seed"])]
+        lines.append(f"| {row['seed']} | {' '.join(row['order'])} | {row['mask']} | {row['trainings']} | "
+                     f"{m.show(row['test'])} | {m.show(sp['mean'])} ± {m.show(sp['std'])} |")
+    lines.append(f"\nAll orders and seeds: {m.show(r['all']['mean'])} ± {m.show(r['all']['std'])}.")
+    return "\n".join(lines) + "\n"
+
+
+# --- redundant ----------------------------------------------------------------------------------------
+def redundant(exp: Experiment, changes: list[tuple[str, Any]], output: str | None, cache: str | None,
+              seeds: int, quiet: bool) -> dict[str, Any]:
+    from mil_tune.config import load_experiment
+    from mil_tune.pipeline import run_search
+
+    if not changes:
+        raise ConfigError("redundant: pass the variant with --with KEY=VALUE (e.g. task.options.redundant=sincos)")
+    plan = plan_campaign(exp, cache)
+    variant_plan = plan_campaign(_apply(exp, changes, load_experiment), cache)
+    rows = []
+    with open_campaign("redundant", plan, output, quiet, {"seeds": seeds, "with": str(changes)}) as c:
+        vc = Campaign("redundant", variant_plan, c.out, c.quiet, c.parent, c.client, c.started)
+        for seed in range(seeds):
+            row: dict[str, Any] = {"seed": seed}
+            for label, camp in (("base", c), ("variant", vc)):
+                d = c.out / f"seed{seed}" / label
+                e = camp.search_experiment(seed, searcher="coord_descent")
+                c.say(f"seed {seed}: {label}")
+                s = c.reuse_or_run(d, lambda e=e, d=d: run_search(e, c.options(d), c.parent))
+                row[label] = {"mask": _mask(s), "modalities": s["modalities"], "test": _metric_of(s, c.metric.key)}
+            rows.append(row)
+        result = {"changes": [[k, v] for k, v in changes], "rows": rows,
+                  "base": _spread([r["base"]["test"] for r in rows]),
+                  "variant": _spread([r["variant"]["test"] for r in rows])}
+        write_json(c.out / "redundant.json", result)
+        (c.out / "redundant.md").write_text(render_redundant(result, c))
+        c.finish({"base.mean": result["base"]["mean"], "variant.mean": result["variant"]["mean"]},
+                 [c.out / "redundant.md", c.out / "redundant.json"])
+    if not quiet:
+        print(render_redundant(result, c))
+    return result
+
+
+def _apply(exp: Experiment, changes: list[tuple[str, Any]], load: Any) -> Experiment:
+    """`exp` with dotted-key changes, validated like a file."""
+    import tempfile
+
+    from mil_tune.config import dump_experiment
+
+    with tempfile.TemporaryDirectory() as d:
+        path = dump_experiment(exp, Path(d) / f"{exp.source}.yaml")
+        return load(path, changes)
+
+
+def render_redundant(r: dict[str, Any], c: Campaign) -> str:
+    m = c.metric
+    changed = ", ".join(f"{k}={v}" for k, v in r["changes"])
+    lines = [f"# Redundant modalities on `{c.experiment.source}`: MIL with and without `{changed}`", "",
+             f"| seed | mask (base) | {m.label} (base) | modalities (variant) | mask (variant) | "
+             f"{m.label} (variant) |", "|---|---|---|---|---|---|"]
+    for row in r["rows"]:
+        b, v = row["base"], row["variant"]
+        lines.append(f"| {row['seed']} | {b['mask']} | {m.show(b['test'])} | {' '.join(v['modalities'])} | "
+                     f"{v['mask']} | {m.show(v['test'])} |")
+    lines.append(f"\nMean ± std: base {m.show(r['base']['mean'])} ± {m.show(r['base']['std'])}, variant "
+                 f"{m.show(r['variant']['mean'])} ± {m.show(r['variant']['std'])}.")
+    return "\n".join(lines) + "\n"
+
+
+# --- CLI ----------------------------------------------------------------------------------------------
+def parser() -> Any:
+    from mil_tune.run import Parser
+    from mil_tune.tasks import TASKS
+
+    p = Parser(prog="python -m mil_tune.studies", description="When MIL can be trusted: validation fidelity, "
+               "modality order, redundant modalities.")
+    p.add_argument("study", choices=("fidelity", "ordering", "redundant"))
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--config", help="an experiment YAML file")
+    src.add_argument("--task", choices=sorted(TASKS), help="a built-in task: configs/<task>.yaml")
+    p.add_argument("--seeds", type=int, default=2, help="ordering, redundant: seeds 0..N-1 (default 2)")
+    p.add_argument("--repeats", type=int, default=2, help="fidelity: training seeds per mask (default 2)")
+    p.add_argument("--orders", type=int, default=4, help="ordering: random bit orders per seed (default 4)")
+    p.add_argument("--with", dest="changes", action="append", default=[], metavar="KEY=VALUE",
+                   help="redundant: the variant's experiment changes")
+    p.add_argument("--output", help="default runs/<study>-<name>")
+    p.add_argument("--cache", help="dataset cache (default runs/cache)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        from mil_tune.config import builtin_config, load_experiment, parse_value
+        from mil_tune.run import pairs
+
+        for flag in ("seeds", "repeats", "orders"):
+            if getattr(args, flag) < 1:
+                raise ConfigError(f"--{flag} must be at least 1")
+        sets = [(k, parse_value(v)) for k, v in pairs(args.sets, "--set")]
+        exp = load_experiment(args.config or builtin_config(args.task or "toy"), sets)
+        if args.study == "fidelity":
+            fidelity(exp, args.output, args.cache, args.repeats, args.quiet)
+        elif args.study == "ordering":
+            ordering(exp, args.output, args.cache, args.seeds, args.orders, args.quiet)
+        else:
+            changes = [(k, parse_value(v)) for k, v in pairs(args.changes, "--with")]
+            redundant(exp, changes, args.output, args.cache, args.seeds, args.quiet)
+    except MilTuneError as e:
+        print(f"mil_tune: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mil_tune: interrupted; rerun the same command to continue", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

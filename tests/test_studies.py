@@ -1,0 +1,53 @@
+"""The studies on toy: every mask scored by every loss; bit orders; a variant against the base."""
+
+from __future__ import annotations
+
+import json
+
+from mil_tune.studies import fidelity_table, main
+
+
+def test_fidelity_table_ranks_and_best_masks():
+    trials = [{"mask": m, "action": a, "dynamics": d, "online": None, "test": t}
+              for m, a, d, t in [("10", 0.1, 5.0, 0.9), ("10", 0.3, 5.0, 0.7), ("01", 0.5, 1.0, 0.2),
+                                 ("11", 0.4, 3.0, 0.5)]]
+    r = fidelity_table(trials, higher_is_better=True)
+    assert r["best_test_mask"] == "10" and r["per_mask"]["10"]["test"] == 0.8
+    assert r["losses"]["action"]["spearman"] == -1.0 and r["losses"]["action"]["agrees"]
+    assert r["losses"]["dynamics"]["spearman"] == 1.0 and not r["losses"]["dynamics"]["agrees"]
+    assert "online" not in r["losses"]  # no value for it: left out, not guessed
+
+
+def test_fidelity_on_toy(ray_session, cache_dir, tmp_path, capsys):
+    out = tmp_path / "fid"
+    args = ["fidelity", "--task", "toy", "--repeats", "1", "--set", "train.max_epochs=15", "--set",
+            "evaluation.episodes=20", "--set", "validation.episodes=5", "--output", str(out), "--cache",
+            str(cache_dir), "--quiet"]
+    assert main(args) == 0
+    r = json.loads((out / "fidelity.json").read_text())
+    assert len(r["masks"]) == 15 and set(r["losses"]) == {"action", "dynamics", "online"}
+    # On toy the shortcut breaks in val: every loss's best mask is the test's (the oracle, the only mask
+    # that succeeds: success is 0 for the other 14, so rho is bounded by the ties).
+    assert r["best_test_mask"] == "1100"
+    assert all(row["agrees"] and row["spearman"] < 0 for row in r["losses"].values())
+    assert (out / "fidelity.png").exists() and "| action |" in (out / "fidelity.md").read_text()
+
+
+def test_ordering_and_redundant_on_toy(ray_session, cache_dir, tmp_path):
+    common = ["--task", "toy", "--seeds", "1", "--set", "train.max_epochs=15", "--set", "evaluation.episodes=20",
+              "--cache", str(cache_dir), "--quiet"]
+    assert main(["ordering", *common, "--orders", "2", "--output", str(tmp_path / "ord")]) == 0
+    r = json.loads((tmp_path / "ord" / "ordering.json").read_text())
+    assert len(r["rows"]) == 2 and all(sorted(row["order"]) == sorted(["proprio", "goal", "goal_copy",
+                                                                       "distractor"]) for row in r["rows"])
+    assert r["rows"][0]["order"] != r["rows"][1]["order"]
+    assert main(["redundant", *common, "--with", "task.options.n_train=60", "--output", str(tmp_path / "red")]) == 0
+    r = json.loads((tmp_path / "red" / "redundant.json").read_text())
+    assert r["rows"][0]["base"]["test"] is not None and r["rows"][0]["variant"]["mask"]
+
+
+def test_studies_refuse_bad_input_and_write_nothing(tmp_path, capsys):
+    assert main(["ordering", "--task", "toy", "--orders", "0", "--output", str(tmp_path / "o")]) == 2
+    assert main(["redundant", "--task", "toy", "--output", str(tmp_path / "o")]) == 2
+    assert "pass the variant with --with" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
