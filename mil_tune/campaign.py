@@ -137,11 +137,14 @@ def _open_parent(c: Campaign, params: dict[str, Any]) -> None:
 def open_campaign(kind: str, plan: CampaignPlan, output: str | None = None, quiet: bool = False,
                   params: dict[str, Any] | None = None) -> Iterator[Campaign]:
     """The campaign's directory, Ray and MLflow parent run; the parent is closed however the block ends."""
+    from mil_tune.checks import check_address, check_output
     from mil_tune.pipeline.tuner import connect_ray
     from mil_tune.tracking import close_parent
 
     c = Campaign(kind, plan, Path(output or f"runs/{kind}-{plan.experiment.source}").resolve(), quiet)
-    connect_ray(plan.experiment.resources)
+    check_output(c.out)
+    check_address(plan.experiment.resources.address)
+    connect_ray(plan.experiment.resources, c.out)
     c.out.mkdir(parents=True, exist_ok=True)  # only once the input is known to be good
     dump_experiment(plan.experiment, c.out / "experiment.yaml")
     _open_parent(c, params or {})

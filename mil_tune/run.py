@@ -133,9 +133,12 @@ def experiment_from_args(args: argparse.Namespace):
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
-        from mil_tune.pipeline import run_search
+        from mil_tune.checks import ray_environment
 
         exp, opts = experiment_from_args(args)
+        ray_environment(exp.resources.address)  # before ray is imported
+        from mil_tune.pipeline import run_search
+
         summary = run_search(exp, opts)
     except MilTuneError as e:
         print(f"mil_tune: error: {e}", file=sys.stderr)

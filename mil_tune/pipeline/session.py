@@ -19,6 +19,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from mil_tune.checks import check_address, check_output, check_tracking
 from mil_tune.config import Experiment
 from mil_tune.masks import Mask
 from mil_tune.pipeline import tuner
@@ -111,8 +112,11 @@ def open_session(exp: Experiment, opts: RunOptions, nested_in: str | None = None
     """Open the phases that precede the Tuner, and close what they opened when the block ends."""
     started = time.time()  # the wall time counts the data (synthesis, forward model) too
     run = locate_run(exp, opts)
+    check_output(run.path)
+    check_tracking(exp.tracking.uri)
+    check_address(exp.resources.address)
     prepared = prepare(exp, opts.cache_dir, progress=not opts.quiet)
-    tuner.connect_ray(prepared.experiment.resources)
+    tuner.connect_ray(prepared.experiment.resources, run.path)
     run.create(prepared.experiment)
     tracking = open_tracking(prepared, run, nested_in)
     run.mark("running", mlflow=tracking.info)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from mil_tune.config import ResourcesSpec
@@ -19,20 +20,44 @@ from searchers import CoordinateDescentSearcher, SearchPlan
 MAX_FAILURES = 2  # a trial whose worker or node dies is retried; a trial that raises is recorded, not retried
 
 
-def connect_ray(resources: ResourcesSpec) -> dict[str, float]:
-    """Start Ray locally (or join `resources.address`) unless it runs already; the cluster's resources."""
+def _project_code() -> dict[str, Any]:
+    """The project's packages, shipped to worker nodes that do not have them installed."""
+    import mil_tune
+    import searchers
+    import trainables
+
+    return {"py_modules": [mil_tune, searchers, trainables], "excludes": ["__pycache__", "*.pyc", "*.egg-info"]}
+
+
+def connect_ray(resources: ResourcesSpec, key: Path) -> dict[str, float]:
+    """Join `resources.address`, or start a local Ray (its own temp dir, a watchdog that reaps it when this
+    driver dies, loopback only: `mil_tune.checks.ray_environment`), unless Ray runs already; then check
+    that the cluster has the GPUs the trials ask for. The cluster's resources."""
     import ray
 
+    from mil_tune.checks import check_gpus
+    from mil_tune.reaper import ray_dir, reap, start_watchdog
+
     if not ray.is_initialized():
-        ray.init(address=resources.address, include_dashboard=False, log_to_driver=False,
-                 logging_level=logging.ERROR, configure_logging=True)
-    return dict(ray.cluster_resources())
+        common = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.ERROR,
+                  "configure_logging": True}
+        if resources.address:
+            ray.init(address=resources.address, runtime_env=_project_code(), **common)
+        else:
+            temp = ray_dir(key)
+            reap(temp)  # what a driver killed before it left behind
+            start_watchdog(temp)
+            ray.init(_temp_dir=str(temp), **common)
+    cluster = dict(ray.cluster_resources())
+    check_gpus(trial_resources(resources, cluster)[0]["gpu"], cluster)
+    return cluster
 
 
 def trial_resources(resources: ResourcesSpec, cluster: dict[str, float]) -> tuple[dict[str, float], int]:
     """What each trial asks for, and how many run at once."""
+    # Half a GPU each by default: the Psi^0 / Psi^1 pair of a comparison shares one GPU instead of waiting.
     gpus = resources.gpus_per_trial if resources.gpus_per_trial is not None else (
-        1.0 if cluster.get("GPU", 0) else 0.0)
+        0.5 if cluster.get("GPU", 0) else 0.0)
     cpus = resources.cpus_per_trial
     concurrent = resources.max_concurrent or max(1, int(cluster.get("CPU", 1) // cpus))
     return {"cpu": cpus, "gpu": gpus}, concurrent

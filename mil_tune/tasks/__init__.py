@@ -14,6 +14,7 @@ from mil_tune.tasks.base import SUCCESS, Controller, EvalResult, Metric, Task
 
 TASKS: dict[str, str] = {
     "bookshelf": "mil_tune.tasks.bookshelf:BookshelfReach",
+    "reacher": "mil_tune.tasks.reacher:ReacherTask",
     "toy": "mil_tune.tasks.toy:ToyReach",
 }
 DEFAULT_TASK = "bookshelf"

@@ -1,0 +1,133 @@
+"""Checks of what a search will use, each answering within seconds with one line: the output directory,
+the MLflow tracking URI, the Ray address (before Ray starts: Ray itself retries an unreachable address for
+about 13 minutes), and the GPUs the trials ask for (once Ray is up: Tune would wait for them forever).
+
+`ray_environment` runs before `import ray` (Ray reads these settings when it is imported): a local Ray
+binds loopback only.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import socket
+import urllib.error
+import urllib.request
+from pathlib import Path
+from urllib.parse import urlparse
+
+from mil_tune.errors import ConfigError
+
+CONNECT_TIMEOUT_S = 5.0
+# Ray's own connection settings, read when ray is imported: a reachable port that is not a Ray head then
+# fails in seconds, not after 20 attempts of ~40 s.
+RAY_CONNECT_ENV = {"RAY_py_gcs_connect_timeout_s": "5", "RAY_gcs_rpc_server_connect_timeout_s": "2",
+                   "RAY_NUM_REDIS_GET_RETRIES": "2", "RAY_CLIENT_INITIAL_CONNECTION_TIMEOUT_S": "2",
+                   "RAY_CLIENT_MAX_CONNECTION_TIMEOUT_S": "4"}
+
+
+def check_output(path: Path) -> None:
+    """The run directory can be created (or is a directory) and written."""
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"--output {path} is a file, not a directory")
+    ancestor = path
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ConfigError(f"--output {path}: {ancestor} is a file, so the directory cannot be created")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ConfigError(f"--output {path}: {ancestor} is not writable")
+
+
+def _http_health(uri: str) -> None:
+    try:
+        with urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=CONNECT_TIMEOUT_S) as r:
+            if r.status == 200:
+                return
+            raise ConfigError(f"tracking.uri {uri}: the MLflow server answered /health with HTTP {r.status}")
+    except urllib.error.HTTPError as e:
+        raise ConfigError(f"tracking.uri {uri}: the MLflow server answered /health with HTTP {e.code}") from None
+    except (urllib.error.URLError, OSError) as e:
+        reason = getattr(e, "reason", e)
+        raise ConfigError(f"tracking.uri {uri}: no MLflow server answers ({reason})") from None
+
+
+def check_tracking(uri: str | None) -> None:
+    """An MLflow tracking URI that is a SQLite file in an existing folder, or a server that answers."""
+    if uri is None:
+        return
+    scheme = urlparse(uri).scheme
+    if scheme in ("http", "https"):
+        _http_health(uri)
+        return
+    if scheme == "sqlite":
+        folder = Path(uri.removeprefix("sqlite:///")).parent
+        if not folder.is_dir():  # MLflow would create it, so a typo makes folders
+            raise ConfigError(f"tracking.uri {uri}: the folder {folder} does not exist")
+        return
+    if scheme in ("databricks", "databricks-uc"):
+        return
+    raise ConfigError(f"tracking.uri {uri!r}: use sqlite:///<file>.db or http(s)://<mlflow server> (an MLflow "
+                      "server for a shared store)")
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _host_port(address: str) -> tuple[str, int]:
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise ConfigError(f"resources.address {address!r} is not HOST:PORT (or ray://HOST:PORT)")
+    return host.strip("[]"), int(port)
+
+
+def check_address(address: str | None) -> None:
+    """A Ray address that answers on TCP within seconds; Ray's own timeouts shortened for what follows."""
+    if address in (None, "", "local"):
+        return
+    if address == "auto":
+        raise ConfigError("resources.address 'auto': give the head's HOST:PORT (or ray://HOST:10001)")
+    host, port = _host_port(address)
+    if address.startswith("ray://"):
+        try:
+            import grpc  # noqa: F401  (Ray Client needs ray[client])
+        except ImportError:
+            raise ConfigError(f"resources.address {address}: Ray Client needs pip install 'ray[client]'") from None
+    try:
+        socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S).close()
+    except socket.gaierror:
+        raise ConfigError(f"resources.address {address}: cannot resolve {host}") from None
+    except TimeoutError:
+        raise ConfigError(f"resources.address {address}: no answer within {CONNECT_TIMEOUT_S:.0f} s") from None
+    except OSError as e:
+        raise ConfigError(f"resources.address {address}: {e.strerror or e}; is a Ray head running there?") from None
+    for key, value in RAY_CONNECT_ENV.items():
+        os.environ.setdefault(key, value)
+
+
+def ray_environment(address: str | None) -> None:
+    """Settings Ray reads at import. A local Ray (or a head on this host's loopback) keeps its node address
+    on 127.0.0.1, so every listener (GCS, raylet, object manager, workers, agents) binds loopback only.
+    `ray.init(_node_ip_address="127.0.0.1")` does not: Ray rewrites 127.0.0.1 to the host's address and
+    binds all interfaces. A remote cluster is the user's explicit choice and is left as Ray configures it."""
+    host = None if address in (None, "", "local") else _host_port(address)[0]
+    if host is None or is_loopback(host):
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+
+
+def check_gpus(wanted: float, cluster: dict[str, float]) -> None:
+    have = float(cluster.get("GPU", 0.0))
+    if wanted > 0 and have < wanted:
+        raise ConfigError(f"resources.gpus_per_trial {wanted:g}: Ray sees {have:g} GPUs, so no trial could start "
+                          "(on an autoscaling cluster, start a GPU node first)")
+
+
+__all__ = ["RAY_CONNECT_ENV", "check_address", "check_gpus", "check_output", "check_tracking", "is_loopback",
+           "ray_environment"]

@@ -1,0 +1,82 @@
+"""No Ray process outlives a search's driver.
+
+A local Ray gets a temp dir of its own (`ray_dir`), and a watchdog process is started before it: the
+watchdog waits for its stdin to close, which happens however the driver ends (exit, Ctrl-C, kill -9), then
+kills every process that still uses that dir. Ray's GCS and raylet die with the driver by themselves, but
+its DashboardAgent and RuntimeEnvAgent live on for about a minute after a kill -9, ignoring SIGTERM while
+they report the raylet's death to a GCS that is gone. The next start in the same run directory reaps
+leftovers too (`reap`), which covers the case where the watchdog itself was killed.
+
+    python -m mil_tune.reaper DIR      # the watchdog: reap DIR once stdin closes
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def ray_dir(key: Path) -> Path:
+    """A short temp dir per run directory (Ray's socket paths must fit in 107 bytes)."""
+    base = Path("/tmp") if Path("/tmp").is_dir() else Path(os.environ.get("TMPDIR", "."))
+    return base / f"mil_tune-{hashlib.sha1(str(Path(key).resolve()).encode()).hexdigest()[:10]}"
+
+
+def _uses(pid: int, root: str) -> bool:
+    proc = Path("/proc") / str(pid)
+    try:
+        if os.path.realpath(proc / "cwd").startswith(root) or root in (proc / "cmdline").read_text():
+            return True
+        return any(os.path.realpath(fd).startswith(root) for fd in (proc / "fd").iterdir())
+    except OSError:  # gone, or not ours to look at
+        return False
+
+
+def processes_using(root: Path) -> list[int]:
+    """Pids (other than this process) whose cwd, command line or open files are under `root`."""
+    if not Path("/proc").is_dir():
+        return []
+    prefix = os.path.realpath(root).rstrip("/") + "/"
+    me = os.getpid()
+    return [int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit() and int(p.name) != me
+            and _uses(int(p.name), prefix)]
+
+
+def reap(root: Path, rounds: int = 5) -> int:
+    """SIGKILL every process using `root` (they ignore SIGTERM); how many were killed."""
+    killed = 0
+    for _ in range(rounds):
+        pids = processes_using(root)
+        if not pids:
+            break
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+                killed += 1
+            except OSError:
+                pass
+        time.sleep(0.3)
+    return killed
+
+
+def start_watchdog(root: Path) -> subprocess.Popen:
+    """The watchdog of `root`, in its own session (out of reach of Ctrl-C and of the driver's group)."""
+    return subprocess.Popen([sys.executable, "-m", "mil_tune.reaper", str(root)], stdin=subprocess.PIPE,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                            close_fds=True, cwd="/")
+
+
+def _watch(root: Path) -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
+    sys.stdin.buffer.read()  # EOF: the driver is gone, however it ended
+    reap(root)
+
+
+if __name__ == "__main__":
+    _watch(Path(sys.argv[1]))

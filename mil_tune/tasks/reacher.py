@@ -1,0 +1,409 @@
+"""Reacher (the paper's MuJoCo task): a two-link planar arm brings its fingertip to a target.
+
+Scene. gymnasium's ``Reacher-v5``: links of 0.1 m and 0.11 m on hinge joints (``joint0`` unlimited,
+``joint1`` within +-3 rad), torque actions in [-1, 1]^2 (gear 200), 50 steps of 0.02 s. The reward is
+gymnasium's: ``-|fingertip - target| - |a|^2`` per step; a policy's score is its mean episode reward.
+After ``reset`` the episode's start is set through the simulator state (``set_state``): qpos[2:4] is the
+target's (x, y) in the world and qpos[0] the first joint's angle.
+
+Setting 1 (targeted distribution shift; ``setting=1``). Targets lie in the *top* half (y > 0) of the
+reachable disc (``min_radius`` <= r <= ``max_radius``) in the train environment and in the *bottom* half
+(y < 0) in the val and test environments. The first joint starts at a uniform angle on the circle
+(``arm_start="uniform"``), so every rotation-invariant quantity has the same distribution in all
+environments and only the target's Cartesian position shifts. Alternatives, measured and rejected
+(bench/reacher_probe.py): gymnasium's own start (``"standard"``, q1 within +-0.1 rad) shifts the target's
+bearing from the arm too, so no mask generalizes (BC all-ones -6.2/-5.9, oracle -6.2/-5.6 on two seeds);
+``"rotated"`` (val/test = train turned half a turn, arm starting at pi) makes the Cartesian target a
+tempting shortcut yet BC ignores it (all-ones -4.0 vs oracle -3.8). Five modalities, as the paper lists them:
+
+- ``link_angle``      (``link_angle``: [q2]) the angle between the two links, raw (joint-limited to +-3
+  rad, so it never wraps). Needed: the elbow's error.
+- ``target_angle``    (``target_angle``: [sin phi, cos phi]) phi = atan2(ty, tx) - q1, the target's bearing
+  from the first link. As sin/cos, because phi wraps at +-pi (a raw wrapped angle jumps by 2 pi there, for
+  the policy and for the forward model). Needed: the shoulder's error.
+- ``target_distance`` (``target_distance``: [r]) |target|, its distance from the base. Needed: the elbow's
+  set point.
+- ``joint_vel``       (``joint_vel``: [qd1, qd2]) the joints' angular velocities. Needed: damping.
+- ``target_pos``      (``target_pos``: [tx, ty]) the target in Cartesian world coordinates. Redundant with
+  the others for the expert and the one whose distribution shifts (y > 0 -> y < 0): it must be masked.
+
+The first four are invariant under a rotation of the whole scene about the base, and the dynamics are
+too (the arm moves in a horizontal plane), so a policy of those four trained on top-half targets meets
+the same inputs on bottom-half ones. The oracle mask is every modality but ``target_pos``.
+``redundant`` adds a fifth/sixth modality: ``"sincos"`` [sin q2, cos q2] (derived from ``link_angle``),
+``"copy"`` a second copy of ``target_distance`` (redundant, not shifting), ``"target_copy"`` a second copy
+of ``target_pos`` (redundant and shifting; masked by the oracle).
+
+Setting 2 (``setting=2``, "standard Reacher plus RGB"): targets anywhere in the disc in every
+environment (``target_split="auto"`` = ``"disc"``), gymnasium's own arm start, and four modalities:
+
+- ``image``  (``image``: ``image_size`` x ``image_size`` x 3 uint8) a top-down render (free camera at
+  distance 0.75, elevation -90, azimuth 90: image right is +x, image up is +y). Over-specifying: it holds
+  everything, and a CNN on 20 demos overfits it. The oracle masks it.
+- ``joint_vel`` [qd1, qd2]; ``target_pos`` [tx, ty]; ``fingertip_to_target`` [fx - tx, fy - ty]
+  (gymnasium's observation[8:10]).
+
+Expert. Inverse kinematics with the elbow at q2 >= 0, then a PD law on the joint errors:
+``a = clip(kp * (wrap(q1* - q1), q2* - q2) - kd * qd, -1, 1)``. It depends on (q2, phi, r, qd) only,
+which is why the first four modalities of setting 1 suffice. Demos execute the expert's action plus
+Gaussian noise (``action_noise``, clipped) and record the clean action, so they cover recoveries.
+Success: the fingertip ends within ``success_radius`` (0.02 m) of the target.
+
+Validation and state keys. The default outer loss is the action loss: it picks the oracle in setting 1 on
+every seed measured. ``state_keys`` (for ``--validation dynamics``) are the arm's state as the modalities
+hold it: setting 1 ``link_angle, target_angle, joint_vel`` (the target is fixed, so phi turns with -q1 and
+the dynamics are rotation invariant; r and the target's position are constants of an episode, so the
+recorded values are the rollout's); setting 2 ``fingertip_to_target, joint_vel`` (the policy sees the
+recorded images during rollouts). Measured: the dynamics loss does not pick the oracle (it prefers
+all-ones on 1 of 3 seeds and a poor mask on another, even with an exact forward model and noise-free
+demos). A likely reason, not verified: its unweighted squared error is dominated by the joint velocities of
+the approach (10 val demos; one that turns the other way dominates), not by the final offset that
+separates all-ones from the oracle. With ``action_noise`` > 0 the forward model, fit on
+(s, clean action, s'), also cannot explain the executed noise (held-out MSE ~0.3, vs 2e-5 without noise).
+
+Sizes and speed (2-core machine shared with other jobs, so timings are noisy). MuJoCo steps at ~30k
+steps/s; one 64 px render ~4-5 ms, 32 px ~3 ms (EGL, Mesa llvmpipe). Setting 1 (50/10/10 demos, the
+default; the effect is weaker with the paper's 100) synthesizes in ~1 s in-process; setting 2 (20/10/10)
+in ~8 s with 2 forked workers. BC (one thread): setting 1 ~3-13 s per mask; setting 2 with the image
+~17 s at 32 px and ~1.5 s/epoch at 64 px (too slow for a search: use ``image_size=32``). 50 evaluation
+episodes: ~0.3 s (setting 1), ~10-12 s (setting 2, rendering). Forked workers, never after this process
+rendered (Mesa hangs the child); same seed, same bytes, whatever the worker count. ``MUJOCO_GL``
+defaults to ``egl``.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+import multiprocessing as mp
+import os
+from collections.abc import Iterator, Mapping
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from tqdm import tqdm
+
+from mil_tune.data import DataConfig, Demo, Modality, write_split
+from mil_tune.errors import ConfigError
+from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
+from mil_tune.tasks.base import Controller, EvalResult, Metric, Task
+
+L1, L2 = 0.1, 0.11                 # link lengths (m), from reacher.xml
+SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
+TOP_HALF = {"train": True, "val": False, "test": False}   # setting 1: where each environment's targets lie
+CAMERA = {"distance": 0.75, "elevation": -90.0, "azimuth": 90.0, "lookat": (0.0, 0.0, 0.0), "trackbodyid": -1}
+SIZES = {1: (50, 10, 10), 2: (20, 10, 10)}               # (train, val, test) demos when an option is 0
+
+
+@spec
+class ReacherOptions:
+    setting: Literal[1, 2] = 1      # 1: low-dim, top/bottom shift; 2: image + low-dim, no shift
+    n_train: NonNegInt = 0          # 0: the setting's default (setting 1: 50/10/10, setting 2: 20/10/10)
+    n_val: NonNegInt = 0
+    n_test: NonNegInt = 0
+    horizon: PosInt = 50
+    image_size: PosInt = 64
+    kp: PosFloat = 0.3
+    kd: NonNegFloat = 0.06
+    action_noise: NonNegFloat = 0.1  # std of the Gaussian noise added to the executed action in demos
+    labels: Literal["clean", "executed"] = "clean"  # record the expert's action, or the noisy one executed
+    target_split: Literal["auto", "halves", "disc"] = "auto"  # halves: train y > 0, val/test y < 0
+    arm_start: Literal["auto", "rotated", "uniform", "standard"] = "auto"  # uniform: q1 on the whole circle
+    min_radius: PosFloat = 0.05
+    max_radius: PosFloat = 0.2
+    success_radius: PosFloat = 0.02
+    redundant: Literal["none", "sincos", "copy", "target_copy"] = "none"  # setting 1
+    workers: PosInt = 2
+
+
+# --- geometry and the expert --------------------------------------------------------------------------
+def wrap(x: float | np.ndarray) -> Any:
+    """An angle in [-pi, pi)."""
+    return (np.asarray(x) + np.pi) % (2 * np.pi) - np.pi
+
+
+def inverse_kinematics(target: np.ndarray) -> tuple[float, float]:
+    """Joint angles (q1, q2) that put the fingertip on `target`, elbow at q2 >= 0."""
+    r2 = float(target[0] ** 2 + target[1] ** 2)
+    c2 = np.clip((r2 - L1 ** 2 - L2 ** 2) / (2 * L1 * L2), -1.0, 1.0)
+    q2 = float(np.arccos(c2))
+    q1 = math.atan2(target[1], target[0]) - math.atan2(L2 * math.sin(q2), L1 + L2 * math.cos(q2))
+    return q1, q2
+
+
+def expert_action(q: np.ndarray, qd: np.ndarray, target: np.ndarray, kp: float, kd: float) -> np.ndarray:
+    """PD on the IK joint errors (shoulder error wrapped), clipped to the actuators' range."""
+    q1s, q2s = inverse_kinematics(target)
+    err = np.array([wrap(q1s - q[0]), q2s - q[1]])
+    return np.clip(kp * err - kd * np.asarray(qd), -1.0, 1.0)
+
+
+def sample_target(rng: np.random.Generator, top: bool | None, lo: float, hi: float) -> np.ndarray:
+    """Uniform over the annulus lo <= r <= hi; `top` True: y > 0, False: y < 0, None: the whole disc."""
+    while True:
+        p = rng.uniform(-hi, hi, 2)
+        r = float(np.hypot(*p))
+        if lo <= r <= hi and (top is None or (p[1] > 0) == top) and p[1] != 0.0:
+            return p
+
+
+# --- the environment ------------------------------------------------------------------------------------
+class Sim:
+    """This process's Reacher-v5 (the unwrapped MujocoEnv) and, for images, a mujoco.Renderer on its model."""
+
+    def __init__(self, size: int | None) -> None:
+        os.environ.setdefault("MUJOCO_GL", "egl")  # headless; read when the first GL context is made
+        import gymnasium as gym
+        import mujoco
+
+        self.env = gym.make("Reacher-v5").unwrapped
+        self.renderer = None
+        if size:
+            self.renderer = mujoco.Renderer(self.env.model, size, size)
+            self.camera = mujoco.MjvCamera()  # a free camera straight above the arena
+            self.camera.distance, self.camera.elevation = CAMERA["distance"], CAMERA["elevation"]
+            self.camera.azimuth, self.camera.lookat[:] = CAMERA["azimuth"], CAMERA["lookat"]
+
+    def render(self) -> np.ndarray:
+        assert self.renderer is not None
+        self.renderer.update_scene(self.env.data, self.camera)
+        return self.renderer.render()
+
+    def close(self) -> None:
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+        self.env.close()
+
+
+_SIM: Sim | None = None
+_SIM_KEY: tuple = ()
+_GL_PID = -1        # the process that made a GL context: forking it hangs the child's renderer (Mesa)
+
+
+def _sim(size: int | None) -> Sim:
+    """This process's simulator for images of `size` px (None: no renderer); one per process."""
+    global _SIM, _SIM_KEY, _GL_PID
+    key = (os.getpid(), size)
+    if _SIM is not None and key == _SIM_KEY:
+        return _SIM
+    if _SIM is not None and _SIM_KEY[0] == os.getpid():
+        _SIM.close()
+    _SIM, _SIM_KEY = Sim(size), key
+    if size:
+        if os.getpid() != _GL_PID:  # after mujoco.egl's own exit hook (LIFO): free the context first
+            atexit.register(close_sim)
+        _GL_PID = os.getpid()
+    return _SIM
+
+
+def close_sim() -> None:
+    """Release this process's simulator (and its GL context)."""
+    global _SIM, _SIM_KEY
+    if _SIM is not None and _SIM_KEY[0] == os.getpid():
+        _SIM.close()
+    _SIM, _SIM_KEY = None, ()
+
+
+class ReacherTask(Task):
+    """Reach a target with a two-link arm; setting 1 masks the shifting Cartesian target, setting 2 the image."""
+
+    name = "reacher"
+    Options = ReacherOptions
+    options: ReacherOptions
+    data_version = 1
+    metric = Metric("mean_reward", label="test reward", percent=False)
+
+    def __init__(self, **options: Any) -> None:
+        super().__init__(**options)
+        o = self.options
+        if o.setting == 2 and o.redundant != "none":
+            raise ConfigError("task 'reacher' option redundant: only setting 1 has redundant modalities")
+        if o.min_radius >= o.max_radius or o.max_radius > L1 + L2:
+            raise ConfigError(f"task 'reacher' options min_radius < max_radius <= {L1 + L2:.2f} (the arm's reach)")
+
+    # --- what the options resolve to ---------------------------------------------------------------------
+    @property
+    def state_keys(self) -> tuple[str, ...]:  # type: ignore[override]  # depends on the setting
+        if self.options.setting == 1:
+            return ("link_angle", "target_angle", "joint_vel")
+        return ("fingertip_to_target", "joint_vel")
+
+    @property
+    def halves(self) -> bool:
+        o = self.options
+        return o.target_split == "halves" or (o.target_split == "auto" and o.setting == 1)
+
+    @property
+    def arm_start(self) -> str:
+        o = self.options
+        if o.arm_start != "auto":
+            return o.arm_start
+        return "uniform" if o.setting == 1 else "standard"
+
+    def sizes(self) -> dict[str, int]:
+        d = SIZES[self.options.setting]
+        o = self.options
+        return {"train": o.n_train or d[0], "val": o.n_val or d[1], "test": o.n_test or d[2]}
+
+    def modalities(self) -> tuple[Modality, ...]:
+        if self.options.setting == 2:
+            return (Modality("image", ("image",)), Modality("joint_vel", ("joint_vel",)),
+                    Modality("target_pos", ("target_pos",)),
+                    Modality("fingertip_to_target", ("fingertip_to_target",)))
+        mods = [Modality(k, (k,)) for k in ("link_angle", "target_angle", "target_distance", "joint_vel",
+                                            "target_pos")]
+        extra = {"sincos": "link_angle_sincos", "copy": "target_distance_copy", "target_copy": "target_pos_copy"}
+        if self.options.redundant != "none":
+            k = extra[self.options.redundant]
+            mods.append(Modality(k, (k,)))
+        return tuple(mods)
+
+    def oracle_mask(self) -> dict[str, int]:
+        masked = {"image"} if self.options.setting == 2 else {"target_pos", "target_pos_copy"}
+        return {m.name: int(m.name not in masked) for m in self.modalities()}
+
+    def data_config(self, root: Path) -> DataConfig:
+        return DataConfig(splits={s: Path(root) / f"{s}.hdf5" for s in self.splits},
+                          modalities=self.modalities(), oracle_mask=self.oracle_mask())
+
+    # --- data and evaluation ------------------------------------------------------------------------------
+    def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
+        o = self.options
+        opts = asdict(o)
+        for split, n in self.sizes().items():
+            jobs = [(opts, seed, split, i) for i in range(n)]
+            workers = min(o.workers, n) if o.setting == 2 else 1  # setting 1 is faster than a process start
+            demos = list(_map(jobs, workers, f"reacher {split}", progress))
+            write_split(Path(root) / f"{split}.hdf5", demos,
+                        {"env": split, "task": self.name, "seed": seed, "setting": o.setting,
+                         "target_half": ("top" if TOP_HALF[split] else "bottom") if self.halves else "disc",
+                         "arm_start": self.arm_start})
+
+    def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
+        o = self.options
+        rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 7])
+        returns, dists = [], []
+        for _ in range(episodes):
+            sim = start_episode(self, rng, env)
+            controller.reset()
+            ret = 0.0
+            for _ in range(o.horizon):
+                a = np.asarray(controller.act(observe(self, sim)), np.float64).reshape(2)
+                a = np.clip(np.nan_to_num(a, nan=0.0), -1.0, 1.0)
+                ret += float(sim.env.step(a)[1])
+            returns.append(ret)
+            dists.append(fingertip_distance(sim))
+        dists_a = np.asarray(dists)
+        success = float(np.mean(dists_a < o.success_radius))
+        details = {"mean_reward": float(np.mean(returns)), "std_reward": float(np.std(returns)),
+                   "final_distance": float(dists_a.mean())}
+        return EvalResult(success, episodes, details, mean_return=float(np.mean(returns)))
+
+    def expert_controller(self) -> ExpertController:
+        return ExpertController(self.options)
+
+
+class ExpertController:
+    """The PD expert closed-loop, from setting 1's observations (link_angle, target_angle, ...)."""
+
+    def __init__(self, options: ReacherOptions) -> None:
+        self.o = options
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        s, c = (float(v) for v in obs["target_angle"])
+        r, q2 = float(obs["target_distance"][0]), float(obs["link_angle"][0])
+        # In the frame of the first link: q1 = 0 and the target at bearing phi.
+        target = np.array([r * c, r * s])
+        return expert_action(np.array([0.0, q2]), np.asarray(obs["joint_vel"], np.float64), target,
+                             self.o.kp, self.o.kd)
+
+
+# --- episodes -------------------------------------------------------------------------------------------
+def start_episode(task: ReacherTask, rng: np.random.Generator, split: str) -> Sim:
+    """Reset Reacher-v5 (seeded from `rng`), then place the target (and, if uniform, the first joint)."""
+    o = task.options
+    sim = _sim(o.image_size if o.setting == 2 else None)
+    env = sim.env
+    env.reset(seed=int(rng.integers(2 ** 31)))
+    top = TOP_HALF[split] if task.halves else None
+    target = sample_target(rng, top, o.min_radius, o.max_radius)
+    qpos, qvel = env.data.qpos.copy(), env.data.qvel.copy()
+    if task.arm_start == "uniform":
+        qpos[0] = rng.uniform(-np.pi, np.pi)
+    elif task.arm_start == "rotated" and task.halves and not TOP_HALF[split]:
+        qpos[0] += np.pi  # the whole scene turned half a turn about the base: bottom-half targets
+    qpos[2:4] = target
+    env.set_state(qpos, qvel)  # runs mj_forward: body positions are current
+    return sim
+
+
+def fingertip_distance(sim: Sim) -> float:
+    return float(np.linalg.norm((sim.env.get_body_com("fingertip") - sim.env.get_body_com("target"))[:2]))
+
+
+def observe(task: ReacherTask, sim: Sim) -> dict[str, np.ndarray]:
+    """The observation keys of the task's setting, from the simulator's state."""
+    data = sim.env.data
+    q, qd, target = data.qpos[:2].copy(), data.qvel[:2].copy(), data.qpos[2:4].copy()
+    f32 = lambda *xs: np.array(xs, np.float32)  # noqa: E731
+    if task.options.setting == 2:
+        tip = sim.env.get_body_com("fingertip")[:2]
+        return {"image": np.ascontiguousarray(sim.render(), np.uint8), "joint_vel": f32(*qd),
+                "target_pos": f32(*target), "fingertip_to_target": f32(*(tip - target))}
+    phi = math.atan2(target[1], target[0]) - q[0]
+    r = float(np.hypot(*target))
+    obs = {"link_angle": f32(q[1]), "target_angle": f32(math.sin(phi), math.cos(phi)),
+           "target_distance": f32(r), "joint_vel": f32(*qd), "target_pos": f32(*target)}
+    extra = task.options.redundant
+    if extra == "sincos":
+        obs["link_angle_sincos"] = f32(math.sin(q[1]), math.cos(q[1]))
+    elif extra == "copy":
+        obs["target_distance_copy"] = obs["target_distance"].copy()
+    elif extra == "target_copy":
+        obs["target_pos_copy"] = obs["target_pos"].copy()
+    return obs
+
+
+def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> Demo:
+    opts, seed, env, index = args
+    task = ReacherTask(**opts)
+    o = task.options
+    rng = np.random.default_rng([seed, SPLIT_SEEDS[env], index])
+    sim = start_episode(task, rng, env)
+    rows, nexts, actions, rewards = [], [], [], []
+    obs = observe(task, sim)
+    for _ in range(o.horizon):
+        data = sim.env.data
+        a = expert_action(data.qpos[:2], data.qvel[:2], data.qpos[2:4], o.kp, o.kd)
+        executed = np.clip(a + o.action_noise * rng.standard_normal(2), -1.0, 1.0)
+        reward = float(sim.env.step(executed)[1])
+        nxt = observe(task, sim)
+        rows.append(obs)
+        nexts.append({k: nxt[k] for k in task.state_keys})
+        actions.append(a if o.labels == "clean" else executed)
+        rewards.append(reward)
+        obs = nxt
+    stack = lambda rs: {k: np.stack([r[k] for r in rs]) for k in rs[0]}  # noqa: E731
+    dones = np.zeros(o.horizon, np.int64)
+    dones[-1] = 1
+    return Demo(stack(rows), np.asarray(actions, np.float32), stack(nexts), np.asarray(rewards, np.float32),
+                dones, attrs={"success": int(fingertip_distance(sim) < o.success_radius),
+                              "target": sim.env.data.qpos[2:4].copy()})
+
+
+def _map(jobs: list[Any], workers: int, desc: str, progress: bool) -> Iterator[Demo]:
+    bar = dict(total=len(jobs), desc=desc, disable=not progress, leave=False)
+    # Daemonic processes may not have children. A child forked after this process rendered hangs in its
+    # first render (measured: Mesa's EGL state survives even env.close()); spawn would re-import the
+    # caller's __main__, which unguarded scripts do not survive. So: fork before any render, else in-process.
+    if workers <= 1 or mp.current_process().daemon or os.getpid() == _GL_PID or os.name == "nt":
+        yield from tqdm(map(_demo_job, jobs), **bar)
+        return
+    with mp.get_context("fork").Pool(workers) as pool:
+        yield from tqdm(pool.imap(_demo_job, jobs, chunksize=2), **bar)

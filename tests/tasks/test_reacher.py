@@ -1,0 +1,214 @@
+"""Reacher task: the top/bottom split, each modality against the simulator, the expert, determinism, images."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from mil_tune.data import load_dataset
+from mil_tune.data.spec import Kind
+from mil_tune.tasks import reacher as R
+from mil_tune.tasks.reacher import ReacherTask
+
+SMALL1 = dict(setting=1, n_train=6, n_val=3, n_test=3)
+SMALL2 = dict(setting=2, n_train=3, n_val=2, n_test=1, image_size=32)
+
+
+def _digest(root: Path) -> dict[str, str]:
+    out = {}
+    for split in ("train", "val", "test"):
+        with h5py.File(root / f"{split}.hdf5", "r") as f:
+            h = hashlib.sha1()
+            for d in sorted(f["data"]):
+                g = f["data"][d]
+                for group in ("obs", "next_obs"):
+                    for k in sorted(g[group]):
+                        h.update(np.asarray(g[group][k]).tobytes())
+                for k in ("actions", "rewards", "dones"):
+                    h.update(np.asarray(g[k]).tobytes())
+            out[split] = h.hexdigest()
+    return out
+
+
+def test_importing_the_tasks_does_not_import_mujoco():
+    code = ("import sys, mil_tune.tasks, mil_tune.tasks.reacher; "
+            "print(any(m in sys.modules for m in ('mujoco', 'gymnasium')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
+
+
+# Setting 2 first: its determinism test forks workers, which is only done before this process renders.
+def test_setting2_same_seed_same_bytes_whatever_the_workers(tmp_path):
+    ReacherTask(**SMALL2, workers=1).synthesize(tmp_path / "a", seed=5, progress=False)
+    ReacherTask(**SMALL2, workers=2).synthesize(tmp_path / "b", seed=5, progress=False)
+    assert _digest(tmp_path / "a") == _digest(tmp_path / "b")
+    cfg = ReacherTask(**SMALL2).data_config(tmp_path / "a")
+    ds = load_dataset(cfg, ("train", "val", "test"))
+    assert ds.features["image"].kind is Kind.RGB and ds.features["image"].shape == (32, 32, 3)
+    assert ds.train.obs["image"].dtype == np.uint8 and ds.train.num_demos == 3
+    task = ReacherTask(**SMALL2)
+    assert cfg.oracle() == (0, 1, 1, 1) and task.state_keys == ("fingertip_to_target", "joint_vel")
+    with h5py.File(tmp_path / "a" / "train.hdf5", "r") as f:   # next_obs: the state keys, for the forward model
+        assert set(f["data/demo_0/next_obs"]) == set(task.state_keys)
+
+
+def test_setting2_image_is_top_down_and_follows_the_target():
+    task = ReacherTask(setting=2)
+    sim = R.start_episode(task, np.random.default_rng(0), "test")
+    img = R.observe(task, sim)["image"]
+    assert img.shape == (64, 64, 3) and img.dtype == np.uint8
+    env = sim.env
+    qpos, qvel = env.data.qpos.copy(), env.data.qvel.copy()
+    images = []
+    targets = ((-0.15, 0.0), (0.0, 0.15), (0.0, -0.15))   # off the arm, which starts along +x
+    for target in targets:
+        qpos[2:4] = target
+        env.set_state(qpos, qvel)
+        images.append(R.observe(task, sim)["image"].astype(int))
+    for i in range(3):
+        for j in range(i + 1, 3):
+            assert (images[i] != images[j]).any()
+    # Image right is +x, image up is +y. The target is darker than the floor: where an image is darker than
+    # the one with the target elsewhere, its target is.
+    for k, (x, y) in enumerate(targets):
+        darker = (images[k] - images[(k + 1) % 3]).sum(-1)
+        row, col = np.unravel_index(np.argmin(darker), darker.shape)
+        assert darker[row, col] < -150
+        assert np.sign(round((col - 31.5) / 8)) == np.sign(x) and np.sign(round((31.5 - row) / 8)) == np.sign(y)
+
+
+def test_setting2_modalities_against_the_simulator():
+    task = ReacherTask(setting=2)
+    sim = R.start_episode(task, np.random.default_rng(3), "val")
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        gym_obs = sim.env.step(rng.uniform(-1, 1, 2))[0]   # gymnasium's own observation
+        obs = R.observe(task, sim)
+        np.testing.assert_allclose(obs["fingertip_to_target"], gym_obs[8:10], atol=1e-6)
+        np.testing.assert_allclose(obs["target_pos"], gym_obs[4:6], atol=1e-6)
+        np.testing.assert_allclose(obs["joint_vel"], gym_obs[6:8], rtol=1e-6, atol=1e-5)
+
+
+def test_setting1_split_targets_top_and_bottom(tmp_path):
+    task = ReacherTask(**SMALL1)
+    cfg = task.prepare(tmp_path, seed=1, progress=False)
+    ds = load_dataset(cfg, ("train", "val", "test"))
+    for split, top in (("train", True), ("val", False), ("test", False)):
+        t = ds.splits[split].obs["target_pos"]
+        assert ((t[:, 1] > 0) if top else (t[:, 1] < 0)).all(), split
+        r = np.hypot(t[:, 0], t[:, 1])
+        assert (r >= task.options.min_radius - 1e-6).all() and (r <= task.options.max_radius + 1e-6).all()
+        with h5py.File(cfg.splits[split], "r") as f:
+            assert f["data"].attrs["target_half"] == ("top" if top else "bottom")
+    rng = np.random.default_rng(0)
+    assert all(R.sample_target(rng, True, 0.05, 0.2)[1] > 0 for _ in range(500))
+    assert all(R.sample_target(rng, False, 0.05, 0.2)[1] < 0 for _ in range(500))
+    # Evaluation environments too.
+    for split, sign in (("train", 1), ("test", -1), ("val", -1)):
+        sim = R.start_episode(task, np.random.default_rng(9), split)
+        assert sign * sim.env.data.qpos[3] > 0
+    assert cfg.oracle() == (1, 1, 1, 1, 0)
+    assert set(task.state_keys) <= set(cfg.keys)
+    assert ds.train.num_demos == 6 and set(ds.train.lengths) == {50}
+    assert np.abs(ds.train.actions).max() <= 1.0
+
+
+def test_setting1_modalities_against_the_simulator():
+    task = ReacherTask(setting=1, redundant="sincos")
+    sim = R.start_episode(task, np.random.default_rng(2), "test")
+    env, rng = sim.env, np.random.default_rng(5)
+    for _ in range(20):
+        gym_obs = env.step(rng.uniform(-1, 1, 2))[0]
+        obs = R.observe(task, sim)
+        env.set_state(env.data.qpos.copy(), env.data.qvel.copy())  # body positions lag mj_step by a substep
+        q1, q2 = env.data.qpos[:2]
+        target = env.get_body_com("target")[:2]
+        np.testing.assert_allclose(target, env.data.qpos[2:4], atol=1e-9)     # qpos[2:4] is the target
+        np.testing.assert_allclose(obs["target_pos"], target, atol=1e-6)
+        np.testing.assert_allclose(obs["link_angle"], [q2], atol=1e-6)
+        np.testing.assert_allclose(gym_obs[[0, 2]], [math.cos(q1), math.sin(q1)], atol=1e-9)
+        # The target's bearing seen from the first link: rotate the target into that link's frame.
+        link = env.get_body_com("body1")[:2] - env.get_body_com("body0")[:2]
+        cross, dot = link[0] * target[1] - link[1] * target[0], link @ target
+        phi = math.atan2(cross, dot)
+        np.testing.assert_allclose(obs["target_angle"], [math.sin(phi), math.cos(phi)], atol=1e-5)
+        np.testing.assert_allclose(obs["target_distance"], [np.linalg.norm(target)], atol=1e-6)
+        np.testing.assert_allclose(obs["joint_vel"], gym_obs[6:8], rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(obs["link_angle_sincos"], [math.sin(q2), math.cos(q2)], atol=1e-6)
+
+
+def test_inverse_kinematics_puts_the_fingertip_on_the_target():
+    task = ReacherTask(setting=1)
+    sim = R.start_episode(task, np.random.default_rng(0), "train")
+    env = sim.env
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        target = R.sample_target(rng, None, 0.05, 0.2)
+        q1, q2 = R.inverse_kinematics(target)
+        assert q2 >= 0
+        qpos = env.data.qpos.copy()
+        qpos[:4] = (q1, q2, *target)
+        env.set_state(qpos, np.zeros(4))
+        assert R.fingertip_distance(sim) < 1e-6
+
+
+@pytest.mark.parametrize("env", ["test", "val", "train"])
+def test_expert_reward(env):
+    task = ReacherTask(setting=1)
+    res = task.evaluate(task.expert_controller(), seed=0, episodes=20, env=env)
+    # Measured: -3.98 (test, 100 episodes); these 20 episodes (seed 0): test -3.79, val -4.33, train -4.83
+    # (episodes differ a lot: std ~1.5). 100 % success everywhere.
+    assert res.mean_return > -5.0 and res.success_rate == 1.0, res
+    assert res.details["mean_reward"] == res.mean_return and res.episodes == 20
+
+
+def test_still_policy_is_poor():
+    class Still:
+        def reset(self):
+            pass
+
+        def act(self, obs):
+            return np.zeros(2)
+
+    res = ReacherTask(setting=1).evaluate(Still(), seed=0, episodes=10)
+    assert res.success_rate == 0.0 and res.mean_return < -7.0
+
+
+def test_setting1_same_seed_same_data(tmp_path):
+    task = ReacherTask(**SMALL1)
+    task.synthesize(tmp_path / "a", seed=2, progress=False)
+    ReacherTask(**SMALL1).synthesize(tmp_path / "b", seed=2, progress=False)
+    task.synthesize(tmp_path / "c", seed=3, progress=False)
+    a, b, c = (_digest(tmp_path / x) for x in "abc")
+    assert a == b and a["train"] != c["train"]
+    e1 = task.evaluate(task.expert_controller(), seed=4, episodes=3)
+    e2 = task.evaluate(task.expert_controller(), seed=4, episodes=3)
+    assert e1.mean_return == e2.mean_return
+
+
+@pytest.mark.parametrize("redundant,extra,bit", [("sincos", "link_angle_sincos", 1),
+                                                 ("copy", "target_distance_copy", 1),
+                                                 ("target_copy", "target_pos_copy", 0)])
+def test_redundant_modalities(redundant, extra, bit):
+    task = ReacherTask(setting=1, redundant=redundant)
+    cfg = task.data_config(Path("/nonexistent"))
+    assert cfg.names[-1] == extra and cfg.oracle() == (1, 1, 1, 1, 0, bit)
+
+
+def test_bad_options():
+    from mil_tune.errors import ConfigError
+
+    for bad, message in ((dict(setting=3), "option setting: Input should be 1 or 2"),
+                         (dict(redundant="nope"), "option redundant"), (dict(setting=2, redundant="sincos"),
+                                                                         "only setting 1"),
+                         (dict(target_split="left"), "option target_split"), (dict(arm_start="nope"), "arm_start"),
+                         (dict(max_radius=0.5), "the arm's reach")):
+        with pytest.raises(ConfigError, match=message):
+            ReacherTask(**bad)
