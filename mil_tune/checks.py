@@ -89,7 +89,8 @@ def _host_port(address: str) -> tuple[str, int]:
 
 
 def check_address(address: str | None) -> None:
-    """A Ray address that answers on TCP within seconds; Ray's own timeouts shortened for what follows."""
+    """A Ray address that answers on TCP within seconds (what then answers is Ray's to say, in seconds too:
+    `ray_environment` shortens its retries)."""
     if address in (None, "", "local"):
         return
     if address == "auto":
@@ -108,8 +109,6 @@ def check_address(address: str | None) -> None:
         raise ConfigError(f"resources.address {address}: no answer within {CONNECT_TIMEOUT_S:.0f} s") from None
     except OSError as e:
         raise ConfigError(f"resources.address {address}: {e.strerror or e}; is a Ray head running there?") from None
-    for key, value in RAY_CONNECT_ENV.items():
-        os.environ.setdefault(key, value)
 
 
 def ray_environment(address: str | None) -> None:
@@ -120,6 +119,18 @@ def ray_environment(address: str | None) -> None:
     host = None if address in (None, "", "local") else _host_port(address)[0]
     if host is None or is_loopback(host):
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    if host is not None:  # joining a cluster: fail in seconds where Ray would retry for minutes
+        for key, value in RAY_CONNECT_ENV.items():
+            os.environ.setdefault(key, value)
+
+
+def check_local_gpus(address: str | None, wanted: float | None) -> None:
+    """Before anything starts: a local Ray sees this machine's CUDA devices, and no more."""
+    if address or not wanted:
+        return
+    import torch
+
+    check_gpus(wanted, {"GPU": float(torch.cuda.device_count())})
 
 
 def check_gpus(wanted: float, cluster: dict[str, float]) -> None:
@@ -129,5 +140,5 @@ def check_gpus(wanted: float, cluster: dict[str, float]) -> None:
                           "(on an autoscaling cluster, start a GPU node first)")
 
 
-__all__ = ["RAY_CONNECT_ENV", "check_address", "check_gpus", "check_output", "check_tracking", "is_loopback",
-           "ray_environment"]
+__all__ = ["RAY_CONNECT_ENV", "check_address", "check_gpus", "check_local_gpus", "check_output", "check_tracking",
+           "is_loopback", "ray_environment"]

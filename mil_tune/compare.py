@@ -337,10 +337,12 @@ def _overrides(args: Any) -> list[tuple[str, Any]]:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
+        from mil_tune.checks import ray_environment
         from mil_tune.config import builtin_config, load_experiment
         from mil_tune.tasks import DEFAULT_TASK
 
         exp = load_experiment(args.config or builtin_config(args.task or DEFAULT_TASK), _overrides(args))
+        ray_environment(exp.resources.address)  # before ray is imported
         run_compare(exp, args.output, args.cache, args.quiet)
     except MilTuneError as e:
         print(f"mil_tune: error: {e}", file=sys.stderr)

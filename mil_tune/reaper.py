@@ -7,7 +7,8 @@ its DashboardAgent and RuntimeEnvAgent live on for about a minute after a kill -
 they report the raylet's death to a GCS that is gone. The next start in the same run directory reaps
 leftovers too (`reap`), which covers the case where the watchdog itself was killed.
 
-    python -m mil_tune.reaper DIR      # the watchdog: reap DIR once stdin closes
+    python -m mil_tune.reaper DIR PID  # the watchdog: once stdin closes, reap DIR (sparing PID, the driver,
+                                       # which may still be exiting normally)
 """
 
 from __future__ import annotations
@@ -37,21 +38,21 @@ def _uses(pid: int, root: str) -> bool:
         return False
 
 
-def processes_using(root: Path) -> list[int]:
-    """Pids (other than this process) whose cwd, command line or open files are under `root`."""
+def processes_using(root: Path, spare: int | None = None) -> list[int]:
+    """Pids (other than this process and `spare`) whose cwd, command line or open files are under `root`."""
     if not Path("/proc").is_dir():
         return []
     prefix = os.path.realpath(root).rstrip("/") + "/"
-    me = os.getpid()
-    return [int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit() and int(p.name) != me
+    skip = {os.getpid(), spare}
+    return [int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit() and int(p.name) not in skip
             and _uses(int(p.name), prefix)]
 
 
-def reap(root: Path, rounds: int = 5) -> int:
-    """SIGKILL every process using `root` (they ignore SIGTERM); how many were killed."""
+def reap(root: Path, spare: int | None = None, rounds: int = 5) -> int:
+    """SIGKILL every process using `root` but `spare` (they ignore SIGTERM); how many were killed."""
     killed = 0
     for _ in range(rounds):
-        pids = processes_using(root)
+        pids = processes_using(root, spare)
         if not pids:
             break
         for pid in pids:
@@ -64,19 +65,25 @@ def reap(root: Path, rounds: int = 5) -> int:
     return killed
 
 
+_WATCHDOGS: list[subprocess.Popen] = []  # held for the driver's life: their stdin closes only when it ends
+
+
 def start_watchdog(root: Path) -> subprocess.Popen:
     """The watchdog of `root`, in its own session (out of reach of Ctrl-C and of the driver's group)."""
-    return subprocess.Popen([sys.executable, "-m", "mil_tune.reaper", str(root)], stdin=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "mil_tune.reaper", str(root), str(os.getpid())],
+                            stdin=subprocess.PIPE,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
                             close_fds=True, cwd="/")
+    _WATCHDOGS.append(proc)
+    return proc
 
 
-def _watch(root: Path) -> None:
+def _watch(root: Path, driver: int) -> None:
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)
-    sys.stdin.buffer.read()  # EOF: the driver is gone, however it ended
-    reap(root)
+    sys.stdin.buffer.read()  # EOF: the driver is gone or going, however it ended
+    reap(root, spare=driver)
 
 
 if __name__ == "__main__":
-    _watch(Path(sys.argv[1]))
+    _watch(Path(sys.argv[1]), int(sys.argv[2]))

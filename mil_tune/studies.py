@@ -301,6 +301,7 @@ def parser() -> Any:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
+        from mil_tune.checks import ray_environment
         from mil_tune.config import builtin_config, load_experiment, parse_value
         from mil_tune.run import pairs
 
@@ -309,6 +310,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"--{flag} must be at least 1")
         sets = [(k, parse_value(v)) for k, v in pairs(args.sets, "--set")]
         exp = load_experiment(args.config or builtin_config(args.task or "toy"), sets)
+        ray_environment(exp.resources.address)  # before ray is imported
         if args.study == "fidelity":
             fidelity(exp, args.output, args.cache, args.repeats, args.quiet)
         elif args.study == "ordering":

@@ -13,19 +13,129 @@ import hashlib
 import json
 import logging
 import math
+import os
 import time
+import uuid
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 from mlflow.entities import Dataset as MlflowDataset
 from mlflow.entities import DatasetInput, InputTag, Metric, Param
+from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from ray.tune import Callback
 
 EPOCH_METRICS = ("train_loss", "holdout_loss", "best_holdout", "val_loss")
 CONTEXTS = {"train": "training", "val": "validation", "test": "test"}
 logging.getLogger("mlflow").setLevel(logging.WARNING)  # no "Creating initial MLflow database tables"
+
+
+class BufferedClient:
+    """An MlflowClient whose writes survive a tracking server going away.
+
+    A write that cannot reach the server (connection refused, timeout, HTTP 5xx) is queued, with the time
+    it was made, and later writes queue behind it, in order; the queue is sent as soon as the server
+    answers again (tried at most every `retry_every_s`, so a dead server costs no time per call). A run
+    created while the server is away gets a placeholder id, mapped to the server's id when it is created.
+    `flush` waits a while for the server; `unlogged` names the runs with writes still queued. Reads go
+    straight to the server. For an HTTP server, MLflow's own retries (up to 4 minutes per call) are off.
+    """
+
+    WRITES = ("log_batch", "log_inputs", "log_outputs", "set_tag", "set_terminated", "log_artifact", "update_run")
+
+    def __init__(self, uri: str, retry_every_s: float = 5.0) -> None:
+        if uri.startswith(("http://", "https://")):
+            os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "0")
+            os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "5")
+        os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
+        self.raw = MlflowClient(uri)
+        self.retry_every_s = retry_every_s
+        self.queue: deque[tuple[str, tuple, dict]] = deque()
+        self.ids: dict[str, str] = {}  # placeholder -> the server's run id
+        self.names: dict[str, str] = {}  # run ref -> run name (for `unlogged`)
+        self.dropped: list[str] = []  # writes the server refused (not a connection problem)
+        self.down_until = 0.0
+
+    def __getattr__(self, name: str) -> Any:
+        if name in self.WRITES:
+            return lambda *args, **kw: self._write(name, args, kw)
+        return getattr(self.raw, name)
+
+    def create_run(self, experiment_id: str, run_name: str | None = None, tags: dict | None = None) -> Any:
+        ref = f"pending-{uuid.uuid4().hex}"
+        self.names[ref] = run_name or ref
+        self._write("create_run", (ref, experiment_id), {"run_name": run_name, "tags": tags,
+                                                          "start_time": int(time.time() * 1000)})
+        return SimpleNamespace(info=SimpleNamespace(run_id=self.ids.get(ref, ref)))
+
+    def resolve(self, ref: str) -> str | None:
+        """The server's id of a run (None while it is not created there)."""
+        return self.ids.get(ref, None if ref.startswith("pending-") else ref)
+
+    def healthy(self) -> bool:
+        return not self.queue and time.time() >= self.down_until
+
+    def _write(self, method: str, args: tuple, kw: dict) -> None:
+        if method == "set_terminated" and "end_time" not in kw:
+            kw = {**kw, "end_time": int(time.time() * 1000)}
+        self.queue.append((method, args, kw))
+        self.pump()
+
+    def _send(self, method: str, args: tuple, kw: dict) -> None:
+        if method == "create_run":
+            ref, experiment_id = args
+            self.ids[ref] = self.raw.create_run(experiment_id, **kw).info.run_id
+            self.names[self.ids[ref]] = self.names.get(ref, ref)
+            return
+        run = self.ids.get(args[0], args[0]) if args and isinstance(args[0], str) else None
+        if run is not None and run.startswith("pending-"):
+            raise LookupError(run)  # its create_run is still queued (cannot happen: the queue is in order)
+        getattr(self.raw, method)(*((run,) + args[1:] if run is not None else args), **kw)
+
+    def pump(self) -> None:
+        """Send what is queued, in order, unless the server was found away less than `retry_every_s` ago."""
+        if time.time() < self.down_until:
+            return
+        while self.queue:
+            method, args, kw = self.queue[0]
+            try:
+                self._send(method, args, kw)
+            except MlflowException as e:
+                if _transient(e):
+                    self.down_until = time.time() + self.retry_every_s
+                    return
+                self.dropped.append(f"{method} {self.names.get(str(args[0]), args[0])}: {str(e)[:200]}")
+            self.queue.popleft()
+
+    def flush(self, timeout_s: float = 30.0) -> list[str]:
+        """Try for up to `timeout_s` to send the queue; the runs whose writes are still not on the server."""
+        deadline = time.time() + timeout_s
+        while self.queue and time.time() < deadline:
+            self.down_until = min(self.down_until, time.time())
+            self.pump()
+            if self.queue:
+                time.sleep(min(1.0, max(0.0, deadline - time.time())))
+        return self.unlogged()
+
+    def unlogged(self) -> list[str]:
+        refs = {str(args[0]) for _, args, _ in self.queue if args}
+        return sorted({self.names.get(r, self.names.get(self.ids.get(r, ""), r)) for r in refs})
+
+
+def _transient(e: MlflowException) -> bool:
+    """A connection problem (worth retrying later), not a refusal by the server."""
+    import requests
+
+    cause = e.__cause__ or e.__context__
+    if isinstance(cause, requests.RequestException | OSError):
+        return True
+    try:
+        return int(e.get_http_status_code()) >= 500
+    except (TypeError, ValueError):
+        return False
 
 
 def default_tracking_uri(output: Path) -> str:
@@ -87,18 +197,26 @@ class MlflowTrialRuns(Callback):
         self.inputs = list(inputs)
         self.runs: dict[str, str] = {}
         self.logged: dict[str, set[int]] = {}  # epochs already written, per trial
-        self._client: MlflowClient | None = None
+        self._client: BufferedClient | None = None
 
     def __getstate__(self) -> dict[str, Any]:  # Tune pickles callbacks with the run config: no open client
         return {**self.__dict__, "_client": None}
 
     @property
-    def client(self) -> MlflowClient:
+    def client(self) -> BufferedClient:
         if self._client is None:
-            self._client = MlflowClient(self.tracking_uri)
+            self._client = BufferedClient(self.tracking_uri)
         return self._client
 
+    def use(self, client: BufferedClient) -> MlflowTrialRuns:
+        """Share the search's client (one queue, in order, for the parent's and the children's writes)."""
+        self._client = client
+        return self
+
     def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        if trial.trial_id in self.runs:  # Tune retries a trial whose worker or node was lost: same child run
+            self.client.set_tag(self.runs[trial.trial_id], "retries", str(trial.num_failures))
+            return
         mask = trial.config.get("mask", {})
         bits = "".join(str(mask.get(n, "?")) for n in self.names)
         repeat, variant = trial.config.get("repeat", 0), trial.config.get("variant", "none")
@@ -193,10 +311,8 @@ def log_search(client: MlflowClient, run_id: str, summary: dict[str, Any], artif
         client.log_artifact(run_id, str(path))
 
 
-def close_parent(client: MlflowClient, run_id: str, status: str) -> None:
-    run = client.get_run(run_id)
-    if run.info.status == "RUNNING":
-        client.set_terminated(run_id, status)
+def close_parent(client: Any, run_id: str, status: str) -> None:
+    client.set_terminated(run_id, status)
 
 
 def reopen_parent(client: MlflowClient, run_id: str) -> None:
@@ -204,5 +320,6 @@ def reopen_parent(client: MlflowClient, run_id: str) -> None:
     client.set_tag(run_id, "resumed", "true")
 
 
-__all__ = ["MlflowTrialRuns", "close_parent", "close_stale_children", "dataset_inputs", "default_tracking_uri",
-           "experiment_id", "file_digest", "log_flat", "log_search", "open_parent", "reopen_parent"]
+__all__ = ["BufferedClient", "MlflowTrialRuns", "close_parent", "close_stale_children", "dataset_inputs",
+           "default_tracking_uri", "experiment_id", "file_digest", "log_flat", "log_search", "open_parent",
+           "reopen_parent"]

@@ -25,7 +25,7 @@ from mil_tune.config import ValidationSpec
 from mil_tune.data import Dataset
 from mil_tune.dynamics import ForwardModel
 from mil_tune.losses import action_loss, augmented_loss, dynamics_loss
-from mil_tune.masks import Mask, mask_str
+from mil_tune.masks import Mask
 from mil_tune.policy import MaskedPolicy, Normalizer, PolicyConfig
 from mil_tune.policy.checkpoint import load_policy as load_policy_dir
 from mil_tune.policy.checkpoint import save_policy
@@ -86,13 +86,27 @@ def build_policy(context: SearchContext, mask: Mask, variant: str = "none") -> M
 
 
 def train_mask(config: dict[str, Any], context: SearchContext) -> None:
-    """Tune function trainable: train one mask, report each epoch, then the final loss and the policy."""
+    """Tune function trainable: train one mask, report each epoch, then the final loss and the policy.
+
+    A training that raises (a bad shape, a diverged loss) ends as a result carrying its error: the searcher
+    counts it as an infinite loss and the search goes on. Only a lost worker or node fails the trial in
+    Tune's sense, and Tune retries those.
+    """
     torch.set_num_threads(1)  # trials share the machine's cores; more threads per trial only contend
+    base = {"mask": "".join(str(config.get("mask", {}).get(n, "?")) for n in context.names),
+            "repeat": int(config.get("repeat", 0)), "variant": str(config.get("variant", "none")),
+            "node": ray.get_runtime_context().get_node_id()}
+    try:
+        _train(config, context, base)
+    except Exception as e:
+        tune.report({**base, METRIC: float("inf"), "done": True, "epoch": -1,
+                     "error": f"{type(e).__name__}: {e}"[:1000]})
+
+
+def _train(config: dict[str, Any], context: SearchContext, base: dict[str, Any]) -> None:
     device = torch.device("cuda" if torch.cuda.is_available() and tune.get_context().get_trial_resources()
                           .required_resources.get("GPU", 0) > 0 else "cpu")
-    mask = context.mask_of(config)
-    repeat = int(config.get("repeat", 0))
-    variant = str(config.get("variant", "none"))
+    mask, repeat, variant = context.mask_of(config), base["repeat"], base["variant"]
     if variant not in VARIANTS:
         raise ValueError(f"unknown training variant {variant!r}; choose one of {', '.join(VARIANTS)}")
     seed = context.training_seed(repeat)
@@ -101,8 +115,6 @@ def train_mask(config: dict[str, Any], context: SearchContext) -> None:
     train_cfg = context.train
     if variant == "dropout" and train_cfg.mask_dropout == 0:
         train_cfg = dataclasses.replace(train_cfg, mask_dropout=0.5)
-    base = {"mask": mask_str(mask), "repeat": repeat, "variant": variant}
-
     history: list[dict[str, float]] = []
     last_report = time.monotonic()
 
@@ -127,7 +139,7 @@ def train_mask(config: dict[str, Any], context: SearchContext) -> None:
     final = {**base, "epoch": result.epochs - 1, "best_epoch": result.best_epoch,
              "best_holdout": result.best_holdout, METRIC: as_loss(result.val_loss), "trained": True, "done": True,
              "train_samples_per_s": result.samples / max(result.train_s, 1e-9), "history": history,
-             "node": ray.get_runtime_context().get_node_id(), "device": str(device)}
+             "device": str(device)}
     if variant == "continuous":
         final["continuous_mask"] = [float(b) for b in policy.bits().detach().cpu()]
     with tempfile.TemporaryDirectory() as d:

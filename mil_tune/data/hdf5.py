@@ -183,13 +183,23 @@ def _read_split(name: str, path: Path, keys: tuple[str, ...], state_keys: tuple[
     return Split(name, path, cat, next_obs, np.concatenate(actions), starts, lengths_arr, attrs, labels)
 
 
-def _check_finite(split: Split) -> None:
-    if not np.isfinite(split.actions).all():
-        raise DataError(f"{split.name} split: {split.path}: actions contain NaN or inf")
-    for group, arrays in (("obs", split.obs), ("next_obs", split.next_obs)):
+MAX_ABS = 1e18  # beyond this, squares overflow float32 (the policy's inputs and losses): a unit mistake
+
+
+def _check_values(split: Split) -> None:
+    """Finite, and small enough that the normaliser's and the losses' squares stay finite."""
+    groups = [("actions", {"": split.actions}), ("obs", split.obs), ("next_obs", split.next_obs)]
+    for group, arrays in groups:
         for k, v in arrays.items():
-            if np.issubdtype(v.dtype, np.floating) and not np.isfinite(v).all():
-                raise DataError(f"{split.name} split: {split.path}: {group}/{k} contains NaN or inf")
+            if not np.issubdtype(v.dtype, np.floating) or v.size == 0:
+                continue
+            where = f"{group}/{k}" if k else group
+            if not np.isfinite(v).all():
+                raise DataError(f"{split.name} split: {split.path}: {where} contains NaN or inf")
+            peak = float(np.abs(v).max())
+            if peak > MAX_ABS:
+                raise DataError(f"{split.name} split: {split.path}: {where} has values up to {peak:.3g}; beyond "
+                                f"{MAX_ABS:.0e} their squares overflow float32 (rescale the key)")
 
 
 def _features(config: DataConfig, ref: Split) -> dict[str, Feature]:
@@ -235,7 +245,7 @@ def load_dataset(config: DataConfig, splits: Iterable[str] = ("train", "val"), s
         if name not in config.splits:
             raise DataError(f"data names no {name!r} split")
         split = _read_split(name, config.splits[name], keys, state_keys)
-        _check_finite(split)
+        _check_values(split)
         loaded[name] = split
     ref = loaded["train"] if "train" in loaded else next(iter(loaded.values()))
     features = _features(config, ref)

@@ -66,7 +66,9 @@ def build_summary(session: SearchSession, outcome: Outcome, test: dict[str, Any]
 
 
 def report(session: SearchSession, summary: dict[str, Any]) -> None:
-    """summary.json, the plots, and the outcome, the plots and the chosen policy in MLflow."""
+    """summary.json and the plots; the outcome, the plots and the chosen policy in MLflow. Writes the
+    tracking server could not take are waited for a while, and the runs still unlogged are named in the
+    summary (`mlflow.unlogged`)."""
     from mil_tune.mlflow_model import log_policy_model
     from mil_tune.pipeline.evaluate import policies_of
     from mil_tune.tracking import log_search
@@ -79,10 +81,16 @@ def report(session: SearchSession, summary: dict[str, Any]) -> None:
             plot_trial_losses(summary["trial_table"], plots / "trial_losses.png")]
     t = session.tracking
     ckpts = policies_of(summary["trial_table"], "".join(str(summary["mask"][n]) for n in names))
-    if ckpts:
+    if ckpts and not t.flush():  # the model is written directly: only once the server has taken the rest
         summary["mlflow"]["model_id"] = log_policy_model(t.client, t.experiment_id, t.parent_id, ckpts[0])
     write_json(out / "summary.json", summary)
     log_search(t.client, t.parent_id, summary, [out / "summary.json", *[m for m in made if m is not None]])
+    unlogged = t.flush()
+    if ckpts and "model_id" not in summary["mlflow"]:
+        unlogged.append("the chosen policy's MLflow model")
+    if unlogged:
+        summary["mlflow"]["unlogged"] = unlogged
+        write_json(out / "summary.json", summary)
 
 
 def run_search(exp: Any, opts: RunOptions, nested_in: str | None = None) -> dict[str, Any] | None:

@@ -19,7 +19,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from mil_tune.checks import check_address, check_output, check_tracking
+from mil_tune.checks import check_address, check_local_gpus, check_output, check_tracking
 from mil_tune.config import Experiment
 from mil_tune.masks import Mask
 from mil_tune.pipeline import tuner
@@ -115,6 +115,7 @@ def open_session(exp: Experiment, opts: RunOptions, nested_in: str | None = None
     check_output(run.path)
     check_tracking(exp.tracking.uri)
     check_address(exp.resources.address)
+    check_local_gpus(exp.resources.address, exp.resources.gpus_per_trial)
     prepared = prepare(exp, opts.cache_dir, progress=not opts.quiet)
     tuner.connect_ray(prepared.experiment.resources, run.path)
     run.create(prepared.experiment)

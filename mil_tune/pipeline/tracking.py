@@ -7,12 +7,11 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
-from mlflow.tracking import MlflowClient
-
 from mil_tune.config import to_plain
 from mil_tune.pipeline.prepare import Prepared
 from mil_tune.pipeline.rundir import EXPERIMENT_FILE, RunDir
 from mil_tune.tracking import (
+    BufferedClient,
     MlflowTrialRuns,
     close_parent,
     close_stale_children,
@@ -39,7 +38,7 @@ def flat_params(obj: Any, prefix: str = "") -> dict[str, str]:
 
 @dataclass
 class SearchTracking:
-    client: MlflowClient
+    client: BufferedClient
     uri: str
     experiment_id: str
     parent_id: str
@@ -51,12 +50,17 @@ class SearchTracking:
     def info(self) -> dict[str, str]:
         return {"tracking_uri": self.uri, "experiment_id": self.experiment_id, "parent_run_id": self.parent_id}
 
+    def flush(self, timeout_s: float = 30.0) -> list[str]:
+        """Wait (a while) for writes the tracking server could not take; the runs still not logged."""
+        return self.client.flush(timeout_s)
+
     def close(self) -> None:
         self.trial_runs.close_all("KILLED")
         close_parent(self.client, self.parent_id, self.status)
+        self.client.flush(10.0)
 
 
-def _new_parent(client: MlflowClient, prepared: Prepared, exp_id: str, nested_in: str | None, run: RunDir) -> str:
+def _new_parent(client: BufferedClient, prepared: Prepared, exp_id: str, nested_in: str | None, run: RunDir) -> str:
     exp, ds = prepared.experiment, prepared.dataset
     params = {**flat_params(to_plain(exp)), "modalities": ",".join(prepared.names),
               "train_demos": ds.train.num_demos, "val_demos": ds.val.num_demos}
@@ -73,7 +77,7 @@ def open_tracking(prepared: Prepared, run: RunDir, nested_in: str | None = None)
     """The parent run of this search: created (with the experiment and the datasets), or reopened."""
     exp = prepared.experiment
     uri = exp.tracking.uri or default_tracking_uri(run.path)
-    client = MlflowClient(uri)
+    client = BufferedClient(uri)
     saved = run.state.get("mlflow")
     if run.resume and saved:
         exp_id, parent = saved["experiment_id"], saved["parent_run_id"]
@@ -87,7 +91,7 @@ def open_tracking(prepared: Prepared, run: RunDir, nested_in: str | None = None)
     if not (run.resume and saved):
         client.log_inputs(parent, datasets=list(inputs.values()))
     trial_runs = MlflowTrialRuns(uri, exp_id, parent, prepared.names, [inputs[s] for s in ("train", "val")])
-    return SearchTracking(client, uri, exp_id, parent, trial_runs, inputs=inputs)
+    return SearchTracking(client, uri, exp_id, parent, trial_runs.use(client), inputs=inputs)
 
 
 __all__ = ["SearchTracking", "flat_params", "open_tracking"]

@@ -7,12 +7,17 @@ files from the run directory.
 
 from __future__ import annotations
 
+import contextlib
 import logging
-from collections.abc import Sequence
+import os
+import sys
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from mil_tune.config import ResourcesSpec
+from mil_tune.errors import ConfigError
 from mil_tune.pipeline.prepare import Prepared
 from mil_tune.pipeline.rundir import RunDir
 from searchers import CoordinateDescentSearcher, SearchPlan
@@ -29,6 +34,32 @@ def _project_code() -> dict[str, Any]:
     return {"py_modules": [mil_tune, searchers, trainables], "excludes": ["__pycache__", "*.pyc", "*.egg-info"]}
 
 
+@dataclass
+class HeldStderr:
+    drop: bool = False  # set: what was held is not written
+
+
+@contextlib.contextmanager
+def _native_stderr_held() -> Iterator[HeldStderr]:
+    """What C++ code writes to fd 2 inside the block, held back and written at its end unless dropped."""
+    import tempfile
+
+    held = HeldStderr()
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+") as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield held
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text = tmp.read()
+            if text and not held.drop:
+                sys.stderr.write(text)
+
+
 def connect_ray(resources: ResourcesSpec, key: Path) -> dict[str, float]:
     """Join `resources.address`, or start a local Ray (its own temp dir, a watchdog that reaps it when this
     driver dies, loopback only: `mil_tune.checks.ray_environment`), unless Ray runs already; then check
@@ -42,7 +73,13 @@ def connect_ray(resources: ResourcesSpec, key: Path) -> dict[str, float]:
         common = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.ERROR,
                   "configure_logging": True}
         if resources.address:
-            ray.init(address=resources.address, runtime_env=_project_code(), **common)
+            with _native_stderr_held() as held:
+                try:
+                    ray.init(address=resources.address, runtime_env=_project_code(), **common)
+                except (ConnectionError, TimeoutError, ValueError) as e:
+                    held.drop = True  # Ray's C++ retry warnings: the one line below says what they say
+                    raise ConfigError(f"resources.address {resources.address}: cannot join the Ray cluster "
+                                      f"({' '.join(str(e).split())[:200]})") from None
         else:
             temp = ray_dir(key)
             reap(temp)  # what a driver killed before it left behind

@@ -15,16 +15,27 @@ import hashlib
 import json
 import os
 import shutil
-from collections.abc import Mapping
+import sys
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
 from mil_tune.data import DataConfig
 from mil_tune.errors import ConfigError
+
+T = TypeVar("T")
+
+
+def progress(iterable: Iterable[T], total: int, desc: str, enabled: bool = True) -> Iterator[T]:
+    """A progress bar for synthesis, on a terminal only: piped or logged stderr stays free of bar frames, so
+    an error is one line there."""
+    from tqdm import tqdm
+
+    yield from tqdm(iterable, total=total, desc=desc, leave=False, disable=not (enabled and sys.stderr.isatty()))
 
 
 class Controller(Protocol):
@@ -117,6 +128,8 @@ class Task(abc.ABC):
         """The task's data for `seed`, synthesized once into `cache` and reused afterwards."""
         root = self.data_root(cache, seed)
         if not (root / "COMPLETE").exists():
+            if progress:
+                print(f"  synthesizing {self.name} data (seed {seed}) into {root}", flush=True)
             tmp = root.with_name(f".{root.name}.{os.getpid()}.tmp")
             shutil.rmtree(tmp, ignore_errors=True)
             tmp.mkdir(parents=True)

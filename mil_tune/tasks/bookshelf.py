@@ -71,11 +71,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from mil_tune.data import DataConfig, Demo, Modality, write_split
 from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
 from mil_tune.tasks.base import Controller, EvalResult, Task
+from mil_tune.tasks.base import progress as progress_bar
 
 SECTIONS = ("left", "center", "right")
 SECTION_Y = (0.3, 0.0, -0.3)                  # left is +y seen from the robot (which faces +x)
@@ -339,13 +339,12 @@ def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> Demo:
 
 
 def _map(jobs: list[Any], workers: int, desc: str, progress: bool):
-    bar = dict(total=len(jobs), desc=desc, disable=not progress, leave=False)
     if workers <= 1 or mp.current_process().daemon:   # daemonic processes may not have children
-        yield from tqdm(map(_demo_job, jobs), **bar)
+        yield from progress_bar(map(_demo_job, jobs), len(jobs), desc, progress)
         return
     ctx = mp.get_context("spawn" if os.name == "nt" else "fork")
     with ctx.Pool(workers) as pool:
-        yield from tqdm(pool.imap(_demo_job, jobs, chunksize=4), **bar)
+        yield from progress_bar(pool.imap(_demo_job, jobs, chunksize=4), len(jobs), desc, progress)
 
 
 class BookshelfReach(Task):

@@ -83,12 +83,12 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from tqdm import tqdm
 
 from mil_tune.data import DataConfig, Demo, Modality, write_split
 from mil_tune.errors import ConfigError
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
 from mil_tune.tasks.base import Controller, EvalResult, Metric, Task
+from mil_tune.tasks.base import progress as progress_bar
 
 L1, L2 = 0.1, 0.11                 # link lengths (m), from reacher.xml
 SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
@@ -398,12 +398,11 @@ def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> Demo:
 
 
 def _map(jobs: list[Any], workers: int, desc: str, progress: bool) -> Iterator[Demo]:
-    bar = dict(total=len(jobs), desc=desc, disable=not progress, leave=False)
     # Daemonic processes may not have children. A child forked after this process rendered hangs in its
     # first render (measured: Mesa's EGL state survives even env.close()); spawn would re-import the
     # caller's __main__, which unguarded scripts do not survive. So: fork before any render, else in-process.
     if workers <= 1 or mp.current_process().daemon or os.getpid() == _GL_PID or os.name == "nt":
-        yield from tqdm(map(_demo_job, jobs), **bar)
+        yield from progress_bar(map(_demo_job, jobs), len(jobs), desc, progress)
         return
     with mp.get_context("fork").Pool(workers) as pool:
-        yield from tqdm(pool.imap(_demo_job, jobs, chunksize=2), **bar)
+        yield from progress_bar(pool.imap(_demo_job, jobs, chunksize=2), len(jobs), desc, progress)

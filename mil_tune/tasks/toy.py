@@ -16,11 +16,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from mil_tune.data import DataConfig, Demo, Modality, write_split
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
 from mil_tune.tasks.base import Controller, EvalResult, Task
+from mil_tune.tasks.base import progress as progress_bar
 
 # Per environment: where the goal marker sits relative to the goal, and the distractor's mean.
 ENVIRONMENTS: dict[str, dict[str, np.ndarray]] = {
@@ -118,7 +118,7 @@ class ToyReach(Task):
         for split, n in sizes.items():
             rng = np.random.default_rng([seed, SPLIT_SEEDS[split]])
             demos = []
-            for _ in tqdm(range(n), desc=f"toy {split}", disable=not progress, leave=False):
+            for _ in progress_bar(range(n), n, f"toy {split}", progress):
                 start = self._reset(rng, split)
                 demos.append(self._demo(rng, split, start))
                 if split == "val":  # the paper's alphas, as fractions of the largest step

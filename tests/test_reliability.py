@@ -1,0 +1,291 @@
+"""Reliability: every bad input is one line and exit 2 with nothing written; a killed driver leaves no
+process and no RUNNING run behind; a local search listens on loopback only; nothing unpickles a file."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mil_tune.run import main
+from tests.helpers import demos, write_config
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
+def _own_data(tmp_path: Path, case: str) -> Path:
+    """An own-data experiment with one thing wrong."""
+    train, val = demos(4, image=True), demos(2, image=True)
+    mods, kinds = {"p": ["eef_pos"], "cam": ["side_image"]}, {}
+    if case == "float_rgb":
+        for d in train + val:
+            d.obs["side_image"] = d.obs["side_image"].astype(np.float64)
+        kinds = {"side_image": "rgb"}
+    elif case == "no_encoder":  # 5 channels: no conv layout, so no trial could train it
+        for d in train + val:
+            d.obs["side_image"] = np.zeros((6, 16, 16, 5), np.uint8)
+        kinds = {"side_image": "depth"}
+    elif case == "overflow":
+        train[1].obs["eef_pos"][2, 0] = 3e38
+    return write_config(tmp_path / "data", train=train, val=val, modalities=mods, kinds=kinds)
+
+
+BAD = [  # (argv or a data case, what the one line says)
+    (["--task", "toy", "--max-concurrent", "-3"], "resources.max_concurrent: Input should be greater than 0"),
+    (["--task", "toy", "--max-concurrent", "0"], "resources.max_concurrent: Input should be greater than 0"),
+    (["--task", "toy", "--seed", "-1"], "seed: Input should be greater than or equal to 0"),
+    (["--task", "toy", "--eps", "-1"], "search.eps: Input should be greater than or equal to 0"),
+    (["--task", "toy", "--max-epochs", "0"], "train.max_epochs: Input should be greater than 0"),
+    (["--task", "toy", "--max-epochs", "-1"], "train.max_epochs: Input should be greater than 0"),
+    (["--task", "toy", "--gpus-per-trial", "-1"], "resources.gpus_per_trial: Input should be greater than or equal"),
+    (["--task", "toy", "--tracking-uri", "garbage"], "tracking.uri 'garbage': use sqlite:///"),
+    (["--task", "toy", "--tracking-uri", "foo://bar/baz"], "tracking.uri 'foo://bar/baz': use sqlite:///"),
+    (["--task", "toy", "--tracking-uri", "http://127.0.0.1:1"], "no MLflow server answers"),
+    (["--task", "toy", "--tracking-uri", "sqlite:////nonexistent/dir/x.db"], "the folder /nonexistent/dir does not"),
+    (["--task", "toy", "--address", "not-an-address"], "is not HOST:PORT"),
+    (["--task", "toy", "--address", "127.0.0.1:1"], "Connection refused; is a Ray head running there?"),
+    (["--task", "toy", "--address", "no-such-host.invalid:6379"], "cannot resolve no-such-host.invalid"),
+    ("float_rgb", "declared rgb but holds float64, not uint8"),
+    ("no_encoder", "modality 'cam': obs key 'side_image' (depth): a conv encoder takes HxW or HxWxC"),
+    ("overflow", "has values up to 3e+38"),
+    ("binary", "is not a text (UTF-8) YAML file"),
+    ("output_file", "is a file, not a directory"),
+    ("output_under_file", "cannot be created"),
+]
+
+
+@pytest.mark.parametrize("case, message", BAD, ids=[str(b[0]) for b in BAD])
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, message, tmp_path, capsys):
+    out = tmp_path / "out"
+    argv = ["--output", str(out), "--cache", str(tmp_path / "cache")]
+    if isinstance(case, list):
+        argv = case + argv
+    elif case == "binary":
+        (tmp_path / "x.yaml").write_bytes(bytes(range(256)) * 4)
+        argv = ["--config", str(tmp_path / "x.yaml"), *argv]
+    elif case in ("output_file", "output_under_file"):
+        (tmp_path / "f").write_text("a file")
+        out = tmp_path / "f" if case == "output_file" else tmp_path / "f" / "run"
+        argv = ["--task", "toy", "--output", str(out), "--cache", str(tmp_path / "cache")]
+    else:
+        argv = ["--config", str(_own_data(tmp_path, case)), *argv]
+    start = time.time()
+    code = main(argv)
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and message in err, err
+    assert time.time() - start < 30
+    if case != "output_file":
+        assert not out.exists(), "nothing is written for bad input"
+
+
+def test_missing_gpu_is_refused_before_any_trial(ray_session, tmp_path, capsys):
+    start = time.time()
+    assert main(["--task", "toy", "--gpus-per-trial", "1", "--output", str(tmp_path / "out"), "--cache",
+                 str(tmp_path / "cache")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "resources.gpus_per_trial 1: Ray sees 0 GPUs" in err and len(err.splitlines()) == 1
+    assert time.time() - start < 30 and not (tmp_path / "out").exists()
+
+
+def test_a_port_that_is_not_a_ray_head_fails_within_30s(tmp_path):
+    """A listening socket that does not speak Ray's protocol: Ray's own retries, shortened, end in seconds."""
+    import socket
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+    port = server.getsockname()[1]
+    try:
+        start = time.time()
+        out = subprocess.run([sys.executable, "-m", "mil_tune.run", "--task", "toy", "--address", f"127.0.0.1:{port}",
+                              "--output", str(tmp_path / "out"), "--cache", str(tmp_path / "cache")],
+                             capture_output=True, text=True, timeout=120, env=ENV, cwd=ROOT)
+    finally:
+        server.close()
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert out.stderr.strip().splitlines()[-1].startswith(f"mil_tune: error: resources.address 127.0.0.1:{port}")
+    assert len(out.stderr.strip().splitlines()) == 1 and time.time() - start < 60
+
+
+def test_a_checkpoint_that_would_run_code_is_refused(tmp_path):
+    import pickle
+
+    import torch
+
+    from mil_tune.policy.checkpoint import load_policy
+
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (Path.write_text, (marker, "ran"))
+
+    torch.save({"spec": Payload(), "state_dict": {}}, tmp_path / "policy.pt")
+    with pytest.raises(pickle.UnpicklingError):
+        load_policy(tmp_path)
+    assert not marker.exists()
+
+
+def _cli(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "mil_tune.run", *args], cwd=ROOT, env=ENV, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+
+
+def _listeners(pids: set[int]) -> list[str]:
+    """host:port of every listening TCP socket of `pids` (from /proc: no psutil here)."""
+    inodes: dict[str, int] = {}
+    for pid in pids:
+        try:
+            for fd in Path(f"/proc/{pid}/fd").iterdir():
+                m = re.match(r"socket:\[(\d+)\]", os.readlink(fd))
+                if m:
+                    inodes[m.group(1)] = pid
+        except OSError:
+            continue
+    out = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            f = line.split()
+            if f[3] == "0A" and f[9] in inodes:  # state LISTEN
+                out.append(f"{_addr(f[1])} (pid {inodes[f[9]]})")
+    return out
+
+
+def _addr(hexaddr: str) -> str:
+    host, port = hexaddr.split(":")
+    raw = bytes.fromhex(host)
+    if len(raw) == 4:
+        ip = ".".join(str(b) for b in raw[::-1])
+    else:  # IPv6: four little-endian 32-bit words
+        words = [raw[i:i + 4][::-1] for i in range(0, 16, 4)]
+        ip = ":".join(b"".join(words)[i:i + 2].hex() for i in range(0, 16, 2))
+    return f"{ip}:{int(port, 16)}"
+
+
+LOOPBACK = ("127.", "0000:0000:0000:0000:0000:ffff:7f00:", "0000:0000:0000:0000:0000:0000:0000:0001")
+
+
+def _wait_for_trials(out: Path, proc: subprocess.Popen, n: int, timeout: float = 240) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        f = out / "trials.jsonl"
+        if f.exists() and len(f.read_text().splitlines()) >= n:
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"the search ended early: {proc.stderr.read()[-2000:]}")
+        time.sleep(0.3)
+    proc.kill()
+    pytest.fail("the search made no progress")
+
+
+def test_kill_9_leaves_no_process_and_resume_closes_the_runs_it_left_running(tmp_path, cache_dir):
+    """The driver is killed mid-search: its local Ray goes with it (the watchdog), every listener it had was
+    on loopback, and --resume ends the child run that was in flight (KILLED) and finishes the search."""
+    from mlflow.tracking import MlflowClient
+
+    from mil_tune.reaper import processes_using, ray_dir
+
+    out = tmp_path / "run"
+    proc = _cli("--task", "toy", "--output", str(out), "--cache", str(cache_dir), "--max-concurrent", "2",
+                "--set", "train.max_epochs=60", "--set", "train.patience=60")
+    _wait_for_trials(out, proc, 1)
+    ray_pids = set(processes_using(ray_dir(out))) | {proc.pid}
+    listening = _listeners(ray_pids)
+    assert listening and all(a.startswith(LOOPBACK) for a in listening), listening
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    deadline = time.time() + 20
+    while processes_using(ray_dir(out)) and time.time() < deadline:
+        time.sleep(0.5)
+    assert processes_using(ray_dir(out)) == [], "Ray processes outlived their driver"
+
+    info = json.loads((out / "run.json").read_text())["mlflow"]
+    client = MlflowClient(info["tracking_uri"])
+    assert any(r.info.status == "RUNNING" for r in client.search_runs([info["experiment_id"]]))  # the kill's mark
+    resumed = _cli("--resume", "--output", str(out))
+    _, err = resumed.communicate(timeout=400)
+    assert resumed.returncode == 0, err[-3000:]
+    runs = client.search_runs([info["experiment_id"]])
+    assert runs and all(r.info.status in ("FINISHED", "KILLED") for r in runs)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mask"] == {"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0}
+    assert processes_using(ray_dir(out)) == []
+
+
+def test_buffered_tracking_names_what_a_dead_server_did_not_take():
+    from mil_tune.tracking import BufferedClient
+
+    c = BufferedClient("http://127.0.0.1:1", retry_every_s=60)
+    run = c.create_run("0", run_name="mask-1100-r0").info.run_id
+    c.log_batch(run, metrics=[])
+    c.set_terminated(run, "FINISHED")
+    start = time.time()
+    assert c.unlogged() == ["mask-1100-r0"] and not c.healthy()
+    assert c.flush(timeout_s=1.0) == ["mask-1100-r0"] and time.time() - start < 10
+
+
+def _mlflow_server(db: Path, port: int) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{db}",
+                             "--default-artifact-root", (db.parent / "artifacts").as_uri(), "--host", "127.0.0.1",
+                             "--port", str(port), "--workers", "1"],
+                            env={**ENV, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+
+
+def _wait_healthy(port: int, timeout: float = 120) -> None:
+    import urllib.request
+
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=2):
+                return
+        except OSError:
+            time.sleep(0.5)
+    pytest.fail("the MLflow server did not start")
+
+
+def test_search_survives_the_mlflow_server_going_away(tmp_path, cache_dir):
+    """A real `mlflow server`, stopped mid-search and started again: the search finishes, its summary is
+    complete, and every run is on the server, FINISHED, once it is back."""
+    import socket
+
+    from mlflow.tracking import MlflowClient
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    db = tmp_path / "server" / "mlflow.db"
+    db.parent.mkdir()
+    server = _mlflow_server(db, port)
+    try:
+        _wait_healthy(port)
+        out = tmp_path / "run"
+        proc = _cli("--task", "toy", "--output", str(out), "--cache", str(cache_dir), "--tracking-uri",
+                    f"http://127.0.0.1:{port}", "--set", "train.max_epochs=60", "--set", "train.patience=60")
+        _wait_for_trials(out, proc, 1)
+        os.killpg(server.pid, signal.SIGKILL)
+        server.wait()
+        _wait_for_trials(out, proc, 3)  # trials end while the server is away
+        server = _mlflow_server(db, port)
+        _, err = proc.communicate(timeout=400)
+        assert proc.returncode == 0, err[-3000:]
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["mask"] == {"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0}
+        assert summary["test"]["success_rate"] >= 0.9 and not summary["mlflow"].get("unlogged")
+        client = MlflowClient(f"http://127.0.0.1:{port}")
+        runs = client.search_runs([summary["mlflow"]["experiment_id"]], max_results=100)
+        children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == summary["mlflow"]["parent_run_id"]]
+        assert len(children) == summary["trials"] and all(r.info.status == "FINISHED" for r in runs)
+    finally:
+        if server.poll() is None:
+            os.killpg(server.pid, signal.SIGKILL)
