@@ -92,6 +92,7 @@ class ResourcesSpec:
     gpus_per_trial: NonNegFloat | None = None  # default: 1 where the cluster has GPUs, else 0
     max_concurrent: PosInt | None = None  # default: the CPUs Ray sees / cpus_per_trial
     address: str | None = None  # a Ray cluster; default: start Ray locally
+    storage: str | None = None  # the trials' checkpoints: a path or URI every node sees; default <output>/tune
 
 
 @spec

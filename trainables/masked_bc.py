@@ -148,9 +148,9 @@ def _train(config: dict[str, Any], context: SearchContext, base: dict[str, Any])
 
 
 def load_policy(checkpoint: str | os.PathLike | tune.Checkpoint) -> MaskedPolicy:
-    """The policy a trial saved, from its Tune checkpoint (read through the Checkpoint API, so the storage
-    may be remote) or from a local checkpoint directory."""
-    if isinstance(checkpoint, tune.Checkpoint):
-        with checkpoint.as_directory() as d:
-            return load_policy_dir(d)
-    return load_policy_dir(checkpoint)
+    """The policy a trial saved: its checkpoint's path or URI (s3://..., as the trial records hold it),
+    read through Tune's Checkpoint API, so the storage may be remote."""
+    if not isinstance(checkpoint, tune.Checkpoint):
+        checkpoint = tune.Checkpoint(str(checkpoint))
+    with checkpoint.as_directory() as d:
+        return load_policy_dir(d)

@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlparse
 
 from ray.tune import Callback
 
@@ -32,7 +33,15 @@ def error_line(text: str | None) -> str | None:
     return (errors[-1] if errors else lines[-1] if lines else "unknown error")[:500]
 
 
-def _record(trial: Any, index: int, attempt: int, names: Sequence[str], started: float) -> dict[str, Any]:
+def checkpoint_uri(checkpoint: Any, storage: str | None) -> str:
+    """Where a trial's checkpoint lives, as `tune.Checkpoint(uri)` reads it back: a local path, or the
+    storage's scheme with the path in its filesystem (s3://bucket/...)."""
+    scheme = urlparse(storage).scheme if storage else ""
+    return checkpoint.path if scheme in ("", "file") else f"{scheme}://{checkpoint.path}"
+
+
+def _record(trial: Any, index: int, attempt: int, names: Sequence[str], started: float,
+            storage: str | None) -> dict[str, Any]:
     r = trial.last_result or {}
     mask = trial.config.get("mask", {})
     ckpt = trial.checkpoint
@@ -43,8 +52,7 @@ def _record(trial: Any, index: int, attempt: int, names: Sequence[str], started:
             "val_loss": finite_or_none(r.get("val_loss")) if r.get("done") and not error else None,
             "trained": bool(r.get("done")) and not error, "error": error, "epochs": int(r.get("epoch", -1)) + 1,
             "best_epoch": r.get("best_epoch"), "started": started, "ended": time.time(),
-            "checkpoint": ckpt.path if ckpt is not None and r.get("done") and not error else None,
-            "storage": getattr(getattr(ckpt, "filesystem", None), "type_name", None) if ckpt else None,
+            "checkpoint": checkpoint_uri(ckpt, storage) if ckpt is not None and r.get("done") and not error else None,
             "node": r.get("node"), "device": r.get("device"), "retries": int(trial.num_failures),
             "train_samples_per_s": r.get("train_samples_per_s"), "continuous_mask": r.get("continuous_mask")}
 
@@ -54,8 +62,10 @@ class TrialRecords(Callback):
     outer steps so far (printed as they happen)."""
 
     def __init__(self, path: Path, names: Sequence[str], attempt: int, first_index: int, quiet: bool = False,
-                 decisions: Callable[[], list[dict[str, Any]]] | None = None, steps_shown: int = 0) -> None:
+                 decisions: Callable[[], list[dict[str, Any]]] | None = None, steps_shown: int = 0,
+                 storage: str | None = None) -> None:
         self.path, self.names, self.attempt, self.quiet = Path(path), list(names), attempt, quiet
+        self.storage = storage
         self.next_index, self.decisions, self.steps_shown = first_index, decisions, steps_shown
         self.index: dict[str, tuple[int, float]] = {}
         self.start = time.time()
@@ -67,7 +77,7 @@ class TrialRecords(Callback):
 
     def _finish(self, trial: Any, error: str | None = None) -> None:
         index, started = self.index.pop(trial.trial_id, (self.next_index, time.time()))
-        row = _record(trial, index, self.attempt, self.names, started)
+        row = _record(trial, index, self.attempt, self.names, started, self.storage)
         if error is not None:
             row.update(error=error, trained=False, val_loss=None, checkpoint=None)
         with open(self.path, "a") as f:

@@ -8,6 +8,7 @@ Phases: open the session (run dir, data, Ray, MLflow) -> plan the searcher -> fi
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -69,6 +70,8 @@ def report(session: SearchSession, summary: dict[str, Any]) -> None:
     """summary.json and the plots; the outcome, the plots and the chosen policy in MLflow. Writes the
     tracking server could not take are waited for a while, and the runs still unlogged are named in the
     summary (`mlflow.unlogged`)."""
+    from ray import tune
+
     from mil_tune.mlflow_model import log_policy_model
     from mil_tune.pipeline.evaluate import policies_of
     from mil_tune.tracking import log_search
@@ -82,7 +85,8 @@ def report(session: SearchSession, summary: dict[str, Any]) -> None:
     t = session.tracking
     ckpts = policies_of(summary["trial_table"], "".join(str(summary["mask"][n]) for n in names))
     if ckpts and not t.flush():  # the model is written directly: only once the server has taken the rest
-        summary["mlflow"]["model_id"] = log_policy_model(t.client, t.experiment_id, t.parent_id, ckpts[0])
+        with tune.Checkpoint(ckpts[0]).as_directory() as policy_dir:
+            summary["mlflow"]["model_id"] = log_policy_model(t.client, t.experiment_id, t.parent_id, policy_dir)
     write_json(out / "summary.json", summary)
     log_search(t.client, t.parent_id, summary, [out / "summary.json", *[m for m in made if m is not None]])
     unlogged = t.flush()
@@ -93,11 +97,13 @@ def report(session: SearchSession, summary: dict[str, Any]) -> None:
         write_json(out / "summary.json", summary)
 
 
-def run_search(exp: Any, opts: RunOptions, nested_in: str | None = None) -> dict[str, Any] | None:
-    """Run (or resume) one mask search; the summary, or None if it was interrupted (resumable)."""
+def run_search(exp: Any, opts: RunOptions, nested_in: str | None = None,
+               callbacks: Sequence[Any] = ()) -> dict[str, Any] | None:
+    """Run (or resume) one mask search; the summary, or None if it was interrupted (resumable).
+    `nested_in`: an MLflow run to nest the search's parent run under; `callbacks`: more Tune callbacks."""
     with open_session(exp, opts, nested_in) as session:
         plan = session.plan()
-        if not session.fit(plan):
+        if not session.fit(plan, callbacks):
             return None
         trials = session.trials()
         if not any(t["trained"] for t in trials):

@@ -70,8 +70,9 @@ class SearchSession:
                               fixed_mask=self.prepared.fixed_mask, state_file=self.run.path / "search_state.json",
                               done=self._done(), order=s.order)
 
-    def fit(self, plan: SearchPlan) -> bool:
-        """Train the plan's trials; False (and the run marked interrupted) if the search was stopped."""
+    def fit(self, plan: SearchPlan, callbacks: Sequence[Any] = ()) -> bool:
+        """Train the plan's trials; False (and the run marked interrupted) if the search was stopped.
+        `callbacks`: more Tune callbacks (your own logging, say) beside the search's own."""
         decisions = None
         if isinstance(plan.search_alg, CoordinateDescentSearcher):
             searcher = plan.search_alg
@@ -79,8 +80,9 @@ class SearchSession:
         recorded = self.run.trials()
         records = TrialRecords(self.run.trials_file, self.names, self.run.attempt,
                                1 + max((t["index"] for t in recorded), default=0), self.opts.quiet, decisions,
-                               steps_shown=len(decisions()) if decisions else 0)
-        finished = tuner.fit(self.prepared, self.run, plan, [self.tracking.trial_runs, records])
+                               steps_shown=len(decisions()) if decisions else 0,
+                               storage=self.experiment.resources.storage)
+        finished = tuner.fit(self.prepared, self.run, plan, [self.tracking.trial_runs, records, *callbacks])
         if not finished:
             self.run.mark("interrupted", wall_before_s=self.wall_s)
             self.tracking.status = "KILLED"

@@ -100,6 +100,11 @@ def trial_resources(resources: ResourcesSpec, cluster: dict[str, float]) -> tupl
     return {"cpu": cpus, "gpu": gpus}, concurrent
 
 
+def attempt_name(run: RunDir, storage: str | None) -> str:
+    """Tune's experiment name: attempt N of this run (prefixed by the run where the storage is shared)."""
+    return f"attempt-{run.attempt}" if storage is None else f"{run.path.name}-attempt-{run.attempt}"
+
+
 def fit(prepared: Prepared, run: RunDir, plan: SearchPlan, callbacks: Sequence[Any]) -> bool:
     """Run the plan's trials; False if the search was interrupted before it finished."""
     import ray
@@ -110,12 +115,13 @@ def fit(prepared: Prepared, run: RunDir, plan: SearchPlan, callbacks: Sequence[A
     if plan.num_samples == 0:  # a resumed search with nothing left to train
         return True
     res, concurrent = trial_resources(prepared.experiment.resources, dict(ray.cluster_resources()))
+    storage = prepared.experiment.resources.storage
     trainable = tune.with_resources(tune.with_parameters(train_mask, context=prepared.context), res)
     tuner = tune.Tuner(
         trainable, param_space=plan.param_space,
         tune_config=tune.TuneConfig(search_alg=plan.search_alg, num_samples=plan.num_samples,
                                     max_concurrent_trials=concurrent, reuse_actors=True),
-        run_config=tune.RunConfig(name=f"attempt-{run.attempt}", storage_path=str(run.tune_dir), verbose=0,
+        run_config=tune.RunConfig(name=attempt_name(run, storage), storage_path=storage or str(run.tune_dir), verbose=0,
                                   callbacks=list(callbacks),
                                   failure_config=tune.FailureConfig(max_failures=MAX_FAILURES, fail_fast=False),
                                   checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))

@@ -1,0 +1,39 @@
+"""A search on a two-node Ray cluster uses both nodes; losing the worker mid-trial costs a retry, not a mask."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _search(out: Path, cache: Path, *flags: str) -> dict:
+    proc = subprocess.run([sys.executable, "-m", "tests.cluster_search", str(out), str(cache), *flags],
+                          capture_output=True, text=True, timeout=600, cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_search_spans_both_nodes_and_survives_losing_one(tmp_path, cache_dir):
+    calm = _search(tmp_path / "calm", cache_dir)
+    assert calm["nodes"] == ["head", "worker"] and calm["retries"] == 0
+    lost = _search(tmp_path / "lost", cache_dir, "--lose-worker")
+    assert lost["retries"] == 1 and len(lost["retried"]) == 1  # Tune retried the trial that was on the worker
+    assert lost["mask_history"] == calm["mask_history"]  # the same decisions: same mask, same losses
+    assert lost["mask"] == {"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0}
+
+
+def test_checkpoints_go_to_the_storage_uri_and_are_read_back_through_it(ray_session, cache_dir, tmp_path):
+    from tests.helpers import search
+
+    store = tmp_path / "shared-store"
+    s = search("toy", tmp_path / "run", cache_dir, resources__storage=store.as_uri(), train__max_epochs=30)
+    ckpts = [t["checkpoint"] for t in s["trial_table"] if t["checkpoint"]]
+    assert ckpts and all(Path(c).is_relative_to(store) for c in ckpts)
+    assert not (tmp_path / "run" / "tune").exists()
+    assert s["test"]["success_rate"] >= 0.9 and s["mlflow"]["model_id"]  # the policies were read back from there
