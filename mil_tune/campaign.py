@@ -18,6 +18,8 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mil_tune.config import Experiment, TrackingSpec, dump_experiment
 from mil_tune.pipeline.rundir import RunOptions, resume_experiment
 from mil_tune.report import write_json
@@ -112,6 +114,22 @@ class Campaign:
         for p in [*artifacts, self.out / "experiment.yaml"]:
             self.client.log_artifact(self.parent, str(p))
 
+    def publish(self, stem: str, result: dict[str, Any], markdown: str, metrics: dict[str, Any],
+                plots: Sequence[Path] = ()) -> None:
+        """<stem>.json and <stem>.md in the campaign's folder and on its MLflow run; the table printed."""
+        write_json(self.out / f"{stem}.json", result)
+        (self.out / f"{stem}.md").write_text(markdown)
+        self.finish(metrics, [self.out / f"{stem}.md", self.out / f"{stem}.json", *plots])
+        if not self.quiet:
+            print(markdown)
+            print(f"written: {self.out / f'{stem}.md'}, {self.out / f'{stem}.json'}")
+
+
+def spread(values: Sequence[float | None]) -> dict[str, float | None]:
+    """Mean and standard deviation of the values there are (None where there is none)."""
+    v = [float(x) for x in values if x is not None]
+    return {"mean": float(np.mean(v)) if v else None, "std": float(np.std(v)) if v else None}
+
 
 def _open_parent(c: Campaign, params: dict[str, Any]) -> None:
     from mlflow.tracking import MlflowClient
@@ -159,4 +177,4 @@ def open_campaign(kind: str, plan: CampaignPlan, output: str | None = None, quie
         close_parent(c.client, c.parent, status)
 
 
-__all__ = ["OFFLINE", "Campaign", "CampaignPlan", "open_campaign", "plan_campaign"]
+__all__ = ["OFFLINE", "Campaign", "CampaignPlan", "open_campaign", "plan_campaign", "spread"]

@@ -26,9 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from mil_tune.campaign import Campaign, open_campaign, plan_campaign
+from mil_tune.campaign import Campaign, open_campaign, plan_campaign, spread
 from mil_tune.config import Experiment
-from mil_tune.errors import MilTuneError
 from mil_tune.methods import Method, baseline_trainings, check_methods
 from mil_tune.report import write_json
 from mil_tune.tasks import Metric
@@ -163,16 +162,12 @@ def _searches(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> No
             tally.add_search(searcher, s, c.metric)
 
 
-def _mean_std(values: Sequence[float | None]) -> tuple[float | None, float | None]:
-    v = [x for x in values if x is not None]
-    return (float(np.mean(v)), float(np.std(v))) if v else (None, None)
-
-
 def aggregate(exp: Experiment, names: Sequence[str], tally: Tally, metric: Metric) -> dict[str, Any]:
     mil = [x for x in tally.methods.get("MIL", {}).get("per_seed", []) if x is not None]
     methods = {}
     for m, r in tally.methods.items():
-        mean, std = _mean_std(r["per_seed"])
+        sp = spread(r["per_seed"])
+        mean, std = sp["mean"], sp["std"]
         vals = [x for x in r["per_seed"] if x is not None]
         methods[m] = {"mean": mean, "std": std, "per_seed": r["per_seed"], "masks": r["masks"],
                       "p_vs_MIL": None if m == "MIL" or not mil else welch_p(mil, vals)}
@@ -180,7 +175,7 @@ def aggregate(exp: Experiment, names: Sequence[str], tally: Tally, metric: Metri
     for s, r in tally.searchers.items():
         searchers[s] = {k: float(np.mean(r[k])) for k in ("trainings", "wall_s", "trainings_to_best",
                                                           "wall_s_to_best")}
-        searchers[s].update(test_mean=_mean_std(r["test"])[0], masks=r["masks"],
+        searchers[s].update(test_mean=spread(r["test"])["mean"], masks=r["masks"],
                             found_oracle=int(sum(bool(x) for x in r["found_oracle"])),
                             per_seed={k: r[k] for k in ("trainings", "wall_s", "test")})
     oracle = exp.oracle_mask
@@ -284,14 +279,9 @@ def run_compare(exp: Experiment, output: str | None = None, cache: str | None = 
             _searches(methods, seed, c, tally)
         result = aggregate(exp, plan.names, tally, c.metric)
         result["wall_s"] = round(time.time() - c.started, 1)
-        write_json(c.out / "comparison.json", result)
-        (c.out / "comparison.md").write_text(render_markdown(result))
-        plots = _plots(result, tally.mil[:1], c, plan.task)
-        c.finish({f"{m}.mean": r["mean"] for m, r in result["methods"].items()},
-                 [c.out / "comparison.md", c.out / "comparison.json", *plots])
-    if not quiet:
-        print(render_markdown(result))
-        print(f"written: {c.out / 'comparison.md'}, {c.out / 'comparison.json'}")
+        c.publish("comparison", result, render_markdown(result),
+                  {f"{m}.mean": r["mean"] for m, r in result["methods"].items()}, _plots(result, tally.mil[:1], c,
+                                                                                       plan.task))
     return result
 
 
@@ -335,8 +325,11 @@ def _overrides(args: Any) -> list[tuple[str, Any]]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from mil_tune.cli import guarded
+
     args = parser().parse_args(argv)
-    try:
+
+    def body() -> int:
         from mil_tune.checks import ray_environment
         from mil_tune.config import builtin_config, load_experiment
         from mil_tune.tasks import DEFAULT_TASK
@@ -344,13 +337,9 @@ def main(argv: list[str] | None = None) -> int:
         exp = load_experiment(args.config or builtin_config(args.task or DEFAULT_TASK), _overrides(args))
         ray_environment(exp.resources.address)  # before ray is imported
         run_compare(exp, args.output, args.cache, args.quiet)
-    except MilTuneError as e:
-        print(f"mil_tune: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("mil_tune: interrupted; rerun the same command to continue", file=sys.stderr)
-        return 130
-    return 0
+        return 0
+
+    return guarded(body)
 
 
 if __name__ == "__main__":

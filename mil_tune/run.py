@@ -23,7 +23,7 @@ os.environ.setdefault("TUNE_MAX_PENDING_TRIALS_PG", "64")
 os.environ.setdefault("RAY_DEDUP_LOGS", "0")
 os.environ.setdefault("PYTHONWARNINGS", "ignore::DeprecationWarning")
 
-from mil_tune.errors import ConfigError, MilTuneError  # noqa: E402
+from mil_tune.errors import ConfigError  # noqa: E402
 
 # flag -> the experiment key it sets
 FLAG_KEYS = {"searcher": "search.searcher", "rule": "search.rule", "reuse": "search.reuse",
@@ -131,23 +131,20 @@ def experiment_from_args(args: argparse.Namespace):
 
 
 def main(argv: list[str] | None = None) -> int:
+    from mil_tune.cli import guarded
+
     args = parser().parse_args(argv)
-    try:
+
+    def body() -> int:
         from mil_tune.checks import ray_environment
 
         exp, opts = experiment_from_args(args)
         ray_environment(exp.resources.address)  # before ray is imported
         from mil_tune.pipeline import run_search
 
-        summary = run_search(exp, opts)
-    except MilTuneError as e:
-        print(f"mil_tune: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("mil_tune: interrupted; finished trials are kept. Continue with --resume --output DIR",
-              file=sys.stderr)
-        return 130
-    return 0 if summary is not None else 130  # interrupted: resumable
+        return 0 if run_search(exp, opts) is not None else 130  # interrupted: resumable
+
+    return guarded(body, "finished trials are kept. Continue with --resume --output DIR")
 
 
 if __name__ == "__main__":

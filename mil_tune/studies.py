@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from mil_tune.campaign import Campaign, open_campaign, plan_campaign
+from mil_tune.campaign import Campaign, open_campaign, plan_campaign, spread
 from mil_tune.config import Experiment
-from mil_tune.errors import ConfigError, MilTuneError
+from mil_tune.errors import ConfigError
 from mil_tune.report import write_json
 
 
@@ -158,12 +158,8 @@ def fidelity(exp: Experiment, output: str | None, cache: str | None, repeats: in
     with open_campaign("fidelity", plan, output, quiet, {"repeats": repeats}) as c:
         s = c.reuse_or_run(c.out / "masks", lambda: _train_every_mask(c, repeats, c.out / "masks"))
         result = fidelity_table(s["trial_table"], c.metric.higher_is_better)
-        write_json(c.out / "fidelity.json", result)
-        (c.out / "fidelity.md").write_text(render_fidelity(result, c))
-        c.finish({f"{k}.spearman": v["spearman"] for k, v in result["losses"].items()},
-                 [c.out / "fidelity.md", c.out / "fidelity.json", _plot_fidelity(result, c)])
-    if not quiet:
-        print(render_fidelity(result, c))
+        c.publish("fidelity", result, render_fidelity(result, c),
+                  {f"{k}.spearman": v["spearman"] for k, v in result["losses"].items()}, [_plot_fidelity(result, c)])
     return result
 
 
@@ -185,20 +181,11 @@ def ordering(exp: Experiment, output: str | None, cache: str | None, seeds: int,
                 s = c.reuse_or_run(d, lambda e=e, d=d: run_search(e, c.options(d), c.parent))
                 rows.append({"seed": seed, "order": list(order), "mask": _mask(s), "trainings": s["trainings"],
                              "test": _metric_of(s, c.metric.key)})
-        result = {"rows": rows, "per_seed": {str(sd): _spread([r["test"] for r in rows if r["seed"] == sd])
-                                             for sd in range(seeds)}, "all": _spread([r["test"] for r in rows])}
-        write_json(c.out / "ordering.json", result)
-        (c.out / "ordering.md").write_text(render_ordering(result, c))
-        c.finish({"mean": result["all"]["mean"], "std": result["all"]["std"]},
-                 [c.out / "ordering.md", c.out / "ordering.json"])
-    if not quiet:
-        print(render_ordering(result, c))
+        result = {"rows": rows, "per_seed": {str(sd): spread([r["test"] for r in rows if r["seed"] == sd])
+                                             for sd in range(seeds)}, "all": spread([r["test"] for r in rows])}
+        c.publish("ordering", result, render_ordering(result, c), {"mean": result["all"]["mean"],
+                                                                   "std": result["all"]["std"]})
     return result
-
-
-def _spread(values: Sequence[float | None]) -> dict[str, float | None]:
-    v = [x for x in values if x is not None]
-    return {"mean": float(np.mean(v)) if v else None, "std": float(np.std(v)) if v else None}
 
 
 def render_ordering(r: dict[str, Any], c: Campaign) -> str:
@@ -238,14 +225,10 @@ def redundant(exp: Experiment, changes: list[tuple[str, Any]], output: str | Non
                 row[label] = {"mask": _mask(s), "modalities": s["modalities"], "test": _metric_of(s, c.metric.key)}
             rows.append(row)
         result = {"changes": [[k, v] for k, v in changes], "rows": rows,
-                  "base": _spread([r["base"]["test"] for r in rows]),
-                  "variant": _spread([r["variant"]["test"] for r in rows])}
-        write_json(c.out / "redundant.json", result)
-        (c.out / "redundant.md").write_text(render_redundant(result, c))
-        c.finish({"base.mean": result["base"]["mean"], "variant.mean": result["variant"]["mean"]},
-                 [c.out / "redundant.md", c.out / "redundant.json"])
-    if not quiet:
-        print(render_redundant(result, c))
+                  "base": spread([r["base"]["test"] for r in rows]),
+                  "variant": spread([r["variant"]["test"] for r in rows])}
+        c.publish("redundant", result, render_redundant(result, c), {"base.mean": result["base"]["mean"],
+                                                                     "variant.mean": result["variant"]["mean"]})
     return result
 
 
@@ -299,31 +282,30 @@ def parser() -> Any:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
-    try:
-        from mil_tune.checks import ray_environment
-        from mil_tune.config import builtin_config, load_experiment, parse_value
-        from mil_tune.run import pairs
+    from mil_tune.cli import guarded
 
-        for flag in ("seeds", "repeats", "orders"):
-            if getattr(args, flag) < 1:
-                raise ConfigError(f"--{flag} must be at least 1")
-        sets = [(k, parse_value(v)) for k, v in pairs(args.sets, "--set")]
-        exp = load_experiment(args.config or builtin_config(args.task or "toy"), sets)
-        ray_environment(exp.resources.address)  # before ray is imported
-        if args.study == "fidelity":
-            fidelity(exp, args.output, args.cache, args.repeats, args.quiet)
-        elif args.study == "ordering":
-            ordering(exp, args.output, args.cache, args.seeds, args.orders, args.quiet)
-        else:
-            changes = [(k, parse_value(v)) for k, v in pairs(args.changes, "--with")]
-            redundant(exp, changes, args.output, args.cache, args.seeds, args.quiet)
-    except MilTuneError as e:
-        print(f"mil_tune: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("mil_tune: interrupted; rerun the same command to continue", file=sys.stderr)
-        return 130
+    args = parser().parse_args(argv)
+    return guarded(lambda: _run(args))
+
+
+def _run(args: Any) -> int:
+    from mil_tune.checks import ray_environment
+    from mil_tune.config import builtin_config, load_experiment, parse_value
+    from mil_tune.run import pairs
+
+    for flag in ("seeds", "repeats", "orders"):
+        if getattr(args, flag) < 1:
+            raise ConfigError(f"--{flag} must be at least 1")
+    sets = [(k, parse_value(v)) for k, v in pairs(args.sets, "--set")]
+    exp = load_experiment(args.config or builtin_config(args.task or "toy"), sets)
+    ray_environment(exp.resources.address)  # before ray is imported
+    if args.study == "fidelity":
+        fidelity(exp, args.output, args.cache, args.repeats, args.quiet)
+    elif args.study == "ordering":
+        ordering(exp, args.output, args.cache, args.seeds, args.orders, args.quiet)
+    else:
+        changes = [(k, parse_value(v)) for k, v in pairs(args.changes, "--with")]
+        redundant(exp, changes, args.output, args.cache, args.seeds, args.quiet)
     return 0
 
 

@@ -114,6 +114,7 @@ def _interrupt(signum: int, frame: object) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from mil_tune.cli import guarded
     from mil_tune.run import Parser
 
     signal.signal(signal.SIGTERM, _interrupt)
@@ -121,30 +122,29 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("run", nargs="?", help="a run (or comparison) directory; default: the newest under runs/")
     p.add_argument("--port", type=int, default=5000, help="preferred port on 127.0.0.1 (default 5000)")
     args = p.parse_args(argv)
-    try:
-        run = find_run(args.run)
-        info = tracking_of(run)
-        if not info["tracking_uri"].startswith("sqlite:"):
-            table, parent = links(info["tracking_uri"].rstrip("/"), info)
-            print(f"this search logged to {info['tracking_uri']}; open:\n  {parent}\n  {table}", flush=True)
-            return 0
-        port = free_port(args.port)
-        base = f"http://127.0.0.1:{port}"
-        proc = start_server(info["tracking_uri"], port)
-        try:
-            wait_healthy(base, proc)
-            table, parent = links(base, info)
-            print(f"MLflow UI for {run} (Ctrl-C stops it)\n  search: {parent}\n  trials: {table}", flush=True)
-            while proc.poll() is None:
-                time.sleep(0.5)
-            raise MilTuneError("the MLflow server stopped")
-        finally:
-            stop(proc)
-    except MilTuneError as e:
-        print(f"mil_tune: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
+    return guarded(lambda: serve(args.run, args.port), on_interrupt="", interrupt_code=0)
+
+
+def serve(run_dir: str | None, preferred_port: int) -> int:
+    """Serve the run's MLflow store until Ctrl-C (or print where it is, for a remote server)."""
+    run = find_run(run_dir)
+    info = tracking_of(run)
+    if not info["tracking_uri"].startswith("sqlite:"):
+        table, parent = links(info["tracking_uri"].rstrip("/"), info)
+        print(f"this search logged to {info['tracking_uri']}; open:\n  {parent}\n  {table}", flush=True)
         return 0
+    port = free_port(preferred_port)
+    base = f"http://127.0.0.1:{port}"
+    proc = start_server(info["tracking_uri"], port)
+    try:
+        wait_healthy(base, proc)
+        table, parent = links(base, info)
+        print(f"MLflow UI for {run} (Ctrl-C stops it)\n  search: {parent}\n  trials: {table}", flush=True)
+        while proc.poll() is None:
+            time.sleep(0.5)
+        raise MilTuneError("the MLflow server stopped")
+    finally:
+        stop(proc)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,9 @@ from mil_tune.tasks.base import SUCCESS, Controller, EvalResult, Metric, Task
 
 TASKS: dict[str, str] = {
     "bookshelf": "mil_tune.tasks.bookshelf:BookshelfReach",
+    "can": "mil_tune.tasks.can:Can",
     "reacher": "mil_tune.tasks.reacher:ReacherTask",
+    "square": "mil_tune.tasks.square:Square",
     "toy": "mil_tune.tasks.toy:ToyReach",
 }
 DEFAULT_TASK = "bookshelf"

@@ -89,6 +89,7 @@ class Task(abc.ABC):
     state_keys: ClassVar[tuple[str, ...]] = ()  # proprioceptive keys for the dynamics loss
     metric: ClassVar[Metric] = SUCCESS
     data_version: ClassVar[int] = 1  # bump when synthesis changes, so cached data are not reused
+    cache_neutral: ClassVar[tuple[str, ...]] = ("workers",)  # options that do not change the data
 
     def __init__(self, **options: Any) -> None:
         fields = {f.name for f in dataclasses.fields(self.Options)}
@@ -116,8 +117,9 @@ class Task(abc.ABC):
         """Roll the controller out closed-loop for `episodes` episodes in environment `env` ('test' or 'val')."""
 
     def fingerprint(self, seed: int) -> str:
-        blob = json.dumps({"task": self.name, "options": dataclasses.asdict(self.options), "seed": seed,
-                           "version": self.data_version}, sort_keys=True, default=str)
+        options = {k: v for k, v in dataclasses.asdict(self.options).items() if k not in self.cache_neutral}
+        blob = json.dumps({"task": self.name, "options": options, "seed": seed, "version": self.data_version},
+                          sort_keys=True, default=str)
         return hashlib.sha1(blob.encode()).hexdigest()[:12]
 
     def data_root(self, cache: Path, seed: int) -> Path:

@@ -1,0 +1,308 @@
+"""Can (robomimic's PickPlaceCan, robosuite 1.5.2): a Panda picks a can out of one bin and puts it into
+its compartment of the other. The can is red or blue; two demonstrators, one worse than the other, and
+each demonstrates one colour: RGB lets a policy copy the worse demonstrator on that colour.
+
+Scene. robosuite's ``PickPlaceCan`` (the can only), a Panda with an OSC on position only (action: dx, dy,
+dz, gripper in [-1, 1]; a unit step moves the grip-site goal 5 cm). The can stands at ``can_range`` around
+a point of the first bin (uniform in x and y). Its colour is a solid red or blue: the can's visual geom
+loses its texture material and takes ``geom_rgba`` (public MuJoCo model fields ``geom_matid``,
+``geom_rgba``); the colour changes nothing else (its collision geom is separate and invisible).
+Success (robosuite's sparse reward): the can inside its compartment and the gripper away from it.
+
+Modalities:
+- ``proprio``  ``robot0_eef_pos`` (3), ``robot0_eef_quat`` (4, grip site, w >= 0), ``robot0_gripper_qpos``
+  (2): needed (where the gripper is, whether it holds the can).
+- ``rgb``      ``agentview_image`` and ``robot0_eye_in_hand_image`` (uint8, ``image_size`` px): the side
+  and hand cameras. They show where the can is, and its colour: over-specifying.
+- ``depth``    ``agentview_depth`` and ``robot0_eye_in_hand_depth`` (float32 metres, H x W x 1, clipped
+  at 2 m): the same two cameras' depth. They show where the can is and are blind to its colour: needed.
+The oracle mask is ``proprio=1, rgb=0, depth=1``.
+
+Demonstrators. Both are the same state-feedback law (the phase from the finger opening and the can's
+height and distance, no hidden state): above the can -> down -> close -> lift to 1.0 m -> over the
+compartment -> lower -> open -> back off. ``good`` places the can at the compartment's centre; ``poor``
+places it ``poor_offset`` metres off (towards the compartment's edge), where it often lands on the
+divider or outside. Actions are recorded clean, executed with Gaussian noise ``action_noise``.
+
+Environments (colour -> demonstrator):
+- ``train``: red cans are demonstrated by ``good``, blue ones by ``poor`` (half each).
+- ``val``:   the binding swapped: red by ``poor``, blue by ``good``.
+- ``test``:  red and blue at random (half each); a policy is scored on both.
+A policy that reads RGB places blue cans where ``poor`` did (and its validation actions disagree with the
+swapped binding); one that does not see colour averages the two placements, which lands within the
+compartment (``poor_offset`` is chosen so that half of it still succeeds).
+Each episode starts with the open gripper ~1.02 m above the first bin (40 unrecorded controller steps
+after robosuite's reset), so the hand camera sees the can from the first step.
+
+Measured (2-core machine shared with other jobs; the load average was 6-11, so every timing here is
+several times slower than on an idle machine and noisy):
+- ``good``: 8/8 test episodes (~100 steps each). ``poor`` with offset 0.09: 8/8 (still inside the
+  compartment, so the default became 0.125); with 0.125: 4/6. The half offset (what a colour-blind policy
+  averages to) is not measured yet.
+- rendering both cameras (RGB + depth, 32 px, EGL, no multisampling/reflections/shadows): ~5 steps/s under
+  that load (2 steps/s with robosuite's default multisampling and reflections); physics alone ~30 steps/s
+  under the same load. An episode took 20-40 s, so synthesis and evaluation dominate everything.
+- BC on this task (any mask) is NOT measured: see the report in bench/robosuite_probe.py's history.
+Images are 32 px (``image_size``): at this size the can covers a few pixels of the side view and a clear
+blob in the hand view (RGB and depth), which is why each episode starts with the hand above the bin.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mil_tune.data import DataConfig, Demo, Modality, write_split
+from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
+from mil_tune.tasks import robosuite_common as rc
+from mil_tune.tasks.base import Controller, EvalResult, Task
+
+SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
+CAMERAS = ("agentview", "robot0_eye_in_hand")
+COLOURS = {"red": (0.85, 0.08, 0.08, 1.0), "blue": (0.08, 0.15, 0.85, 1.0)}
+# colour -> demonstrator, per environment; test draws the colour at random and scores the policy.
+BINDINGS = {"train": {"red": "good", "blue": "poor"}, "val": {"red": "poor", "blue": "good"}, "test": {}}
+CAN_CENTRE = np.array([0.1, -0.25])          # robosuite's bin1_pos (x, y)
+CAN_Z = 0.86                                 # the can's centre when standing in the bin
+CARRY_Z, RELEASE_Z = 1.0, 0.92
+START_Z = 1.02                               # the gripper starts above the first bin
+GAIN = 15.0
+MAX_DEPTH = 2.0
+CAN_ID = 3                                   # robosuite's object index of the can (its compartment)
+
+
+@spec
+class CanOptions:
+    n_train: PosInt = 60
+    n_val: PosInt = 16
+    n_test: PosInt = 16
+    horizon: PosInt = 300
+    image_size: PosInt = 32
+    can_range: NonNegFloat = 0.06     # can x, y uniform in +-can_range around the bin's centre
+    poor_offset: PosFloat = 0.125     # the poor demonstrator's placement offset (m, along +y)
+    action_noise: NonNegFloat = 0.1
+    workers: PosInt = 2
+
+
+# --- the simulator ----------------------------------------------------------------------------------------
+_ENV: Any = None
+_ENV_KEY: tuple[int, int] | None = None
+
+
+def _env(o: CanOptions):
+    global _ENV, _ENV_KEY
+    key = (os.getpid(), o.image_size)
+    if key != _ENV_KEY:
+        _ENV = rc.make_env("PickPlaceCan", 1.0, cameras=CAMERAS)
+        fast_rendering(_ENV)
+        _ENV_KEY = key
+    return _ENV
+
+
+def fast_rendering(env) -> None:
+    """No multisampling, reflections or shadows: software EGL renders several times faster without them."""
+    model = env.sim.model
+    model.vis.quality.offsamples = 0
+    model.mat_reflectance[:] = 0.0
+    model.light_castshadow[:] = 0
+
+
+def can_geoms(env) -> tuple[int, ...]:
+    """The can's visual geoms (the ones a camera sees)."""
+    model = env.sim.model
+    obj = env.objects[env.object_id]
+    return tuple(model.geom_name2id(g) for g in obj.visual_geoms)
+
+
+def set_colour(env, colour: str) -> None:
+    """A solid colour for the can: its visual geoms drop the texture material and take the rgba."""
+    model = env.sim.model
+    for g in can_geoms(env):
+        model.geom_matid[g] = -1
+        model.geom_rgba[g] = COLOURS[colour]
+
+
+def render(env, size: int) -> dict[str, np.ndarray]:
+    """RGB (uint8) and metric depth (float32, H x W x 1) of both cameras, top row first."""
+    from robosuite.utils.camera_utils import get_real_depth_map
+
+    out = {}
+    for cam in CAMERAS:
+        rgb, depth = env.sim.render(width=size, height=size, camera_name=cam, depth=True)
+        depth = np.clip(get_real_depth_map(env.sim, depth), 0.0, MAX_DEPTH)
+        out[f"{cam}_image"] = np.ascontiguousarray(rgb[::-1], dtype=np.uint8)
+        out[f"{cam}_depth"] = np.ascontiguousarray(depth[::-1], dtype=np.float32).reshape(size, size, 1)
+    return out
+
+
+def can_pos(env) -> np.ndarray:
+    obj = env.objects[env.object_id]
+    return np.array(env.sim.data.get_body_xpos(obj.root_body))
+
+
+def observe(env, size: int) -> dict[str, np.ndarray]:
+    robot = rc.robot_obs(env)
+    obs = {k: robot[k] for k in ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")}
+    obs.update(render(env, size))
+    return obs
+
+
+def pre_position(env, target: np.ndarray, steps: int = 40) -> None:
+    """Before an episode: drive the open gripper to `target` (not rendered, not recorded)."""
+    for _ in range(steps):
+        eef = np.array(env.sim.data.get_site_xpos(rc.GRIP_SITE))
+        env.step(np.concatenate([np.clip(GAIN * (target - eef), -1.0, 1.0), [-1.0]]))
+
+
+def reset(env, rng: np.random.Generator, o: CanOptions, colour: str) -> dict[str, np.ndarray]:
+    """Can placed and coloured, then the gripper brought above the bin (the hand camera sees the can)."""
+    rc.reset_robot(env, rc.home_qpos(env))
+    xy = CAN_CENTRE + rng.uniform(-o.can_range, o.can_range, 2)
+    obj = env.objects[env.object_id]
+    rc.set_free_body(env, obj.joints[0], np.array([xy[0], xy[1], CAN_Z]), rc.yaw_quat_wxyz(rng.uniform(0, 2 * np.pi)))
+    set_colour(env, colour)
+    start = np.array([*(CAN_CENTRE + rng.uniform(-0.02, 0.02, 2)), START_Z])
+    pre_position(env, start)
+    return observe(env, o.image_size)
+
+
+def step(env, action: np.ndarray, size: int) -> tuple[dict[str, np.ndarray], bool]:
+    a = np.clip(np.nan_to_num(np.asarray(action, np.float64).reshape(4)), -1.0, 1.0)
+    _, reward, _, _ = env.step(a)
+    return observe(env, size), bool(reward >= 1.0)
+
+
+# --- the demonstrators ------------------------------------------------------------------------------------
+def _act(target: np.ndarray, eef: np.ndarray, grip: float) -> np.ndarray:
+    return np.concatenate([np.clip(GAIN * (target - eef), -1.0, 1.0), [grip]]).astype(np.float32)
+
+
+def place_target(env, demonstrator: str, o: CanOptions) -> np.ndarray:
+    centre = np.array(env.target_bin_placements[CAN_ID][:2])
+    return centre + (np.array([0.0, o.poor_offset]) if demonstrator == "poor" else 0.0)
+
+
+def expert_action(obs: Mapping[str, np.ndarray], can: np.ndarray, goal_xy: np.ndarray) -> np.ndarray:
+    """Pick the can at `can` and place it over `goal_xy`: a function of the state, no hidden phase."""
+    eef = np.asarray(obs["robot0_eef_pos"], np.float64)
+    width, d = rc.gripper_width(obs), can - eef
+    up = np.array([0.0, 0.0, 1.0])
+    near_goal = float(np.linalg.norm(goal_xy - can[:2]))
+    if can[2] < RELEASE_Z + 0.02 and can[1] > 0.0:                        # in the goal bin: back off
+        return _act(eef + 0.1 * up, eef, -1.0)
+    if 0.03 < width < 0.075 and np.linalg.norm(d) < 0.04:                  # holding the can
+        exy = goal_xy - can[:2]
+        if near_goal < 0.01:
+            grip = -1.0 if can[2] < RELEASE_Z + 0.04 else 1.0
+            return _act(np.array([eef[0] + exy[0], eef[1] + exy[1], eef[2] - 0.05]), eef, grip)
+        lift = eef[2] + (CARRY_Z - can[2])
+        xy = eef[:2] + (exy if can[2] > CARRY_Z - 0.05 else 0.0)
+        return _act(np.array([xy[0], xy[1], lift]), eef, 1.0)
+    if width < 0.03:                                                      # closed on nothing: retry
+        return _act(eef + 0.05 * up, eef, -1.0)
+    exy_c = float(np.linalg.norm(d[:2]))
+    target = can + (0.0 if exy_c < 0.01 else 0.04 if exy_c < 0.02 else 0.1) * up
+    close = np.linalg.norm(d) < 0.012 or (width < 0.075 and np.linalg.norm(d) < 0.02)
+    return _act(target, eef, 1.0 if close else -1.0)
+
+
+class ExpertController:
+    """A demonstrator as a closed-loop controller (it reads the can's position from the simulator)."""
+
+    def __init__(self, demonstrator: str, options: CanOptions) -> None:
+        self.demonstrator, self.o = demonstrator, options
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        env = _env(self.o)
+        return expert_action(obs, can_pos(env), place_target(env, self.demonstrator, self.o))
+
+
+def draw_episode(rng: np.random.Generator, split: str) -> tuple[str, str]:
+    """(colour, demonstrator) of one episode; the test environment has no demonstrator."""
+    colour = ("red", "blue")[int(rng.integers(2))]
+    return colour, BINDINGS[split].get(colour, "good")
+
+
+def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> Demo:
+    opts, seed, split, index = args
+    o = CanOptions(**opts)
+    env = _env(o)
+    rng = np.random.default_rng([seed, SPLIT_SEEDS[split], index])
+    colour, who = draw_episode(rng, split)
+    obs = reset(env, rng, o, colour)
+    goal = place_target(env, who, o)
+    rows, actions, nexts = [], [], []
+    ok = False
+    for _ in range(o.horizon):
+        a = expert_action(obs, can_pos(env), goal)
+        e = a.copy()
+        e[:3] = np.clip(e[:3] + o.action_noise * rng.standard_normal(3), -1.0, 1.0)
+        nxt, ok = step(env, e, o.image_size)
+        rows.append(obs)
+        actions.append(a)
+        nexts.append({k: nxt[k] for k in ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")})
+        obs = nxt
+        if ok:
+            break
+    dones = np.zeros(len(rows), np.int64)
+    dones[-1] = 1
+    return Demo(rc.stack_rows(rows), np.asarray(actions, np.float32), rc.stack_rows(nexts), None, dones,
+                attrs={"colour": colour, "demonstrator": who, "success": int(ok)})
+
+
+class Can(Task):
+    """Pick and place a red or blue can; the colour says which demonstrator showed it."""
+
+    name = "can"
+    Options = CanOptions
+    options: CanOptions
+    data_version = 1
+    state_keys = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
+
+    def data_config(self, root: Path) -> DataConfig:
+        return DataConfig(
+            splits={s: Path(root) / f"{s}.hdf5" for s in self.splits},
+            modalities=(Modality("proprio", self.state_keys),
+                        Modality("rgb", tuple(f"{c}_image" for c in CAMERAS)),
+                        Modality("depth", tuple(f"{c}_depth" for c in CAMERAS))),
+            oracle_mask={"proprio": 1, "rgb": 0, "depth": 1},
+        )
+
+    def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
+        o = self.options
+        sizes = {"train": o.n_train, "val": o.n_val, "test": o.n_test}
+        for split, n in sizes.items():
+            jobs = [(asdict(o), seed, split, i) for i in range(n)]
+            demos = list(rc.pool_map(_demo_job, jobs, o.workers, f"can {split}", progress, start="spawn"))
+            write_split(Path(root) / f"{split}.hdf5", demos,
+                        {"env": split, "task": self.name, "seed": seed, "binding": str(BINDINGS[split]),
+                         "poor_offset": o.poor_offset})
+
+    def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
+        o = self.options
+        sim = _env(o)
+        per = {c: [0, 0] for c in COLOURS}
+        for ep in range(episodes):
+            rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 7, ep])
+            colour, _ = draw_episode(rng, env)
+            obs = reset(sim, rng, o, colour)
+            controller.reset()
+            ok = False
+            for _ in range(o.horizon):
+                obs, ok = step(sim, controller.act(obs), o.image_size)
+                if ok:
+                    break
+            per[colour][0] += int(ok)
+            per[colour][1] += 1
+        return EvalResult(sum(v[0] for v in per.values()) / episodes, episodes, {"per_colour": per})
+
+    def expert_controller(self, demonstrator: str = "good") -> ExpertController:
+        return ExpertController(demonstrator, self.options)

@@ -1,0 +1,321 @@
+"""Square (robomimic's NutAssemblySquare, robosuite 1.5.2): a Panda picks a square nut up by its handle
+and drops it over the square peg. Six low-dimensional modalities; the end-effector orientation and
+velocities over-specify the state.
+
+Scene. robosuite's ``NutAssemblySquare`` (round nut removed), a Panda with an OSC on position only: the
+action is (dx, dy, dz, gripper) in [-1, 1]; a unit step moves the grip-site goal ``0.05 * speed`` metres,
+where ``speed`` belongs to the environment (see below). The gripper keeps the orientation it starts with
+(OSC_POSITION holds it). Each episode the nut is placed at x in [-0.13, -0.09], y in [0.11, 0.225] with a
+yaw in [-yaw_range, yaw_range] (the handle then lies between the fingers without rotating the gripper).
+Success (robosuite's sparse reward): the nut around the peg, below 0.87 m, and the gripper away from it.
+
+Modalities (robomimic's keys where they exist; world frame; the grip site is the end effector):
+- ``object``      ``nut_pos`` (3), ``nut_quat`` (4, x y z w): needed (where the handle and the nut are).
+- ``eef_pos``     ``robot0_eef_pos`` (3): needed.
+- ``eef_quat``    ``robot0_eef_quat`` (4, the grip site's, w >= 0): over-specifying.
+- ``eef_vel_ang`` ``robot0_eef_vel_ang`` (3, rad/s, ``get_site_xvelr`` of the grip site): over-specifying.
+- ``eef_vel_lin`` ``robot0_eef_vel_lin`` (3, m/s, ``get_site_xvelp``): over-specifying.
+- ``gripper``     ``robot0_gripper_qpos`` (2), ``robot0_gripper_qvel`` (2): needed (the phase).
+The oracle mask is ``object=1, eef_pos=1, eef_quat=0, eef_vel_ang=0, eef_vel_lin=0, gripper=1``: exactly
+what the expert reads.
+
+Environments (the over-specification). Each has its own robot: ``speeds`` (the OSC's step per unit
+action; think of a different arm's velocity limits) and ``tilts`` (offsets of the three wrist joints at
+the start pose, which the position controller then holds: the gripper points down at another angle).
+Neither changes what the expert does as a function of the nut, the grip site and the fingers, and the
+expert succeeds in all three. They change what the orientation and the velocities read: in training
+the wrist is never tilted and the arm moves at speed 1, so a policy that reads them has learnt its actions
+as a function of values that the validation and test robots never produce. Default: train speed 1.0,
+no tilt; val speed 0.7, tilt (0, 0.25, 0); test speed 0.55, tilt (0.2, 0, 0) (radians on joints 5-7).
+
+Expert (a state-feedback law, no hidden phase: the phase is read off the gripper opening, the nut's height
+and its distance to the peg). Open and above the handle -> descend onto it -> close when the grip site is
+within 1.2 cm of the grasp point -> while holding (fingers 1.2-5 cm apart, handle within 3 cm): lift the
+nut to 1.01 m, move it over the peg until its centre is within 4 mm, lower it to 0.96 m and open -> once
+the nut is down the peg, open and back off upwards. Position commands are ``clip(15 * error, -1, 1)``.
+Demos execute the expert's action plus Gaussian noise on the position dims (``action_noise``) and record
+the clean action; a demo ends at success (a failed expert attempt is retried from a new start).
+
+MIL-aug (``val_augment`` > 0): from each val demo's start state, ``val_augment`` open-loop replays of its
+executed actions with uniform noise U(-alpha, alpha) on every action dim, alpha cycling through
+``aug_alphas`` (the paper's 0.005, 0.01, 0.05, scaled by ``aug_scale``; actions span [-1, 1]), for the
+demo's length; each is labelled ``success`` 1/0 by the simulator. Every val demo carries ``success``.
+
+Measured (seed 0, 100 train demos, 2-core machine shared with other jobs at load 6-11, so timings are
+noisy and several times slower than idle; results in bench/results/robosuite_probe_square_*.json):
+- expert success 20/20 in each of train, val and test (episode ~128 / 154 / 188 steps, 1.0-1.9 s idle);
+  with ``action_noise`` 0.1 a train demo succeeds at its first attempt 96 % of the time; demos ~144 steps.
+- MIL-aug replays (val_augment=3, 20 val demos): 13 of 60 fail (alpha 0.005: 2/20, 0.01: 3/20,
+  0.05: 8/20); the paper had 10 of 60.
+- BC (MLP 256, one thread), test success: with horizon 400 and 30 episodes, all modalities 1/30 (3 %),
+  the oracle 14/30 (47 %); with horizon 300 and 20 episodes (another training run on the same demos),
+  all modalities 5/20 and the oracle 5/20 (25 % each; the BC policies are slower than the expert and most
+  episodes ran out of time: mean length 281-283 of 300). The gap is not robust yet: more seeds needed.
+- Validation losses (horizon-300 run, 17 masks): the action loss ranks the oracle first and cyclic CD
+  with it picks the oracle; the dynamics loss ranks it 9th and CD picks 110011 (keeps linear velocity;
+  0/20 at test); the MIL-aug loss overflows (exp(L_s / 0.2) with L_s > 142: forward-model rollouts that
+  diverge) for 11 of 17 masks, all ones included, so CD never leaves all ones.
+- synthesis of 100 + 20 (+60 replays) + 20 demos ~4 min with 2 workers (load ~4); a BC training 10-110 s
+  (up to 270 s under load 10); forward models 190-355 s; 20 test episodes 400-600 s under load.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mil_tune.data import DataConfig, Demo, Modality, write_split
+from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
+from mil_tune.tasks import robosuite_common as rc
+from mil_tune.tasks.base import Controller, EvalResult, Task
+
+SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
+PEG_XY = np.array([0.23, 0.10])               # peg1 of robosuite's PegsArena (the square peg)
+GRASP_LOCAL = np.array([0.062, 0.0, 0.0])    # grasp point in the nut frame: 8 mm outside the handle site
+NUT_X, NUT_Y = (-0.13, -0.09), (0.11, 0.225)
+CARRY_Z, DROP_Z, DOWN_Z = 1.01, 0.96, 0.94   # nut heights: carried, released, down the peg
+GAIN = 15.0
+LOW_DIM_KEYS = ("nut_pos", "nut_quat", "robot0_eef_pos", "robot0_eef_quat", "robot0_eef_vel_ang",
+                "robot0_eef_vel_lin", "robot0_gripper_qpos", "robot0_gripper_qvel")
+
+
+@spec
+class SquareOptions:
+    n_train: PosInt = 100
+    n_val: PosInt = 20
+    n_test: PosInt = 20
+    horizon: PosInt = 400             # evaluation and demo step limit (300 cut BC policies short)
+    yaw_range: NonNegFloat = 0.25     # nut yaw in [-yaw_range, yaw_range] (rad)
+    speeds: tuple[PosFloat, PosFloat, PosFloat] = (1.0, 0.7, 0.55)                 # train, val, test
+    tilts: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] = (
+        (0.0, 0.0, 0.0), (0.0, 0.25, 0.0), (0.2, 0.0, 0.0))
+    joint_noise: NonNegFloat = 0.02   # start pose noise per joint (rad), every environment
+    action_noise: NonNegFloat = 0.1   # executed = expert + N(0, action_noise) on dx, dy, dz
+    val_augment: NonNegInt = 0        # MIL-aug: noisy replays per val demo
+    aug_alphas: tuple[NonNegFloat, ...] = (0.005, 0.01, 0.05)
+    aug_scale: NonNegFloat = 1.0
+    workers: PosInt = 2
+
+
+def env_index(env: str) -> int:
+    return ("train", "val", "test").index(env)
+
+
+# --- the simulator (one per process and speed) ----------------------------------------------------------
+_ENVS: dict[float, Any] = {}
+_ENVS_PID = -1
+
+
+def _env(speed: float):
+    global _ENVS_PID
+    import os
+
+    if os.getpid() != _ENVS_PID:
+        _ENVS.clear()
+        _ENVS_PID = os.getpid()
+    if speed not in _ENVS:
+        _ENVS[speed] = rc.make_env("NutAssemblySquare", speed)
+    return _ENVS[speed]
+
+
+def observe(env) -> dict[str, np.ndarray]:
+    data = env.sim.data
+    nut = env.nuts[env.nut_id]
+    obs = {"nut_pos": np.array(data.get_body_xpos(nut.root_body), np.float32),
+           "nut_quat": rc.canonical_quat(np.roll(data.get_body_xquat(nut.root_body), -1)).astype(np.float32)}
+    obs.update(rc.robot_obs(env))
+    return obs
+
+
+def reset(env, rng: np.random.Generator, o: SquareOptions, split: str) -> dict[str, np.ndarray]:
+    """A fresh episode of environment `split`: start pose (tilt + noise) and nut pose from `rng`."""
+    q = rc.home_qpos(env)
+    q[4:7] += np.asarray(o.tilts[env_index(split)])
+    q += rng.normal(0.0, o.joint_noise, q.shape)
+    x, y, yaw = rng.uniform(*NUT_X), rng.uniform(*NUT_Y), rng.uniform(-o.yaw_range, o.yaw_range)
+    rc.reset_robot(env, q)
+    rc.set_free_body(env, env.nuts[env.nut_id].joints[0], np.array([x, y, 0.83]), rc.yaw_quat_wxyz(yaw))
+    return observe(env)
+
+
+def step(env, action: np.ndarray) -> tuple[dict[str, np.ndarray], bool]:
+    a = np.clip(np.nan_to_num(np.asarray(action, np.float64).reshape(4)), -1.0, 1.0)
+    _, reward, _, _ = env.step(a)
+    return observe(env), bool(reward >= 1.0)
+
+
+# --- the expert -------------------------------------------------------------------------------------------
+def _act(target: np.ndarray, eef: np.ndarray, grip: float) -> np.ndarray:
+    return np.concatenate([np.clip(GAIN * (target - eef), -1.0, 1.0), [grip]]).astype(np.float32)
+
+
+def _holding_action(nut: np.ndarray, eef: np.ndarray) -> np.ndarray:
+    exy = PEG_XY - nut[:2]
+    aligned = float(np.linalg.norm(exy)) < 0.004
+    if aligned and nut[2] < DROP_Z:                       # just above the peg: let go
+        return _act(eef, eef, -1.0)
+    if aligned:                                           # lower it, still centring
+        return _act(np.array([eef[0] + exy[0], eef[1] + exy[1], eef[2] - 0.03]), eef, 1.0)
+    lift = eef[2] + (CARRY_Z - nut[2])
+    if nut[2] < CARRY_Z - 0.035:                          # lift straight up first
+        return _act(np.array([eef[0], eef[1], lift]), eef, 1.0)
+    return _act(np.array([eef[0] + exy[0], eef[1] + exy[1], lift]), eef, 1.0)
+
+
+def expert_action(obs: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The expert: a function of the nut's pose, the grip site's position and the finger opening only."""
+    nut, eef = np.asarray(obs["nut_pos"], np.float64), np.asarray(obs["robot0_eef_pos"], np.float64)
+    grasp = nut + rc.quat_to_mat(obs["nut_quat"]) @ GRASP_LOCAL
+    width, dh = rc.gripper_width(obs), grasp - eef
+    up = np.array([0.0, 0.0, 1.0])
+    if np.linalg.norm(PEG_XY - nut[:2]) < 0.015 and nut[2] < DOWN_Z:     # down the peg: back off
+        return _act(eef + 0.08 * up, eef, -1.0)
+    if 0.012 < width < 0.05 and np.linalg.norm(dh) < 0.03:                # holding the handle
+        return _holding_action(nut, eef)
+    if width < 0.012:                                                     # closed on nothing: retry
+        return _act(eef + 0.05 * up, eef, -1.0)
+    exy = float(np.linalg.norm(dh[:2]))
+    target = grasp + (0.0 if exy < 0.01 else 0.03 if exy < 0.02 else 0.06) * up
+    close = np.linalg.norm(dh) < 0.012 or (width < 0.07 and np.linalg.norm(dh) < 0.02)
+    return _act(target, eef, 1.0 if close else -1.0)
+
+
+class ExpertController:
+    """The scripted expert as a closed-loop controller."""
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        return expert_action(obs)
+
+
+# --- demos (run in worker processes) ----------------------------------------------------------------------
+def _rollout(env, start_rng_seed: list[int], o: SquareOptions, split: str, policy, noise_rng,
+             limit: int) -> tuple[list, list, list, list, bool]:
+    """From the start drawn by `start_rng_seed`: (obs, recorded actions, executed, next states, success)."""
+    obs = reset(env, np.random.default_rng(start_rng_seed), o, split)
+    rows, recorded, executed, nexts = [], [], [], []
+    success = False
+    for t in range(limit):
+        a_rec, a_exe = policy(obs, t, noise_rng)
+        nxt, success = step(env, a_exe)
+        rows.append(obs)
+        recorded.append(a_rec)
+        executed.append(a_exe)
+        nexts.append(nxt)
+        obs = nxt
+        if success:
+            break
+    return rows, recorded, executed, nexts, success
+
+
+def _to_demo(rows: list, actions: list, nexts: list, success: bool, attrs: dict[str, Any]) -> Demo:
+    dones = np.zeros(len(rows), np.int64)
+    dones[-1] = 1
+    rewards = np.zeros(len(rows), np.float32)
+    rewards[-1] = float(success)
+    return Demo(rc.stack_rows(rows), np.asarray(actions, np.float32), rc.stack_rows(nexts), rewards, dones,
+                attrs={**attrs, "success": int(success)})
+
+
+def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> list[Demo]:
+    """Demo `index` of `split` (the expert, retried until it succeeds), then its MIL-aug replays."""
+    opts, seed, split, index = args
+    o = SquareOptions(**opts)
+    env = _env(o.speeds[env_index(split)])
+
+    def noisy_expert(obs, t, rng):
+        a = expert_action(obs)
+        e = a.copy()
+        e[:3] = np.clip(e[:3] + o.action_noise * rng.standard_normal(3), -1.0, 1.0)
+        return a, e
+
+    for attempt in range(10):
+        start = [seed, SPLIT_SEEDS[split], index, attempt]
+        rows, rec, exe, nexts, ok = _rollout(env, start, o, split, noisy_expert,
+                                             np.random.default_rng([*start, 1]), o.horizon)
+        if ok:
+            break
+    demos = [_to_demo(rows, rec, nexts, ok, {"attempt": attempt, "augmented": 0, "alpha": 0.0})]
+    if split == "val":
+        demos += _augmented(env, o, split, start, exe)
+    return demos
+
+
+def _augmented(env, o: SquareOptions, split: str, start: list[int], executed: list) -> list[Demo]:
+    """Open-loop replays of a val demo's executed actions with uniform noise (MIL-aug's S/F data)."""
+    out = []
+    for k in range(o.val_augment):
+        alpha = o.aug_alphas[k % len(o.aug_alphas)] * o.aug_scale
+        rng = np.random.default_rng([*start, 2, k])
+
+        def replay(obs, t, r, alpha=alpha):
+            a = np.clip(executed[t] + r.uniform(-alpha, alpha, 4), -1.0, 1.0).astype(np.float32)
+            return a, a
+
+        rows, rec, _, nexts, ok = _rollout(env, start, o, split, replay, rng, len(executed))
+        out.append(_to_demo(rows, rec, nexts, ok, {"augmented": 1, "alpha": alpha}))
+    return out
+
+
+class Square(Task):
+    """Pick the square nut up and drop it over the peg; wrist tilt and arm speed differ by environment."""
+
+    name = "square"
+    Options = SquareOptions
+    options: SquareOptions
+    data_version = 1
+    # The dynamics losses' state: positions (metres) and finger openings. Squared distances then stay well
+    # under MIL-aug's temperatures (t1 = 0.2); with the velocities and quaternions too, exp(L_s / t1) overflows
+    # the ranking (measured: 1e6 for the oracle). Keys outside it are read from the val demos (losses.rollout).
+    state_keys = ("nut_pos", "robot0_eef_pos", "robot0_gripper_qpos")
+
+    def data_config(self, root: Path) -> DataConfig:
+        return DataConfig(
+            splits={s: Path(root) / f"{s}.hdf5" for s in self.splits},
+            modalities=(Modality("object", ("nut_pos", "nut_quat")), Modality("eef_pos", ("robot0_eef_pos",)),
+                        Modality("eef_quat", ("robot0_eef_quat",)),
+                        Modality("eef_vel_ang", ("robot0_eef_vel_ang",)),
+                        Modality("eef_vel_lin", ("robot0_eef_vel_lin",)),
+                        Modality("gripper", ("robot0_gripper_qpos", "robot0_gripper_qvel"))),
+            oracle_mask={"object": 1, "eef_pos": 1, "eef_quat": 0, "eef_vel_ang": 0, "eef_vel_lin": 0,
+                         "gripper": 1},
+        )
+
+    def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
+        o = self.options
+        sizes = {"train": o.n_train, "val": o.n_val, "test": o.n_test}
+        opts = asdict(o)
+        for split, n in sizes.items():
+            jobs = [(opts, seed, split, i) for i in range(n)]
+            demos = [d for ds in rc.pool_map(_demo_job, jobs, o.workers, f"square {split}", progress) for d in ds]
+            i = env_index(split)
+            write_split(Path(root) / f"{split}.hdf5", demos,
+                        {"env": split, "task": self.name, "seed": seed, "speed": o.speeds[i],
+                         "tilt": np.array(o.tilts[i]), "val_augment": o.val_augment if split == "val" else 0})
+
+    def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
+        o = self.options
+        sim = _env(o.speeds[env_index(env)])
+        successes, returns, lengths = 0, [], []
+        for ep in range(episodes):
+            obs = reset(sim, np.random.default_rng([seed, SPLIT_SEEDS[env], 7, ep]), o, env)
+            controller.reset()
+            ret, ok, steps = 0.0, False, 0
+            while steps < o.horizon and not ok:
+                steps += 1
+                obs, ok = step(sim, controller.act(obs))
+                ret -= float(np.linalg.norm(np.r_[PEG_XY, 0.86] - obs["nut_pos"]))
+            successes += int(ok)
+            returns.append(ret)
+            lengths.append(steps)
+        return EvalResult(successes / episodes, episodes, {"mean_length": float(np.mean(lengths))},
+                          mean_return=float(np.mean(returns)))
+
+    def expert_controller(self) -> ExpertController:
+        return ExpertController()

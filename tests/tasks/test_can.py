@@ -1,0 +1,101 @@
+"""Can task (robosuite): colour changes RGB only, the colour-demonstrator bindings, modalities, the expert,
+determinism."""
+
+from __future__ import annotations
+
+import hashlib
+from collections import Counter
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from mil_tune.data import load_dataset
+from mil_tune.tasks import can as C
+
+TINY = dict(n_train=2, n_val=1, n_test=1, horizon=15, workers=1)
+
+
+@pytest.fixture(scope="module")
+def task() -> C.Can:
+    return C.Can(**TINY)
+
+
+@pytest.fixture(scope="module")
+def prepared(task, tmp_path_factory):
+    cache = tmp_path_factory.mktemp("cache")
+    return cache, task.prepare(cache, seed=4, progress=False)
+
+
+def test_colour_changes_rgb_but_not_depth(task):
+    env = C._env(task.options)
+    red = C.reset(env, np.random.default_rng(1), task.options, "red")
+    blue = C.reset(env, np.random.default_rng(1), task.options, "blue")
+    for cam in C.CAMERAS:
+        assert np.array_equal(red[f"{cam}_depth"], blue[f"{cam}_depth"])
+    assert not np.array_equal(red["agentview_image"], blue["agentview_image"])
+    # Where the views differ, the red can has more red than the blue one and less blue.
+    for cam in C.CAMERAS:
+        r, b = red[f"{cam}_image"].astype(int), blue[f"{cam}_image"].astype(int)
+        diff = (r != b).any(-1)
+        assert (r[diff][:, 0] > b[diff][:, 0]).mean() > 0.9 and (b[diff][:, 2] > r[diff][:, 2]).mean() > 0.9
+    for k in ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"):
+        assert np.array_equal(red[k], blue[k])
+
+
+def test_bindings_per_environment():
+    for split, expected in (("train", {"red": "good", "blue": "poor"}), ("val", {"red": "poor", "blue": "good"})):
+        seen = Counter(C.draw_episode(np.random.default_rng([0, i]), split) for i in range(40))
+        assert {c: w for c, w in seen} == expected
+        assert set(c for c, _ in seen) == {"red", "blue"}
+    test = Counter(C.draw_episode(np.random.default_rng([0, i]), "test")[0] for i in range(40))
+    assert set(test) == {"red", "blue"}
+
+
+def test_demonstrators_place_at_different_points(task):
+    env = C._env(task.options)
+    good, poor = C.place_target(env, "good", task.options), C.place_target(env, "poor", task.options)
+    assert np.allclose(poor - good, [0.0, task.options.poor_offset])
+
+
+def test_modalities_and_shapes(prepared):
+    _, cfg = prepared
+    data = load_dataset(cfg)
+    assert cfg.names == ("proprio", "rgb", "depth") and cfg.oracle() == (1, 0, 1)
+    kinds = {k: (f.kind.value, f.shape) for k, f in data.features.items()}
+    s = TINY.get("image_size", 32)
+    for cam in C.CAMERAS:
+        assert kinds[f"{cam}_image"] == ("rgb", (s, s, 3)) and kinds[f"{cam}_depth"] == ("depth", (s, s, 1))
+    assert kinds["robot0_eef_pos"] == ("low_dim", (3,)) and kinds["robot0_gripper_qpos"] == ("low_dim", (2,))
+    depth = data.train.obs["agentview_depth"]
+    assert float(depth.min()) > 0.3 and float(depth.max()) <= C.MAX_DEPTH
+    with h5py.File(cfg.splits["train"]) as f:
+        for d in f["data"].values():
+            assert C.BINDINGS["train"][d.attrs["colour"]] == d.attrs["demonstrator"]
+
+
+def _digest(path: Path) -> str:
+    h = hashlib.sha1()
+    with h5py.File(path) as f:
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                h.update(name.encode())
+                h.update(np.ascontiguousarray(obj[()]).tobytes())
+        f.visititems(visit)
+    return h.hexdigest()
+
+
+def test_same_seed_same_data_whatever_the_workers(prepared, tmp_path):
+    _, cfg = prepared
+    root = tmp_path / "w2"
+    root.mkdir()
+    C.Can(**{**TINY, "n_val": 1, "n_test": 1, "workers": 2}).synthesize(root, seed=4, progress=False)
+    assert _digest(root / "train.hdf5") == _digest(Path(cfg.splits["train"]))
+
+
+def test_good_expert_succeeds():
+    # Measured: see the module docstring; one episode here (rendering is the slow part).
+    task = C.Can(horizon=200)
+    result = task.evaluate(task.expert_controller("good"), seed=0, episodes=1, env="test")
+    assert result.success_rate == 1.0
