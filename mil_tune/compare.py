@@ -286,15 +286,14 @@ def run_compare(exp: Experiment, output: str | None = None, cache: str | None = 
 
 
 def parser() -> Any:
-    from mil_tune.config import COMPARE_SEARCHERS, METHODS
+    from mil_tune.config import COMPARE_SEARCHERS, METHODS, builtin_experiments
     from mil_tune.run import Parser
-    from mil_tune.tasks import TASKS
 
     p = Parser(prog="python -m mil_tune.compare", description="MIL against the paper's baselines and against "
                "random and Optuna mask searches; writes comparison.md, comparison.json and plots.")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--config", help="an experiment YAML file (default configs/bookshelf.yaml)")
-    src.add_argument("--task", choices=sorted(TASKS), help="a built-in task: configs/<task>.yaml")
+    src.add_argument("--task", choices=builtin_experiments(), help="a built-in experiment: configs/<name>.yaml")
     p.add_argument("--seeds", type=int, help="seeds 0..N-1 (default: compare.seeds)")
     p.add_argument("--methods", help=f"comma list of {', '.join(METHODS)}")
     p.add_argument("--searchers", help=f"comma list of {', '.join(COMPARE_SEARCHERS)} (empty for none)")

@@ -197,12 +197,18 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     return raw
 
 
-def builtin_config(task: str) -> Path:
-    """configs/<task>.yaml, the experiment file of a built-in task."""
-    path = CONFIGS / f"{task}.yaml"
+def builtin_experiments() -> list[str]:
+    """The experiments of the built-in tasks: the files in configs/ that name a task (own_data.yaml does not)."""
+    if not CONFIGS.is_dir():
+        return []
+    return sorted(p.stem for p in CONFIGS.glob("*.yaml") if "\ntask:" in "\n" + p.read_text())
+
+
+def builtin_config(name: str) -> Path:
+    """configs/<name>.yaml, a built-in task's experiment file."""
+    path = CONFIGS / f"{name}.yaml"
     if not path.exists():
-        known = sorted(p.stem for p in CONFIGS.glob("*.yaml")) if CONFIGS.exists() else []
-        raise ConfigError(f"no experiment file for task {task!r} ({path}); known: {', '.join(known) or 'none'}")
+        raise ConfigError(f"no experiment file {path}; built-in experiments: {', '.join(builtin_experiments())}")
     return path
 
 
@@ -357,5 +363,5 @@ def dump_experiment(exp: Experiment, path: Path) -> Path:
 
 __all__ = ["CONFIGS", "METHODS", "RULES", "SEARCHERS", "VALIDATION_LOSSES", "CompareSpec", "EvaluationSpec",
            "Experiment", "ResourcesSpec", "SearchSpec", "TaskSpec", "TrackingSpec", "ValidationSpec",
-           "builtin_config", "dump_experiment", "explain", "load_experiment", "parse_value", "read_yaml", "set_key",
-           "to_plain"]
+           "builtin_config", "builtin_experiments", "dump_experiment", "explain", "load_experiment", "parse_value",
+           "read_yaml", "set_key", "to_plain"]

@@ -69,13 +69,13 @@ def _experiment_flags(p: argparse.ArgumentParser) -> None:
 
 
 def parser() -> argparse.ArgumentParser:
-    from mil_tune.tasks import TASKS
+    from mil_tune.config import builtin_experiments
 
     p = Parser(prog="python -m mil_tune.run", description="Masked Imitation Learning: search the modality "
                "mask with Ray Tune; report the mask, its validation loss and the policy's test success.")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--config", help="an experiment YAML file (default configs/bookshelf.yaml)")
-    src.add_argument("--task", choices=sorted(TASKS), help="a built-in task: runs configs/<task>.yaml")
+    src.add_argument("--task", choices=builtin_experiments(), help="a built-in experiment: configs/<name>.yaml")
     _experiment_flags(p)
     p.add_argument("--output", help="run directory (default runs/<name>-<searcher>-seed<seed>)")
     p.add_argument("--cache", help="where synthesized datasets are cached (default runs/cache)")

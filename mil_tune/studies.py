@@ -260,15 +260,15 @@ def render_redundant(r: dict[str, Any], c: Campaign) -> str:
 
 # --- CLI ----------------------------------------------------------------------------------------------
 def parser() -> Any:
+    from mil_tune.config import builtin_experiments
     from mil_tune.run import Parser
-    from mil_tune.tasks import TASKS
 
     p = Parser(prog="python -m mil_tune.studies", description="When MIL can be trusted: validation fidelity, "
                "modality order, redundant modalities.")
     p.add_argument("study", choices=("fidelity", "ordering", "redundant"))
     src = p.add_mutually_exclusive_group()
     src.add_argument("--config", help="an experiment YAML file")
-    src.add_argument("--task", choices=sorted(TASKS), help="a built-in task: configs/<task>.yaml")
+    src.add_argument("--task", choices=builtin_experiments(), help="a built-in experiment: configs/<name>.yaml")
     p.add_argument("--seeds", type=int, default=2, help="ordering, redundant: seeds 0..N-1 (default 2)")
     p.add_argument("--repeats", type=int, default=2, help="fidelity: training seeds per mask (default 2)")
     p.add_argument("--orders", type=int, default=4, help="ordering: random bit orders per seed (default 4)")

@@ -132,9 +132,11 @@ def print_summary(s: dict[str, Any]) -> None:
     repeats = f" x {len(t['per_repeat'])} policies" if t and len(t.get("per_repeat", [])) > 1 else ""
     if t and "offline_action_loss" in t:
         print(f"test action loss (offline): {t['offline_action_loss']:.5g}")
+    elif t and s["metric"] != "success_rate":
+        print(f"test {s['metric'].replace('_', ' ')}: {t[s['metric']]:.3f} over {t['episodes']} episodes{repeats} "
+              f"(success {100 * t['success_rate']:.1f}%)")
     elif t:
-        extra = f"; mean reward {t['mean_reward']:.3f}" if "mean_reward" in t else ""
-        print(f"test success: {100 * t['success_rate']:.1f}% over {t['episodes']} episodes{repeats}{extra}")
+        print(f"test success: {100 * t['success_rate']:.1f}% over {t['episodes']} episodes{repeats}")
     print(f"summary: {s['output']}/summary.json   mlflow: {s['mlflow']['tracking_uri']}")
 
 
