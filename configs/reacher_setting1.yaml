@@ -8,7 +8,8 @@ seed: 0
 task:
   name: reacher
   options: {setting: 1, n_train: 50, n_val: 10, n_test: 10, horizon: 50, kp: 0.3, kd: 0.06, action_noise: 0.1,
-            arm_start: uniform, target_split: halves, redundant: none, workers: 2}
+            arm_start: rotated, target_split: halves, distance_noise: 0.02, angle_noise: 0.0, redundant: none,
+            workers: 2}
 
 policy:
   head: mlp                 # the paper's three-layer tanh MLP over identity encoders
@@ -19,7 +20,7 @@ policy:
 train: {lr: 1.0e-3, batch_size: 256, max_epochs: 200, patience: 15, holdout: 0.1}
 
 validation:
-  loss: action
+  loss: dynamics            # Eq. 4-6: rollouts through a forward model of the state keys
   state_keys: [link_angle, target_angle, joint_vel]   # the arm's state, for `dynamics`
 
 search: {searcher: coord_descent, rule: cyclic, reuse: true, eps: 1.0e-6, max_passes: 5}

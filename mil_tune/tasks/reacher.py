@@ -95,6 +95,8 @@ SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
 TOP_HALF = {"train": True, "val": False, "test": False}   # setting 1: where each environment's targets lie
 CAMERA = {"distance": 0.75, "elevation": -90.0, "azimuth": 90.0, "lookat": (0.0, 0.0, 0.0), "trackbodyid": -1}
 SIZES = {1: (50, 10, 10), 2: (20, 10, 10)}               # (train, val, test) demos when an option is 0
+PAD_RGBA = np.array([0.95, 0.75, 0.1, 1.0], np.float32)  # setting 2's pad: yellow on the grey floor
+FLOOR_RGBA = np.array([0.55, 0.6, 0.75, 1.0], np.float32)  # setting 2, image_cue="floor": val/test floor
 
 
 @spec
@@ -115,6 +117,12 @@ class ReacherOptions:
     max_radius: PosFloat = 0.2
     success_radius: PosFloat = 0.02
     redundant: Literal["none", "sincos", "copy", "target_copy"] = "none"  # setting 1
+    distance_noise: NonNegFloat = 0.02  # setting 1: std (m) of the per-step noise on the observed r
+    angle_noise: NonNegFloat = 0.0      # setting 1: std (rad) of the per-step noise on the observed phi
+    tip_noise: NonNegFloat = 0.0        # setting 2: std (m) of the per-step noise on fingertip_to_target
+    target_noise: NonNegFloat = 0.0     # setting 2: std (m) of the tracked target's per-step error (both keys)
+    image_cue: Literal["none", "pad", "floor"] = "none"  # setting 2: what in the image shifts (see the docstring)
+    pad_radius: PosFloat = 0.03        # setting 2, image_cue="pad": the pad's radius (m)
     workers: PosInt = 2
 
 
@@ -160,6 +168,9 @@ class Sim:
 
         self.env = gym.make("Reacher-v5").unwrapped
         self.renderer = None
+        self.pad: tuple[float, float, float] | None = None   # (x, y, radius) of the rendered pad, if any
+        self.ground = mujoco.mj_name2id(self.env.model, mujoco.mjtObj.mjOBJ_GEOM, "ground")
+        self.ground_rgba = self.env.model.geom_rgba[self.ground].copy()
         if size:
             self.renderer = mujoco.Renderer(self.env.model, size, size)
             self.camera = mujoco.MjvCamera()  # a free camera straight above the arena
@@ -167,8 +178,16 @@ class Sim:
             self.camera.azimuth, self.camera.lookat[:] = CAMERA["azimuth"], CAMERA["lookat"]
 
     def render(self) -> np.ndarray:
+        import mujoco
+
         assert self.renderer is not None
         self.renderer.update_scene(self.env.data, self.camera)
+        scene = self.renderer.scene
+        if self.pad is not None and scene.ngeom < scene.maxgeom:  # drawn only: the model is untouched
+            x, y, r = self.pad
+            mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_CYLINDER, np.array([r, r, 1e-3]),
+                                np.array([x, y, 2e-3]), np.eye(3).ravel(), PAD_RGBA)
+            scene.ngeom += 1
         return self.renderer.render()
 
     def close(self) -> None:
@@ -241,7 +260,7 @@ class ReacherTask(Task):
         o = self.options
         if o.arm_start != "auto":
             return o.arm_start
-        return "uniform" if o.setting == 1 else "standard"
+        return "rotated" if o.setting == 1 else "standard"
 
     def sizes(self) -> dict[str, int]:
         d = SIZES[self.options.setting]
@@ -291,7 +310,7 @@ class ReacherTask(Task):
             controller.reset()
             ret = 0.0
             for _ in range(o.horizon):
-                a = np.asarray(controller.act(observe(self, sim)), np.float64).reshape(2)
+                a = np.asarray(controller.act(observe(self, sim, rng)), np.float64).reshape(2)
                 a = np.clip(np.nan_to_num(a, nan=0.0), -1.0, 1.0)
                 ret += float(sim.env.step(a)[1])
             returns.append(ret)
@@ -340,25 +359,50 @@ def start_episode(task: ReacherTask, rng: np.random.Generator, split: str) -> Si
         qpos[0] += np.pi  # the whole scene turned half a turn about the base: bottom-half targets
     qpos[2:4] = target
     env.set_state(qpos, qvel)  # runs mj_forward: body positions are current
+    if o.setting == 2:
+        _set_image_cue(task, sim, rng, split, target)
     return sim
+
+
+def _set_image_cue(task: ReacherTask, sim: Sim, rng: np.random.Generator, split: str, target: np.ndarray) -> None:
+    """Setting 2's image cue: the pad under the target in train and anywhere in val/test; or the floor's
+    colour, changed in val/test."""
+    o = task.options
+    sim.pad = None
+    sim.env.model.geom_rgba[sim.ground] = sim.ground_rgba
+    if o.image_cue == "pad":
+        where = target if split == "train" else sample_target(rng, None, o.min_radius, o.max_radius)
+        sim.pad = (float(where[0]), float(where[1]), o.pad_radius)
+    elif o.image_cue == "floor" and split != "train":
+        sim.env.model.geom_rgba[sim.ground] = FLOOR_RGBA
 
 
 def fingertip_distance(sim: Sim) -> float:
     return float(np.linalg.norm((sim.env.get_body_com("fingertip") - sim.env.get_body_com("target"))[:2]))
 
 
-def observe(task: ReacherTask, sim: Sim) -> dict[str, np.ndarray]:
-    """The observation keys of the task's setting, from the simulator's state."""
+def observe(task: ReacherTask, sim: Sim, rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
+    """The observation keys of the task's setting, from the simulator's state (`rng`: sensor noise)."""
     data = sim.env.data
     q, qd, target = data.qpos[:2].copy(), data.qvel[:2].copy(), data.qpos[2:4].copy()
     f32 = lambda *xs: np.array(xs, np.float32)  # noqa: E731
     if task.options.setting == 2:
-        tip = sim.env.get_body_com("fingertip")[:2]
+        seen = target
+        if rng is not None and task.options.target_noise:
+            seen = target + task.options.target_noise * rng.standard_normal(2)
+        offset = sim.env.get_body_com("fingertip")[:2] - seen
+        if rng is not None and task.options.tip_noise:
+            offset = offset + task.options.tip_noise * rng.standard_normal(2)
         return {"image": np.ascontiguousarray(sim.render(), np.uint8), "joint_vel": f32(*qd),
-                "target_pos": f32(*target), "fingertip_to_target": f32(*(tip - target))}
+                "target_pos": f32(*seen), "fingertip_to_target": f32(*offset)}
     phi = math.atan2(target[1], target[0]) - q[0]
     r = float(np.hypot(*target))
-    obs = {"link_angle": f32(q[1]), "target_angle": f32(math.sin(phi), math.cos(phi)),
+    o = task.options
+    q2 = float(q[1])
+    if rng is not None and (o.angle_noise or o.distance_noise):
+        e = rng.standard_normal(2)
+        phi, r = phi + o.angle_noise * e[0], r + o.distance_noise * e[1]
+    obs = {"link_angle": f32(q2), "target_angle": f32(math.sin(phi), math.cos(phi)),
            "target_distance": f32(r), "joint_vel": f32(*qd), "target_pos": f32(*target)}
     extra = task.options.redundant
     if extra == "sincos":
@@ -377,13 +421,13 @@ def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> Demo:
     rng = np.random.default_rng([seed, SPLIT_SEEDS[env], index])
     sim = start_episode(task, rng, env)
     rows, nexts, actions, rewards = [], [], [], []
-    obs = observe(task, sim)
+    obs = observe(task, sim, rng)
     for _ in range(o.horizon):
         data = sim.env.data
         a = expert_action(data.qpos[:2], data.qvel[:2], data.qpos[2:4], o.kp, o.kd)
         executed = np.clip(a + o.action_noise * rng.standard_normal(2), -1.0, 1.0)
         reward = float(sim.env.step(executed)[1])
-        nxt = observe(task, sim)
+        nxt = observe(task, sim, rng)
         rows.append(obs)
         nexts.append({k: nxt[k] for k in task.state_keys})
         actions.append(a if o.labels == "clean" else executed)

@@ -120,6 +120,37 @@ def test_setting1_split_targets_top_and_bottom(tmp_path):
     assert np.abs(ds.train.actions).max() <= 1.0
 
 
+def test_setting1_rotated_start_keeps_the_bearing_and_shifts_the_target():
+    """Train: the arm starts near q1 = 0; val/test: near pi, with bottom-half targets. The target's bearing
+    from the first link (what the policy needs) then has one range in every environment; only the world
+    position shifts."""
+    task = ReacherTask(setting=1)
+    assert task.arm_start == "rotated"
+    for split, rest in (("train", 0.0), ("val", math.pi), ("test", math.pi)):
+        rng = np.random.default_rng(11)
+        for _ in range(30):
+            qpos = R.start_episode(task, rng, split).env.data.qpos
+            assert abs(R.wrap(qpos[0] - rest)) <= 0.1 + 1e-9, split
+            phi = R.wrap(math.atan2(qpos[3], qpos[2]) - qpos[0] - math.pi / 2) + math.pi / 2  # in [-pi/2, 3pi/2)
+            assert -0.1 - 1e-9 <= phi <= math.pi + 0.1 + 1e-9, split
+
+
+def test_setting1_distance_noise_leaves_the_cartesian_target_exact(tmp_path):
+    """The target's distance is observed with per-step noise (std `distance_noise`); its world position is
+    exact. Without noise the two agree to float precision."""
+    for noise, root in ((0.02, tmp_path / "noisy"), (0.0, tmp_path / "clean")):
+        task = ReacherTask(**SMALL1, distance_noise=noise)
+        ds = load_dataset(task.prepare(root, seed=1, progress=False), ("train", "val"))
+        for split in (ds.train, ds.val):
+            err = split.obs["target_distance"][:, 0] - np.hypot(*split.obs["target_pos"].T)
+            if noise:
+                assert abs(err.mean()) < 0.005 and 0.015 < err.std() < 0.025
+            else:
+                np.testing.assert_allclose(err, 0.0, atol=1e-6)
+            for s, n in zip(split.starts, split.lengths):   # the target never moves within a demo
+                assert np.ptp(split.obs["target_pos"][s:s + n], axis=0).max() == 0.0
+
+
 def test_setting1_modalities_against_the_simulator():
     task = ReacherTask(setting=1, redundant="sincos")
     sim = R.start_episode(task, np.random.default_rng(2), "test")
@@ -161,10 +192,10 @@ def test_inverse_kinematics_puts_the_fingertip_on_the_target():
 
 @pytest.mark.parametrize("env", ["test", "val", "train"])
 def test_expert_reward(env):
-    task = ReacherTask(setting=1)
+    task = ReacherTask(setting=1, distance_noise=0.0)   # the expert from clean observations
     res = task.evaluate(task.expert_controller(), seed=0, episodes=20, env=env)
-    # Measured: -3.98 (test, 100 episodes); these 20 episodes (seed 0): test -3.79, val -4.33, train -4.83
-    # (episodes differ a lot: std ~1.5). 100 % success everywhere.
+    # Measured (rotated start): test -3.59 over 100 episodes; these 20 (seed 0): test -3.91, val -3.94, train
+    # -3.64. 100 % success everywhere. (From observations with distance_noise=0.02: test -4.60, 100 %.)
     assert res.mean_return > -5.0 and res.success_rate == 1.0, res
     assert res.details["mean_reward"] == res.mean_return and res.episodes == 20
 
@@ -209,6 +240,6 @@ def test_bad_options():
                          (dict(redundant="nope"), "option redundant"), (dict(setting=2, redundant="sincos"),
                                                                          "only setting 1"),
                          (dict(target_split="left"), "option target_split"), (dict(arm_start="nope"), "arm_start"),
-                         (dict(max_radius=0.5), "the arm's reach")):
+                         (dict(max_radius=0.5), "the arm's reach"), (dict(image_cue="hat"), "image_cue")):
         with pytest.raises(ConfigError, match=message):
             ReacherTask(**bad)
