@@ -1,5 +1,7 @@
 # MuJoCo Reacher, setting 2 (standard Reacher plus RGB): a top-down image, the joint velocities, the target
-# position and the fingertip-to-target vector. The image is the over-specifying modality. Oracle: 0111.
+# position and the fingertip-to-target vector (both from a target tracker with 3 cm noise). In the train
+# scene the target sits on a 5 cm yellow pad the camera sees; in val/test the pad lies elsewhere. The image
+# is the over-specifying modality (BC takes the pad as the target). Oracle: 0111.
 #   python -m mil_tune.run --config configs/reacher_setting2.yaml
 name: reacher_setting2
 seed: 0
@@ -7,7 +9,7 @@ seed: 0
 task:
   name: reacher
   options: {setting: 2, n_train: 20, n_val: 10, n_test: 10, horizon: 50, image_size: 32, kp: 0.3, kd: 0.06,
-            action_noise: 0.1, workers: 2}
+            action_noise: 0.1, target_noise: 0.03, image_cue: pad, pad_radius: 0.05, workers: 2}
 
 policy:
   head: mlp

@@ -6,23 +6,55 @@ gymnasium's: ``-|fingertip - target| - |a|^2`` per step; a policy's score is its
 After ``reset`` the episode's start is set through the simulator state (``set_state``): qpos[2:4] is the
 target's (x, y) in the world and qpos[0] the first joint's angle.
 
-Setting 1 (targeted distribution shift; ``setting=1``). Targets lie in the *top* half (y > 0) of the
-reachable disc (``min_radius`` <= r <= ``max_radius``) in the train environment and in the *bottom* half
-(y < 0) in the val and test environments. The first joint starts at a uniform angle on the circle
-(``arm_start="uniform"``), so every rotation-invariant quantity has the same distribution in all
-environments and only the target's Cartesian position shifts. Alternatives, measured and rejected
-(bench/reacher_probe.py): gymnasium's own start (``"standard"``, q1 within +-0.1 rad) shifts the target's
-bearing from the arm too, so no mask generalizes (BC all-ones -6.2/-5.9, oracle -6.2/-5.6 on two seeds);
-``"rotated"`` (val/test = train turned half a turn, arm starting at pi) makes the Cartesian target a
-tempting shortcut yet BC ignores it (all-ones -4.0 vs oracle -3.8). Five modalities, as the paper lists them:
+Setting 1 (targeted distribution shift; ``setting=1``). The whole scene turns half a turn about the base
+between environments (``arm_start="rotated"``): in train the arm starts at gymnasium's rest pose (q1, q2
+within +-0.1 rad) and targets lie in the *top* half (y > 0) of the reachable annulus (``min_radius`` <= r
+<= ``max_radius``); in val and test the arm starts at q1 + pi and targets lie in the *bottom* half. Every
+quantity measured from the arm has the same distribution in all environments; only the target's Cartesian
+position shifts. The target's distance is observed with per-step Gaussian noise (``distance_noise``, 0.02
+m, as a range estimate would be; ``angle_noise`` does the same for its bearing), its Cartesian position
+exactly (as motion capture would give it).
+
+Why both. Over-specification hurts only where the shifting modality is *predictive* in training: a
+shortcut that BC takes because it is cleaner than the invariant route. With noisy distances, |target_pos|
+is the cleanest distance in train, and with one rest pose the Cartesian target also tells the bearing at
+the start; an MLP fitted on y > 0 does not extrapolate to y < 0. Measured (bench/reacher_probe.py, BC
+all-ones vs the oracle 11110, test reward over 50 episodes, mean +- std over seeds 0-2 or 0-4, success in
+brackets; 50/10/10 demos):
+
+=====================================  ======================  ======================  =====
+design                                 all-ones (BC-NoMask)     oracle 11110            gap
+=====================================  ======================  ======================  =====
+uniform start, clean (the old default) -4.68 +- 0.46 (74 %)    -4.02 +- 0.13 (100 %)   14 %
+rotated, clean                         -3.98 +- 0.20 (87 %)    -3.72 +- 0.13 (100 %)    7 %
+uniform, angle_noise 0.3               -6.71 +- 0.67 (21 %)    -4.59 +- 0.25 (58 %)    32 %
+rotated, angle_noise 0.2 / 0.3 / 0.5   -6.17 / -7.30 / -9.14   -3.95 / -4.21 / -4.73   36 / 42 / 48 %
+                                                               (87 / 66 / 39 %)
+uniform, distance_noise 0.02 (5 seeds) -7.43 +- 0.71 (8 %)     -4.31 +- 0.18 (78 %)    42 %
+**rotated, distance_noise 0.02**       -7.52 +- 0.58 (10 %)    -3.89 +- 0.15 (88 %)    48 %
+(5 seeds; the default)
+rotated, distance_noise 0.03 (5)       -7.88 +- 0.69 (9 %)     -4.08 +- 0.18 (65 %)    48 %
+rotated, angle 0.2 + distance 0.02     -7.96 +- 0.12 (1 %)     -4.09 +- 0.15 (77 %)    49 %
+  the same with 100 train demos        -7.79 +- 0.47 (1 %)     -4.08 +- 0.14 (77 %)    48 %
+  the same with action_noise 0         -7.88 +- 0.39 (0 %)     -4.34 +- 0.12 (43 %)    45 %
+=====================================  ======================  ======================  =====
+
+Clean, BC mostly ignores ``target_pos`` (it carries nothing the invariant modalities lack); with the
+noisy distance it leans on it (lower held-out loss than the oracle's in train, ~30x the oracle's action
+loss on val). Distance noise is the cheapest lever for the oracle (its success stays at ~88 %, bearing
+noise costs it more); the rotated start adds the bearing shortcut and gives the oracle a fixed start
+(gap 48 % vs 42 % with a uniform start). The paper's Table: BC-NoMask -9.16, OracleMask -5.10 (44 %).
+``"standard"`` (gymnasium's start in every environment) shifts the target's bearing from the arm too, so
+no mask generalizes (clean: BC all-ones -6.2/-5.9, oracle -6.2/-5.6 on two seeds). Five modalities, as
+the paper lists them:
 
 - ``link_angle``      (``link_angle``: [q2]) the angle between the two links, raw (joint-limited to +-3
   rad, so it never wraps). Needed: the elbow's error.
 - ``target_angle``    (``target_angle``: [sin phi, cos phi]) phi = atan2(ty, tx) - q1, the target's bearing
   from the first link. As sin/cos, because phi wraps at +-pi (a raw wrapped angle jumps by 2 pi there, for
   the policy and for the forward model). Needed: the shoulder's error.
-- ``target_distance`` (``target_distance``: [r]) |target|, its distance from the base. Needed: the elbow's
-  set point.
+- ``target_distance`` (``target_distance``: [r]) |target|, its distance from the base, plus the per-step
+  noise. Needed: the elbow's set point.
 - ``joint_vel``       (``joint_vel``: [qd1, qd2]) the joints' angular velocities. Needed: damping.
 - ``target_pos``      (``target_pos``: [tx, ty]) the target in Cartesian world coordinates. Redundant with
   the others for the expert and the one whose distribution shifts (y > 0 -> y < 0): it must be masked.
@@ -38,10 +70,36 @@ Setting 2 (``setting=2``, "standard Reacher plus RGB"): targets anywhere in the 
 environment (``target_split="auto"`` = ``"disc"``), gymnasium's own arm start, and four modalities:
 
 - ``image``  (``image``: ``image_size`` x ``image_size`` x 3 uint8) a top-down render (free camera at
-  distance 0.75, elevation -90, azimuth 90: image right is +x, image up is +y). Over-specifying: it holds
-  everything, and a CNN on 20 demos overfits it. The oracle masks it.
+  distance 0.75, elevation -90, azimuth 90: image right is +x, image up is +y). Over-specifying: see
+  below. The oracle masks it.
 - ``joint_vel`` [qd1, qd2]; ``target_pos`` [tx, ty]; ``fingertip_to_target`` [fx - tx, fy - ty]
-  (gymnasium's observation[8:10]).
+  (gymnasium's observation[8:10]). The target comes from a tracker with per-step error ``target_noise``
+  (0.03 m), one error shared by both keys (their sum is the exact fingertip); ``tip_noise`` would add
+  noise to ``fingertip_to_target`` alone.
+
+The image's cue (``image_cue="pad"``): in the train scene the target sits on a yellow pad of radius
+``pad_radius`` (0.05 m; drawn into the scene at render time, so the dynamics are untouched); in val and test
+the pad lies at a random place of the annulus, drawn from its own generator (the episode is the same with
+or without it). In train the pad is a cleaner target than the tracker's, so a CNN that finds it is a
+shortcut; at test it is a distractor. ``"floor"`` instead turns the floor blue-grey in val/test.
+Measured (3 seeds, 20/10/10 demos, 32 px; all-ones 1111 vs oracle 0111; how often the val action loss
+prefers the oracle):
+
+====================================  ======================  ======================  =====  ==========
+design                                all-ones (BC-NoMask)     oracle 0111             gap    action loss
+====================================  ======================  ======================  =====  ==========
+no cue, exact target (the old one)    -5.46 +- 0.55 (33 %)    -5.19 +- 0.06 (46 %)     5 %   1/3
+floor                                 -5.34 +- 0.45 (35 %)    -5.19 +- 0.06 (46 %)     3 %   1/3
+pad 0.03                              -6.12 +- 0.40 (19 %)    -5.50 +- 0.05 (40 %)    10 %   2/3
+tip_noise 0.02 / + floor / + pad 0.03  -5.51 / -5.49 / -5.85   -5.06 / -5.06 / -5.12   8 / 8 / 12 %  2/3, 3/3, 2/3
+target_noise 0.03 + pad 0.03          -6.58 +- 1.28 (13 %)    -5.35 +- 0.22 (19 %)    19 %   2/3
+**target_noise 0.03 + pad 0.05**      -8.06 +- 2.22 (9 %)     -5.23 +- 0.43 (20 %)    35 %   2/3
+====================================  ======================  ======================  =====  ==========
+
+With an exact low-dim target the CNN's features are all but ignored (a floor of another colour changes
+nothing), so the image over-specifies only where it carries a shortcut the low-dim modalities lack. The
+gap varies by seed (seed 0: -4.94 vs -4.67, the CNN did not take the pad; seeds 1, 2: -9.9 and -9.3).
+The paper's Table: BC-NoMask -12.17, OracleMask -6.23.
 
 Expert. Inverse kinematics with the elbow at q2 >= 0, then a PD law on the joint errors:
 ``a = clip(kp * (wrap(q1* - q1), q2* - q2) - kd * qd, -1, 1)``. It depends on (q2, phi, r, qd) only,
@@ -49,17 +107,24 @@ which is why the first four modalities of setting 1 suffice. Demos execute the e
 Gaussian noise (``action_noise``, clipped) and record the clean action, so they cover recoveries.
 Success: the fingertip ends within ``success_radius`` (0.02 m) of the target.
 
-Validation and state keys. The default outer loss is the action loss: it picks the oracle in setting 1 on
-every seed measured. ``state_keys`` (for ``--validation dynamics``) are the arm's state as the modalities
+Validation and state keys. ``state_keys`` (the dynamics losses) are the arm's state as the modalities
 hold it: setting 1 ``link_angle, target_angle, joint_vel`` (the target is fixed, so phi turns with -q1 and
 the dynamics are rotation invariant; r and the target's position are constants of an episode, so the
 recorded values are the rollout's); setting 2 ``fingertip_to_target, joint_vel`` (the policy sees the
-recorded images during rollouts). Measured: the dynamics loss does not pick the oracle (it prefers
-all-ones on 1 of 3 seeds and a poor mask on another, even with an exact forward model and noise-free
-demos). A likely reason, not verified: its unweighted squared error is dominated by the joint velocities of
-the approach (10 val demos; one that turns the other way dominates), not by the final offset that
-separates all-ones from the oracle. With ``action_noise`` > 0 the forward model, fit on
-(s, clean action, s'), also cannot explain the executed noise (held-out MSE ~0.3, vs 2e-5 without noise).
+recorded images during rollouts). Setting 1's outer loss is the dynamics rollout (Eq. 4-6). Measured, all
+31 masks of seed 0 with 2 training repeats each (``mil_tune.studies fidelity``): Spearman rho between the
+loss and the test reward -0.62 for the dynamics loss, -0.46 for the action loss (-0.92 online); both rank
+the oracle first (-4.02) and 11010 second (-4.92, the noisy distance dropped too). The action loss ranks
+the masks that keep the Cartesian target with the joint velocities (11011, 11111: test -6.6 and -6.7, the
+4th and 5th best) 29th and 28th of 31, as their per-step errors on val are large while the closed loop
+still ends near the target; the rollouts rank them 9th and 16th. In the probe above both
+losses prefer the oracle to all-ones on 5 of 5 seeds (rollout loss 3.4 vs 36.3); in the clean designs the
+dynamics loss preferred all-ones on 1 of 3 seeds (its error then is dominated by the joint velocities of
+the approach, not by the small final offset that separates the two). The forward model, fit on
+(s, clean action, s') with the executed noise unexplained, has a held-out MSE of ~0.33 (joint velocities).
+Eq. 6 in raw units or per-key normalised (MIL-aug's units) picked the same masks in every probe. Setting
+2's outer loss stays the action loss: the rollout loss preferred the oracle on 0-2 of 3 seeds in every
+setting-2 design (its state lacks the arm's angles, and the rollouts replay the recorded images).
 
 Sizes and speed (2-core machine shared with other jobs, so timings are noisy). MuJoCo steps at ~30k
 steps/s; one 64 px render ~4-5 ms, 32 px ~3 ms (EGL, Mesa llvmpipe). Setting 1 (50/10/10 demos, the
@@ -119,10 +184,10 @@ class ReacherOptions:
     redundant: Literal["none", "sincos", "copy", "target_copy"] = "none"  # setting 1
     distance_noise: NonNegFloat = 0.02  # setting 1: std (m) of the per-step noise on the observed r
     angle_noise: NonNegFloat = 0.0      # setting 1: std (rad) of the per-step noise on the observed phi
-    tip_noise: NonNegFloat = 0.0        # setting 2: std (m) of the per-step noise on fingertip_to_target
-    target_noise: NonNegFloat = 0.0     # setting 2: std (m) of the tracked target's per-step error (both keys)
-    image_cue: Literal["none", "pad", "floor"] = "none"  # setting 2: what in the image shifts (see the docstring)
-    pad_radius: PosFloat = 0.03        # setting 2, image_cue="pad": the pad's radius (m)
+    target_noise: NonNegFloat = 0.03    # setting 2: std (m) of the tracked target's per-step error (both keys)
+    tip_noise: NonNegFloat = 0.0        # setting 2: std (m) of per-step noise on fingertip_to_target alone
+    image_cue: Literal["none", "pad", "floor"] = "pad"  # setting 2: what in the image shifts (see the docstring)
+    pad_radius: PosFloat = 0.05         # setting 2, image_cue="pad": the pad's radius (m)
     workers: PosInt = 2
 
 
@@ -349,7 +414,8 @@ def start_episode(task: ReacherTask, rng: np.random.Generator, split: str) -> Si
     o = task.options
     sim = _sim(o.image_size if o.setting == 2 else None)
     env = sim.env
-    env.reset(seed=int(rng.integers(2 ** 31)))
+    reset_seed = int(rng.integers(2 ** 31))
+    env.reset(seed=reset_seed)
     top = TOP_HALF[split] if task.halves else None
     target = sample_target(rng, top, o.min_radius, o.max_radius)
     qpos, qvel = env.data.qpos.copy(), env.data.qvel.copy()
@@ -359,8 +425,8 @@ def start_episode(task: ReacherTask, rng: np.random.Generator, split: str) -> Si
         qpos[0] += np.pi  # the whole scene turned half a turn about the base: bottom-half targets
     qpos[2:4] = target
     env.set_state(qpos, qvel)  # runs mj_forward: body positions are current
-    if o.setting == 2:
-        _set_image_cue(task, sim, rng, split, target)
+    if o.setting == 2:  # the cue's own generator: the episode's other draws do not depend on the cue
+        _set_image_cue(task, sim, np.random.default_rng([reset_seed, 5]), split, target)
     return sim
 
 

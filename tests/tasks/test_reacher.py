@@ -60,7 +60,7 @@ def test_setting2_same_seed_same_bytes_whatever_the_workers(tmp_path):
 
 
 def test_setting2_image_is_top_down_and_follows_the_target():
-    task = ReacherTask(setting=2)
+    task = ReacherTask(setting=2, image_cue="none")   # the camera alone; the cue has its own test
     sim = R.start_episode(task, np.random.default_rng(0), "test")
     img = R.observe(task, sim)["image"]
     assert img.shape == (64, 64, 3) and img.dtype == np.uint8
@@ -82,6 +82,46 @@ def test_setting2_image_is_top_down_and_follows_the_target():
         row, col = np.unravel_index(np.argmin(darker), darker.shape)
         assert darker[row, col] < -150
         assert np.sign(round((col - 31.5) / 8)) == np.sign(x) and np.sign(round((31.5 - row) / 8)) == np.sign(y)
+
+
+def test_setting2_image_cues():
+    """pad: drawn under the target in train, elsewhere in val/test (the model is untouched: same episode);
+    floor: another colour in val/test, restored for train."""
+    plain, pad = ReacherTask(setting=2, image_size=32, image_cue="none"), ReacherTask(setting=2, image_size=32)
+    for split in ("train", "test"):
+        sim = R.start_episode(plain, np.random.default_rng(3), split)
+        assert sim.pad is None
+        qpos, without = sim.env.data.qpos.copy(), R.observe(plain, sim)["image"].astype(int)
+        sim = R.start_episode(pad, np.random.default_rng(3), split)
+        np.testing.assert_array_equal(sim.env.data.qpos, qpos)        # the cue changes nothing else
+        x, y, radius = sim.pad
+        assert radius == pad.options.pad_radius
+        assert np.allclose((x, y), qpos[2:4]) == (split == "train")
+        assert pad.options.min_radius <= math.hypot(x, y) <= pad.options.max_radius
+        img = R.observe(pad, sim)["image"].astype(int)
+        yellow = lambda im: int(((im[..., 0] > 150) & (im[..., 1] > 110) & (im[..., 2] < 90)).sum())  # noqa: E731
+        assert yellow(without) == 0 and yellow(img) >= 4
+    floor = ReacherTask(setting=2, image_size=32, image_cue="floor")
+    rgba = lambda sim: sim.env.model.geom_rgba[sim.ground].copy()  # noqa: E731
+    grey = rgba(R.start_episode(floor, np.random.default_rng(0), "train"))
+    np.testing.assert_allclose(rgba(R.start_episode(floor, np.random.default_rng(0), "val")), R.FLOOR_RGBA)
+    np.testing.assert_allclose(rgba(R.start_episode(floor, np.random.default_rng(0), "train")), grey)
+
+
+def test_setting2_target_noise_is_one_tracker_error():
+    """target_noise: the observed target is off by one error that both target keys share, so their sum is
+    still the fingertip; tip_noise perturbs fingertip_to_target alone."""
+    task = ReacherTask(setting=2, image_size=32, target_noise=0.03)
+    sim = R.start_episode(task, np.random.default_rng(1), "train")
+    rng, errors = np.random.default_rng(2), []
+    for _ in range(50):
+        obs = R.observe(task, sim, rng)
+        tip = sim.env.get_body_com("fingertip")[:2]
+        np.testing.assert_allclose(obs["target_pos"] + obs["fingertip_to_target"], tip, atol=1e-6)
+        errors.append(obs["target_pos"] - sim.env.data.qpos[2:4])
+    assert 0.02 < np.std(errors) < 0.04
+    clean = R.observe(task, sim)   # no generator, no noise
+    np.testing.assert_allclose(clean["target_pos"], sim.env.data.qpos[2:4], atol=1e-6)
 
 
 def test_setting2_modalities_against_the_simulator():
