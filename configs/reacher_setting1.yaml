@@ -1,6 +1,8 @@
-# MuJoCo Reacher, setting 1 (the paper's targeted distribution shift): a two-link arm reaches a target;
-# train targets lie in the top half of the reachable disc, val and test targets in the bottom half. Five
-# low-dimensional modalities; the target's Cartesian position is the one that shifts. Oracle: 11110.
+# MuJoCo Reacher, setting 1 (the paper's targeted distribution shift): a two-link arm reaches a target. The
+# scene turns half a turn between environments: in train the arm starts at rest along +x and the targets lie
+# in the top half of the reachable disc; in val/test it starts along -x and they lie in the bottom half.
+# Five low-dimensional modalities; the target's distance is a noisy estimate (2 cm), its Cartesian position
+# exact, so BC takes |target_pos| as a shortcut that does not extrapolate to the other half. Oracle: 11110.
 #   python -m mil_tune.run --config configs/reacher_setting1.yaml
 name: reacher_setting1
 seed: 0
