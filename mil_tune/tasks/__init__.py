@@ -15,6 +15,7 @@ from mil_tune.tasks.base import SUCCESS, Controller, EvalResult, Metric, Task
 TASKS: dict[str, str] = {
     "bookshelf": "mil_tune.tasks.bookshelf:BookshelfReach",
     "toy": "mil_tune.tasks.toy:ToyReach",
+    "trap": "mil_tune.tasks.trap:TrapReach",
 }
 DEFAULT_TASK = "bookshelf"
 

@@ -1,0 +1,174 @@
+"""Trap reach: a 2-D point mass steered to a goal, built so that cyclic coordinate descent is trapped.
+
+The paper's limitation (Algorithm 1 from all-ones, bit by bit, keeping Psi^0 only if strictly better) on a
+real task: BC-trained policies, synthesized demos, the project's own `fit` and `action_loss`.
+
+Modalities, in the order the bits are visited:
+- ``proprio`` (position, velocity): needed, the expert acts on goal - position.
+- ``goal``: needed, but seen by a noisy detector (fresh Gaussian noise of std `goal_noise` every step). A
+  policy can act on it (closed-loop the noise averages out), but its per-step action error has a floor.
+- ``shortcut`` (``goal_rel``): a relative-goal sensor, noise-free, so a policy that has it prefers it to
+  the noisy goal. In the training room it reads goal - position + kappa(position), a smooth distortion field
+  (amplitude `bias_amp`, `bias_freq` periods per unit) that proprio lets a policy undo. In the val and
+  test rooms the field is gone and the sensor is off by a constant offset instead (`val_offset`,
+  `test_offset`, in opposite directions): the spurious shortcut.
+
+Why it traps. With the shortcut on, a policy leans on it and uses proprio to subtract the training room's
+field. In val that correction is wrong, so it adds the field's variance to the offset's error: masking
+proprio (Psi^0 = 011) has a much lower validation loss than all-ones (111). Cyclic order then keeps
+proprio off; with proprio off the noisy goal only hurts (011 > 001: it is used to guess the position), and
+the shortcut alone (001) beats dropping it (000). 001 is a strict local minimum of single flips (101, 011
+and 000 are all worse), while the oracle 110 has the lowest validation loss of all masks. Gauss-Southwell
+trains every flip of 111 at once and sees 110 directly.
+
+Why not the plainer design (the shortcut exact in training, shifted in val/test; optionally val/test scenes
+translated by `scene_shift`): measured over 3 seeds, every shortcut-using policy leans on it alike, so
+111, 101, 011 and 001 tie within noise (011 < 111 on 1 seed of 3, by less than their spread), and cyclic is
+not reliably trapped. Proprio can hurt only where it has something shortcut-specific to learn in training.
+
+Landscape (bench/trap_probe.py, configs/trap.yaml, 5 seeds; val action loss x 1e3, mean ± std; test
+success over 100 episodes):
+
+    LANDSCAPE_TABLE
+
+The oracle mask is ``proprio=1, goal=1, shortcut=0``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from mil_tune.data import DataConfig, Demo, Modality, write_split
+from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
+from mil_tune.tasks.base import Controller, EvalResult, Task
+
+SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
+# The val and test rooms' shortcut offsets point in opposite directions: a policy cannot learn one from the other.
+OFFSET_DIRECTION = {"val": np.array([1.0, -1.0]) / np.sqrt(2), "test": np.array([-1.0, 1.0]) / np.sqrt(2)}
+FIELD_PHASE = np.array([0.3, 1.1])  # any phase; fixed so the training room's field is the same for every seed
+
+
+@spec
+class TrapOptions:
+    n_train: PosInt = 100
+    n_val: PosInt = 30
+    n_test: PosInt = 30
+    horizon: PosInt = 30
+    max_step: PosFloat = 0.5
+    gain: PosFloat = 0.15
+    action_noise: NonNegFloat = 0.03
+    goal_noise: NonNegFloat = 0.1  # std of the goal detector's per-step noise
+    bias_amp: NonNegFloat = 0.4  # amplitude of the shortcut's distortion field in the training room
+    bias_freq: NonNegFloat = 0.5  # its periods per unit of position
+    val_offset: NonNegFloat = 0.3  # the shortcut's constant offset in the val room
+    test_offset: NonNegFloat = 0.8  # ... and in the test room
+    scene_shift: float = 0.0  # val/test starts and goals drawn from the workspace moved this far along x
+    success_radius: PosFloat = 0.2
+
+
+class TrapReach(Task):
+    """A point mass reaching a noisily seen goal, with a relative-goal shortcut distorted differently per room."""
+
+    name = "trap"
+    Options = TrapOptions
+    state_keys = ("pos", "vel")
+    options: TrapOptions
+
+    def data_config(self, root: Path) -> DataConfig:
+        return DataConfig(
+            splits={s: Path(root) / f"{s}.hdf5" for s in self.splits},
+            modalities=(Modality("proprio", ("pos", "vel")), Modality("goal", ("goal",)),
+                        Modality("shortcut", ("goal_rel",))),
+            oracle_mask={"proprio": 1, "goal": 1, "shortcut": 0},
+        )
+
+    # --- environment -------------------------------------------------------------------------------
+    def shortcut_bias(self, pos: np.ndarray, env: str) -> np.ndarray:
+        """What the shortcut sensor adds to goal - position: a field of the position in training (each
+        axis driven by the other axis's position), a constant offset in val and test."""
+        o = self.options
+        if env == "train":
+            return o.bias_amp * np.sin(2 * np.pi * o.bias_freq * pos[::-1] + FIELD_PHASE)
+        return (o.val_offset if env == "val" else o.test_offset) * OFFSET_DIRECTION[env]
+
+    def _reset(self, rng: np.random.Generator, env: str) -> tuple[np.ndarray, np.ndarray]:
+        shift = np.array([0.0 if env == "train" else self.options.scene_shift, 0.0])
+        pos = rng.uniform(-1.0, 1.0, 2) + shift
+        while True:
+            goal = rng.uniform(-1.0, 1.0, 2) + shift
+            if np.linalg.norm(goal - pos) > 0.4:
+                return pos, goal
+
+    def _obs(self, rng: np.random.Generator, pos: np.ndarray, vel: np.ndarray, goal: np.ndarray,
+             env: str) -> dict[str, np.ndarray]:
+        seen_goal = goal + self.options.goal_noise * rng.standard_normal(2)
+        return {"pos": pos.astype(np.float32), "vel": vel.astype(np.float32), "goal": seen_goal.astype(np.float32),
+                "goal_rel": (goal - pos + self.shortcut_bias(pos, env)).astype(np.float32)}
+
+    def _clip(self, action: np.ndarray) -> np.ndarray:
+        n = float(np.linalg.norm(action))
+        return action if n <= self.options.max_step else action * (self.options.max_step / n)
+
+    def expert(self, pos: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The demonstrator knows the true goal and position."""
+        return self._clip(self.options.gain * (goal - pos))
+
+    def _demo(self, rng: np.random.Generator, env: str) -> Demo:
+        o = self.options
+        pos, goal = self._reset(rng, env)
+        vel = np.zeros(2)
+        steps: list[dict[str, np.ndarray]] = []
+        nexts: list[dict[str, np.ndarray]] = []
+        actions, rewards = [], []
+        for _ in range(o.horizon):
+            obs = self._obs(rng, pos, vel, goal, env)
+            a = self.expert(pos, goal)
+            # The expert's action is recorded; a perturbed one is executed, so demos cover recoveries.
+            executed = self._clip(a + o.action_noise * rng.standard_normal(2))
+            pos, vel = pos + executed, executed
+            steps.append(obs)
+            nexts.append(self._obs(rng, pos, vel, goal, env))
+            actions.append(a)
+            rewards.append(-float(np.linalg.norm(goal - pos)))
+        stack = lambda rows: {k: np.stack([r[k] for r in rows]) for k in rows[0]}  # noqa: E731
+        dones = np.zeros(o.horizon, np.int64)
+        dones[-1] = 1
+        success = int(np.linalg.norm(goal - pos) < o.success_radius)
+        return Demo(stack(steps), np.asarray(actions, np.float32), stack(nexts), np.asarray(rewards), dones,
+                    attrs={"success": success})
+
+    def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
+        o = self.options
+        sizes = {"train": o.n_train, "val": o.n_val, "test": o.n_test}
+        for split, n in sizes.items():
+            rng = np.random.default_rng([seed, SPLIT_SEEDS[split]])
+            demos = [self._demo(rng, split)
+                     for _ in tqdm(range(n), desc=f"trap {split}", disable=not progress, leave=False)]
+            offset = np.zeros(2) if split == "train" else self.shortcut_bias(np.zeros(2), split)
+            write_split(Path(root) / f"{split}.hdf5", demos,
+                        {"env": split, "task": self.name, "seed": seed, "shortcut_offset": offset,
+                         "shortcut_field_amp": o.bias_amp if split == "train" else 0.0})
+
+    def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
+        o = self.options
+        rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 7])
+        successes, returns, dists = 0, [], []
+        for _ in range(episodes):
+            pos, goal = self._reset(rng, env)
+            vel = np.zeros(2)
+            controller.reset()
+            ret = 0.0
+            for _ in range(o.horizon):
+                a = np.asarray(controller.act(self._obs(rng, pos, vel, goal, env)), np.float64)
+                a = self._clip(a.reshape(2))
+                pos, vel = pos + a, a
+                ret -= float(np.linalg.norm(goal - pos))
+            d = float(np.linalg.norm(goal - pos))
+            successes += d < o.success_radius
+            returns.append(ret)
+            dists.append(d)
+        return EvalResult(successes / episodes, episodes, {"final_distance": float(np.mean(dists))},
+                          mean_return=float(np.mean(returns)))
