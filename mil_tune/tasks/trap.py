@@ -1,7 +1,7 @@
 """Trap reach: a 2-D point mass steered to a goal, built so that cyclic coordinate descent is trapped.
 
 The paper's limitation (Algorithm 1 from all-ones, bit by bit, keeping Psi^0 only if strictly better) on a
-real task: BC-trained policies, synthesized demos, the project's own `fit` and `action_loss`.
+real task: synthesized demos, BC-trained policies, the project's own `fit` and `action_loss`.
 
 Modalities, in the order the bits are visited:
 - ``proprio`` (position, velocity): needed, the expert acts on goal - position.
@@ -9,27 +9,51 @@ Modalities, in the order the bits are visited:
   policy can act on it (closed-loop the noise averages out), but its per-step action error has a floor.
 - ``shortcut`` (``goal_rel``): a relative-goal sensor, noise-free, so a policy that has it prefers it to
   the noisy goal. In the training room it reads goal - position + kappa(position), a smooth distortion field
-  (amplitude `bias_amp`, `bias_freq` periods per unit) that proprio lets a policy undo. In the val and
-  test rooms the field is gone and the sensor is off by a constant offset instead (`val_offset`,
-  `test_offset`, in opposite directions): the spurious shortcut.
+  (amplitude `bias_amp`, `bias_freq` periods per unit; each axis driven by the other axis's position) that
+  proprio lets a policy undo. In the val and test rooms the field is gone and the sensor is off by a
+  constant offset instead (`val_offset`, `test_offset`, in opposite directions): the spurious shortcut.
 
 Why it traps. With the shortcut on, a policy leans on it and uses proprio to subtract the training room's
 field. In val that correction is wrong, so it adds the field's variance to the offset's error: masking
-proprio (Psi^0 = 011) has a much lower validation loss than all-ones (111). Cyclic order then keeps
-proprio off; with proprio off the noisy goal only hurts (011 > 001: it is used to guess the position), and
-the shortcut alone (001) beats dropping it (000). 001 is a strict local minimum of single flips (101, 011
-and 000 are all worse), while the oracle 110 has the lowest validation loss of all masks. Gauss-Southwell
-trains every flip of 111 at once and sees 110 directly.
+proprio (Psi^0 = 011) has a much lower validation loss than all-ones (111). Cyclic order keeps proprio
+off; with proprio off the noisy goal only hurts (011 > 001: it is used to guess the position), and the
+shortcut alone (001) beats dropping it (000). 001 is a strict local minimum of single flips (101, 011 and
+000 are all worse), while the oracle 110 has the lowest validation loss of all masks. Gauss-Southwell
+trains every flip of 111 at once and sees 110 directly. The random rule is trapped when its first bit is
+proprio, and finds the oracle when it starts with the shortcut (or with the goal, whose flip 101 loses).
 
-Why not the plainer design (the shortcut exact in training, shifted in val/test; optionally val/test scenes
-translated by `scene_shift`): measured over 3 seeds, every shortcut-using policy leans on it alike, so
-111, 101, 011 and 001 tie within noise (011 < 111 on 1 seed of 3, by less than their spread), and cyclic is
-not reliably trapped. Proprio can hurt only where it has something shortcut-specific to learn in training.
+Landscape and endpoints (`bench/trap_probe.py`: configs/trap.yaml, seeds 0-4, every search through
+`run_search`; val action loss x 1e3; test success over 100 episodes per mask; wall s on 2 shared cores)::
 
-Landscape (bench/trap_probe.py, configs/trap.yaml, 5 seeds; val action loss x 1e3, mean ± std; test
-success over 100 episodes):
+    mask  val action loss x1e3 (mean ± std)  per seed                        test success
+    000    4.095 ± 0.355              3.426  4.330  4.409  4.256  4.053        0.0%
+    001    0.980 ± 0.126              0.741  1.105  1.040  0.978  1.036        0.0%
+    010    3.309 ± 0.118              3.092  3.416  3.344  3.402  3.290        1.8%
+    011    2.265 ± 0.063              2.293  2.305  2.333  2.153  2.244        0.0%
+    100    2.067 ± 0.161              1.860  2.346  2.070  2.088  1.973        0.4%
+    101    5.677 ± 0.289              5.976  5.451  5.459  5.417  6.080        0.0%
+    110    0.396 ± 0.013              0.385  0.410  0.391  0.412  0.382      100.0%  <- oracle
+    111    5.457 ± 0.349              5.909  5.132  5.371  5.056  5.817        0.0%
 
-    LANDSCAPE_TABLE
+    rule (reuse on)   endpoint per seed        oracle  trainings  wall s  test success
+    cyclic            001 001 001 001 001       0/5         5.0    64.1    0.0%
+    random            110 001 110 110 001       3/5         4.4    60.2   60.0%
+    gauss_southwell   110 110 110 110 110       5/5         6.0    90.2  100.0%
+
+Every seed: L(011) < L(111) (ratio 2.2-2.6) and the oracle lowest (next: 001, 1.9-2.7 x the oracle's).
+A rule's trial and the exhaustive search's trial of the same mask had identical losses (same seed).
+
+What the trap needs (measured with `task.options` overrides, 3-5 seeds each, val action loss x 1e3):
+- a noisy goal: with `goal_noise=0` the all-ones policy acts on the exact goal - position and 111 = 0.04
+  against 011 = 3.03 (no trap); any noise flips it to the crisp shortcut (`goal_noise=0.04`: 111 = 4.0,
+  011 = 2.8). Less noise lowers the oracle's floor but narrows the trap (`goal_noise=0.08`: 110 = 0.28,
+  111/011 = 2.1x; 0.15: 110 = 0.68, 111/011 = 2.6x, and 001 only 1.1x the oracle on seed 0); 0.1
+  balances the two margins.
+- the training room's field: with `bias_amp=0` (the shortcut exact in training) every shortcut user leans
+  on it alike, 111 = 1.98, 011 = 1.96, 101 = 1.98, 001 = 2.01 (spread 0.01-0.04), a coin flip for cyclic's
+  first comparison. The plainer design (`bias_amp=0, goal_noise=0, scene_shift=1`: val/test scenes moved
+  off the training workspace, so proprio's residual uses extrapolate) does not trap either: 111 = 1.98 ±
+  0.43 against 011 = 1.86 ± 0.05, and 011 < 111 on 1 seed of 3.
 
 The oracle mask is ``proprio=1, goal=1, shortcut=0``.
 """

@@ -1,8 +1,9 @@
 """The trap task: its rooms differ where they should, and with real trainings (configs/trap.yaml, seed 0)
 the first comparison from all-ones misleads cyclic coordinate descent while Gauss-Southwell finds the oracle.
 
-The margins below are below the smallest ratios measured over seeds 0-9 (bench/trap_probe.py and the
-numbers in mil_tune/tasks/trap.py), so they hold with room for the seed used here.
+The margins are about 80 % of the smallest ratios measured over seeds 0-4 (bench/trap_probe.py, the table in
+mil_tune/tasks/trap.py): L(111)/L(011) >= 2.23, the other flips of 001 over 001 >= 2.09, the next mask over
+the oracle >= 1.92. Seed 0, used here, measured 2.58, 3.09 and 1.92.
 """
 
 from __future__ import annotations
@@ -104,9 +105,9 @@ def test_cyclic_is_trapped_at_the_shortcut_and_gauss_southwell_is_not(trap):
     assert loss(NO_PROPRIO) * 1.8 < loss(ALL)
     # ... and cyclic drifts to the shortcut alone, a strict local minimum of single flips.
     assert cyc.mask == SHORTCUT_ONLY
-    assert all(loss(m) > 1.2 * loss(SHORTCUT_ONLY) for m in [(1, 0, 1), (0, 1, 1), (0, 0, 0)])
+    assert all(loss(m) > 1.5 * loss(SHORTCUT_ONLY) for m in [(1, 0, 1), (0, 1, 1), (0, 0, 0)])
     # Gauss-Southwell sees 110 among the flips of 111 and stops there: the lowest loss of every mask.
     assert gs.mask == ORACLE
     others = [m for m in np.ndindex(2, 2, 2) if m != ORACLE]
-    assert all(loss(m) > 1.2 * loss(ORACLE) for m in others)
+    assert all(loss(m) > 1.5 * loss(ORACLE) for m in others)
     assert cyc.trainings <= 6 and gs.trainings <= 7
