@@ -43,6 +43,11 @@ Landscape and endpoints (`bench/trap_probe.py`: configs/trap.yaml, seeds 0-4, ev
 Every seed: L(011) < L(111) (ratio 2.2-2.6) and the oracle lowest (next: 001, 1.9-2.7 x the oracle's).
 A rule's trial and the exhaustive search's trial of the same mask had identical losses (same seed).
 
+With `--set validation.loss=dynamics` (Eq. 6 through the forward model; seeds 0-2, x 1e3) the trap is the
+same: 110 = 11.8 ± 0.1, 001 = 243 ± 46, 011 = 585 ± 19, 111 = 877 ± 25, 101 = 1017 ± 24, 010 = 569 ± 32,
+000 = 989 ± 117, 100 = 910 ± 61; cyclic ends at 001 on 3/3, random at 110 on 2/3, gauss_southwell at 110 on
+3/3 (5.0, 4.3 and 6.0 trainings).
+
 What the trap needs (measured with `task.options` overrides, 3-5 seeds each, val action loss x 1e3):
 - a noisy goal: with `goal_noise=0` the all-ones policy acts on the exact goal - position and 111 = 0.04
   against 011 = 3.03 (no trap); any noise flips it to the crisp shortcut (`goal_noise=0.04`: 111 = 4.0,

@@ -54,6 +54,14 @@ def test_rooms_differ_in_the_shortcut_only(tmp_path):
         assert np.sign(offset[0, 0]) == direction  # val and test offsets point opposite ways
 
 
+def test_same_seed_same_data(tmp_path):
+    a = get_task("trap", n_train=4, n_val=2, n_test=2).prepare(tmp_path / "a", 3, progress=False)
+    b = get_task("trap", n_train=4, n_val=2, n_test=2).prepare(tmp_path / "b", 3, progress=False)
+    da, db = load_dataset(a), load_dataset(b)
+    assert all(np.array_equal(da.train.obs[k], db.train.obs[k]) for k in da.train.obs)
+    assert np.array_equal(da.val.actions, db.val.actions)
+
+
 def test_expert_succeeds_in_the_test_room():
     task = get_task("trap")
 
