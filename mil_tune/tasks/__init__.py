@@ -18,6 +18,7 @@ TASKS: dict[str, str] = {
     "reacher": "mil_tune.tasks.reacher:ReacherTask",
     "square": "mil_tune.tasks.square:Square",
     "toy": "mil_tune.tasks.toy:ToyReach",
+    "trap": "mil_tune.tasks.trap:TrapReach",
 }
 DEFAULT_TASK = "bookshelf"
 
