@@ -68,11 +68,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from mil_tune.data import DataConfig, Demo, Modality, write_split
 from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
 from mil_tune.tasks.base import Controller, EvalResult, Task
+from mil_tune.tasks.base import progress as progress_bar
 
 SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
 # The val and test rooms' shortcut offsets point in opposite directions: a policy cannot learn one from the other.
@@ -175,7 +175,7 @@ class TrapReach(Task):
         for split, n in sizes.items():
             rng = np.random.default_rng([seed, SPLIT_SEEDS[split]])
             demos = [self._demo(rng, split)
-                     for _ in tqdm(range(n), desc=f"trap {split}", disable=not progress, leave=False)]
+                     for _ in progress_bar(range(n), n, f"trap {split}", progress)]
             offset = np.zeros(2) if split == "train" else self.shortcut_bias(np.zeros(2), split)
             write_split(Path(root) / f"{split}.hdf5", demos,
                         {"env": split, "task": self.name, "seed": seed, "shortcut_offset": offset,
