@@ -20,7 +20,7 @@ import ray
 import torch
 from ray import tune
 
-from mil_tune.bc import EpochLog, TrainConfig, fit
+from mil_tune.bc import EpochLog, FitResult, TrainConfig, fit
 from mil_tune.config import ValidationSpec
 from mil_tune.data import Dataset
 from mil_tune.dynamics import ForwardModel
@@ -103,10 +103,26 @@ def train_mask(config: dict[str, Any], context: SearchContext) -> None:
                      "error": f"{type(e).__name__}: {e}"[:1000]})
 
 
-def _train(config: dict[str, Any], context: SearchContext, base: dict[str, Any]) -> None:
-    device = torch.device("cuda" if torch.cuda.is_available() and tune.get_context().get_trial_resources()
-                          .required_resources.get("GPU", 0) > 0 else "cpu")
-    mask, repeat, variant = context.mask_of(config), base["repeat"], base["variant"]
+@dataclass
+class Trained:
+    """One mask's inner loop and outer loss: the early-stopped policy, its fit, and its validation loss."""
+
+    policy: MaskedPolicy
+    fit: FitResult
+    val_loss: float
+    seconds: float
+
+
+def train_one(context: SearchContext, mask: Mask, repeat: int = 0, variant: str = "none",
+              device: torch.device | None = None,
+              on_epoch: Callable[[EpochLog], None] | None = None) -> Trained:
+    """Train `mask` on D_train (BC, early-stopped on the held-out demos) and score it on D_val.
+
+    The training seed depends on (the search's seed, `repeat`) only, so a mask's loss does not depend on
+    which trial, searcher or process trains it.
+    """
+    t0 = time.perf_counter()
+    device = device or torch.device("cpu")
     if variant not in VARIANTS:
         raise ValueError(f"unknown training variant {variant!r}; choose one of {', '.join(VARIANTS)}")
     seed = context.training_seed(repeat)
@@ -115,6 +131,19 @@ def _train(config: dict[str, Any], context: SearchContext, base: dict[str, Any])
     train_cfg = context.train
     if variant == "dropout" and train_cfg.mask_dropout == 0:
         train_cfg = dataclasses.replace(train_cfg, mask_dropout=0.5)
+    # Rollouts are costly: the online loss is measured once, on the early-stopped policy.
+    per_epoch_val = None if context.online_loss is not None else (
+        lambda p: context.validation_loss(p, seed, device))
+    result = fit(policy, context.dataset.train, train_cfg, seed, val_loss=per_epoch_val, on_epoch=on_epoch,
+                 device=device)
+    if per_epoch_val is None:
+        result.val_loss = context.validation_loss(result.policy, seed, device)
+    return Trained(result.policy, result, as_loss(result.val_loss), time.perf_counter() - t0)
+
+
+def _train(config: dict[str, Any], context: SearchContext, base: dict[str, Any]) -> None:
+    device = torch.device("cuda" if torch.cuda.is_available() and tune.get_context().get_trial_resources()
+                          .required_resources.get("GPU", 0) > 0 else "cpu")
     history: list[dict[str, float]] = []
     last_report = time.monotonic()
 
@@ -129,18 +158,13 @@ def _train(config: dict[str, Any], context: SearchContext, base: dict[str, Any])
             last_report = time.monotonic()
             tune.report({**base, **row, "done": False})
 
-    # Rollouts are costly: the online loss is measured once, on the early-stopped policy.
-    per_epoch_val = None if context.online_loss is not None else (
-        lambda p: context.validation_loss(p, seed, device))
-    result = fit(policy, context.dataset.train, train_cfg, seed, val_loss=per_epoch_val, on_epoch=on_epoch,
-                 device=device)
-    if per_epoch_val is None:
-        result.val_loss = context.validation_loss(result.policy, seed, device)
+    trained = train_one(context, context.mask_of(config), base["repeat"], base["variant"], device, on_epoch)
+    result, policy = trained.fit, trained.policy
     final = {**base, "epoch": result.epochs - 1, "best_epoch": result.best_epoch,
-             "best_holdout": result.best_holdout, METRIC: as_loss(result.val_loss), "trained": True, "done": True,
+             "best_holdout": result.best_holdout, METRIC: trained.val_loss, "trained": True, "done": True,
              "train_samples_per_s": result.samples / max(result.train_s, 1e-9), "history": history,
              "device": str(device)}
-    if variant == "continuous":
+    if base["variant"] == "continuous":
         final["continuous_mask"] = [float(b) for b in policy.bits().detach().cpu()]
     with tempfile.TemporaryDirectory() as d:
         save_policy(policy, Path(d))
