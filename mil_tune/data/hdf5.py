@@ -123,7 +123,9 @@ def _demo_order(name: str) -> tuple[int, str]:
     return (int(m.group(1)) if m else -1, name)
 
 
-def _read_split(name: str, path: Path, keys: tuple[str, ...], state_keys: tuple[str, ...]) -> Split:
+def _read_split(name: str, path: Path, keys: tuple[str, ...], state_keys: tuple[str, ...],
+                keep_augmented: bool = True) -> Split:
+    """One split's demos, in order; without `keep_augmented`, demos marked ``augmented=1`` are skipped."""
     if not path.exists():
         raise DataError(f"{name} split: file not found: {path}")
     try:
@@ -134,6 +136,8 @@ def _read_split(name: str, path: Path, keys: tuple[str, ...], state_keys: tuple[
         if "data" not in f or not isinstance(f["data"], h5py.Group):
             raise DataError(f"{name} split: {path} has no 'data' group (robomimic layout: data/<demo>/obs/<key>)")
         demos = sorted(f["data"].keys(), key=_demo_order)
+        if not keep_augmented:
+            demos = [d for d in demos if not int(f["data"][d].attrs.get("augmented", 0))]
         if not demos:
             raise DataError(f"{name} split: {path} holds no demonstrations (empty split)")
         obs: dict[str, list[np.ndarray]] = {k: [] for k in keys}
@@ -234,7 +238,9 @@ def load_dataset(config: DataConfig, splits: Iterable[str] = ("train", "val"), s
     """Load and validate the named splits; shapes and dtypes must agree across demos and across splits.
 
     `state_keys`: low-dim keys whose `next_obs` is read (for the forward model). `need_labels`: every val
-    demo must carry a `success` attribute (MIL-aug).
+    demo must carry a `success` attribute (MIL-aug). Val demos with the attribute ``augmented=1`` (MIL-aug's
+    noisy replays, labelled success/failure) are MIL-aug's data only: they are read with `need_labels` and
+    skipped otherwise, so the other losses (and their forward model) see the val demos alone, as in the paper.
     """
     keys, state_keys = config.keys, tuple(state_keys)
     for k in state_keys:
@@ -244,7 +250,7 @@ def load_dataset(config: DataConfig, splits: Iterable[str] = ("train", "val"), s
     for name in splits:
         if name not in config.splits:
             raise DataError(f"data names no {name!r} split")
-        split = _read_split(name, config.splits[name], keys, state_keys)
+        split = _read_split(name, config.splits[name], keys, state_keys, keep_augmented=need_labels or name != "val")
         _check_values(split)
         loaded[name] = split
     ref = loaded["train"] if "train" in loaded else next(iter(loaded.values()))

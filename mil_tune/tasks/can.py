@@ -74,6 +74,7 @@ START_Z = 1.02                               # the gripper starts above the firs
 GAIN = 15.0
 MAX_DEPTH = 2.0
 CAN_ID = 3                                   # robosuite's object index of the can (its compartment)
+PROPRIO = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
 
 
 @spec
@@ -81,11 +82,13 @@ class CanOptions:
     n_train: PosInt = 60
     n_val: PosInt = 16
     n_test: PosInt = 16
-    horizon: PosInt = 300
-    image_size: PosInt = 32
+    horizon: PosInt = 200             # evaluation step limit (test and val episodes)
+    demo_limit: PosInt = 600          # a demo's step limit (the poor demonstrator needs more than `horizon`)
+    image_size: PosInt = 24
     can_range: NonNegFloat = 0.06     # can x, y uniform in +-can_range around the bin's centre
-    poor_offset: PosFloat = 0.125     # the poor demonstrator's placement offset (m, along +y)
+    poor_speed: PosFloat = 0.35       # the poor demonstrator's position commands, scaled
     action_noise: NonNegFloat = 0.1
+    sim_timestep: PosFloat = rc.SIM_TIMESTEP  # MuJoCo's physics step (s): see robosuite_common.make_env
     workers: PosInt = 2
 
 
@@ -96,20 +99,36 @@ _ENV_KEY: tuple[int, int] | None = None
 
 def _env(o: CanOptions):
     global _ENV, _ENV_KEY
-    key = (os.getpid(), o.image_size)
+    key = (os.getpid(), o.sim_timestep)
     if key != _ENV_KEY:
-        _ENV = rc.make_env("PickPlaceCan", 1.0, cameras=CAMERAS)
+        _ENV = rc.make_env("PickPlaceCan", 1.0, cameras=CAMERAS, timestep=o.sim_timestep)
         fast_rendering(_ENV)
         _ENV_KEY = key
     return _ENV
 
 
+ARM_BODIES = ("robot0_link", "fixed_mount0")  # the arm's links and pedestal (the gripper is drawn)
+
+
 def fast_rendering(env) -> None:
-    """No multisampling, reflections or shadows: software EGL renders several times faster without them."""
-    model = env.sim.model
+    """No multisampling, reflections or shadows, and the arm's visual meshes not drawn.
+
+    Software EGL (llvmpipe) pays per triangle: the Panda's link and pedestal meshes are ~175k of the scene's
+    ~187k, and a 32 px render of both cameras took 0.5-0.8 s with them, 0.035 s without (measured under
+    load ~10). The side camera then does not show the arm (its gripper and fingers are drawn), the hand
+    camera sees what it saw. Geoms with alpha 0 are skipped by MuJoCo's renderer; physics is unchanged.
+    """
+    import mujoco
+
+    model = env.sim.model  # robosuite's wrapper: MuJoCo's model fields, and its name mappings
     model.vis.quality.offsamples = 0
     model.mat_reflectance[:] = 0.0
     model.light_castshadow[:] = 0
+    for g in range(model.ngeom):
+        body = model.body_id2name(int(model.geom_bodyid[g])) or ""
+        if (model.geom_group[g] == 1 and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
+                and body.startswith(ARM_BODIES)):
+            model.geom_rgba[g, 3] = 0.0
 
 
 def can_geoms(env) -> tuple[int, ...]:
@@ -147,7 +166,7 @@ def can_pos(env) -> np.ndarray:
 
 def observe(env, size: int) -> dict[str, np.ndarray]:
     robot = rc.robot_obs(env)
-    obs = {k: robot[k] for k in ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")}
+    obs = {k: robot[k] for k in PROPRIO}
     obs.update(render(env, size))
     return obs
 
@@ -182,13 +201,25 @@ def _act(target: np.ndarray, eef: np.ndarray, grip: float) -> np.ndarray:
     return np.concatenate([np.clip(GAIN * (target - eef), -1.0, 1.0), [grip]]).astype(np.float32)
 
 
-def place_target(env, demonstrator: str, o: CanOptions) -> np.ndarray:
-    centre = np.array(env.target_bin_placements[CAN_ID][:2])
-    return centre + (np.array([0.0, o.poor_offset]) if demonstrator == "poor" else 0.0)
+def place_target(env) -> np.ndarray:
+    """The can's compartment centre (x, y), where both demonstrators put it."""
+    return np.array(env.target_bin_placements[CAN_ID][:2])
 
 
-def expert_action(obs: Mapping[str, np.ndarray], can: np.ndarray, goal_xy: np.ndarray) -> np.ndarray:
-    """Pick the can at `can` and place it over `goal_xy`: a function of the state, no hidden phase."""
+def speed_of(demonstrator: str, o: CanOptions) -> float:
+    return o.poor_speed if demonstrator == "poor" else 1.0
+
+
+def expert_action(obs: Mapping[str, np.ndarray], can: np.ndarray, goal_xy: np.ndarray,
+                  speed: float = 1.0) -> np.ndarray:
+    """Pick the can at `can` and place it over `goal_xy`: a function of the state, no hidden phase.
+    `speed` scales the position command (the poor demonstrator's), not the gripper's."""
+    a = _law(obs, can, goal_xy)
+    a[:3] *= speed
+    return a
+
+
+def _law(obs: Mapping[str, np.ndarray], can: np.ndarray, goal_xy: np.ndarray) -> np.ndarray:
     eef = np.asarray(obs["robot0_eef_pos"], np.float64)
     width, d = rc.gripper_width(obs), can - eef
     up = np.array([0.0, 0.0, 1.0])
@@ -222,7 +253,7 @@ class ExpertController:
 
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         env = _env(self.o)
-        return expert_action(obs, can_pos(env), place_target(env, self.demonstrator, self.o))
+        return expert_action(obs, can_pos(env), place_target(env), speed_of(self.demonstrator, self.o))
 
 
 def draw_episode(rng: np.random.Generator, split: str) -> tuple[str, str]:
@@ -238,17 +269,17 @@ def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> Demo:
     rng = np.random.default_rng([seed, SPLIT_SEEDS[split], index])
     colour, who = draw_episode(rng, split)
     obs = reset(env, rng, o, colour)
-    goal = place_target(env, who, o)
+    goal, speed = place_target(env), speed_of(who, o)
     rows, actions, nexts = [], [], []
     ok = False
-    for _ in range(o.horizon):
-        a = expert_action(obs, can_pos(env), goal)
+    for _ in range(o.demo_limit):
+        a = expert_action(obs, can_pos(env), goal, speed)
         e = a.copy()
-        e[:3] = np.clip(e[:3] + o.action_noise * rng.standard_normal(3), -1.0, 1.0)
+        e[:3] = np.clip(e[:3] + speed * o.action_noise * rng.standard_normal(3), -1.0, 1.0)
         nxt, ok = step(env, e, o.image_size)
         rows.append(obs)
         actions.append(a)
-        nexts.append({k: nxt[k] for k in ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")})
+        nexts.append({k: nxt[k] for k in PROPRIO})
         obs = nxt
         if ok:
             break
@@ -264,8 +295,8 @@ class Can(Task):
     name = "can"
     Options = CanOptions
     options: CanOptions
-    data_version = 1
-    state_keys = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
+    data_version = 2
+    state_keys = PROPRIO
 
     def data_config(self, root: Path) -> DataConfig:
         return DataConfig(
@@ -284,25 +315,27 @@ class Can(Task):
             demos = list(rc.pool_map(_demo_job, jobs, o.workers, f"can {split}", progress, start="spawn"))
             write_split(Path(root) / f"{split}.hdf5", demos,
                         {"env": split, "task": self.name, "seed": seed, "binding": str(BINDINGS[split]),
-                         "poor_offset": o.poor_offset})
+                         "poor_speed": o.poor_speed})
 
     def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
         o = self.options
         sim = _env(o)
         per = {c: [0, 0] for c in COLOURS}
+        lengths = []
         for ep in range(episodes):
             rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 7, ep])
             colour, _ = draw_episode(rng, env)
             obs = reset(sim, rng, o, colour)
             controller.reset()
-            ok = False
-            for _ in range(o.horizon):
+            ok, t = False, 0
+            while t < o.horizon and not ok:
+                t += 1
                 obs, ok = step(sim, controller.act(obs), o.image_size)
-                if ok:
-                    break
             per[colour][0] += int(ok)
             per[colour][1] += 1
-        return EvalResult(sum(v[0] for v in per.values()) / episodes, episodes, {"per_colour": per})
+            lengths.append(t)
+        return EvalResult(sum(v[0] for v in per.values()) / episodes, episodes,
+                          {"per_colour": per, "mean_length": float(np.mean(lengths))})
 
     def expert_controller(self, demonstrator: str = "good") -> ExpertController:
         return ExpertController(demonstrator, self.options)

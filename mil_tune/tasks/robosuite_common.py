@@ -26,6 +26,7 @@ from mil_tune.tasks.base import progress as progress_bar
 GRIP_SITE = "gripper0_right_grip_site"
 FINGER_JOINTS = ("gripper0_right_finger_joint1", "gripper0_right_finger_joint2")
 OSC_MAX_STEP = 0.05          # metres per step at action 1 in robosuite's default Panda OSC
+SIM_TIMESTEP = 0.005         # physics step (s); robosuite's default is 0.002 (see make_env)
 
 
 def _errors_only(record: logging.LogRecord) -> bool:
@@ -58,18 +59,28 @@ def controller_config(speed: float) -> dict[str, Any]:
     return cfg
 
 
-def make_env(name: str, speed: float, cameras: tuple[str, ...] = (), **kwargs: Any):
+def make_env(name: str, speed: float, cameras: tuple[str, ...] = (), timestep: float = SIM_TIMESTEP,
+             **kwargs: Any):
     """A robosuite environment with sparse reward (1 on success), no built-in horizon and a soft reset.
 
     With `cameras` it gets an offscreen renderer (the task renders them itself, see can.render).
+    `timestep`: MuJoCo's physics step. At robosuite's 0.002 s a 20 Hz control step is 25 physics steps,
+    each running the OSC in Python (~50 ms per control step under load); 0.005 s (10 physics steps) is ~3x
+    faster and the scripted experts still succeed 10/10 in every environment (measured; 0.01 s: 9/10).
+    robosuite reads the step from its macros when the environment is built: it is set for that and restored.
     """
     configure()
     import robosuite as suite
+    import robosuite.macros as macros
 
-    return suite.make(
-        name, robots="Panda", controller_configs=controller_config(speed), has_renderer=False,
-        has_offscreen_renderer=bool(cameras), use_camera_obs=False, reward_shaping=False, control_freq=20,
-        horizon=100_000, ignore_done=True, hard_reset=False, initialization_noise=None, **kwargs)
+    default, macros.SIMULATION_TIMESTEP = macros.SIMULATION_TIMESTEP, float(timestep)
+    try:
+        return suite.make(
+            name, robots="Panda", controller_configs=controller_config(speed), has_renderer=False,
+            has_offscreen_renderer=bool(cameras), use_camera_obs=False, reward_shaping=False, control_freq=20,
+            horizon=100_000, ignore_done=True, hard_reset=False, initialization_noise=None, **kwargs)
+    finally:
+        macros.SIMULATION_TIMESTEP = default
 
 
 def canonical_quat(q_xyzw: np.ndarray) -> np.ndarray:

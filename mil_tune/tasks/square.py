@@ -98,6 +98,7 @@ class SquareOptions:
     val_augment: NonNegInt = 0        # MIL-aug: noisy replays per val demo
     aug_alphas: tuple[NonNegFloat, ...] = (0.005, 0.01, 0.05)
     aug_scale: NonNegFloat = 1.0
+    sim_timestep: PosFloat = rc.SIM_TIMESTEP  # MuJoCo's physics step (s): see robosuite_common.make_env
     workers: PosInt = 2
 
 
@@ -106,20 +107,20 @@ def env_index(env: str) -> int:
 
 
 # --- the simulator (one per process and speed) ----------------------------------------------------------
-_ENVS: dict[float, Any] = {}
+_ENVS: dict[tuple[float, float], Any] = {}
 _ENVS_PID = -1
 
 
-def _env(speed: float):
+def _env(speed: float, timestep: float = rc.SIM_TIMESTEP):
     global _ENVS_PID
     import os
 
     if os.getpid() != _ENVS_PID:
         _ENVS.clear()
         _ENVS_PID = os.getpid()
-    if speed not in _ENVS:
-        _ENVS[speed] = rc.make_env("NutAssemblySquare", speed)
-    return _ENVS[speed]
+    if (speed, timestep) not in _ENVS:
+        _ENVS[speed, timestep] = rc.make_env("NutAssemblySquare", speed, timestep=timestep)
+    return _ENVS[speed, timestep]
 
 
 def observe(env) -> dict[str, np.ndarray]:
@@ -227,7 +228,7 @@ def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> list[Demo]:
     """Demo `index` of `split` (the expert, retried until it succeeds), then its MIL-aug replays."""
     opts, seed, split, index = args
     o = SquareOptions(**opts)
-    env = _env(o.speeds[env_index(split)])
+    env = _env(o.speeds[env_index(split)], o.sim_timestep)
 
     def noisy_expert(obs, t, rng):
         a = expert_action(obs)
@@ -269,7 +270,7 @@ class Square(Task):
     name = "square"
     Options = SquareOptions
     options: SquareOptions
-    data_version = 1
+    data_version = 2
     # The dynamics losses' state: positions (metres) and finger openings. Squared distances then stay well
     # under MIL-aug's temperatures (t1 = 0.2); with the velocities and quaternions too, exp(L_s / t1) overflows
     # the ranking (measured: 1e6 for the oracle). Keys outside it are read from the val demos (losses.rollout).
@@ -301,7 +302,7 @@ class Square(Task):
 
     def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
         o = self.options
-        sim = _env(o.speeds[env_index(env)])
+        sim = _env(o.speeds[env_index(env)], o.sim_timestep)
         successes, returns, lengths = 0, [], []
         for ep in range(episodes):
             obs = reset(sim, np.random.default_rng([seed, SPLIT_SEEDS[env], 7, ep]), o, env)
