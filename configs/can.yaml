@@ -7,8 +7,8 @@ seed: 0
 
 task:
   name: can
-  options: {n_train: 60, n_val: 16, n_test: 16, horizon: 300, image_size: 32, can_range: 0.06, poor_offset: 0.125,
-            action_noise: 0.1, workers: 2}
+  options: {n_train: 60, n_val: 16, n_test: 16, horizon: 200, demo_limit: 600, image_size: 24, can_range: 0.06,
+            poor_speed: 0.35, action_noise: 0.1, workers: 2}
 
 policy:
   head: mlp

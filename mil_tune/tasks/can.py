@@ -20,31 +20,29 @@ The oracle mask is ``proprio=1, rgb=0, depth=1``.
 
 Demonstrators. Both are the same state-feedback law (the phase from the finger opening and the can's
 height and distance, no hidden state): above the can -> down -> close -> lift to 1.0 m -> over the
-compartment -> lower -> open -> back off. ``good`` places the can at the compartment's centre; ``poor``
-places it ``poor_offset`` metres off (towards the compartment's edge), where it often lands on the
-divider or outside. Actions are recorded clean, executed with Gaussian noise ``action_noise``.
+compartment -> lower -> open -> back off. ``poor`` is ``good`` slowed down: its position commands are
+scaled by ``poor_speed`` (0.35), so it needs about three times as many steps. Demos run to ``demo_limit``
+(600) steps; test and val episodes end at ``horizon`` (200), which ``good`` meets (~95 steps) and ``poor``
+does not. Actions are recorded clean, executed with Gaussian noise ``action_noise`` (scaled with the speed).
 
-Environments (colour -> demonstrator):
-- ``train``: red cans are demonstrated by ``good``, blue ones by ``poor`` (half each).
+Environments (colour -> demonstrator), the colours alternating by episode (half each):
+- ``train``: red cans are demonstrated by ``good``, blue ones by ``poor``.
 - ``val``:   the binding swapped: red by ``poor``, blue by ``good``.
-- ``test``:  red and blue at random (half each); a policy is scored on both.
-A policy that reads RGB places blue cans where ``poor`` did (and its validation actions disagree with the
-swapped binding); one that does not see colour averages the two placements, which lands within the
-compartment (``poor_offset`` is chosen so that half of it still succeeds).
+- ``test``:  red and blue, no demonstrator; a policy is scored on both within ``horizon`` steps.
+A policy that reads RGB moves blue cans at ``poor``'s speed and runs out of time on them (and its
+validation actions disagree with the swapped binding); one that does not see colour learns the mean speed
+(about 0.68 of ``good``'s, ~140 steps), which fits the horizon.
 Each episode starts with the open gripper ~1.02 m above the first bin (40 unrecorded controller steps
 after robosuite's reset), so the hand camera sees the can from the first step.
 
-Measured (2-core machine shared with other jobs; the load average was 6-11, so every timing here is
-several times slower than on an idle machine and noisy):
-- ``good``: 8/8 test episodes (~100 steps each). ``poor`` with offset 0.09: 8/8 (still inside the
-  compartment, so the default became 0.125); with 0.125: 4/6. The half offset (what a colour-blind policy
-  averages to) is not measured yet.
-- rendering both cameras (RGB + depth, 32 px, EGL, no multisampling/reflections/shadows): ~5 steps/s under
-  that load (2 steps/s with robosuite's default multisampling and reflections); physics alone ~30 steps/s
-  under the same load. An episode took 20-40 s, so synthesis and evaluation dominate everything.
-- BC on this task (any mask) is NOT measured: see the report in bench/robosuite_probe.py's history.
-Images are 32 px (``image_size``): at this size the can covers a few pixels of the side view and a clear
-blob in the hand view (RGB and depth), which is why each episode starts with the hand above the bin.
+Measured (2 cores, with another job on them):
+- experts in the test environment, 6 episodes each: ``good`` 6/6 (95.5 steps on average), ``poor`` 0/6
+  within 200 steps; 23 s and 31 s for the six episodes, rendering both cameras every step.
+- rendering: software EGL (llvmpipe) pays per triangle, and the Panda's meshes are most of the scene's,
+  so they are not drawn (`fast_rendering`); both cameras at 32 px took 0.5-0.8 s per step with them and
+  0.035 s without.
+Images are 24 px (``image_size``): the can is a clear blob in the hand view (RGB and depth) and a few
+pixels of the side view, which is why each episode starts with the hand above the bin.
 """
 
 from __future__ import annotations
@@ -256,9 +254,11 @@ class ExpertController:
         return expert_action(obs, can_pos(env), place_target(env), speed_of(self.demonstrator, self.o))
 
 
-def draw_episode(rng: np.random.Generator, split: str) -> tuple[str, str]:
-    """(colour, demonstrator) of one episode; the test environment has no demonstrator."""
-    colour = ("red", "blue")[int(rng.integers(2))]
+def draw_episode(index: int, split: str) -> tuple[str, str]:
+    """(colour, demonstrator) of episode `index`; the colours alternate, so every split is half red, half
+    blue whatever its size (a coin per episode left 14 of the first 20 test episodes blue). The test
+    environment has no demonstrator."""
+    colour = ("red", "blue")[index % 2]
     return colour, BINDINGS[split].get(colour, "good")
 
 
@@ -267,7 +267,7 @@ def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> Demo:
     o = CanOptions(**opts)
     env = _env(o)
     rng = np.random.default_rng([seed, SPLIT_SEEDS[split], index])
-    colour, who = draw_episode(rng, split)
+    colour, who = draw_episode(index, split)
     obs = reset(env, rng, o, colour)
     goal, speed = place_target(env), speed_of(who, o)
     rows, actions, nexts = [], [], []
@@ -295,7 +295,7 @@ class Can(Task):
     name = "can"
     Options = CanOptions
     options: CanOptions
-    data_version = 2
+    data_version = 3
     state_keys = PROPRIO
 
     def data_config(self, root: Path) -> DataConfig:
@@ -324,7 +324,7 @@ class Can(Task):
         lengths = []
         for ep in range(episodes):
             rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 7, ep])
-            colour, _ = draw_episode(rng, env)
+            colour, _ = draw_episode(ep, env)
             obs = reset(sim, rng, o, colour)
             controller.reset()
             ok, t = False, 0

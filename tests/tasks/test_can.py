@@ -46,17 +46,21 @@ def test_colour_changes_rgb_but_not_depth(task):
 
 def test_bindings_per_environment():
     for split, expected in (("train", {"red": "good", "blue": "poor"}), ("val", {"red": "poor", "blue": "good"})):
-        seen = Counter(C.draw_episode(np.random.default_rng([0, i]), split) for i in range(40))
+        seen = Counter(C.draw_episode(i, split) for i in range(40))
         assert {c: w for c, w in seen} == expected
-        assert set(c for c, _ in seen) == {"red", "blue"}
-    test = Counter(C.draw_episode(np.random.default_rng([0, i]), "test")[0] for i in range(40))
-    assert set(test) == {"red", "blue"}
+        assert Counter(c for c, _ in seen.elements()) == {"red": 20, "blue": 20}
+    test = Counter(C.draw_episode(i, "test")[0] for i in range(41))
+    assert test == {"red": 21, "blue": 20}
 
 
-def test_demonstrators_place_at_different_points(task):
-    env = C._env(task.options)
-    good, poor = C.place_target(env, "good", task.options), C.place_target(env, "poor", task.options)
-    assert np.allclose(poor - good, [0.0, task.options.poor_offset])
+def test_poor_demonstrator_is_the_good_one_slowed():
+    o = C.CanOptions()
+    obs = {"robot0_eef_pos": np.array([0.1, -0.25, 1.0]), "robot0_gripper_qpos": np.array([0.04, -0.04])}
+    can, goal = np.array([0.15, -0.2, 0.86]), np.array([0.1, 0.3])
+    good = C.expert_action(obs, can, goal, C.speed_of("good", o))
+    poor = C.expert_action(obs, can, goal, C.speed_of("poor", o))
+    assert np.abs(good[:3]).max() > 0.1
+    assert np.allclose(poor[:3], o.poor_speed * good[:3]) and poor[3] == good[3]
 
 
 def test_modalities_and_shapes(prepared):
@@ -94,8 +98,10 @@ def test_same_seed_same_data_whatever_the_workers(prepared, tmp_path):
     assert _digest(root / "train.hdf5") == _digest(Path(cfg.splits["train"]))
 
 
-def test_good_expert_succeeds():
-    # Measured: see the module docstring; one episode here (rendering is the slow part).
+def test_good_expert_meets_the_horizon_and_the_poor_one_does_not():
+    # Measured over 6 episodes: see the module docstring; one each here (rendering is the slow part).
     task = C.Can(horizon=200)
-    result = task.evaluate(task.expert_controller("good"), seed=0, episodes=1, env="test")
-    assert result.success_rate == 1.0
+    good = task.evaluate(task.expert_controller("good"), seed=0, episodes=1, env="test")
+    poor = task.evaluate(task.expert_controller("poor"), seed=0, episodes=1, env="test")
+    assert good.success_rate == 1.0 and good.details["mean_length"] < 150
+    assert poor.success_rate == 0.0 and poor.details["mean_length"] == 200
