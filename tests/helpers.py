@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import h5py
@@ -82,3 +83,22 @@ def dataset_of(path: Path, splits=("train", "val")):
 
         return load_dataset(ds.config, splits)
     return ds
+
+
+def file_digest(path: Path) -> str:
+    """SHA-1 over every dataset of an HDF5 file, names and bytes, in h5py's (sorted) visiting order."""
+    h = hashlib.sha1()
+
+    def visit(name: str, obj) -> None:
+        if isinstance(obj, h5py.Dataset):
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(obj[()]).tobytes())
+
+    with h5py.File(path, "r") as f:
+        f.visititems(visit)
+    return h.hexdigest()
+
+
+def split_digests(root: Path) -> dict[str, str]:
+    """`file_digest` of each split file under `root`."""
+    return {split: file_digest(Path(root) / f"{split}.hdf5") for split in ("train", "val", "test")}

@@ -13,6 +13,7 @@ The oracle mask is ``proprio=1, goal=1, goal_copy=0, distractor=0``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -130,23 +131,33 @@ class ToyReach(Task):
                          "marker_offset": env["marker_offset"], "distractor_mean": env["distractor_mean"]})
 
     def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
-        o = self.options
         rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 7])
-        successes, returns, dists = 0, [], []
-        for _ in range(episodes):
-            pos, goal, distractor = self._reset(rng, env)
-            vel = np.zeros(2)
-            controller.reset()
-            ret = 0.0
-            for _ in range(o.horizon):
-                a = np.asarray(controller.act(self._obs(pos, vel, goal, distractor, env)), np.float64)
-                a = self._clip(a.reshape(2))
-                pos, vel = pos + a, a
-                ret -= float(np.linalg.norm(goal - pos))
-            d = float(np.linalg.norm(goal - pos))
-            successes += d < o.success_radius
-            returns.append(ret)
-            dists.append(d)
-        return EvalResult(successes / episodes, episodes, {"final_distance": float(np.mean(dists))},
-                          mean_return=float(np.mean(returns)))
+        return point_mass_rollouts(
+            controller, episodes, self.options.horizon, self.options.success_radius, self._clip,
+            start=lambda: self._reset(rng, env),
+            observe=lambda pos, vel, episode: self._obs(pos, vel, episode[1], episode[2], env))
 
+
+def point_mass_rollouts(controller: Controller, episodes: int, horizon: int, success_radius: float,
+                        clip: Callable[[np.ndarray], np.ndarray], start: Callable[[], tuple],
+                        observe: Callable[[np.ndarray, np.ndarray, tuple], dict[str, np.ndarray]]) -> EvalResult:
+    """Closed-loop episodes of a point mass that moves by its (clipped) action each step, as toy and trap
+    share: `start()` gives an episode's (position, goal, ...), `observe(pos, vel, episode)` the policy's obs.
+    Success: within `success_radius` of the goal at the end; the return is minus the summed distances."""
+    successes, returns, dists = 0, [], []
+    for _ in range(episodes):
+        episode = start()
+        pos, goal = episode[0], episode[1]
+        vel = np.zeros(2)
+        controller.reset()
+        ret = 0.0
+        for _ in range(horizon):
+            a = clip(np.asarray(controller.act(observe(pos, vel, episode)), np.float64).reshape(2))
+            pos, vel = pos + a, a
+            ret -= float(np.linalg.norm(goal - pos))
+        d = float(np.linalg.norm(goal - pos))
+        successes += d < success_radius
+        returns.append(ret)
+        dists.append(d)
+    return EvalResult(successes / episodes, episodes, {"final_distance": float(np.mean(dists))},
+                      mean_return=float(np.mean(returns)))

@@ -73,6 +73,7 @@ from mil_tune.data import DataConfig, Demo, Modality, write_split
 from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
 from mil_tune.tasks.base import Controller, EvalResult, Task
 from mil_tune.tasks.base import progress as progress_bar
+from mil_tune.tasks.toy import point_mass_rollouts
 
 SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
 # The val and test rooms' shortcut offsets point in opposite directions: a policy cannot learn one from the other.
@@ -182,22 +183,8 @@ class TrapReach(Task):
                          "shortcut_field_amp": o.bias_amp if split == "train" else 0.0})
 
     def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
-        o = self.options
         rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 7])
-        successes, returns, dists = 0, [], []
-        for _ in range(episodes):
-            pos, goal = self._reset(rng, env)
-            vel = np.zeros(2)
-            controller.reset()
-            ret = 0.0
-            for _ in range(o.horizon):
-                a = np.asarray(controller.act(self._obs(rng, pos, vel, goal, env)), np.float64)
-                a = self._clip(a.reshape(2))
-                pos, vel = pos + a, a
-                ret -= float(np.linalg.norm(goal - pos))
-            d = float(np.linalg.norm(goal - pos))
-            successes += d < o.success_radius
-            returns.append(ret)
-            dists.append(d)
-        return EvalResult(successes / episodes, episodes, {"final_distance": float(np.mean(dists))},
-                          mean_return=float(np.mean(returns)))
+        return point_mass_rollouts(
+            controller, episodes, self.options.horizon, self.options.success_radius, self._clip,
+            start=lambda: self._reset(rng, env),
+            observe=lambda pos, vel, episode: self._obs(rng, pos, vel, episode[1], env))

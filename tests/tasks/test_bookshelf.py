@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import hashlib
 from collections import Counter
-from pathlib import Path
 
 import h5py
 import numpy as np
@@ -14,6 +12,7 @@ from mil_tune.data import load_dataset
 from mil_tune.data.spec import Kind
 from mil_tune.tasks import bookshelf as B
 from mil_tune.tasks.bookshelf import PAIRINGS, BookshelfReach
+from tests.helpers import split_digests
 
 SMALL = dict(n_train=6, n_val=4, n_test=3, horizon=30, image_size=32, workers=1)
 
@@ -157,25 +156,12 @@ def test_start_pose_is_settled(scene, task):
         assert np.linalg.norm(scene.eef() - B.section_target(section)) < 1e-3
 
 
-def _digest(root: Path) -> dict[str, str]:
-    out = {}
-    for split in ("train", "val", "test"):
-        with h5py.File(root / f"{split}.hdf5", "r") as f:
-            h = hashlib.sha1()
-            for d in sorted(f["data"]):
-                for k in ("top_image", "side_image", "joint_pos", "eef_pos"):
-                    h.update(np.asarray(f["data"][d]["obs"][k]).tobytes())
-                h.update(np.asarray(f["data"][d]["actions"]).tobytes())
-            out[split] = h.hexdigest()
-    return out
-
-
 def test_same_seed_same_data_whatever_the_workers(task, prepared, tmp_path):
     cache, cfg = prepared
     BookshelfReach(**{**SMALL, "workers": 2}).synthesize(tmp_path / "a", seed=3, progress=False)
-    assert _digest(tmp_path / "a") == _digest(cfg.splits["train"].parent)
+    assert split_digests(tmp_path / "a") == split_digests(cfg.splits["train"].parent)
     task.synthesize(tmp_path / "b", seed=4, progress=False)
-    assert _digest(tmp_path / "b")["train"] != _digest(tmp_path / "a")["train"]
+    assert split_digests(tmp_path / "b")["train"] != split_digests(tmp_path / "a")["train"]
 
 
 def test_prepare_caches(task, prepared, monkeypatch):

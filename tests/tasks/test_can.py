@@ -3,7 +3,6 @@ determinism."""
 
 from __future__ import annotations
 
-import hashlib
 from collections import Counter
 from pathlib import Path
 
@@ -13,6 +12,7 @@ import pytest
 
 from mil_tune.data import load_dataset
 from mil_tune.tasks import can as C
+from tests.helpers import file_digest
 
 TINY = dict(n_train=2, n_val=1, n_test=1, horizon=15, workers=1)
 
@@ -79,23 +79,12 @@ def test_modalities_and_shapes(prepared):
             assert C.BINDINGS["train"][d.attrs["colour"]] == d.attrs["demonstrator"]
 
 
-def _digest(path: Path) -> str:
-    h = hashlib.sha1()
-    with h5py.File(path) as f:
-        def visit(name, obj):
-            if isinstance(obj, h5py.Dataset):
-                h.update(name.encode())
-                h.update(np.ascontiguousarray(obj[()]).tobytes())
-        f.visititems(visit)
-    return h.hexdigest()
-
-
 def test_same_seed_same_data_whatever_the_workers(prepared, tmp_path):
     _, cfg = prepared
     root = tmp_path / "w2"
     root.mkdir()
     C.Can(**{**TINY, "n_val": 1, "n_test": 1, "workers": 2}).synthesize(root, seed=4, progress=False)
-    assert _digest(root / "train.hdf5") == _digest(Path(cfg.splits["train"]))
+    assert file_digest(root / "train.hdf5") == file_digest(Path(cfg.splits["train"]))
 
 
 def test_good_expert_meets_the_horizon_and_the_poor_one_does_not():

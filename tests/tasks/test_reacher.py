@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import math
 import subprocess
 import sys
@@ -16,25 +15,10 @@ from mil_tune.data import load_dataset
 from mil_tune.data.spec import Kind
 from mil_tune.tasks import reacher as R
 from mil_tune.tasks.reacher import ReacherTask
+from tests.helpers import split_digests
 
 SMALL1 = dict(setting=1, n_train=6, n_val=3, n_test=3)
 SMALL2 = dict(setting=2, n_train=3, n_val=2, n_test=1, image_size=32)
-
-
-def _digest(root: Path) -> dict[str, str]:
-    out = {}
-    for split in ("train", "val", "test"):
-        with h5py.File(root / f"{split}.hdf5", "r") as f:
-            h = hashlib.sha1()
-            for d in sorted(f["data"]):
-                g = f["data"][d]
-                for group in ("obs", "next_obs"):
-                    for k in sorted(g[group]):
-                        h.update(np.asarray(g[group][k]).tobytes())
-                for k in ("actions", "rewards", "dones"):
-                    h.update(np.asarray(g[k]).tobytes())
-            out[split] = h.hexdigest()
-    return out
 
 
 def test_importing_the_tasks_does_not_import_mujoco():
@@ -48,7 +32,7 @@ def test_importing_the_tasks_does_not_import_mujoco():
 def test_setting2_same_seed_same_bytes_whatever_the_workers(tmp_path):
     ReacherTask(**SMALL2, workers=1).synthesize(tmp_path / "a", seed=5, progress=False)
     ReacherTask(**SMALL2, workers=2).synthesize(tmp_path / "b", seed=5, progress=False)
-    assert _digest(tmp_path / "a") == _digest(tmp_path / "b")
+    assert split_digests(tmp_path / "a") == split_digests(tmp_path / "b")
     cfg = ReacherTask(**SMALL2).data_config(tmp_path / "a")
     ds = load_dataset(cfg, ("train", "val", "test"))
     assert ds.features["image"].kind is Kind.RGB and ds.features["image"].shape == (32, 32, 3)
@@ -257,7 +241,7 @@ def test_setting1_same_seed_same_data(tmp_path):
     task.synthesize(tmp_path / "a", seed=2, progress=False)
     ReacherTask(**SMALL1).synthesize(tmp_path / "b", seed=2, progress=False)
     task.synthesize(tmp_path / "c", seed=3, progress=False)
-    a, b, c = (_digest(tmp_path / x) for x in "abc")
+    a, b, c = (split_digests(tmp_path / x) for x in "abc")
     assert a == b and a["train"] != c["train"]
     e1 = task.evaluate(task.expert_controller(), seed=4, episodes=3)
     e2 = task.evaluate(task.expert_controller(), seed=4, episodes=3)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import h5py
@@ -11,6 +10,7 @@ import pytest
 
 from mil_tune.data import load_dataset
 from mil_tune.tasks import square as S
+from tests.helpers import file_digest
 
 TINY = dict(n_train=3, n_val=2, n_test=1, horizon=260, val_augment=3, workers=1)
 
@@ -106,22 +106,11 @@ def test_val_demos_carry_success_labels_and_shared_starts(prepared):
     assert data.val.success is not None and data.val.success.any()  # tiny: the replays may all succeed
 
 
-def _digest(path: Path) -> str:
-    h = hashlib.sha1()
-    with h5py.File(path) as f:
-        def visit(name, obj):
-            if isinstance(obj, h5py.Dataset):
-                h.update(name.encode())
-                h.update(np.ascontiguousarray(obj[()]).tobytes())
-        f.visititems(visit)
-    return h.hexdigest()
-
-
 def test_same_seed_same_data_whatever_the_workers(prepared, tmp_path):
     _, cfg = prepared
     other = S.Square(**{**TINY, "n_val": 1, "val_augment": 0, "workers": 2})
     root = tmp_path / "w2"
     root.mkdir()
     other.synthesize(root, seed=5, progress=False)
-    assert _digest(root / "train.hdf5") == _digest(Path(cfg.splits["train"]))
-    assert _digest(root / "test.hdf5") == _digest(Path(cfg.splits["test"]))
+    assert file_digest(root / "train.hdf5") == file_digest(Path(cfg.splits["train"]))
+    assert file_digest(root / "test.hdf5") == file_digest(Path(cfg.splits["test"]))
