@@ -21,9 +21,10 @@ The oracle mask is ``proprio=1, rgb=0, depth=1``.
 Demonstrators. Both are the same state-feedback law (the phase from the finger opening and the can's
 height and distance, no hidden state): above the can -> down -> close -> lift to 1.0 m -> over the
 compartment -> lower -> open -> back off. ``poor`` is ``good`` slowed down: its position commands are
-scaled by ``poor_speed`` (0.35), so it needs about three times as many steps. Demos run to ``demo_limit``
-(600) steps; test and val episodes end at ``horizon`` (200), which ``good`` meets (~95 steps) and ``poor``
-does not. Actions are recorded clean, executed with Gaussian noise ``action_noise`` (scaled with the speed).
+scaled by ``poor_speed`` (0.35); its demos take ~255 steps, ``good``'s ~105. Demos run to ``demo_limit``
+(600) steps, and one that fails is retried from a new start (1 of 60 train demos failed before retries
+existed); test and val episodes end at ``horizon`` (200), which ``good`` meets and ``poor`` does not.
+Actions are recorded clean, executed with Gaussian noise ``action_noise`` (scaled with the speed).
 
 Environments (colour -> demonstrator), the colours alternating by episode (half each):
 - ``train``: red cans are demonstrated by ``good``, blue ones by ``poor``.
@@ -263,11 +264,21 @@ def draw_episode(index: int, split: str) -> tuple[str, str]:
 
 
 def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> Demo:
+    """Demo `index` of `split`: the episode's demonstrator, retried from a new start until it succeeds (a
+    demo stuck for `demo_limit` steps would teach standing still)."""
     opts, seed, split, index = args
     o = CanOptions(**opts)
-    env = _env(o)
-    rng = np.random.default_rng([seed, SPLIT_SEEDS[split], index])
     colour, who = draw_episode(index, split)
+    for attempt in range(10):
+        demo = _attempt(o, np.random.default_rng([seed, SPLIT_SEEDS[split], index, attempt]), colour, who)
+        if demo.attrs["success"]:
+            break
+    demo.attrs["attempt"] = attempt
+    return demo
+
+
+def _attempt(o: CanOptions, rng: np.random.Generator, colour: str, who: str) -> Demo:
+    env = _env(o)
     obs = reset(env, rng, o, colour)
     goal, speed = place_target(env), speed_of(who, o)
     rows, actions, nexts = [], [], []
@@ -295,7 +306,7 @@ class Can(Task):
     name = "can"
     Options = CanOptions
     options: CanOptions
-    data_version = 3
+    data_version = 4
     state_keys = PROPRIO
 
     def data_config(self, root: Path) -> DataConfig:
