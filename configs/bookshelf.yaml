@@ -40,7 +40,7 @@ validation:
   loss: action
   state_keys: [eef_pos, joint_pos]   # for `dynamics` / `dynamics_aug`
 
-search: {searcher: coord_descent, rule: cyclic, reuse: true, repeats: 1, eps: 1.0e-6, max_passes: 5}
+search: {searcher: coord_descent, rule: gauss_southwell, reuse: true, repeats: 1, eps: 1.0e-6, max_passes: 5}
 
 resources: {cpus_per_trial: 1}      # gpus_per_trial: default 1 where the cluster has GPUs; max_concurrent: CPUs
 

@@ -24,7 +24,7 @@ validation:
   loss: action
   state_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]
 
-search: {searcher: coord_descent, rule: cyclic, reuse: true, eps: 1.0e-6, max_passes: 5}
+search: {searcher: coord_descent, rule: gauss_southwell, reuse: true, eps: 1.0e-6, max_passes: 5}
 
 evaluation: {episodes: 50}
 

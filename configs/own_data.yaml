@@ -41,7 +41,7 @@ validation:
 
 search:
   searcher: coord_descent   # coord_descent | random | optuna | exhaustive | fixed (with mask: ...)
-  rule: cyclic              # cyclic | random | gauss_southwell
+  rule: gauss_southwell     # gauss_southwell (the default, bench/rules.py) | cyclic | random
   reuse: true
   repeats: 1
   eps: 1.0e-6

@@ -25,7 +25,7 @@ validation:
   loss: dynamics            # Eq. 4-6: rollouts through a forward model of the state keys
   state_keys: [link_angle, target_angle, joint_vel]   # the arm's state, for `dynamics`
 
-search: {searcher: coord_descent, rule: cyclic, reuse: true, eps: 1.0e-6, max_passes: 5}
+search: {searcher: coord_descent, rule: gauss_southwell, reuse: true, eps: 1.0e-6, max_passes: 5}
 
 evaluation: {episodes: 50}  # the test metric: mean episode reward (and success: fingertip within 2 cm)
 

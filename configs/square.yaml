@@ -26,7 +26,7 @@ validation:
   t1: 0.2
   t2: 1.0
 
-search: {searcher: coord_descent, rule: cyclic, reuse: true, eps: 1.0e-6, max_passes: 5}
+search: {searcher: coord_descent, rule: gauss_southwell, reuse: true, eps: 1.0e-6, max_passes: 5}
 
 evaluation: {episodes: 50}
 

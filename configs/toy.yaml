@@ -21,7 +21,7 @@ validation:
   loss: action              # Eq. 3; `dynamics` rolls out through a forward model of the state keys
   state_keys: [pos, vel]
 
-search: {searcher: coord_descent, rule: cyclic, reuse: true, repeats: 1, eps: 1.0e-6, max_passes: 5}
+search: {searcher: coord_descent, rule: gauss_southwell, reuse: true, repeats: 1, eps: 1.0e-6, max_passes: 5}
 
 resources: {cpus_per_trial: 1}
 

@@ -1,7 +1,8 @@
 # Trap reach (numpy, ~1 s to synthesize): a point mass steered to a noisily seen goal, with a relative-goal
 # shortcut whose training-room distortion proprio can undo. Cyclic coord_descent is trapped (it ends at the
 # shortcut alone, 001); gauss_southwell finds the oracle 110. See mil_tune/tasks/trap.py for the landscape.
-#   python -m mil_tune.run --config configs/trap.yaml --rule gauss_southwell
+#   python -m mil_tune.run --config configs/trap.yaml                 # gauss_southwell (the default): 110
+#   python -m mil_tune.run --config configs/trap.yaml --rule cyclic   # trapped at 001
 name: trap
 seed: 0
 
@@ -23,7 +24,7 @@ validation:
   loss: action              # Eq. 3; `dynamics` rolls out through a forward model of the state keys
   state_keys: [pos, vel]
 
-search: {searcher: coord_descent, rule: cyclic, reuse: true, repeats: 1, eps: 1.0e-6, max_passes: 5}
+search: {searcher: coord_descent, rule: gauss_southwell, reuse: true, repeats: 1, eps: 1.0e-6, max_passes: 5}
 
 resources: {cpus_per_trial: 1}
 

@@ -151,6 +151,36 @@ def _open_parent(c: Campaign, params: dict[str, Any]) -> None:
     write_json(state_path, {"parent_run_id": c.parent, "task": c.experiment.source, "kind": c.kind})
 
 
+def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(tree, dict):
+        return {prefix: tree}
+    return {k: v for key, sub in tree.items() for k, v in _flat(sub, f"{prefix}{key}.").items()}
+
+
+def check_same_experiment(exp: Experiment, out: Path) -> None:
+    """A campaign folder reads its finished runs back, so it must hold the same experiment: a folder made
+    with another one (a changed rule, loss, option) is refused, naming the first key that differs. The
+    `compare` section may change (more seeds or methods extend a campaign)."""
+    from mil_tune.config import read_yaml, to_plain
+    from mil_tune.errors import ConfigError
+
+    path = out / "experiment.yaml"
+    if not path.exists():
+        return
+    old, new = _flat(read_yaml(path)), _flat(_yaml_roundtrip(to_plain(exp)))
+    for key in sorted(set(old) | set(new)):
+        if not key.startswith("compare.") and old.get(key) != new.get(key):
+            raise ConfigError(f"{out} holds a campaign of another experiment ({key.rstrip('.')}: "
+                              f"{old.get(key)!r} there, {new.get(key)!r} now); choose another --output")
+
+
+def _yaml_roundtrip(tree: Any) -> Any:
+    """`tree` as it reads back from YAML (tuples become lists), so that it compares with a file."""
+    import yaml
+
+    return yaml.safe_load(yaml.safe_dump(tree, sort_keys=False))
+
+
 @contextlib.contextmanager
 def open_campaign(kind: str, plan: CampaignPlan, output: str | None = None, quiet: bool = False,
                   params: dict[str, Any] | None = None) -> Iterator[Campaign]:
@@ -161,6 +191,7 @@ def open_campaign(kind: str, plan: CampaignPlan, output: str | None = None, quie
 
     c = Campaign(kind, plan, Path(output or f"runs/{kind}-{plan.experiment.source}").resolve(), quiet)
     check_output(c.out)
+    check_same_experiment(plan.experiment, c.out)
     check_address(plan.experiment.resources.address)
     connect_ray(plan.experiment.resources, c.out)
     c.out.mkdir(parents=True, exist_ok=True)  # only once the input is known to be good

@@ -74,7 +74,7 @@ class SearchSpec:
     """The outer loop: which searcher, and its settings (see `searchers/`)."""
 
     searcher: Literal["coord_descent", "random", "optuna", "exhaustive", "fixed"] = "coord_descent"
-    rule: Literal["cyclic", "random", "gauss_southwell"] = "cyclic"
+    rule: Literal["cyclic", "random", "gauss_southwell"] = "gauss_southwell"  # bench/rules.py
     reuse: bool = True
     repeats: PosInt = 1
     eps: NonNegFloat = 1e-6
@@ -173,7 +173,7 @@ def _check_search(s: SearchSpec) -> None:
     if s.repeats > 1 and s.searcher in ("random", "optuna"):
         raise ValueError("search.repeats applies to coord_descent, exhaustive and fixed")
     if s.order is not None and (s.searcher != "coord_descent" or s.rule != "cyclic"):
-        raise ValueError("search.order is the visiting order of cyclic coord_descent")
+        raise ValueError("search.order is the visiting order of cyclic coord_descent: set search.rule to cyclic too")
 
 
 # --- reading -----------------------------------------------------------------------------------------

@@ -51,7 +51,7 @@ def test_methods_that_cannot_run_are_refused():
     assert set(METHODS) >= set(DEFAULT_METHODS) | {"MIL-aug"}
 
 
-def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path):
+def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     out = tmp_path / "cmp"
     args = ["--task", "toy", "--seeds", "1", "--max-epochs", "25", "--output", str(out), "--cache", str(cache_dir),
             "--quiet"]
@@ -75,6 +75,10 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path):
     before = sorted(p.stat().st_mtime for p in out.glob("seed0/*/summary.json"))
     assert main(args) == 0
     assert sorted(p.stat().st_mtime for p in out.glob("seed0/*/summary.json")) == before
+    # The same folder with another experiment would mix its runs into this one's: refused before Ray starts.
+    assert main([*args, "--set", "search.rule=random"]) == 2
+    assert "holds a campaign of another experiment (search.rule: 'gauss_southwell' there, 'random' now)" \
+        in capsys.readouterr().err
 
 
 def test_compare_on_your_own_data_reports_the_offline_test_loss(ray_session, toy_config, tmp_path):
