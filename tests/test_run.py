@@ -296,7 +296,8 @@ def test_resume_in_process_keeps_decisions(ray_session, cache_dir, tmp_path, toy
     s = run_search(resume_experiment(out), RunOptions(output=str(out), cache=str(cache_dir), resume=True,
                                                       quiet=True))
     assert s["mask_history"] == toy_search["mask_history"]
-    assert [t["mask"] for t in s["trial_table"]] == [t["mask"] for t in toy_search["trial_table"]]
+    # The same trainings; within a step they run concurrently, so their order is the workers' (not compared).
+    assert sorted(t["mask"] for t in s["trial_table"]) == sorted(t["mask"] for t in toy_search["trial_table"])
     assert {t["attempt"] for t in s["trial_table"][3:]} == {state["attempt"] + 1}
 
 
