@@ -7,7 +7,7 @@ seed: 0
 
 task:
   name: can
-  options: {n_train: 60, n_val: 16, n_test: 16, horizon: 200, demo_limit: 600, image_size: 24, can_range: 0.06,
+  options: {n_train: 60, n_val: 16, n_test: 16, horizon: 200, demo_limit: 600, image_size: 24, can_range: 0.02,
             poor_speed: 0.35, action_noise: 0.1, workers: 2}
 
 policy:

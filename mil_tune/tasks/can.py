@@ -36,9 +36,17 @@ validation actions disagree with the swapped binding); one that does not see col
 Each episode starts with the open gripper ~1.02 m above the first bin (40 unrecorded controller steps
 after robosuite's reset), so the hand camera sees the can from the first step.
 
-Measured (2 cores, with another job on them):
+Measured (2 cores, with other jobs on them; `bench/mask_probe.py --config configs/can.yaml --seed 0`, one
+BC training per mask, 30 test episodes, success per colour red / blue):
 - experts in the test environment, 6 episodes each: ``good`` 6/6 (95.5 steps on average), ``poor`` 0/6
-  within 200 steps; 23 s and 31 s for the six episodes, rendering both cameras every step.
+  within 200 steps.
+- ``can_range`` 0.06: all modalities 111 20 % (red 6/15, blue 0/15: the slow demonstrator copied on blue),
+  the oracle 101 0 %, 100 0 %, 011 3 %. With the can anywhere in +-6 cm, 24 px depth did not place the
+  grasp well enough for a 60-demo BC policy.
+- ``can_range`` 0.02 (the default): 111 20 % (red 6/15, blue 0/15), 101 30 % (red 6/15, blue 3/15). The
+  colour binding works as designed (RGB: no blue can in time); BC's own competence caps both (40 % on red).
+  Val action loss 0.32 (111) against 0.079 (101): the action loss prefers the oracle.
+- synthesis of 60 + 16 + 16 demos ~6 min; a training 40-120 s; 30 test episodes ~2 min.
 - rendering: software EGL (llvmpipe) pays per triangle, and the Panda's meshes are most of the scene's,
   so they are not drawn (`fast_rendering`); both cameras at 32 px took 0.5-0.8 s per step with them and
   0.035 s without.
@@ -84,7 +92,7 @@ class CanOptions:
     horizon: PosInt = 200             # evaluation step limit (test and val episodes)
     demo_limit: PosInt = 600          # a demo's step limit (the poor demonstrator needs more than `horizon`)
     image_size: PosInt = 24
-    can_range: NonNegFloat = 0.06     # can x, y uniform in +-can_range around the bin's centre
+    can_range: NonNegFloat = 0.02     # can x, y uniform in +-can_range around the bin's centre
     poor_speed: PosFloat = 0.35       # the poor demonstrator's position commands, scaled
     action_noise: NonNegFloat = 0.1
     sim_timestep: PosFloat = rc.SIM_TIMESTEP  # MuJoCo's physics step (s): see robosuite_common.make_env
