@@ -68,7 +68,7 @@ def test_modalities_and_shapes(prepared):
     data = load_dataset(cfg)
     assert cfg.names == ("proprio", "rgb", "depth") and cfg.oracle() == (1, 0, 1)
     kinds = {k: (f.kind.value, f.shape) for k, f in data.features.items()}
-    s = TINY.get("image_size", 32)
+    s = TINY.get("image_size", C.CanOptions().image_size)
     for cam in C.CAMERAS:
         assert kinds[f"{cam}_image"] == ("rgb", (s, s, 3)) and kinds[f"{cam}_depth"] == ("depth", (s, s, 1))
     assert kinds["robot0_eef_pos"] == ("low_dim", (3,)) and kinds["robot0_gripper_qpos"] == ("low_dim", (2,))
