@@ -94,3 +94,17 @@ def test_good_expert_meets_the_horizon_and_the_poor_one_does_not():
     poor = task.evaluate(task.expert_controller("poor"), seed=0, episodes=1, env="test")
     assert good.success_rate == 1.0 and good.details["mean_length"] < 150
     assert poor.success_rate == 0.0 and poor.details["mean_length"] == 200
+
+
+def test_short_search(ray_session, prepared, tmp_path):
+    """A tiny Can through the whole pipeline (both cameras' RGB and depth, the conv encoders): one cyclic
+    pass and two test episodes."""
+    from tests.helpers import search
+
+    cache, _ = prepared
+    s = search("can", tmp_path / "run", cache, *[(f"task.options.{k}", v) for k, v in TINY.items()],
+               seed=4, train__max_epochs=2, search__rule="cyclic", search__max_passes=1, evaluation__episodes=2)
+    assert s["modalities"] == ["proprio", "rgb", "depth"]
+    assert s["trainings"] == s["trials"] == 1 + 3
+    assert all(np.isfinite(t["val_loss"]) for t in s["trial_table"])
+    assert s["test"]["episodes"] == 2 and set(s["test"]["per_colour"]) == {"red", "blue"}

@@ -114,3 +114,17 @@ def test_same_seed_same_data_whatever_the_workers(prepared, tmp_path):
     other.synthesize(root, seed=5, progress=False)
     assert file_digest(root / "train.hdf5") == file_digest(Path(cfg.splits["train"]))
     assert file_digest(root / "test.hdf5") == file_digest(Path(cfg.splits["test"]))
+
+
+def test_short_search_with_mil_aug(ray_session, prepared, tmp_path):
+    """A tiny Square through the whole pipeline with MIL-aug's loss: one cyclic pass, two test episodes."""
+    from tests.helpers import search
+
+    cache, _ = prepared
+    s = search("square", tmp_path / "run", cache, *[(f"task.options.{k}", v) for k, v in TINY.items()],
+               seed=5, train__max_epochs=3, search__rule="cyclic", search__max_passes=1, evaluation__episodes=2)
+    assert s["modalities"] == ["object", "eef_pos", "eef_quat", "eef_vel_ang", "eef_vel_lin", "gripper"]
+    assert s["validation_loss"] == "dynamics_aug"
+    assert s["trainings"] == s["trials"] == 1 + 6  # all ones, then one new mask per bit
+    assert all(np.isfinite(t["val_loss"]) for t in s["trial_table"])
+    assert s["test"]["episodes"] == 2 and 0.0 <= s["test"]["success_rate"] <= 1.0
