@@ -41,22 +41,29 @@ executed actions with uniform noise U(-alpha, alpha) on every action dim, alpha 
 ``aug_alphas`` (the paper's 0.005, 0.01, 0.05, scaled by ``aug_scale``; actions span [-1, 1]), for the
 demo's length; each is labelled ``success`` 1/0 by the simulator. Every val demo carries ``success``.
 
-Measured (seed 0, 100 train demos, 2-core machine shared with other jobs at load 6-11, so timings are
-noisy and several times slower than idle; results in bench/results/robosuite_probe_square_*.json):
+Measured with robosuite's default physics step (0.002 s; seed 0, 100 train demos, load 6-11):
 - expert success 20/20 in each of train, val and test (episode ~128 / 154 / 188 steps, 1.0-1.9 s idle);
   with ``action_noise`` 0.1 a train demo succeeds at its first attempt 96 % of the time; demos ~144 steps.
 - MIL-aug replays (val_augment=3, 20 val demos): 13 of 60 fail (alpha 0.005: 2/20, 0.01: 3/20,
   0.05: 8/20); the paper had 10 of 60.
-- BC (MLP 256, one thread), test success: with horizon 400 and 30 episodes, all modalities 1/30 (3 %),
-  the oracle 14/30 (47 %); with horizon 300 and 20 episodes (another training run on the same demos),
-  all modalities 5/20 and the oracle 5/20 (25 % each; the BC policies are slower than the expert and most
-  episodes ran out of time: mean length 281-283 of 300). The gap is not robust yet: more seeds needed.
-- Validation losses (horizon-300 run, 17 masks): the action loss ranks the oracle first and cyclic CD
-  with it picks the oracle; the dynamics loss ranks it 9th and CD picks 110011 (keeps linear velocity;
-  0/20 at test); the MIL-aug loss overflows (exp(L_s / 0.2) with L_s > 142: forward-model rollouts that
-  diverge) for 11 of 17 masks, all ones included, so CD never leaves all ones.
-- synthesis of 100 + 20 (+60 replays) + 20 demos ~4 min with 2 workers (load ~4); a BC training 10-110 s
-  (up to 270 s under load 10); forward models 190-355 s; 20 test episodes 400-600 s under load.
+
+Measured with the 0.005 s step (the default; `bench/mask_probe.py --config configs/square.yaml --seed 0
+--masks 111111,110001,110011,111001 --episodes 30`, one BC training per mask, 2 cores shared):
+
+======  ===========  ============  ===========  ============
+mask    val action   val dynamics  MIL-aug      test success
+======  ===========  ============  ===========  ============
+111111  0.1708       0.1061        2.6e20        0/30
+110001  0.1172       0.1253        4.3e17       11/30 (oracle)
+110011  0.1183       0.1302        3.3e4         0/30
+111001  0.1572       0.1182        1.8e7         0/30
+======  ===========  ============  ===========  ============
+
+The action loss ranks the oracle first; the dynamics loss ranks all-ones first, so MIL (the paper's
+state-based loss) keeps every modality. MIL-aug's values are what its exponentials make of per-key
+normalised distances near 8: exp(L_s / 0.2) saturates near the cap (e^50) for some start states, and the
+mean over start states is then the worst one's. Synthesis 212 s, both forward models 337 s, 4 trainings
+56 s, 120 test episodes 242 s.
 """
 
 from __future__ import annotations
