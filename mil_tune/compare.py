@@ -194,12 +194,11 @@ def _masks_str(masks: Sequence[str]) -> str:
 
 def render_markdown(r: dict[str, Any]) -> str:
     metric = Metric(**r["metric"])
-    unit = " %" if metric.percent else ""
     lines = [f"# Masked Imitation Learning on `{r['task']}`: {r['seeds']} seed(s)", "",
              f"{metric.label} of each method ({'higher' if metric.higher_is_better else 'lower'} is better); "
              f"masks are bits in the order `{' '.join(r['modalities'])}`"
              + (f" (oracle `{r['oracle_mask']}`)." if r["oracle_mask"] else "."), "",
-             f"| method | {metric.label}{unit} (mean ± std) | per seed | masks | p (Welch, MIL vs method) |",
+             f"| method | {metric.label} (mean ± std) | per seed | masks | p (Welch, MIL vs method) |",
              "|---|---|---|---|---|"]
     for m, row in r["methods"].items():
         if row["mean"] is None:
