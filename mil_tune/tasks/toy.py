@@ -106,12 +106,7 @@ class ToyReach(Task):
             nexts.append(self._obs(pos, vel, goal, distractor, env))
             actions.append(executed if noise > 0 else a)
             rewards.append(-float(np.linalg.norm(goal - pos)))
-        stack = lambda rows: {k: np.stack([r[k] for r in rows]) for k in rows[0]}  # noqa: E731
-        dones = np.zeros(o.horizon, np.int64)
-        dones[-1] = 1
-        success = int(np.linalg.norm(goal - pos) < o.success_radius)
-        return Demo(stack(steps), np.asarray(actions, np.float32), stack(nexts), np.asarray(rewards), dones,
-                    attrs={"success": success})
+        return point_mass_demo(steps, actions, nexts, rewards, success=np.linalg.norm(goal - pos) < o.success_radius)
 
     def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
         o = self.options
@@ -161,3 +156,15 @@ def point_mass_rollouts(controller: Controller, episodes: int, horizon: int, suc
         dists.append(d)
     return EvalResult(successes / episodes, episodes, {"final_distance": float(np.mean(dists))},
                       mean_return=float(np.mean(returns)))
+
+
+def point_mass_demo(steps: list[dict[str, np.ndarray]], actions: list[np.ndarray],
+                    nexts: list[dict[str, np.ndarray]], rewards: list[float], success: bool) -> Demo:
+    """One point-mass episode (toy, trap) as a Demo: rows stacked, done at the last step, success labelled."""
+    def stack(rows: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+        return {k: np.stack([r[k] for r in rows]) for k in rows[0]}
+
+    dones = np.zeros(len(steps), np.int64)
+    dones[-1] = 1
+    return Demo(stack(steps), np.asarray(actions, np.float32), stack(nexts), np.asarray(rewards), dones,
+                attrs={"success": int(success)})

@@ -73,7 +73,7 @@ from mil_tune.data import DataConfig, Demo, Modality, write_split
 from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
 from mil_tune.tasks.base import Controller, EvalResult, Task
 from mil_tune.tasks.base import progress as progress_bar
-from mil_tune.tasks.toy import point_mass_rollouts
+from mil_tune.tasks.toy import point_mass_demo, point_mass_rollouts
 
 SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
 # The val and test rooms' shortcut offsets point in opposite directions: a policy cannot learn one from the other.
@@ -163,12 +163,7 @@ class TrapReach(Task):
             nexts.append(self._obs(rng, pos, vel, goal, env))
             actions.append(a)
             rewards.append(-float(np.linalg.norm(goal - pos)))
-        stack = lambda rows: {k: np.stack([r[k] for r in rows]) for k in rows[0]}  # noqa: E731
-        dones = np.zeros(o.horizon, np.int64)
-        dones[-1] = 1
-        success = int(np.linalg.norm(goal - pos) < o.success_radius)
-        return Demo(stack(steps), np.asarray(actions, np.float32), stack(nexts), np.asarray(rewards), dones,
-                    attrs={"success": success})
+        return point_mass_demo(steps, actions, nexts, rewards, success=np.linalg.norm(goal - pos) < o.success_radius)
 
     def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
         o = self.options
