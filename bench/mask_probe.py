@@ -75,9 +75,10 @@ def _losses(policy: Any) -> dict[str, float]:
 
     s, v = _STATE, _STATE["exp"].validation
     out = {"action": action_loss(policy, s["plain"].val),
-           "dynamics": dynamics_loss(policy, s["fm_plain"], s["plain"].val)}
+           "dynamics": dynamics_loss(policy, s["fm_plain"], s["plain"].val, window=v.rollout_window)}
     if "aug" in s:
-        out["aug"] = augmented_loss(policy, s["fm_aug"], s["aug"].val, v.t1, v.t2)
+        out["aug"] = augmented_loss(policy, s["fm_aug"], s["aug"].val, v.t1, v.t2, distance=v.aug_distance,
+                                    window=v.rollout_window)
     return out
 
 

@@ -18,13 +18,15 @@ policy:
   encoders:
     low_dim: {type: identity}
 
-train: {lr: 1.0e-3, batch_size: 256, max_epochs: 100, patience: 10, holdout: 0.1}
+train: {lr: 1.0e-3, batch_size: 256, max_epochs: 800, patience: 40, holdout: 0.1}   # 100 epochs cut BC short
 
 validation:
-  loss: dynamics_aug        # MIL-aug (S/F): exp(L_s/t1) - exp(L_f/t2), per-key normalised distances
+  loss: dynamics_aug        # MIL-aug (S/F): exp(L_s/t1) - exp(L_f/t2), distances in metres (Eq. 6's)
   state_keys: [nut_pos, robot0_eef_pos, robot0_gripper_qpos]
   t1: 0.2
   t2: 1.0
+  rollout_window: 30        # the forward model replays a val demo's actions within 2 % of the state's variance
+                            # for 30 steps, 178 % at 100 (bench/forward_replay.py): restart the rollouts every 30
 
 search: {searcher: coord_descent, rule: gauss_southwell, reuse: true, eps: 1.0e-6, max_passes: 5}
 

@@ -56,12 +56,18 @@ class TaskSpec:
 class ValidationSpec:
     """The outer loss: per-step action L2 (Eq. 3), rollouts through a forward model of `state_keys` (Eq. 4-6),
     those rollouts scored against successful and failed val trajectories (MIL-aug, temperatures t1 and t2),
-    or rollouts in the validation environment itself (`online`: MIL-online, `episodes` per trial)."""
+    or rollouts in the validation environment itself (`online`: MIL-online, `episodes` per trial).
+    `aug_distance`: MIL-aug's state distance, in the state's own units as Eq. 6 (`state`, the paper's: the
+    temperatures assume it) or per key in units of its spread (`spread`, for states that mix units).
+    `rollout_window` > 0 restarts the dynamics rollouts from the recorded state every that many steps (0: the
+    demo's full length, Eq. 5); `bench/forward_replay.py` shows how far the forward model's own error holds."""
 
     loss: Literal["action", "dynamics", "dynamics_aug", "online"] = "action"
     state_keys: tuple[str, ...] = ()
     t1: PosFloat = 0.2
     t2: PosFloat = 1.0
+    aug_distance: Literal["state", "spread"] = "state"
+    rollout_window: NonNegInt = 0
     episodes: PosInt = 20
 
     @property

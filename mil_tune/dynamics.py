@@ -17,7 +17,15 @@ from mil_tune.data import Split
 
 
 class ForwardModel(nn.Module):
-    """An MLP that predicts the normalised state change: s' = s + std_d * f((s - mu)/sd, (a - mu_a)/sd_a)."""
+    """An MLP that predicts the normalised state change: s' = s + std_d * f((s - mu)/sd, (a - mu_a)/sd_a),
+    kept inside the box of the states it was fitted on (plus a tenth of their range each side).
+
+    The box: a ReLU network extrapolates linearly, so a rollout that leaves the data feeds its own
+    extrapolation back for hundreds of steps and grows without bound (measured on Square: dynamics losses
+    of 1e11-1e19 over 400 steps). Bounded, a policy that drives the state off the data is as far off as the
+    data's range allows, which still ranks it last."""
+
+    MARGIN = 0.1
 
     def __init__(self, state_keys: Sequence[str], key_dims: Sequence[int], action_dim: int, hidden: int = 256,
                  stats: dict[str, np.ndarray] | None = None) -> None:
@@ -29,8 +37,9 @@ class ForwardModel(nn.Module):
                                  nn.Linear(hidden, s))
         stats = stats or {}
         for name, size in (("s_mean", s), ("s_std", s), ("a_mean", action_dim), ("a_std", action_dim),
-                           ("d_std", s), ("key_scale", s)):
-            default = np.zeros(size) if "mean" in name else np.ones(size)
+                           ("d_std", s), ("key_scale", s), ("s_min", s), ("s_max", s)):
+            default = (np.zeros(size) if "mean" in name else np.full(size, -np.inf) if name == "s_min"
+                       else np.full(size, np.inf) if name == "s_max" else np.ones(size))
             self.register_buffer(name, torch.as_tensor(stats.get(name, default), dtype=torch.float32))
 
     def slices(self) -> dict[str, slice]:
@@ -42,7 +51,9 @@ class ForwardModel(nn.Module):
 
     def forward(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         x = torch.cat([(s - self.s_mean) / self.s_std, (a - self.a_mean) / self.a_std], -1)
-        return s + self.net(x) * self.d_std
+        span = self.s_max - self.s_min
+        return torch.clamp(s + self.net(x) * self.d_std, self.s_min - self.MARGIN * span,
+                           self.s_max + self.MARGIN * span)
 
 
 def transitions(split: Split, state_keys: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -89,7 +100,8 @@ def fit_forward_model(splits: Sequence[Split], state_keys: Sequence[str], seed: 
     dims = [splits[0].obs[k].shape[1] for k in state_keys]
     stats = {"s_mean": s.mean(0), "s_std": np.maximum(s.std(0), 1e-3), "a_mean": a.mean(0),
              "a_std": np.maximum(a.std(0), 1e-3), "d_std": np.maximum(d.std(0), 1e-6),
-             "key_scale": key_scales(s, dims)}
+             "key_scale": key_scales(s, dims), "s_min": np.minimum(s.min(0), s2.min(0)),
+             "s_max": np.maximum(s.max(0), s2.max(0))}
     torch.manual_seed(seed)
     model = ForwardModel(state_keys, dims, a.shape[1], stats=stats)
     fit, hold = _demo_holdout(demo_ids, seed)

@@ -7,10 +7,12 @@
   closest failed validation trajectory from the same start.
 - `OnlineLoss`: MIL-online, rollouts in the validation environment itself.
 
-Eq. 6 measures states in their own units, as the paper does. MIL-aug's exponentials make the scale of
-its distances matter, so there each key is measured in units of its spread (`ForwardModel.key_scale`)
-and the distance is the mean over state dimensions: a state that mixes radians and metres weighs each key
-alike, and t1 = 0.2, t2 = 1 mean "within about half a spread per dimension" whatever the units.
+Eq. 6 measures states in their own units, as the paper does, and so does MIL-aug by default: its
+temperatures (t1 = 0.2, t2 = 1) are set for such distances (positions in metres: small against both, so
+exp(L_s / t1) - exp(L_f / t2) ~ L_s / t1 - L_f / t2 + const, a ranking). For a state that mixes units,
+`distance="spread"` measures each key in units of its spread (`ForwardModel.key_scale`), the mean over
+dimensions; there the distances are of order 1 and more, and the exponentials saturate (measured on
+Square: per-start values up to the cap, losses from 1e4 to 1e20).
 """
 
 from __future__ import annotations
@@ -78,9 +80,13 @@ def action_loss(policy: MaskedPolicy, split: Split, device: torch.device | str =
 
 
 @torch.no_grad()
-def rollout(policy: MaskedPolicy, model: ForwardModel, split: Split,
-            device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
+def rollout(policy: MaskedPolicy, model: ForwardModel, split: Split, device: torch.device | str = "cpu",
+            window: int = 0) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
     """Eq. 5: from each demo's s_0, s_bar_{t+1} = T(s_bar_t, pi(s_bar_t)) for that demo's length.
+
+    `window` > 0 restarts the rollout from the recorded state every `window` steps: for a forward model
+    whose own error compounds past that horizon (replaying a demo's recorded actions drifts away from its
+    states), the full-length rollout measures the model more than the policy.
 
     Only the state keys are predicted (the paper learns dynamics of proprioception); the policy sees
     the predicted state and, for every other key, the demo's own observation at t. The LSTM head's state
@@ -97,6 +103,8 @@ def rollout(policy: MaskedPolicy, model: ForwardModel, split: Split,
     s_bar = [states[:, 0]]
     lstm_state = None
     for t in range(rows.shape[1] - 1):
+        if window and t and t % window == 0:
+            s_bar[-1] = states[:, t]
         obs = _obs(split, keys, rows[:, t], device)
         for k, sl in model.slices().items():
             if k in obs:
@@ -121,9 +129,9 @@ def _step_distances(s_bar: torch.Tensor, states: torch.Tensor, scale: torch.Tens
 
 
 def dynamics_loss(policy: MaskedPolicy, model: ForwardModel, split: Split,
-                  device: torch.device | str = "cpu") -> float:
-    """Eq. 6: the mean over D_val's steps of ||s_bar_t - s_t||^2."""
-    s_bar, states, valid = rollout(policy, model, split, device)
+                  device: torch.device | str = "cpu", window: int = 0) -> float:
+    """Eq. 6: the mean over D_val's steps of ||s_bar_t - s_t||^2 (`window`: see `rollout`)."""
+    s_bar, states, valid = rollout(policy, model, split, device, window)
     return float(_step_distances(s_bar, states)[torch.as_tensor(valid)].mean())
 
 
@@ -136,26 +144,29 @@ def _start_groups(states: torch.Tensor, scale: torch.Tensor) -> list[list[int]]:
 
 
 def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: float = 0.2, t2: float = 1.0,
-                   device: torch.device | str = "cpu") -> float:
+                   device: torch.device | str = "cpu", distance: str = "state", window: int = 0) -> float:
     """MIL-aug (S/F): exp(L_s / t1) - exp(L_f / t2), averaged over validation start states.
 
     D_val holds successful and failed trajectories (demo attribute ``success``) that share start states.
     From each start the policy is rolled out through the forward model; L_s (L_f) is its mean squared
     state distance to the closest successful (failed) trajectory from that start. Near success is
-    rewarded, near failure penalised, and far from both is not the smallest loss (t1 < t2). Distances are
-    per-key normalised (see the module docstring).
+    rewarded, near failure penalised, and far from both is not the smallest loss (t1 < t2). `distance`:
+    "state" (Eq. 6's, the default) or "spread" (per-key normalised; see the module docstring).
     Well defined for any input: a start with no successful trajectory has no L_s and is left out; a diverged
     rollout is infinitely far; the exponents are capped at EXP_CAP so the loss stays finite.
     """
     if split.success is None or not split.success.any():
         raise ValueError("the augmented loss needs validation demos labelled success=1 (and failures)")
-    s_bar, states, valid = rollout(policy, model, split, device)
+    if distance not in ("state", "spread"):
+        raise ValueError(f"distance must be 'state' or 'spread', not {distance!r}")
+    s_bar, states, valid = rollout(policy, model, split, device, window)
     scale = model.key_scale.cpu()
+    unit = scale if distance == "spread" else None
     v = torch.as_tensor(valid, dtype=torch.float64)
     losses = []
     for members in _start_groups(states, scale):
         ref = members[0]  # the members share their start state: one rollout serves them all
-        per = {d: float((_step_distances(s_bar[ref], states[d], scale) * v[d] * v[ref]).nansum()
+        per = {d: float((_step_distances(s_bar[ref], states[d], unit) * v[d] * v[ref]).nansum()
                         / (v[d] * v[ref]).sum()) for d in members}
         succ = [x for d, x in per.items() if split.success[d]]
         if not succ:

@@ -48,9 +48,11 @@ def test_rollout_starts_at_the_recorded_state_and_follows_the_model(augmented):
     assert s_bar.shape == states.shape and valid.shape == s_bar.shape[:2]
 
 
-def test_augmented_loss_ranks_the_oracle_first(augmented):
+@pytest.mark.parametrize("distance", ["state", "spread"])
+def test_augmented_loss_ranks_the_oracle_first(augmented, distance):
     ds, model = augmented
-    losses = {m: augmented_loss(trained(ds, m), model, ds.val) for m in [(1, 1, 1, 1), (1, 1, 0, 0), (0, 1, 0, 0)]}
+    masks = [(1, 1, 1, 1), (1, 1, 0, 0), (0, 1, 0, 0)]
+    losses = {m: augmented_loss(trained(ds, m), model, ds.val, distance=distance) for m in masks}
     assert losses[(1, 1, 0, 0)] < losses[(1, 1, 1, 1)] < losses[(0, 1, 0, 0)]
     assert dynamics_loss(trained(ds, (1, 1, 0, 0)), model, ds.val) < dynamics_loss(trained(ds, (1, 1, 1, 1)),
                                                                                    model, ds.val)
@@ -97,6 +99,29 @@ def test_augmented_loss_is_finite_and_defined_for_any_input(augmented):
     keep[first_group] = only_first[first_group]
     part = augmented_loss(policy, model, dataclasses.replace(ds.val, success=keep))
     assert math.isfinite(part)
+    with pytest.raises(ValueError, match="distance must be"):
+        augmented_loss(policy, model, ds.val, distance="metres")
+
+
+def test_augmented_loss_in_state_units_is_the_papers_formula(augmented):
+    """With a rollout that is the first member's recorded path shifted by d in one dimension, L_s and L_f
+    are the squared distances to the closest labelled paths, in the state's units: exp(L_s/t1) - exp(L_f/t2)."""
+    ds, model = augmented
+    policy = trained(ds, (1, 1, 0, 0))
+    s_bar, states, valid = rollout(policy, model, ds.val)
+    expected = []
+    from mil_tune.losses import _start_groups
+
+    for members in _start_groups(states, model.key_scale):
+        per = {}
+        for d in members:
+            both = torch.as_tensor(valid[d] & valid[members[0]])
+            per[d] = float(((s_bar[members[0]] - states[d]) ** 2).sum(-1).double()[both].mean())
+        succ = [x for d, x in per.items() if ds.val.success[d]]
+        fail = [x for d, x in per.items() if not ds.val.success[d]]
+        if succ:
+            expected.append(math.exp(min(succ) / 0.2) - (math.exp(min(fail)) if fail else 0.0))
+    assert augmented_loss(policy, model, ds.val) == pytest.approx(float(np.mean(expected)), rel=1e-9)
 
 
 def test_state_distances_are_per_key_and_unit_free(augmented):
