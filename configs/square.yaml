@@ -22,7 +22,10 @@ train: {lr: 1.0e-3, batch_size: 256, max_epochs: 800, patience: 40, holdout: 0.1
 
 validation:
   loss: dynamics_aug        # MIL-aug (S/F): exp(L_s/t1) - exp(L_f/t2), distances in metres (Eq. 6's)
-  state_keys: [nut_pos, robot0_eef_pos, robot0_gripper_qpos]
+  # every key is predicted: a key left out is read from the val demo at t, and a recorded velocity tells the
+  # policy what the demo did next (the rollout loss then ranked masks that read velocities first)
+  state_keys: [nut_pos, nut_quat, robot0_eef_pos, robot0_eef_quat, robot0_eef_vel_ang, robot0_eef_vel_lin,
+               robot0_gripper_qpos, robot0_gripper_qvel]
   t1: 0.2
   t2: 1.0
   rollout_window: 30        # the forward model replays a val demo's actions within 2 % of the state's variance

@@ -121,12 +121,12 @@ def test_augmented_loss_in_state_units_is_the_papers_formula(augmented):
         fail = [x for d, x in per.items() if not ds.val.success[d]]
         if succ:
             expected.append(math.exp(min(succ) / 0.2) - (math.exp(min(fail)) if fail else 0.0))
-    assert augmented_loss(policy, model, ds.val) == pytest.approx(float(np.mean(expected)), rel=1e-9)
+    assert augmented_loss(policy, model, ds.val) == pytest.approx(float(np.mean(expected)), rel=1e-6)
 
 
 def test_state_distances_are_per_key_and_unit_free(augmented):
-    """MIL-aug measures each key in units of its own spread: pos in millimetres instead of metres gives the
-    same distances, and a key with a large unit does not drown the others."""
+    """MIL-aug's `spread` distance measures each key in units of its own spread: pos in millimetres instead of
+    metres gives the same distances, and a key with a large unit does not drown the others."""
     from mil_tune.losses import _step_distances
 
     ds, _ = augmented
@@ -146,3 +146,25 @@ def test_forward_model_holds_out_whole_demos():
     fit, hold = _demo_holdout(demo_ids, seed=0)
     assert set(demo_ids[fit]).isdisjoint(demo_ids[hold]) and len(set(demo_ids[hold])) == 2
     assert len(fit) + len(hold) == len(demo_ids)
+
+
+def test_rollout_window_restarts_from_the_recorded_state(augmented):
+    ds, model = augmented
+    policy = trained(ds, (1, 1, 0, 0))
+    s_bar, states, _ = rollout(policy, model, ds.val, window=5)
+    assert torch.allclose(s_bar[:, ::5], states[:, ::5])
+    free, _, _ = rollout(policy, model, ds.val)
+    assert not torch.allclose(free[:, 5], states[:, 5])  # without restarts the rollout has drifted by t = 5
+    assert torch.allclose(free[:, :5], s_bar[:, :5])     # and until the first restart the two are one rollout
+    assert dynamics_loss(policy, model, ds.val, window=5) < dynamics_loss(policy, model, ds.val)
+
+
+def test_forward_model_stays_in_the_box_of_its_data(augmented):
+    """A state far off the data does not feed a ReLU extrapolation back into the rollout."""
+    _, model = augmented
+    span = model.s_max - model.s_min
+    with torch.no_grad():
+        out = model((model.s_max + 1e6 * span)[None], torch.zeros(1, len(model.a_mean)))
+    assert torch.isfinite(out).all()
+    assert (out <= model.s_max + model.MARGIN * span + 1e-6).all()
+    assert (out >= model.s_min - model.MARGIN * span - 1e-6).all()

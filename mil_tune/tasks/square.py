@@ -7,6 +7,9 @@ action is (dx, dy, dz, gripper) in [-1, 1]; a unit step moves the grip-site goal
 where ``speed`` belongs to the environment (see below). The gripper keeps the orientation it starts with
 (OSC_POSITION holds it). Each episode the nut is placed at x in [-0.13, -0.09], y in [0.11, 0.225] with a
 yaw in [-yaw_range, yaw_range] (the handle then lies between the fingers without rotating the gripper).
+The peg is 20 mm wide (``peg_half_width``; robosuite's is 32 mm): the nut's 45 mm hole then has about 1 cm
+of play each side, where robosuite's leaves 3-6.5 mm, which a BC policy trained on 100 scripted demos did
+not reach (seed 0: 0 of 10 test episodes; in 6 it stopped with the nut on the peg's top, 6-10 mm off).
 Success (robosuite's sparse reward): the nut around the peg, below 0.87 m, and the gripper away from it.
 
 Modalities (robomimic's keys where they exist; world frame; the grip site is the end effector):
@@ -29,41 +32,44 @@ as a function of values that the validation and test robots never produce. Defau
 no tilt; val speed 0.7, tilt (0, 0.25, 0); test speed 0.55, tilt (0.2, 0, 0) (radians on joints 5-7).
 
 Expert (a state-feedback law, no hidden phase: the phase is read off the gripper opening, the nut's height
-and its distance to the peg). Open and above the handle -> descend onto it -> close when the grip site is
-within 1.2 cm of the grasp point -> while holding (fingers 1.2-5 cm apart, handle within 3 cm): lift the
-nut to 1.01 m, move it over the peg until its centre is within 4 mm, lower it to 0.96 m and open -> once
-the nut is down the peg, open and back off upwards. Position commands are ``clip(15 * error, -1, 1)``.
-Demos execute the expert's action plus Gaussian noise on the position dims (``action_noise``) and record
-the clean action; a demo ends at success (a failed expert attempt is retried from a new start).
+and its distance to the peg). Open, down a funnel onto the handle (the height above the grasp point grows
+with the horizontal distance to it) -> close when the grip site is within 1.2 cm of the grasp point ->
+while holding (fingers 1.2-5 cm apart, handle within 3 cm): lift the nut to 1.01 m, move it over the peg,
+descending faster as it centres (from 2 cm), and once it is within 8 mm and below 0.96 m open the fingers
+while still lowering -> once the nut is down the peg, open and back off upwards. Position commands are
+``clip(15 * error, -1, 1)``. The law has no step where the arm stops: an earlier one lowered in steps and
+released in place, and BC averaged the two sides of each step into a hover just above the release height
+(7 of 10 train-environment episodes ended there). Demos execute the expert's action plus Gaussian noise
+on the position dims (``action_noise``) and record the clean action; a demo ends at success (a failed
+expert attempt is retried from a new start).
 
 MIL-aug (``val_augment`` > 0): from each val demo's start state, ``val_augment`` open-loop replays of its
 executed actions with uniform noise U(-alpha, alpha) on every action dim, alpha cycling through
 ``aug_alphas`` (the paper's 0.005, 0.01, 0.05, scaled by ``aug_scale``; actions span [-1, 1]), for the
 demo's length; each is labelled ``success`` 1/0 by the simulator. Every val demo carries ``success``.
 
-Measured with robosuite's default physics step (0.002 s; seed 0, 100 train demos, load 6-11):
-- expert success 20/20 in each of train, val and test (episode ~128 / 154 / 188 steps, 1.0-1.9 s idle);
-  with ``action_noise`` 0.1 a train demo succeeds at its first attempt 96 % of the time; demos ~144 steps.
-- MIL-aug replays (val_augment=3, 20 val demos): 13 of 60 fail (alpha 0.005: 2/20, 0.01: 3/20,
-  0.05: 8/20); the paper had 10 of 60.
+Measured (seed 0; 0.005 s physics step; 2 cores): the expert succeeds 20/20 in train and test, 19/20 in
+val (episodes ~128 / 173 / 196 steps); 96 of 100 train demos succeed at their first attempt (~146 steps);
+synthesis 70 s. `bench/mask_probe.py --config configs/square.yaml --seed 0 --masks 111111,110001,110111,
+111001,011111,110011 --episodes 20`, one BC training per mask (~20-35 s), with and without
+``validation.rollout_window`` 30 (`bench/forward_replay.py`: replaying a val demo's recorded actions, the
+forward model stays within 2 % of the state's variance for 50 steps and is at 178 % by step 100):
 
-Measured with the 0.005 s step (the default; `bench/mask_probe.py --config configs/square.yaml --seed 0
---masks 111111,110001,110011,111001 --episodes 30`, one BC training per mask, 2 cores shared):
+======  ======  ===========  ===========  =============  ===========  =============  ============
+mask    action  dynamics     dynamics 30  MIL-aug        MIL-aug 30   MIL-aug spread test success
+======  ======  ===========  ===========  =============  ===========  =============  ============
+111111  0.1933  0.1002       0.01051      1.172          0.4707       2.1e4           1/20
+110001  0.0978  0.1015       0.00594      1.225          0.4520       2.4e4          18/20 (oracle)
+110111  0.1263  0.1136       0.00797      1.237          0.4574       3.3e4           0/20
+111001  0.1875  0.1079       0.00715      1.293          0.4569       5.8e4           2/20
+011111  0.2536  0.1049       0.01033      1.183          0.4740       3.9e3           0/20
+110011  0.1173  0.0988       0.00695      1.151          0.4559       3.0e4           1/20
+======  ======  ===========  ===========  =============  ===========  =============  ============
 
-======  ===========  ============  ===========  ============
-mask    val action   val dynamics  MIL-aug      test success
-======  ===========  ============  ===========  ============
-111111  0.1708       0.1061        2.6e20        0/30
-110001  0.1172       0.1253        4.3e17       11/30 (oracle)
-110011  0.1183       0.1302        3.3e4         0/30
-111001  0.1572       0.1182        1.8e7         0/30
-======  ===========  ============  ===========  ============
-
-The action loss ranks the oracle first; the dynamics loss ranks all-ones first, so MIL (the paper's
-state-based loss) keeps every modality. MIL-aug's values are what its exponentials make of per-key
-normalised distances near 8: exp(L_s / 0.2) saturates near the cap (e^50) for some start states, and the
-mean over start states is then the worst one's. Synthesis 212 s, both forward models 337 s, 4 trainings
-56 s, 120 test episodes 242 s.
+Over the full 400 steps both rollout losses rank the oracle in the middle: they score the forward model's
+drift. Restarted every 30 steps both rank it first, as the action loss does. MIL-aug's distances in the
+state's units (metres) keep its exponentials near 1 (exp(L_s / 0.2) - exp(L_f) ~ 0.45); per-key normalised
+(``aug_distance: spread``) they reach 1e3-1e5 and rank 011111 first.
 """
 
 from __future__ import annotations
@@ -87,7 +93,7 @@ NUT_X, NUT_Y = (-0.13, -0.09), (0.11, 0.225)
 CARRY_Z, DROP_Z, DOWN_Z = 1.01, 0.96, 0.94   # nut heights: carried, released, down the peg
 GAIN = 15.0
 PEG_HALF_WIDTH = 0.010                       # robosuite's is 0.016: see `SquareOptions.peg_half_width`
-CENTRE_XY, RELEASE_XY = 0.008, 0.004  # the descent starts within 8 mm of the peg; release within 4 mm
+CENTRE_XY, RELEASE_XY = 0.02, 0.008   # the descent starts within 2 cm of the peg; release within 8 mm
 LOW_DIM_KEYS = ("nut_pos", "nut_quat", "robot0_eef_pos", "robot0_eef_quat", "robot0_eef_vel_ang",
                 "robot0_eef_vel_lin", "robot0_gripper_qpos", "robot0_gripper_qvel")
 
@@ -294,11 +300,11 @@ class Square(Task):
     name = "square"
     Options = SquareOptions
     options: SquareOptions
-    data_version = 3
-    # The dynamics losses' state: positions (metres) and finger openings. Squared distances then stay well
-    # under MIL-aug's temperatures (t1 = 0.2); with the velocities and quaternions too, exp(L_s / t1) overflows
-    # the ranking (measured: 1e6 for the oracle). Keys outside it are read from the val demos (losses.rollout).
-    state_keys = ("nut_pos", "robot0_eef_pos", "robot0_gripper_qpos")
+    data_version = 4
+    # The dynamics losses' state: every key. A key outside it is read from the val demo at step t
+    # (losses.rollout), and a recorded velocity tells the policy what the demo did next: with positions only,
+    # the rollout loss ranked the masks that read the velocities first (seed 1: 100011, 0 % at test).
+    state_keys = LOW_DIM_KEYS
 
     def data_config(self, root: Path) -> DataConfig:
         return DataConfig(
