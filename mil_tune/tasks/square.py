@@ -48,28 +48,24 @@ executed actions with uniform noise U(-alpha, alpha) on every action dim, alpha 
 ``aug_alphas`` (the paper's 0.005, 0.01, 0.05, scaled by ``aug_scale``; actions span [-1, 1]), for the
 demo's length; each is labelled ``success`` 1/0 by the simulator. Every val demo carries ``success``.
 
-Measured (seed 0; 0.005 s physics step; 2 cores): the expert succeeds 20/20 in train and test, 19/20 in
-val (episodes ~128 / 173 / 196 steps); 96 of 100 train demos succeed at their first attempt (~146 steps);
-synthesis 70 s. `bench/mask_probe.py --config configs/square.yaml --seed 0 --masks 111111,110001,110111,
-111001,011111,110011 --episodes 20`, one BC training per mask (~20-35 s), with and without
-``validation.rollout_window`` 30 (`bench/forward_replay.py`: replaying a val demo's recorded actions, the
-forward model stays within 2 % of the state's variance for 50 steps and is at 178 % by step 100):
+Measured (0.005 s physics step; 2 cores): the expert succeeds 20/20 in train and test and 19/20 in val
+(episodes ~114 / 164 / 172 steps); synthesis ~70 s per seed. One BC training (~20-35 s), 20 test
+episodes, seed 1: the oracle 110001 13/20, all modalities 1/20. How the design got here (each step
+measured with `bench/mask_probe.py` or a closed-loop diagnosis of the failures):
 
-======  ======  ===========  ===========  =============  ===========  =============  ============
-mask    action  dynamics     dynamics 30  MIL-aug        MIL-aug 30   MIL-aug spread test success
-======  ======  ===========  ===========  =============  ===========  =============  ============
-111111  0.1933  0.1002       0.01051      1.172          0.4707       2.1e4           1/20
-110001  0.0978  0.1015       0.00594      1.225          0.4520       2.4e4          18/20 (oracle)
-110111  0.1263  0.1136       0.00797      1.237          0.4574       3.3e4           0/20
-111001  0.1875  0.1079       0.00715      1.293          0.4569       5.8e4           2/20
-011111  0.2536  0.1049       0.01033      1.183          0.4740       3.9e3           0/20
-110011  0.1173  0.0988       0.00695      1.151          0.4559       3.0e4           1/20
-======  ======  ===========  ===========  =============  ===========  =============  ============
-
-Over the full 400 steps both rollout losses rank the oracle in the middle: they score the forward model's
-drift. Restarted every 30 steps both rank it first, as the action loss does. MIL-aug's distances in the
-state's units (metres) keep its exponentials near 1 (exp(L_s / 0.2) - exp(L_f) ~ 0.45); per-key normalised
-(``aug_distance: spread``) they reach 1e3-1e5 and rank 011111 first.
+- BC capped at 100 epochs was still improving; converged (patience 40, ~200-350 epochs) the oracle went
+  from 0/20 to 12/20 on seed 1.
+- robosuite's 32 mm peg: BC stopped with the nut 6-10 mm off the centre on the peg's top (seed 0, 0/10).
+  The 20 mm peg: seed 0 18/20, seed 1 4/50, hovering 4-12 mm off at 0.98 m, because a descent that began
+  at 8 mm only went down within ~3 mm. Descending from 2 cm (the law above): seed 1 13/20.
+- The forward model replaying a val demo's own actions stays within 2 % of the state's variance for 50
+  steps and is at 178 % by step 100 (`bench/forward_replay.py`): full-length rollouts ranked the oracle
+  3rd-4th of 6 masks by both rollout losses, restarted every 30 steps 1st (seed 0).
+- With positions only in the rollout state, the velocities came from the recorded val demo, and the
+  rollout loss ranked the masks that read them first (seed 1: 100011, 0/50 at test); with every key
+  predicted it ranks the oracle first of 6 (0.0199 against 0.0236-0.0343).
+- MIL-aug's distances per-key normalised reached 1e3-1e20 (the exponentials at their cap); in the state's
+  units its values are ~0.45-0.97 and rank.
 """
 
 from __future__ import annotations
