@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import time
+import uuid
+from pathlib import Path
 
 from ray import tune
 
@@ -11,10 +14,15 @@ from searchers import CoordinateDescentSearcher, build_searcher
 LOSSES = {"111": 0.5, "011": 0.8, "101": 2.0, "110": 0.1, "010": 0.9, "100": 0.6}
 
 
-def scripted(config):
+def scripted(config, barrier: str | None = None):
+    """With `barrier`, a trial waits (up to a minute) until two trials have started: two trials run
+    concurrently overlap whatever the machine's load, and two run one after the other do not."""
     bits = "".join(str(config["mask"][n]) for n in "abc")
     start = time.time()
-    time.sleep(1.5)  # longer than a worker takes to start, so a pair must overlap
+    if barrier is not None:
+        (Path(barrier) / f"{bits}-{uuid.uuid4().hex}").touch()
+        while len(os.listdir(barrier)) < 2 and time.time() - start < 60:
+            time.sleep(0.05)
     if bits == "110":
         raise RuntimeError("this mask's training diverged")
     tune.report({"val_loss": LOSSES.get(bits, 1.0), "mask": bits, "start": start, "end": time.time()})
@@ -22,8 +30,10 @@ def scripted(config):
 
 def test_coord_descent_in_tuner_with_a_failing_trial(ray_session, tmp_path):
     searcher = CoordinateDescentSearcher(list("abc"), metric="val_loss", mode="min")
+    barrier = tmp_path / "started"
+    barrier.mkdir()
     tuner = tune.Tuner(
-        tune.with_resources(scripted, {"cpu": 1}),
+        tune.with_resources(tune.with_parameters(scripted, barrier=str(barrier)), {"cpu": 1}),
         tune_config=tune.TuneConfig(search_alg=searcher, num_samples=-1, max_concurrent_trials=2, reuse_actors=True),
         run_config=tune.RunConfig(storage_path=str(tmp_path), name="t", verbose=0),
     )
