@@ -21,7 +21,7 @@ policy:
 train: {lr: 1.0e-3, batch_size: 256, max_epochs: 800, patience: 40, holdout: 0.1}   # 100 epochs cut BC short
 
 validation:
-  loss: dynamics_aug        # MIL-aug (S/F): exp(L_s/t1) - exp(L_f/t2), distances in metres (Eq. 6's)
+  loss: dynamics_aug        # MIL-aug (S/F): exp(L_s/t1) - exp(L_f/t2), distances in the state's units (Eq. 6's)
   # every key is predicted: a key left out is read from the val demo at t, and a recorded velocity tells the
   # policy what the demo did next (the rollout loss then ranked masks that read velocities first)
   state_keys: [nut_pos, nut_quat, robot0_eef_pos, robot0_eef_quat, robot0_eef_vel_ang, robot0_eef_vel_lin,
@@ -29,7 +29,7 @@ validation:
   t1: 0.2
   t2: 1.0
   rollout_window: 30        # the forward model replays a val demo's actions within 2 % of the state's variance
-                            # for 30 steps, 178 % at 100 (bench/forward_replay.py): restart the rollouts every 30
+                            # for 50 steps, 178 % at 100 (bench/forward_replay.py): restart the rollouts every 30
 
 search: {searcher: coord_descent, rule: gauss_southwell, reuse: true, eps: 1.0e-6, max_passes: 5}
 
