@@ -15,6 +15,9 @@ from torch import nn
 
 from mil_tune.data import Split
 
+# The statistics of a model built without data: no shift, unit scales, an unbounded box.
+UNFITTED = {"s_mean": 0.0, "a_mean": 0.0, "s_min": -np.inf, "s_max": np.inf}
+
 
 class ForwardModel(nn.Module):
     """An MLP that predicts the normalised state change: s' = s + std_d * f((s - mu)/sd, (a - mu_a)/sd_a),
@@ -38,8 +41,7 @@ class ForwardModel(nn.Module):
         stats = stats or {}
         for name, size in (("s_mean", s), ("s_std", s), ("a_mean", action_dim), ("a_std", action_dim),
                            ("d_std", s), ("key_scale", s), ("s_min", s), ("s_max", s)):
-            default = (np.zeros(size) if "mean" in name else np.full(size, -np.inf) if name == "s_min"
-                       else np.full(size, np.inf) if name == "s_max" else np.ones(size))
+            default = np.full(size, UNFITTED.get(name, 1.0))
             self.register_buffer(name, torch.as_tensor(stats.get(name, default), dtype=torch.float32))
 
     def slices(self) -> dict[str, slice]:
