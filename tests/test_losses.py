@@ -104,14 +104,15 @@ def test_augmented_loss_is_finite_and_defined_for_any_input(augmented):
 
 
 def test_augmented_loss_in_state_units_is_the_papers_formula(augmented):
-    """With a rollout that is the first member's recorded path shifted by d in one dimension, L_s and L_f
-    are the squared distances to the closest labelled paths, in the state's units: exp(L_s/t1) - exp(L_f/t2)."""
+    """Recomputed by hand from the rollout: per start state, L_s and L_f are the mean squared distances (summed
+    over state dimensions, no rescaling) to the closest successful and failed paths, and the loss is the mean
+    of exp(L_s/t1) - exp(L_f/t2)."""
+    from mil_tune.losses import _start_groups
+
     ds, model = augmented
     policy = trained(ds, (1, 1, 0, 0))
     s_bar, states, valid = rollout(policy, model, ds.val)
     expected = []
-    from mil_tune.losses import _start_groups
-
     for members in _start_groups(states, model.key_scale):
         per = {}
         for d in members:
