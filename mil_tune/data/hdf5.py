@@ -32,6 +32,23 @@ class Demo:
     dones: np.ndarray | None = None
     attrs: dict[str, Any] = field(default_factory=dict)
 
+    @classmethod
+    def episode(cls, rows: Sequence[Mapping[str, np.ndarray]], actions: Sequence[np.ndarray],
+                next_rows: Sequence[Mapping[str, np.ndarray]] | None = None,
+                rewards: Sequence[float] | np.ndarray | None = None, **attrs: Any) -> Demo:
+        """One recorded episode from its per-step observation dicts: keys stacked over time, done at the
+        last step.
+
+            Demo.episode(rows, actions, nexts, rewards, success=1)
+        """
+        def stack(steps: Sequence[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
+            return {k: np.stack([s[k] for s in steps]) for k in steps[0]}
+
+        dones = np.zeros(len(rows), np.int64)
+        dones[-1] = 1
+        return cls(stack(rows), np.asarray(actions, np.float32), stack(next_rows) if next_rows else None,
+                   None if rewards is None else np.asarray(rewards, np.float32), dones, dict(attrs))
+
 
 def write_split(path: str | Path, demos: Iterable[Demo], attrs: Mapping[str, Any] | None = None) -> Path:
     """Write demos to `path` through a temporary file, so a crash never leaves a half-written split."""

@@ -302,10 +302,7 @@ def _attempt(o: CanOptions, rng: np.random.Generator, colour: str, who: str) -> 
         obs = nxt
         if ok:
             break
-    dones = np.zeros(len(rows), np.int64)
-    dones[-1] = 1
-    return Demo(rc.stack_rows(rows), np.asarray(actions, np.float32), rc.stack_rows(nexts), None, dones,
-                attrs={"colour": colour, "demonstrator": who, "success": int(ok)})
+    return Demo.episode(rows, actions, nexts, colour=colour, demonstrator=who, success=int(ok))
 
 
 class Can(Task):

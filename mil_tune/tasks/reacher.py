@@ -499,12 +499,8 @@ def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> Demo:
         actions.append(a if o.labels == "clean" else executed)
         rewards.append(reward)
         obs = nxt
-    stack = lambda rs: {k: np.stack([r[k] for r in rs]) for k in rs[0]}  # noqa: E731
-    dones = np.zeros(o.horizon, np.int64)
-    dones[-1] = 1
-    return Demo(stack(rows), np.asarray(actions, np.float32), stack(nexts), np.asarray(rewards, np.float32),
-                dones, attrs={"success": int(fingertip_distance(sim) < o.success_radius),
-                              "target": sim.env.data.qpos[2:4].copy()})
+    return Demo.episode(rows, actions, nexts, rewards, success=int(fingertip_distance(sim) < o.success_radius),
+                        target=sim.env.data.qpos[2:4].copy())
 
 
 def _map(jobs: list[Any], workers: int, desc: str, progress: bool) -> Iterator[Demo]:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import os
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -158,7 +158,3 @@ def pool_map(fn: Callable[[Any], Any], jobs: list[Any], workers: int, desc: str,
     with ctx.Pool(workers) as pool:
         yield from progress_bar(pool.imap(fn, jobs, chunksize=1), len(jobs), desc, progress)
 
-
-def stack_rows(rows: Iterable[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    rows = list(rows)
-    return {k: np.stack([r[k] for r in rows]) for k in rows[0]}

@@ -242,12 +242,9 @@ def _rollout(env, start_rng_seed: list[int], o: SquareOptions, split: str, polic
 
 
 def _to_demo(rows: list, actions: list, nexts: list, success: bool, attrs: dict[str, Any]) -> Demo:
-    dones = np.zeros(len(rows), np.int64)
-    dones[-1] = 1
     rewards = np.zeros(len(rows), np.float32)
     rewards[-1] = float(success)
-    return Demo(rc.stack_rows(rows), np.asarray(actions, np.float32), rc.stack_rows(nexts), rewards, dones,
-                attrs={**attrs, "success": int(success)})
+    return Demo.episode(rows, actions, nexts, rewards, **attrs, success=int(success))
 
 
 def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> list[Demo]:

@@ -161,10 +161,4 @@ def point_mass_rollouts(controller: Controller, episodes: int, horizon: int, suc
 def point_mass_demo(steps: list[dict[str, np.ndarray]], actions: list[np.ndarray],
                     nexts: list[dict[str, np.ndarray]], rewards: list[float], success: bool) -> Demo:
     """One point-mass episode (toy, trap) as a Demo: rows stacked, done at the last step, success labelled."""
-    def stack(rows: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-        return {k: np.stack([r[k] for r in rows]) for k in rows[0]}
-
-    dones = np.zeros(len(steps), np.int64)
-    dones[-1] = 1
-    return Demo(stack(steps), np.asarray(actions, np.float32), stack(nexts), np.asarray(rewards), dones,
-                attrs={"success": int(success)})
+    return Demo.episode(steps, actions, nexts, rewards, success=int(success))

@@ -6,7 +6,7 @@ import h5py
 import numpy as np
 import pytest
 
-from mil_tune.data import Kind, load_dataset, write_split
+from mil_tune.data import Demo, Kind, load_dataset, write_split
 from mil_tune.errors import ConfigError, DataError, MilTuneError
 from tests.helpers import data_config_of, dataset_of, demos, empty_split, write_config
 
@@ -19,6 +19,16 @@ def test_round_trip_keeps_demo_boundaries(tmp_path):
     assert ds.features["eef_pos"].kind is Kind.LOW_DIM and ds.features["eef_pos"].shape == (3,)
     assert ds.action_dim == 2
     assert cfg.splits["train"].is_absolute()
+
+
+def test_an_episode_stacks_its_steps_and_ends_done():
+    rows = [{"pos": np.full(2, t, np.float32), "img": np.full((4, 4, 3), t, np.uint8)} for t in range(3)]
+    demo = Demo.episode(rows, [np.ones(1)] * 3, rows[1:] + rows[-1:], [0.0, 0.0, 1.0], success=1)
+    assert demo.obs["pos"].shape == (3, 2) and demo.obs["img"].shape == (3, 4, 4, 3)
+    assert demo.obs["pos"][:, 0].tolist() == [0, 1, 2] and demo.next_obs["pos"][:, 0].tolist() == [1, 2, 2]
+    assert demo.dones.tolist() == [0, 0, 1] and demo.rewards.dtype == np.float32
+    assert demo.actions.dtype == np.float32 and demo.attrs == {"success": 1}
+    assert Demo.episode(rows, [np.ones(1)] * 3).next_obs is None
 
 
 def test_kinds_are_inferred_from_shape_and_dtype(tmp_path):
