@@ -18,7 +18,7 @@ policy:
     rgb: {type: conv, channels: [16, 16, 32, 32, 32, 32], strides: [2, 1, 2, 1, 2, 1], feature: 64}
     depth: {type: conv, channels: [16, 16, 32, 32, 32, 32], strides: [2, 1, 2, 1, 2, 1], feature: 64}
 
-train: {lr: 1.0e-3, batch_size: 256, max_epochs: 40, patience: 6, holdout: 0.1}
+train: {lr: 1.0e-3, batch_size: 256, max_epochs: 300, patience: 20, holdout: 0.1}  # converged: bench/mask_probe.py stops at 35-209 epochs
 
 validation:
   loss: action
