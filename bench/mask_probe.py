@@ -75,10 +75,11 @@ def _losses(policy: Any) -> dict[str, float]:
 
     s, v = _STATE, _STATE["exp"].validation
     out = {"action": action_loss(policy, s["plain"].val),
-           "dynamics": dynamics_loss(policy, s["fm_plain"], s["plain"].val, window=v.rollout_window)}
+           "dynamics": dynamics_loss(policy, s["fm_plain"], s["plain"].val, window=v.rollout_window,
+                                     score_keys=v.score_keys)}
     if "aug" in s:
         out["aug"] = augmented_loss(policy, s["fm_aug"], s["aug"].val, v.t1, v.t2, distance=v.aug_distance,
-                                    window=v.rollout_window)
+                                    window=v.rollout_window, score_keys=v.score_keys)
     return out
 
 

@@ -179,7 +179,8 @@ def aggregate(exp: Experiment, names: Sequence[str], tally: Tally, metric: Metri
                             found_oracle=int(sum(bool(x) for x in r["found_oracle"])),
                             per_seed={k: r[k] for k in ("trainings", "wall_s", "test")})
     oracle = exp.oracle_mask
-    return {"task": exp.source, "seeds": exp.compare.seeds, "modalities": list(names),
+    return {"task": exp.source, "seeds": exp.compare.seeds, "first_seed": exp.compare.first_seed,
+            "modalities": list(names),
             "metric": dataclasses.asdict(metric),
             "oracle_mask": "".join(str(oracle[n]) for n in names) if isinstance(oracle, dict) else None,
             "methods": methods, "searchers": searchers}
@@ -194,7 +195,9 @@ def _masks_str(masks: Sequence[str]) -> str:
 
 def render_markdown(r: dict[str, Any]) -> str:
     metric = Metric(**r["metric"])
-    lines = [f"# Masked Imitation Learning on `{r['task']}`: {r['seeds']} seed(s)", "",
+    first, last = r.get("first_seed", 0), r.get("first_seed", 0) + r["seeds"] - 1
+    seeds = "" if not first else f" (seed {first})" if first == last else f" (seeds {first}-{last})"
+    lines = [f"# Masked Imitation Learning on `{r['task']}`: {r['seeds']} seed(s){seeds}", "",
              f"{metric.label} of each method ({'higher' if metric.higher_is_better else 'lower'} is better); "
              f"masks are bits in the order `{' '.join(r['modalities'])}`"
              + (f" (oracle `{r['oracle_mask']}`)." if r["oracle_mask"] else "."), "",
@@ -269,11 +272,11 @@ def run_compare(exp: Experiment, output: str | None = None, cache: str | None = 
     plan = plan_campaign(exp, cache)
     exp = plan.experiment
     methods = check_methods(plan.names, exp, has_env=plan.task is not None)
-    params = {"seeds": exp.compare.seeds, "methods": ",".join(m.name for m in methods),
-              "searchers": ",".join(exp.compare.searchers)}
+    params = {"seeds": exp.compare.seeds, "first_seed": exp.compare.first_seed,
+              "methods": ",".join(m.name for m in methods), "searchers": ",".join(exp.compare.searchers)}
     with open_campaign("compare", plan, output, quiet, params) as c:
         tally = Tally.empty([m.name for m in methods], exp.compare.searchers)
-        for seed in range(exp.compare.seeds):
+        for seed in range(exp.compare.first_seed, exp.compare.first_seed + exp.compare.seeds):
             _baselines(methods, seed, c, tally)
             _searches(methods, seed, c, tally)
         result = aggregate(exp, plan.names, tally, c.metric)
@@ -293,7 +296,9 @@ def parser() -> Any:
     src = p.add_mutually_exclusive_group()
     src.add_argument("--config", help="an experiment YAML file (default configs/bookshelf.yaml)")
     src.add_argument("--task", choices=builtin_experiments(), help="a built-in experiment: configs/<name>.yaml")
-    p.add_argument("--seeds", type=int, help="seeds 0..N-1 (default: compare.seeds)")
+    p.add_argument("--seeds", type=int, help="how many seeds (default: compare.seeds)")
+    p.add_argument("--first-seed", type=int, help="the first seed (default 0: seeds 0..N-1); a new range "
+                   "checks a setting chosen on the old one")
     p.add_argument("--methods", help=f"comma list of {', '.join(METHODS)}")
     p.add_argument("--searchers", help=f"comma list of {', '.join(COMPARE_SEARCHERS)} (empty for none)")
     p.add_argument("--output", help="default runs/compare-<name>")
@@ -311,8 +316,8 @@ def _overrides(args: Any) -> list[tuple[str, Any]]:
     from mil_tune.run import pairs
 
     out: list[tuple[str, Any]] = []
-    for flag, key in (("seeds", "compare.seeds"), ("max_epochs", "train.max_epochs"),
-                      ("test_episodes", "evaluation.episodes")):
+    for flag, key in (("seeds", "compare.seeds"), ("first_seed", "compare.first_seed"),
+                      ("max_epochs", "train.max_epochs"), ("test_episodes", "evaluation.episodes")):
         if getattr(args, flag) is not None:
             out.append((key, getattr(args, flag)))
     for flag in ("methods", "searchers"):

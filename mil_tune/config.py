@@ -60,7 +60,9 @@ class ValidationSpec:
     `aug_distance`: MIL-aug's state distance, in the state's own units as Eq. 6 (`state`, the paper's: the
     temperatures assume it) or per key in units of its spread (`spread`, for states that mix units).
     `rollout_window` > 0 restarts the dynamics rollouts from the recorded state every that many steps (0: the
-    demo's full length, Eq. 5); `bench/forward_replay.py` shows how far the forward model's own error holds."""
+    demo's full length, Eq. 5); `bench/forward_replay.py` shows how far the forward model's own error holds.
+    `score_keys`: the state keys the rollouts are scored on (default: all `state_keys`); the forward model
+    still predicts every state key, and the policy reads its predictions."""
 
     loss: Literal["action", "dynamics", "dynamics_aug", "online"] = "action"
     state_keys: tuple[str, ...] = ()
@@ -68,6 +70,7 @@ class ValidationSpec:
     t2: PosFloat = 1.0
     aug_distance: Literal["state", "spread"] = "state"
     rollout_window: NonNegInt = 0
+    score_keys: tuple[str, ...] = ()
     episodes: PosInt = 20
 
     @property
@@ -118,13 +121,15 @@ class EvaluationSpec:
 
 @spec
 class CompareSpec:
-    """`mil_tune.compare`: the methods, the mask searches, the seeds, and the masks MaskAverage averages
-    (default: five seeded draws of non-zero masks, as the paper does where there are many)."""
+    """`mil_tune.compare`: the methods, the mask searches, the seeds (`seeds` of them from `first_seed`), and
+    the masks MaskAverage averages (default: five seeded draws of non-zero masks, as the paper does where
+    there are many)."""
 
     methods: tuple[Literal[METHODS], ...] = ("BC-NoMask", "MaskDropout", "MaskAverage", "OracleMask",  # type: ignore[valid-type]
                                              "ContinuousMask", "MIL", "MIL-online")
     searchers: tuple[Literal[COMPARE_SEARCHERS], ...] = COMPARE_SEARCHERS  # type: ignore[valid-type]
     seeds: PosInt = 5
+    first_seed: NonNegInt = 0
     mask_average: tuple[MaskField, ...] | None = None
 
 

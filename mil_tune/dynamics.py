@@ -44,6 +44,12 @@ class ForwardModel(nn.Module):
             default = np.full(size, UNFITTED.get(name, 1.0))
             self.register_buffer(name, torch.as_tensor(stats.get(name, default), dtype=torch.float32))
 
+    def dims(self, keys: Sequence[str] | None = None) -> torch.Tensor:
+        """The state dimensions of `keys` (every key's where None), in the state's order."""
+        sl = self.slices()
+        chosen = self.state_keys if not keys else [k for k in self.state_keys if k in keys]
+        return torch.as_tensor([i for k in chosen for i in range(sl[k].start, sl[k].stop)], dtype=torch.long)
+
     def slices(self) -> dict[str, slice]:
         out, i = {}, 0
         for k, d in zip(self.state_keys, self.key_dims):

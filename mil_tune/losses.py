@@ -18,6 +18,7 @@ Square: per-start values up to the cap, losses from 1e4 to 1e20).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -128,11 +129,21 @@ def _step_distances(s_bar: torch.Tensor, states: torch.Tensor, scale: torch.Tens
     return torch.nan_to_num(d, nan=math.inf, posinf=math.inf)
 
 
-def dynamics_loss(policy: MaskedPolicy, model: ForwardModel, split: Split,
-                  device: torch.device | str = "cpu", window: int = 0) -> float:
-    """Eq. 6: the mean over D_val's steps of ||s_bar_t - s_t||^2 (`window`: see `rollout`)."""
+def _scored(s_bar: torch.Tensor, states: torch.Tensor, model: ForwardModel,
+            keys: Sequence[str] | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The rollout and the recorded states on the dimensions of `keys` (all where None)."""
+    if not keys:
+        return s_bar, states
+    dims = model.dims(keys)
+    return s_bar[..., dims], states[..., dims]
+
+
+def dynamics_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, device: torch.device | str = "cpu",
+                  window: int = 0, score_keys: Sequence[str] | None = None) -> float:
+    """Eq. 6: the mean over D_val's steps of ||s_bar_t - s_t||^2 (`window`: see `rollout`), over the
+    dimensions of `score_keys` (default: the whole state; the rollout itself always predicts all of it)."""
     s_bar, states, valid = rollout(policy, model, split, device, window)
-    return float(_step_distances(s_bar, states)[torch.as_tensor(valid)].mean())
+    return float(_step_distances(*_scored(s_bar, states, model, score_keys))[torch.as_tensor(valid)].mean())
 
 
 def _start_groups(states: torch.Tensor, scale: torch.Tensor) -> list[list[int]]:
@@ -144,14 +155,16 @@ def _start_groups(states: torch.Tensor, scale: torch.Tensor) -> list[list[int]]:
 
 
 def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: float = 0.2, t2: float = 1.0,
-                   device: torch.device | str = "cpu", distance: str = "state", window: int = 0) -> float:
+                   device: torch.device | str = "cpu", distance: str = "state", window: int = 0,
+                   score_keys: Sequence[str] | None = None) -> float:
     """MIL-aug (S/F): exp(L_s / t1) - exp(L_f / t2), averaged over validation start states.
 
     D_val holds successful and failed trajectories (demo attribute ``success``) that share start states.
     From each start the policy is rolled out through the forward model; L_s (L_f) is its mean squared
     state distance to the closest successful (failed) trajectory from that start. Near success is
     rewarded, near failure penalised, and far from both is not the smallest loss (t1 < t2). `distance`:
-    "state" (Eq. 6's, the default) or "spread" (per-key normalised; see the module docstring).
+    "state" (Eq. 6's, the default) or "spread" (per-key normalised; see the module docstring), over the
+    dimensions of `score_keys` (default: the whole state).
     Well defined for any input: a start with no successful trajectory has no L_s and is left out; a diverged
     rollout is infinitely far; the exponents are capped at EXP_CAP so the loss stays finite.
     """
@@ -160,11 +173,13 @@ def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: 
     if distance not in ("state", "spread"):
         raise ValueError(f"distance must be 'state' or 'spread', not {distance!r}")
     s_bar, states, valid = rollout(policy, model, split, device, window)
-    scale = model.key_scale.cpu()
+    groups = _start_groups(states, model.key_scale.cpu())
+    s_bar, states = _scored(s_bar, states, model, score_keys)
+    scale = model.key_scale.cpu()[model.dims(score_keys)]
     unit = scale if distance == "spread" else None
     v = torch.as_tensor(valid, dtype=torch.float64)
     losses = []
-    for members in _start_groups(states, scale):
+    for members in groups:
         ref = members[0]  # the members share their start state: one rollout serves them all
         per = {d: float((_step_distances(s_bar[ref], states[d], unit) * v[d] * v[ref]).nansum()
                         / (v[d] * v[ref]).sum()) for d in members}

@@ -57,8 +57,8 @@ def _losses_of(session: Any, trials: list[dict[str, Any]], metric_key: str) -> N
     for t in done:
         policy = load_policy(t["checkpoint"])
         t["action"] = action_loss(policy, val)
-        t["dynamics"] = (dynamics_loss(policy, forward, val, window=exp.validation.rollout_window)
-                         if forward is not None else None)
+        t["dynamics"] = (dynamics_loss(policy, forward, val, window=exp.validation.rollout_window,
+                                       score_keys=exp.validation.score_keys) if forward is not None else None)
     ckpts = [t["checkpoint"] for t in done]
     if p.task is not None:
         online = evaluate_policies(p.task, ckpts, exp.seed, exp.validation.episodes, env="val")

@@ -81,6 +81,18 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
         in capsys.readouterr().err
 
 
+def test_compare_runs_the_seeds_from_first_seed(ray_session, cache_dir, tmp_path):
+    """A setting chosen on seeds 0..N-1 is checked on a fresh range: --first-seed 2 --seeds 1 runs seed 2."""
+    out = tmp_path / "cmp"
+    assert main(["--task", "toy", "--seeds", "1", "--first-seed", "2", "--methods", "BC-NoMask", "--searchers", "",
+                 "--max-epochs", "5", "--output", str(out), "--cache", str(cache_dir), "--quiet"]) == 0
+    assert [p.name for p in out.glob("seed*")] == ["seed2"]
+    assert json.loads((out / "seed2/baselines/summary.json").read_text())["seed"] == 2
+    result = json.loads((out / "comparison.json").read_text())
+    assert result["first_seed"] == 2 and len(result["methods"]["BC-NoMask"]["per_seed"]) == 1
+    assert (out / "comparison.md").read_text().startswith("# Masked Imitation Learning on `toy`: 1 seed(s) (seed 2)")
+
+
 def test_compare_on_your_own_data_reports_the_offline_test_loss(ray_session, toy_config, tmp_path):
     data = tmp_path / "mine" / "demos"
     data.mkdir(parents=True)

@@ -103,17 +103,21 @@ def test_augmented_loss_is_finite_and_defined_for_any_input(augmented):
         augmented_loss(policy, model, ds.val, distance="metres")
 
 
-def test_augmented_loss_in_state_units_is_the_papers_formula(augmented):
+@pytest.mark.parametrize("score_keys", [None, ("pos",)])
+def test_augmented_loss_in_state_units_is_the_papers_formula(augmented, score_keys):
     """Recomputed by hand from the rollout: per start state, L_s and L_f are the mean squared distances (summed
-    over state dimensions, no rescaling) to the closest successful and failed paths, and the loss is the mean
-    of exp(L_s/t1) - exp(L_f/t2)."""
+    over the scored state dimensions, no rescaling) to the closest successful and failed paths, and the loss is
+    the mean of exp(L_s/t1) - exp(L_f/t2)."""
     from mil_tune.losses import _start_groups
 
     ds, model = augmented
     policy = trained(ds, (1, 1, 0, 0))
     s_bar, states, valid = rollout(policy, model, ds.val)
+    groups = _start_groups(states, model.key_scale)
+    if score_keys:  # pos is the state's first two dimensions
+        s_bar, states = s_bar[..., :2], states[..., :2]
     expected = []
-    for members in _start_groups(states, model.key_scale):
+    for members in groups:
         per = {}
         for d in members:
             both = torch.as_tensor(valid[d] & valid[members[0]])
@@ -122,7 +126,20 @@ def test_augmented_loss_in_state_units_is_the_papers_formula(augmented):
         fail = [x for d, x in per.items() if not ds.val.success[d]]
         if succ:
             expected.append(math.exp(min(succ) / 0.2) - (math.exp(min(fail)) if fail else 0.0))
-    assert augmented_loss(policy, model, ds.val) == pytest.approx(float(np.mean(expected)), rel=1e-6)
+    assert augmented_loss(policy, model, ds.val, score_keys=score_keys) == pytest.approx(float(np.mean(expected)),
+                                                                                         rel=1e-6)
+
+
+def test_scored_keys_split_the_dynamics_loss(augmented):
+    """The squared distance is a sum over dimensions: scored per key, the parts add up to the whole, and the
+    rollout (which predicts every key either way) is the same."""
+    ds, model = augmented
+    policy = trained(ds, (1, 1, 0, 0))
+    whole = dynamics_loss(policy, model, ds.val)
+    pos, vel = (dynamics_loss(policy, model, ds.val, score_keys=[k]) for k in ("pos", "vel"))
+    assert pos > 0 and vel > 0 and pos + vel == pytest.approx(whole, rel=1e-9)
+    assert dynamics_loss(policy, model, ds.val, score_keys=["vel", "pos"]) == pytest.approx(whole, rel=1e-12)
+    assert model.dims(["vel"]).tolist() == [2, 3] and model.dims().tolist() == [0, 1, 2, 3]
 
 
 def test_state_distances_are_per_key_and_unit_free(augmented):

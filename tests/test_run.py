@@ -184,6 +184,8 @@ def test_task_registry_imports_no_simulator_for_toy(tmp_path, cache_dir):
     (["--task", "toy", "--set", "train.lr=fast"], "train.lr: Input should be a valid number"),
     (["--task", "toy", "--set", "validation.state_keys=[wrist]"], "validation.state_keys: 'wrist' is in no "
                                                                   "modality"),
+    (["--task", "toy", "--set", "validation.score_keys=[wrist]"], "validation.score_keys: 'wrist' is not a state "
+                                                                  "key"),
     (["--task", "toy", "--set", "compare.mask_average=[lidar=1]"], "compare.mask_average: mask names unknown"),
     (["--task", "toy", "--set", "compare.mask_average=[101]"], "command line: compare.mask_average[0]: Input "
                                                                "should be a valid string"),

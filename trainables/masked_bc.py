@@ -71,8 +71,9 @@ class SearchContext:
             assert self.forward_model is not None, "the dynamics losses need a forward model"
             if spec.loss == "dynamics_aug":
                 return augmented_loss(policy, self.forward_model, self.dataset.val, spec.t1, spec.t2, device,
-                                      spec.aug_distance, spec.rollout_window)
-            return dynamics_loss(policy, self.forward_model, self.dataset.val, device, spec.rollout_window)
+                                      spec.aug_distance, spec.rollout_window, spec.score_keys)
+            return dynamics_loss(policy, self.forward_model, self.dataset.val, device, spec.rollout_window,
+                                 spec.score_keys)
         return action_loss(policy, self.dataset.val, device)
 
 

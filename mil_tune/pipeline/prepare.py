@@ -68,6 +68,9 @@ def _validation(v: ValidationSpec, cfg: DataConfig, task: Task | None) -> Valida
     for k in keys:
         if k not in cfg.keys:
             raise ConfigError(f"validation.state_keys: {k!r} is in no modality (obs keys: {', '.join(cfg.keys)})")
+    for k in v.score_keys:
+        if k not in keys:
+            raise ConfigError(f"validation.score_keys: {k!r} is not a state key (state_keys: {', '.join(keys)})")
     return dataclasses.replace(v, state_keys=tuple(keys))
 
 
