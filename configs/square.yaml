@@ -26,6 +26,9 @@ validation:
   # policy what the demo did next (the rollout loss then ranked masks that read velocities first)
   state_keys: [nut_pos, nut_quat, robot0_eef_pos, robot0_eef_quat, robot0_eef_vel_ang, robot0_eef_vel_lin,
                robot0_gripper_qpos, robot0_gripper_qvel]
+  # scored on the configuration (poses, fingers), not the velocities: in m/s and rad/s they are other units,
+  # and they were ~70 % of the squared distance, a match of the val demonstrators' speed (README, Square)
+  score_keys: [nut_pos, nut_quat, robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]
   t1: 0.2
   t2: 1.0
   rollout_window: 30        # the forward model replays a val demo's actions within 2 % of the state's variance
