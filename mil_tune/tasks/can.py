@@ -46,6 +46,12 @@ BC training per mask, 30 test episodes, success per colour red / blue):
 - ``can_range`` 0.02 (the default): 111 20 % (red 6/15, blue 0/15), 101 30 % (red 6/15, blue 3/15). The
   colour binding works as designed (RGB: no blue can in time); BC's own competence caps both (40 % on red).
   Val action loss 0.32 (111) against 0.079 (101): the action loss prefers the oracle.
+- trained to convergence (``max_epochs`` 300, ``patience`` 20; 40 and 6 stopped at epochs 14-28): 111 17 %,
+  101 30 %, 100 27 %, 001 0 % (stopped at epochs 48, 35, 209, 42). Val action loss 0.324, 0.079, 0.042,
+  0.058: coordinate descent from 111 goes 111 -> 101 -> 100. The dynamics loss (proprio rollouts) ranks
+  001 first (0.0057 against 0.025-0.067): a policy that reads no proprio sees the val demo's recorded
+  images at each step, which show where the demo's arm went, so the rollout follows the demo. Images are
+  not in a proprio forward model's state, so Can validates with the action loss.
 - synthesis of 60 + 16 + 16 demos ~6 min; a training 40-120 s; 30 test episodes ~2 min.
 - rendering: software EGL (llvmpipe) pays per triangle, and the Panda's meshes are most of the scene's,
   so they are not drawn (`fast_rendering`); both cameras at 32 px took 0.5-0.8 s per step with them and
