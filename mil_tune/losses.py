@@ -175,7 +175,8 @@ def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: 
     s_bar, states, valid = rollout(policy, model, split, device, window)
     groups = _start_groups(states, model.key_scale.cpu())
     s_bar, states = _scored(s_bar, states, model, score_keys)
-    scale = model.key_scale.cpu()[model.dims(score_keys)]
+    scale = model.key_scale.cpu()
+    scale = scale[model.dims(score_keys)] if score_keys else scale
     unit = scale if distance == "spread" else None
     v = torch.as_tensor(valid, dtype=torch.float64)
     losses = []

@@ -77,6 +77,9 @@ class Scripted(torch.nn.Module):
     def slices(self):
         return self.inner.slices()
 
+    def dims(self, keys=None):
+        return self.inner.dims(keys)
+
     def forward(self, s, a):
         self.t += 1
         return self.path(s, self.t)
