@@ -15,6 +15,7 @@ import hashlib
 import json
 import os
 import shutil
+import signal
 import sys
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -36,6 +37,13 @@ def progress(iterable: Iterable[T], total: int, desc: str, enabled: bool = True)
     from tqdm import tqdm
 
     yield from tqdm(iterable, total=total, desc=desc, leave=False, disable=not (enabled and sys.stderr.isatty()))
+
+
+def quiet_worker() -> None:
+    """Pool initializer: a worker ends on the SIGTERM every pool sends its workers on exit without a crash
+    report. A worker forked from a driver that runs Ray inherits Ray's fatal-signal handler, which printed a
+    stack trace per worker and pool."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 class Controller(Protocol):

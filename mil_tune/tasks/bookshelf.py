@@ -74,7 +74,7 @@ import numpy as np
 
 from mil_tune.data import DataConfig, Demo, Modality, write_split
 from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
-from mil_tune.tasks.base import Controller, EvalResult, Task
+from mil_tune.tasks.base import Controller, EvalResult, Task, quiet_worker
 from mil_tune.tasks.base import progress as progress_bar
 
 SECTIONS = ("left", "center", "right")
@@ -343,7 +343,7 @@ def _map(jobs: list[Any], workers: int, desc: str, progress: bool):
         yield from progress_bar(map(_demo_job, jobs), len(jobs), desc, progress)
         return
     ctx = mp.get_context("spawn" if os.name == "nt" else "fork")
-    with ctx.Pool(workers) as pool:
+    with ctx.Pool(workers, initializer=quiet_worker) as pool:
         yield from progress_bar(pool.imap(_demo_job, jobs, chunksize=4), len(jobs), desc, progress)
 
 

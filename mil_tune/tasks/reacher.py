@@ -152,7 +152,7 @@ import numpy as np
 from mil_tune.data import DataConfig, Demo, Modality, write_split
 from mil_tune.errors import ConfigError
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
-from mil_tune.tasks.base import Controller, EvalResult, Metric, Task
+from mil_tune.tasks.base import Controller, EvalResult, Metric, Task, quiet_worker
 from mil_tune.tasks.base import progress as progress_bar
 
 L1, L2 = 0.1, 0.11                 # link lengths (m), from reacher.xml
@@ -510,5 +510,5 @@ def _map(jobs: list[Any], workers: int, desc: str, progress: bool) -> Iterator[D
     if workers <= 1 or mp.current_process().daemon or os.getpid() == _GL_PID or os.name == "nt":
         yield from progress_bar(map(_demo_job, jobs), len(jobs), desc, progress)
         return
-    with mp.get_context("fork").Pool(workers) as pool:
+    with mp.get_context("fork").Pool(workers, initializer=quiet_worker) as pool:
         yield from progress_bar(pool.imap(_demo_job, jobs, chunksize=2), len(jobs), desc, progress)

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from mil_tune.tasks.base import progress as progress_bar
+from mil_tune.tasks.base import quiet_worker
 
 GRIP_SITE = "gripper0_right_grip_site"
 FINGER_JOINTS = ("gripper0_right_finger_joint1", "gripper0_right_finger_joint2")
@@ -155,6 +156,6 @@ def pool_map(fn: Callable[[Any], Any], jobs: list[Any], workers: int, desc: str,
         yield from progress_bar(map(fn, jobs), len(jobs), desc, progress)
         return
     ctx = mp.get_context("spawn" if os.name == "nt" else start)
-    with ctx.Pool(workers) as pool:
+    with ctx.Pool(workers, initializer=quiet_worker) as pool:
         yield from progress_bar(pool.imap(fn, jobs, chunksize=1), len(jobs), desc, progress)
 

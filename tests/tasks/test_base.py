@@ -61,3 +61,29 @@ def test_registry_names_classes_by_import_path():
     assert task_class("toy").name == "toy"
     with pytest.raises(ConfigError, match="unknown task 'kitchen'"):
         task_class("kitchen")
+
+
+SYNTHESIS_UNDER_RAY = """
+import sys, time
+from pathlib import Path
+from mil_tune.config import ResourcesSpec
+from mil_tune.pipeline.tuner import connect_ray
+from mil_tune.tasks.robosuite_common import pool_map
+connect_ray(ResourcesSpec(), Path(sys.argv[1]))
+print(list(pool_map(time.sleep, [0.2] * 4, 2, "jobs", False)))
+import ray
+ray.shutdown()
+"""
+
+
+def test_synthesis_workers_end_quietly_under_ray(tmp_path):
+    """A pool forked from a driver that runs Ray (a search's synthesis) inherits Ray's fatal-signal handler;
+    without `quiet_worker` each worker printed a stack trace for the pool's closing SIGTERM."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", SYNTHESIS_UNDER_RAY, str(tmp_path / "key")], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "[None, None, None, None]"
+    assert "SIGTERM" not in done.stderr
