@@ -173,11 +173,10 @@ def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: 
     if distance not in ("state", "spread"):
         raise ValueError(f"distance must be 'state' or 'spread', not {distance!r}")
     s_bar, states, valid = rollout(policy, model, split, device, window)
-    groups = _start_groups(states, model.key_scale.cpu())
-    s_bar, states = _scored(s_bar, states, model, score_keys)
     scale = model.key_scale.cpu()
-    scale = scale[model.dims(score_keys)] if score_keys else scale
-    unit = scale if distance == "spread" else None
+    groups = _start_groups(states, scale)  # on the whole start state, whichever keys are scored
+    s_bar, states = _scored(s_bar, states, model, score_keys)
+    unit = None if distance == "state" else scale[model.dims(score_keys)] if score_keys else scale
     v = torch.as_tensor(valid, dtype=torch.float64)
     losses = []
     for members in groups:
