@@ -21,15 +21,6 @@ from typing import Any
 import numpy as np
 
 
-def _losses(policy: Any, model: Any, split: Any, spec: Any, keys: list[str] | None) -> float:
-    from mil_tune.losses import augmented_loss, dynamics_loss
-
-    if spec.loss == "dynamics_aug":
-        return augmented_loss(policy, model, split, spec.t1, spec.t2, distance=spec.aug_distance,
-                              window=spec.rollout_window, score_keys=keys)
-    return dynamics_loss(policy, model, split, window=spec.rollout_window, score_keys=keys)
-
-
 def _setup(run: Path, cache: str) -> tuple[Any, Any, Any]:
     from mil_tune.config import load_experiment
     from mil_tune.data import load_dataset
@@ -49,6 +40,7 @@ def _setup(run: Path, cache: str) -> tuple[Any, Any, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from mil_tune.losses import rollout_loss
     from mil_tune.policy.checkpoint import load_policy
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -58,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     exp, ds, model = _setup(a.run, a.cache)
     spec, keys = exp.validation, list(exp.validation.state_keys)
-    sets = {s: (None if s == "all" else s.split(",")) for s in (a.score or ["all"])}
+    sets = {s: (() if s == "all" else tuple(s.split(","))) for s in (a.score or ["all"])}
     trials = {}
     for line in (a.run / "trials.jsonl").read_text().splitlines():
         t = json.loads(line)
@@ -67,10 +59,12 @@ def main(argv: list[str] | None = None) -> int:
     rows, shares = {}, []
     for mask, ckpt in sorted(trials.items()):
         policy = load_policy(ckpt)
-        per_key = np.array([_losses(policy, model, ds.val, dataclasses.replace(spec, loss="dynamics"), [k])
+        per_key = np.array([rollout_loss(policy, model, ds.val, dataclasses.replace(spec, loss="dynamics",
+                                                                                     score_keys=(k,)))
                             for k in keys])
         shares.append(per_key / per_key.sum())
-        rows[mask] = {s: _losses(policy, model, ds.val, spec, ks) for s, ks in sets.items()}
+        rows[mask] = {s: rollout_loss(policy, model, ds.val, dataclasses.replace(spec, score_keys=ks))
+                      for s, ks in sets.items()}
     print(f"{a.run}: {len(rows)} masks; {spec.loss}, window {spec.rollout_window}")
     print("share of the squared rollout distance per key (mean over masks):")
     for k, share in zip(keys, np.mean(shares, 0)):

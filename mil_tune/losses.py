@@ -29,6 +29,7 @@ from mil_tune.dynamics import ForwardModel
 from mil_tune.policy import MaskedPolicy
 
 if TYPE_CHECKING:
+    from mil_tune.config import ValidationSpec
     from mil_tune.tasks.base import EvalResult, Task
 
 EXP_CAP = 50.0  # exp(50) ~ 5e21: MIL-aug's exponentials stay finite (exp overflows a double past ~709)
@@ -192,6 +193,16 @@ def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: 
             loss -= math.exp(min(min(fail) / t2, EXP_CAP))
         losses.append(loss)
     return float(np.mean(losses))
+
+
+def rollout_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, spec: ValidationSpec,
+                 device: torch.device | str = "cpu") -> float:
+    """The experiment's rollout loss on `split`: MIL-aug's (`dynamics_aug`) or Eq. 6's (`dynamics`), with the
+    spec's window, scored keys and (MIL-aug) temperatures and distance."""
+    if spec.loss == "dynamics_aug":
+        return augmented_loss(policy, model, split, spec.t1, spec.t2, device, spec.aug_distance,
+                              spec.rollout_window, spec.score_keys)
+    return dynamics_loss(policy, model, split, device, spec.rollout_window, spec.score_keys)
 
 
 class OnlineLoss:

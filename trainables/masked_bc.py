@@ -24,7 +24,7 @@ from mil_tune.bc import EpochLog, FitResult, TrainConfig, fit
 from mil_tune.config import ValidationSpec
 from mil_tune.data import Dataset
 from mil_tune.dynamics import ForwardModel
-from mil_tune.losses import action_loss, augmented_loss, dynamics_loss
+from mil_tune.losses import action_loss, rollout_loss
 from mil_tune.masks import Mask
 from mil_tune.policy import MaskedPolicy, Normalizer, PolicyConfig
 from mil_tune.policy.checkpoint import load_policy as load_policy_dir
@@ -69,11 +69,7 @@ class SearchContext:
         spec = self.validation
         if spec.uses_dynamics:
             assert self.forward_model is not None, "the dynamics losses need a forward model"
-            if spec.loss == "dynamics_aug":
-                return augmented_loss(policy, self.forward_model, self.dataset.val, spec.t1, spec.t2, device,
-                                      spec.aug_distance, spec.rollout_window, spec.score_keys)
-            return dynamics_loss(policy, self.forward_model, self.dataset.val, device, spec.rollout_window,
-                                 spec.score_keys)
+            return rollout_loss(policy, self.forward_model, self.dataset.val, spec, device)
         return action_loss(policy, self.dataset.val, device)
 
 
