@@ -13,11 +13,12 @@ import abc
 import dataclasses
 import hashlib
 import json
+import multiprocessing as mp
 import os
 import shutil
 import signal
 import sys
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Protocol, TypeVar
@@ -44,6 +45,20 @@ def quiet_worker() -> None:
     report. A worker forked from a driver that runs Ray inherits Ray's fatal-signal handler, which printed a
     stack trace per worker and pool."""
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def pool_map(fn: Callable[[Any], T], jobs: list[Any], workers: int, desc: str, progress_enabled: bool,
+             start: str = "fork", chunksize: int = 1) -> Iterator[T]:
+    """`fn` over `jobs` in order, in `workers` processes (each builds its own simulator), with a progress bar.
+    A process that has rendered must not fork renderers (a forked EGL context hangs): rendering tasks pass
+    ``start="spawn"``."""
+    workers = min(workers, max(len(jobs), 1))
+    if workers <= 1 or mp.current_process().daemon:   # daemonic processes may not have children
+        yield from progress(map(fn, jobs), len(jobs), desc, progress_enabled)
+        return
+    ctx = mp.get_context("spawn" if os.name == "nt" else start)
+    with ctx.Pool(workers, initializer=quiet_worker) as pool:
+        yield from progress(pool.imap(fn, jobs, chunksize=chunksize), len(jobs), desc, progress_enabled)
 
 
 class Controller(Protocol):

@@ -60,7 +60,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import multiprocessing as mp
 import os
 import re
 import shutil
@@ -74,8 +73,7 @@ import numpy as np
 
 from mil_tune.data import DataConfig, Demo, Modality, write_split
 from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
-from mil_tune.tasks.base import Controller, EvalResult, Task, quiet_worker
-from mil_tune.tasks.base import progress as progress_bar
+from mil_tune.tasks.base import Controller, EvalResult, Task, pool_map
 
 SECTIONS = ("left", "center", "right")
 SECTION_Y = (0.3, 0.0, -0.3)                  # left is +y seen from the robot (which faces +x)
@@ -338,15 +336,6 @@ def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> Demo:
                 attrs={"standing": standing, "lying": lying, "section": SECTIONS[standing]})
 
 
-def _map(jobs: list[Any], workers: int, desc: str, progress: bool):
-    if workers <= 1 or mp.current_process().daemon:   # daemonic processes may not have children
-        yield from progress_bar(map(_demo_job, jobs), len(jobs), desc, progress)
-        return
-    ctx = mp.get_context("spawn" if os.name == "nt" else "fork")
-    with ctx.Pool(workers, initializer=quiet_worker) as pool:
-        yield from progress_bar(pool.imap(_demo_job, jobs, chunksize=4), len(jobs), desc, progress)
-
-
 class BookshelfReach(Task):
     """Reach the shelf section named by the standing book's cover; the lying book's cover is a shortcut."""
 
@@ -369,7 +358,7 @@ class BookshelfReach(Task):
         opts = asdict(o)
         for split, n in sizes.items():
             jobs = [(opts, seed, split, i) for i in range(n)]
-            demos = list(_map(jobs, min(o.workers, max(n, 1)), f"bookshelf {split}", progress))
+            demos = list(pool_map(_demo_job, jobs, o.workers, f"bookshelf {split}", progress, chunksize=4))
             write_split(Path(root) / f"{split}.hdf5", demos,
                         {"env": split, "task": self.name, "seed": seed, "pairing": np.array(PAIRINGS[split]),
                          "binding": PAIRINGS[split][0] >= 0, "sections": ",".join(SECTIONS),

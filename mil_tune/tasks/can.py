@@ -73,7 +73,7 @@ import numpy as np
 from mil_tune.data import DataConfig, Demo, Modality, write_split
 from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
 from mil_tune.tasks import robosuite_common as rc
-from mil_tune.tasks.base import Controller, EvalResult, Task
+from mil_tune.tasks.base import Controller, EvalResult, Task, pool_map
 
 SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
 CAMERAS = ("agentview", "robot0_eye_in_hand")
@@ -334,7 +334,7 @@ class Can(Task):
         sizes = {"train": o.n_train, "val": o.n_val, "test": o.n_test}
         for split, n in sizes.items():
             jobs = [(asdict(o), seed, split, i) for i in range(n)]
-            demos = list(rc.pool_map(_demo_job, jobs, o.workers, f"can {split}", progress, start="spawn"))
+            demos = list(pool_map(_demo_job, jobs, o.workers, f"can {split}", progress, start="spawn"))
             write_split(Path(root) / f"{split}.hdf5", demos,
                         {"env": split, "task": self.name, "seed": seed, "binding": str(BINDINGS[split]),
                          "poor_speed": o.poor_speed})

@@ -140,7 +140,6 @@ from __future__ import annotations
 
 import atexit
 import math
-import multiprocessing as mp
 import os
 from collections.abc import Iterator, Mapping
 from dataclasses import asdict
@@ -152,8 +151,7 @@ import numpy as np
 from mil_tune.data import DataConfig, Demo, Modality, write_split
 from mil_tune.errors import ConfigError
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
-from mil_tune.tasks.base import Controller, EvalResult, Metric, Task, quiet_worker
-from mil_tune.tasks.base import progress as progress_bar
+from mil_tune.tasks.base import Controller, EvalResult, Metric, Task, pool_map
 
 L1, L2 = 0.1, 0.11                 # link lengths (m), from reacher.xml
 SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
@@ -507,8 +505,5 @@ def _map(jobs: list[Any], workers: int, desc: str, progress: bool) -> Iterator[D
     # Daemonic processes may not have children. A child forked after this process rendered hangs in its
     # first render (measured: Mesa's EGL state survives even env.close()); spawn would re-import the
     # caller's __main__, which unguarded scripts do not survive. So: fork before any render, else in-process.
-    if workers <= 1 or mp.current_process().daemon or os.getpid() == _GL_PID or os.name == "nt":
-        yield from progress_bar(map(_demo_job, jobs), len(jobs), desc, progress)
-        return
-    with mp.get_context("fork").Pool(workers, initializer=quiet_worker) as pool:
-        yield from progress_bar(pool.imap(_demo_job, jobs, chunksize=2), len(jobs), desc, progress)
+    in_process = os.getpid() == _GL_PID or os.name == "nt"
+    return pool_map(_demo_job, jobs, 1 if in_process else workers, desc, progress, chunksize=2)

@@ -14,15 +14,10 @@ here unless it is already set (``osmesa`` works too, with libosmesa6, and is slo
 from __future__ import annotations
 
 import logging
-import multiprocessing as mp
 import os
-from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
-
-from mil_tune.tasks.base import progress as progress_bar
-from mil_tune.tasks.base import quiet_worker
 
 GRIP_SITE = "gripper0_right_grip_site"
 FINGER_JOINTS = ("gripper0_right_finger_joint1", "gripper0_right_finger_joint2")
@@ -145,17 +140,4 @@ def quat_to_mat(q_xyzw: np.ndarray) -> np.ndarray:
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
-def pool_map(fn: Callable[[Any], Any], jobs: list[Any], workers: int, desc: str, progress: bool,
-             start: str = "fork") -> Iterator[Any]:
-    """`fn` over `jobs` in order, in `workers` processes (each builds its own simulator). A process that has
-    rendered must not fork renderers (a forked EGL context hangs): rendering tasks pass ``start="spawn"``."""
-    workers = min(workers, max(len(jobs), 1))
-    if workers <= 1 or mp.current_process().daemon:   # daemonic processes may not have children
-        yield from progress_bar(map(fn, jobs), len(jobs), desc, progress)
-        return
-    ctx = mp.get_context("spawn" if os.name == "nt" else start)
-    with ctx.Pool(workers, initializer=quiet_worker) as pool:
-        yield from progress_bar(pool.imap(fn, jobs, chunksize=1), len(jobs), desc, progress)
 

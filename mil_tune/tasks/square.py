@@ -80,7 +80,7 @@ import numpy as np
 from mil_tune.data import DataConfig, Demo, Modality, write_split
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
 from mil_tune.tasks import robosuite_common as rc
-from mil_tune.tasks.base import Controller, EvalResult, Task
+from mil_tune.tasks.base import Controller, EvalResult, Task, pool_map
 
 SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
 PEG_XY = np.array([0.23, 0.10])               # peg1 of robosuite's PegsArena (the square peg)
@@ -317,7 +317,7 @@ class Square(Task):
         opts = asdict(o)
         for split, n in sizes.items():
             jobs = [(opts, seed, split, i) for i in range(n)]
-            demos = [d for ds in rc.pool_map(_demo_job, jobs, o.workers, f"square {split}", progress) for d in ds]
+            demos = [d for ds in pool_map(_demo_job, jobs, o.workers, f"square {split}", progress) for d in ds]
             i = env_index(split)
             write_split(Path(root) / f"{split}.hdf5", demos,
                         {"env": split, "task": self.name, "seed": seed, "speed": o.speeds[i],

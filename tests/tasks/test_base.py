@@ -68,7 +68,7 @@ import sys, time
 from pathlib import Path
 from mil_tune.config import ResourcesSpec
 from mil_tune.pipeline.tuner import connect_ray
-from mil_tune.tasks.robosuite_common import pool_map
+from mil_tune.tasks.base import pool_map
 connect_ray(ResourcesSpec(), Path(sys.argv[1]))
 print(list(pool_map(time.sleep, [0.2] * 4, 2, "jobs", False)))
 import ray
