@@ -57,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     model, held = fit_forward_model([ds.train, ds.val], keys, exp.seed)
     variance = float(np.concatenate([ds.train.obs[k] for k in keys], -1).var(0).sum())
     errors = replay_errors(model, ds.val, keys)
-    print(f"{exp.source} seed {exp.seed}: state {', '.join(keys)}; one-step held-out MSE {held:.3g}; "
+    print(f"{exp.source} seed {exp.seed}: state {', '.join(keys)}; one-step held-out error {held:.3g} "
+          "of the change variance; "
           f"state variance {variance:.4g}; fitted in {time.perf_counter() - t0:.0f} s")
     print(f"{'horizon':>8} {'sq. error':>10} {'/ variance':>11}")
     for h in (h for h in HORIZONS if h < len(errors)):

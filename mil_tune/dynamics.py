@@ -1,6 +1,11 @@
 """The forward model T(s, a) -> s' of Eq. 4, learned once per search from the proprioceptive state keys
 of the train and val splits, then shared (read-only) with every trial.
 
+It is fitted on each dimension's one-step change in units of that change's spread (Eq. 4's squared error,
+per dimension normalised). In the state's own units the fit is a fit of whichever keys have the largest
+numbers: on Square the velocities (m/s, rad/s) took the loss, and the nut's orientation, which a rollout is
+scored on, was predicted with R^2 0.22 of its one-step change (0.76 normalised; nut position 0.90 -> 0.98).
+
 Its early stopping holds out whole demonstrations (neighbouring steps of one demo would leak into a
 random held-out set of transitions), as the inner loop does for the policy."""
 
@@ -97,9 +102,15 @@ def _demo_holdout(demo_ids: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarr
     return fit, (np.flatnonzero(mask) if n_hold else fit)
 
 
+def step_error(model: ForwardModel, s: torch.Tensor, a: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:
+    """The mean over dimensions of the squared one-step error in units of each dimension's change spread:
+    1.0 is no better than predicting the mean change, 0 is exact."""
+    return (((model(s, a) - s2) / model.d_std) ** 2).mean(-1).mean()
+
+
 def fit_forward_model(splits: Sequence[Split], state_keys: Sequence[str], seed: int, epochs: int = 300,
                       patience: int = 20, batch_size: int = 512, lr: float = 1e-3) -> tuple[ForwardModel, float]:
-    """Fit T on the transitions of `splits` (train + val); returns the model and its held-out MSE."""
+    """Fit T on the transitions of `splits` (train + val); returns the model and its held-out `step_error`."""
     parts = [transitions(sp, state_keys) for sp in splits]
     s, a, s2 = (np.concatenate([p[i] for p in parts]) for i in range(3))
     offsets = np.cumsum([0] + [sp.num_demos for sp in splits[:-1]])
@@ -123,13 +134,13 @@ def fit_forward_model(splits: Sequence[Split], state_keys: Sequence[str], seed: 
         perm = fit_t[torch.randperm(len(fit_t), generator=gen)]
         for i in range(0, len(perm), batch_size):
             idx = perm[i:i + batch_size]
-            loss = ((model(S[idx], A[idx]) - S2[idx]) ** 2).sum(-1).mean()
+            loss = step_error(model, S[idx], A[idx], S2[idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
         model.eval()
         with torch.no_grad():
-            held = float(((model(S[hold_t], A[hold_t]) - S2[hold_t]) ** 2).sum(-1).mean())
+            held = float(step_error(model, S[hold_t], A[hold_t], S2[hold_t]))
         if held < best:
             best, best_state, since = held, copy.deepcopy(model.state_dict()), 0
         else:

@@ -46,7 +46,7 @@ def test_validation_losses_rank_the_oracle_above_all_ones(toy_dataset):
     """The shortcut is real: on D_val both outer losses prefer the oracle mask by a wide margin."""
     ds = toy_dataset
     model, err = fit_forward_model([ds.train, ds.val], ("pos", "vel"), seed=0)
-    assert err < 0.01
+    assert err < 0.3  # of the change variance: the demos' executed action noise (~0.2) is not in their actions
     oracle = fit(make(ds, (1, 1, 0, 0)), ds.train, FAST, seed=0).policy
     all_ones = fit(make(ds, (1, 1, 1, 1)), ds.train, FAST, seed=0).policy
     assert action_loss(oracle, ds.val) * 5 < action_loss(all_ones, ds.val)

@@ -106,7 +106,8 @@ def _announce(session: SearchSession) -> None:
                 f"{p.dataset.train.num_demos} train / {p.dataset.val.num_demos} val demos; validation loss "
                 f"{v.loss}; {verb} {session.run.path}")
     if p.forward_error is not None:
-        session.say(f"  forward model on {', '.join(v.state_keys)}: held-out MSE {fmt_loss(p.forward_error, 3)}")
+        session.say(f"  forward model on {', '.join(v.state_keys)}: held-out one-step error "
+                    f"{fmt_loss(p.forward_error, 3)} of the change variance")
 
 
 @contextlib.contextmanager
