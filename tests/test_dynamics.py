@@ -34,4 +34,5 @@ def test_the_fit_does_not_depend_on_a_key_s_unit(toy_dataset):
         change_m = metres(torch.as_tensor(s), torch.as_tensor(a)) - torch.as_tensor(s)
         change_mm = (mm(torch.as_tensor(s) * to_mm, torch.as_tensor(a)) - torch.as_tensor(s) * to_mm) / to_mm
     spread = torch.as_tensor(s2 - s).std(0)
-    assert float(((change_mm - change_m) / spread).abs().max()) < 0.05  # in the m fit's terms; 2.1 fitted in the state's units
+    # in units of the change spread: 6e-4 here, 2.1 for a fit in the state's units
+    assert float(((change_mm - change_m) / spread).abs().max()) < 0.05
