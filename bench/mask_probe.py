@@ -11,7 +11,11 @@ val + replays, and the closed-loop test (and optionally val) success rate. Train
     .venv/bin/python bench/mask_probe.py --config configs/square.yaml --seed 0 \\
         --masks 111111,110001,110111,110011 --episodes 30 [--val-episodes 10] [--set key=value ...]
 
-Prints one row per mask and writes <output>/probe-<name>-seed<seed>.json.
+`--repeats N` trains each mask with the first N training seeds a search would use (`search.repeats`) and
+prints each loss's mean and spread over them: is a gap between two masks larger than one mask's noise?
+`--episodes 0` skips the test (the val losses alone, which any choice may look at).
+
+Prints one row per training and writes <output>/probe-<name>-seed<seed>.json.
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ import multiprocessing as mp
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 _STATE: dict[str, Any] = {}
 
@@ -53,21 +59,21 @@ def _setup(exp: Any) -> dict[str, Any]:
     return out
 
 
-def _train(mask: tuple[int, ...]) -> tuple[tuple[int, ...], Any, dict[str, Any]]:
-    import numpy as np
+def _train(job: tuple[tuple[int, ...], int]) -> tuple[tuple[int, ...], int, Any, dict[str, Any]]:
     import torch
 
     from mil_tune.bc import fit
     from mil_tune.policy import MaskedPolicy
 
     torch.set_num_threads(1)
+    mask, repeat = job
     s, exp = _STATE, _STATE["exp"]
     ds = s["plain"]
-    seed = int(np.random.SeedSequence([exp.seed, 0]).generate_state(1)[0])  # SearchContext.training_seed(0)
+    seed = int(np.random.SeedSequence([exp.seed, repeat]).generate_state(1)[0])  # SearchContext.training_seed
     torch.manual_seed(seed)
     policy = MaskedPolicy(ds.config.modalities, ds.features, ds.action_dim, mask, exp.policy, s["normalizer"])
     r = fit(policy, ds.train, exp.train, seed)
-    return mask, r.policy, {"epochs": r.epochs, "best_epoch": r.best_epoch, "train_s": round(r.train_s, 1)}
+    return mask, repeat, r.policy, {"epochs": r.epochs, "best_epoch": r.best_epoch, "train_s": round(r.train_s, 1)}
 
 
 def _losses(policy: Any) -> dict[str, float]:
@@ -100,7 +106,8 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--config", required=True)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--masks", required=True, help="comma-separated bit strings, in the modalities' order")
-    p.add_argument("--episodes", type=int, default=30)
+    p.add_argument("--episodes", type=int, default=30, help="test episodes per policy (0: no test)")
+    p.add_argument("--repeats", type=int, default=1, help="training seeds per mask")
     p.add_argument("--val-episodes", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -120,22 +127,21 @@ def main(argv: list[str] | None = None) -> int:
     ctx = mp.get_context("fork")
     with ctx.Pool(a.workers) as pool:
         t0 = time.perf_counter()
-        trained = pool.map(_train, masks, chunksize=1)
+        trained = pool.map(_train, [(m, r) for m in masks for r in range(a.repeats)], chunksize=1)
         train_s = time.perf_counter() - t0
-        rows = {m: {"mask": "".join(map(str, m)), **info, **_losses(p)} for m, p, info in trained}
-        jobs = [(p, "test", a.episodes) for _, p, _ in trained]
-        jobs += [(p, "val", a.val_episodes) for _, p, _ in trained] if a.val_episodes else []
+        rows = [{"mask": "".join(map(str, m)), "repeat": r, **info, **_losses(p)} for m, r, p, info in trained]
+        policies = [p for _, _, p, _ in trained]
+        runs = [(i, env, n) for env, n in (("test", a.episodes), ("val", a.val_episodes)) if n
+                for i in range(len(rows))]
         t0 = time.perf_counter()
-        results = pool.map(_evaluate, jobs, chunksize=1)
+        results = pool.map(_evaluate, [(policies[i], env, n) for i, env, n in runs], chunksize=1)
         eval_s = time.perf_counter() - t0
-    for i, (m, _, _) in enumerate(trained):
-        rows[m]["test"] = results[i]
-        if a.val_episodes:
-            rows[m]["val"] = results[len(trained) + i]
-    report = {"config": a.config, "seed": a.seed, "set": a.set, "episodes": a.episodes,
+    for (i, env, _), result in zip(runs, results):
+        rows[i][env] = result
+    report = {"config": a.config, "seed": a.seed, "set": a.set, "episodes": a.episodes, "repeats": a.repeats,
               "synth_s": round(_STATE["synth_s"], 1), "forward_s": round(_STATE["forward_s"], 1),
               "train_s": round(train_s, 1), "eval_s": round(eval_s, 1),
-              "total_s": round(time.perf_counter() - start, 1), "rows": list(rows.values())}
+              "total_s": round(time.perf_counter() - start, 1), "rows": rows}
     _print(report)
     out = Path(a.output)
     out.mkdir(parents=True, exist_ok=True)
@@ -146,12 +152,27 @@ def main(argv: list[str] | None = None) -> int:
 def _print(r: dict[str, Any]) -> None:
     print(f"seed {r['seed']}  synth {r['synth_s']} s  forward {r['forward_s']} s  train {r['train_s']} s  "
           f"eval {r['eval_s']} s  total {r['total_s']} s")
-    print(f"{'mask':>8} {'epochs':>6} {'action':>9} {'dynamics':>10} {'aug':>10} {'test':>6} {'len':>6} {'val':>6}")
+    print(f"{'mask':>8} {'rep':>3} {'epochs':>6} {'action':>9} {'dynamics':>10} {'aug':>10} {'test':>6} {'len':>6} "
+          f"{'val':>6}")
     for row in r["rows"]:
-        val = row.get("val", {}).get("success_rate")
-        print(f"{row['mask']:>8} {row['epochs']:>6} {row['action']:>9.4g} {row['dynamics']:>10.4g} "
-              f"{row.get('aug', float('nan')):>10.4g} {row['test']['success_rate']:>6.2f} "
-              f"{row['test'].get('mean_length', 0):>6.0f} {'' if val is None else f'{val:.2f}':>6}")
+        test, val = row.get("test", {}), row.get("val", {}).get("success_rate")
+        print(f"{row['mask']:>8} {row['repeat']:>3} {row['epochs']:>6} {row['action']:>9.4g} {row['dynamics']:>10.4g} "
+              f"{row.get('aug', float('nan')):>10.4g} {test.get('success_rate', float('nan')):>6.2f} "
+              f"{test.get('mean_length', float('nan')):>6.0f} {'' if val is None else f'{val:.2f}':>6}")
+    if any(row["repeat"] for row in r["rows"]):
+        _print_spread(r["rows"])
+
+
+def _print_spread(rows: list[dict[str, Any]]) -> None:
+    """Each loss's mean and standard deviation over a mask's training seeds."""
+    print("over training seeds (mean ± std):")
+    for mask in dict.fromkeys(row["mask"] for row in rows):
+        mine = [row for row in rows if row["mask"] == mask]
+        cells = []
+        for key in ("action", "dynamics", "aug"):
+            v = np.array([row.get(key, np.nan) for row in mine], float)
+            cells.append(f"{key} {v.mean():.4g} ± {v.std(ddof=1):.2g}")
+        print(f"{mask:>8}  " + "   ".join(cells))
 
 
 if __name__ == "__main__":

@@ -121,7 +121,9 @@ still ends near the target; the rollouts rank them 9th and 16th. In the probe ab
 losses prefer the oracle to all-ones on 5 of 5 seeds (rollout loss 3.4 vs 36.3); in the clean designs the
 dynamics loss preferred all-ones on 1 of 3 seeds (its error then is dominated by the joint velocities of
 the approach, not by the small final offset that separates the two). The forward model, fit on
-(s, clean action, s') with the executed noise unexplained, has a held-out MSE of ~0.33 (joint velocities).
+(s, clean action, s') with the executed noise unexplained, has a held-out one-step error of 0.21 of the
+change variance (seed 0; in the state's units, as it was first fitted, an MSE of ~0.33 from the joint
+velocities, and the same masks: MIL finds 11110 on seeds 0-4 either way).
 Eq. 6 in raw units or per-key normalised (MIL-aug's units) picked the same masks in every probe. Setting
 2's outer loss stays the action loss: the rollout loss preferred the oracle on 0-2 of 3 seeds in every
 setting-2 design (its state lacks the arm's angles, and the rollouts replay the recorded images).
