@@ -67,10 +67,10 @@ measured with `bench/mask_probe.py` or a closed-loop diagnosis of the failures):
 - MIL-aug's distances per-key normalised reached 1e3-1e20 (the exponentials at their cap); in the state's
   units its values are ~0.45-0.97 and rank.
 - The forward model fitted in the state's units spent its fit on the velocities: the nut orientation's
-  one-step change had R^2 0.22 and the nut position's 0.90 (seed 3, val demos); fitted per dimension
+  one-step change had R^2 0.22 and the nut position's 0.90 (seed 3's val demos, part of its fit); per dimension
   normalised, 0.76 and 0.98, and every key better. Fresh seeds 6-8: README, Square.
 - One training per mask decides most misses: on seed 6's val demos, over three training seeds, a mask's
-  rollout loss spreads by 7-16 % and the gaps between masks are of that size (`bench/mask_probe.py
+  rollout loss spreads by 5-18 % and the gaps between masks are of that size (`bench/mask_probe.py
   --repeats 3 --episodes 0`); the action loss ranks the oracle first there (0.065 +- 0.002 against
   0.095-0.199).
 """
