@@ -28,11 +28,11 @@ def test_the_fit_does_not_depend_on_a_key_s_unit(toy_dataset):
     metres, err_m = fit_forward_model([ds.train, ds.val], KEYS, seed=0)
     mm, err_mm = fit_forward_model([in_millimetres(ds.train), in_millimetres(ds.val)], KEYS, seed=0)
     assert 0.0 < err_m < 0.3 and abs(err_mm - err_m) < 0.1 * err_m
-    s, a, s2, _ = transitions(ds.val, KEYS)
+    s, a, s2 = (torch.as_tensor(x) for x in transitions(ds.val, KEYS)[:3])
     to_mm = torch.tensor([1000.0, 1000.0, 1.0, 1.0])
     with torch.no_grad():
-        change_m = metres(torch.as_tensor(s), torch.as_tensor(a)) - torch.as_tensor(s)
-        change_mm = (mm(torch.as_tensor(s) * to_mm, torch.as_tensor(a)) - torch.as_tensor(s) * to_mm) / to_mm
-    spread = torch.as_tensor(s2 - s).std(0)
+        change_m = metres(s, a) - s
+        change_mm = (mm(s * to_mm, a) - s * to_mm) / to_mm
+    spread = (s2 - s).std(0)
     # in units of the change spread: 6e-4 here, 2.1 for a fit in the state's units
     assert float(((change_mm - change_m) / spread).abs().max()) < 0.05
