@@ -8,16 +8,8 @@ import math
 import pytest
 from ray.tune.search import Searcher
 
-from searchers import CoordinateDescentSearcher
-from searchers.comparisons import (
-    ListSearcher,
-    SearchPlan,
-    build_searcher,
-    default_budget,
-    list_plan,
-    random_masks,
-    trial_config,
-)
+from searchers import CoordinateDescentSearcher, ListSearcher, SearchPlan, build_searcher, list_plan, trial_config
+from searchers.comparisons import default_budget, random_masks
 
 NAMES = ["proprio", "goal", "goal_copy", "distractor"]
 
