@@ -1,6 +1,6 @@
 # Trap reach (numpy, ~1 s to synthesize): a point mass steered to a noisily seen goal, with a relative-goal
 # shortcut whose training-room distortion proprio can undo. Cyclic coord_descent is trapped (it ends at the
-# shortcut alone, 001); gauss_southwell finds the oracle 110. See mil_tune/tasks/trap.py for the landscape.
+# shortcut alone, 001); gauss_southwell finds the oracle 110. See docs/tasks/trap.md for the landscape.
 #   python -m mil_tune.run --config configs/trap.yaml                 # gauss_southwell (the default): 110
 #   python -m mil_tune.run --config configs/trap.yaml --rule cyclic   # trapped at 001
 name: trap

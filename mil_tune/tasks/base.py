@@ -3,8 +3,11 @@ closed-loop in its test environment. Data are cached by (task, options, seed).
 
 A new task is one module plus one YAML file (see the README, "Adding a task"): a `Task` subclass with a
 `name`, an `Options` dataclass (decorated with `mil_tune.fields.spec`, so bad options are refused with
-their key), the proprioceptive `state_keys` of the dynamics loss, its test `metric`, and three methods.
-Everything else about the experiment (policy, training, validation, search) lives in `configs/<name>.yaml`.
+their key), the proprioceptive `state_keys` of the dynamics loss, its test `metric`, `data_config`,
+`evaluate`, and the one demo a `DemoJob` names (`make_demo`). The template here does the rest: split seeds,
+split paths, and the synthesis loop (one job per demo, in worker processes, written split by split), so
+the same seed gives the same bytes whatever the worker count. Everything else about the experiment
+(policy, training, validation, search) lives in `configs/<name>.yaml`.
 """
 
 from __future__ import annotations
@@ -18,18 +21,22 @@ import os
 import shutil
 import signal
 import sys
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Protocol, TypeVar
+from typing import Any, ClassVar, Literal, Protocol, TypeVar
 
 import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
-from mil_tune.data import DataConfig
+from mil_tune.data import DataConfig, Demo, write_split
 from mil_tune.errors import ConfigError
 
 T = TypeVar("T")
+
+# Every generator of a split (its demos, its evaluation episodes) starts from [seed, SPLIT_SEEDS[split], ...],
+# so the environments never share a random stream.
+SPLIT_SEEDS: Mapping[str, int] = {"train": 0, "val": 1, "test": 2}
 
 
 def progress(iterable: Iterable[T], total: int, desc: str, enabled: bool = True) -> Iterator[T]:
@@ -104,15 +111,19 @@ class EvalResult:
 
 
 class Task(abc.ABC):
-    """A synthetic task. Subclasses set `name`, an `Options` dataclass, and the three methods."""
+    """A synthetic task. Subclasses set `name`, an `Options` dataclass, `data_config`, `evaluate`, and either
+    `make_demo` (one demo per job, the template's synthesis loop) or `synthesize` itself."""
 
     name: ClassVar[str]
     Options: ClassVar[type]
     splits: ClassVar[tuple[str, ...]] = ("train", "val", "test")
+    split_seeds: ClassVar[Mapping[str, int]] = SPLIT_SEEDS
     state_keys: ClassVar[tuple[str, ...]] = ()  # proprioceptive keys for the dynamics loss
     metric: ClassVar[Metric] = SUCCESS
     data_version: ClassVar[int] = 1  # bump when synthesis changes, so cached data are not reused
     cache_neutral: ClassVar[tuple[str, ...]] = ("workers",)  # options that do not change the data
+    pool_start: ClassVar[Literal["fork", "spawn"]] = "fork"  # "spawn" where this process may have rendered
+    pool_chunksize: ClassVar[int] = 1  # demo jobs per worker hand-out: more where a demo is quick
 
     def __init__(self, **options: Any) -> None:
         fields = {f.name for f in dataclasses.fields(self.Options)}
@@ -129,15 +140,53 @@ class Task(abc.ABC):
 
     @abc.abstractmethod
     def data_config(self, root: Path) -> DataConfig:
-        """Modalities, validation loss and oracle mask, with split files under `root`."""
-
-    @abc.abstractmethod
-    def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
-        """Write one HDF5 file per split into `root` (train.hdf5, val.hdf5, test.hdf5)."""
+        """Modalities, validation loss and oracle mask, with split files under `root` (`split_paths`)."""
 
     @abc.abstractmethod
     def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
         """Roll the controller out closed-loop for `episodes` episodes in environment `env` ('test' or 'val')."""
+
+    # --- the template: seeds, paths, synthesis -------------------------------------------------------------
+    def split_paths(self, root: Path) -> dict[str, Path]:
+        """Each split's file under `root`: <split>.hdf5."""
+        return {split: Path(root) / f"{split}.hdf5" for split in self.splits}
+
+    def split_rng(self, seed: int, split: str, *words: int) -> np.random.Generator:
+        """A generator of environment `split` for data seed `seed`, seeded [seed, split seed, *words] (the
+        words keep a split's uses apart: demos, evaluation episodes)."""
+        return np.random.default_rng([seed, self.split_seeds[split], *words])
+
+    def split_sizes(self) -> dict[str, int]:
+        """Demos per split, in writing order: the options n_train, n_val, n_test unless a task says otherwise."""
+        return {split: getattr(self.options, f"n_{split}") for split in self.splits}
+
+    def split_attrs(self, split: str) -> dict[str, Any]:
+        """A split file's attributes besides env, task and seed: what describes that environment."""
+        return {}
+
+    def synthesis_workers(self) -> int:
+        """Processes that make the demo jobs: the option `workers` where a task has one, else 1."""
+        return int(getattr(self.options, "workers", 1))
+
+    def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
+        """Write one HDF5 file per split into `root` (train.hdf5, val.hdf5, test.hdf5)."""
+        paths = self.split_paths(root)
+        for split, count in self.split_sizes().items():
+            demos = self.split_demos(seed, split, count, progress)
+            write_split(paths[split], demos, {"env": split, "task": self.name, "seed": seed, **self.split_attrs(split)})
+
+    def split_demos(self, seed: int, split: str, count: int, progress: bool) -> list[Demo]:
+        """The `count` demos of `split`, one `DemoJob` each, in index order whatever the worker count. A task
+        whose demos draw from one generator per split (toy, trap) overrides this instead of `make_demo`."""
+        jobs = [DemoJob(self, seed, split, index) for index in range(count)]
+        batches = pool_map(run_demo_job, jobs, self.synthesis_workers(), f"{self.name} {split}", progress,
+                           start=self.pool_start, chunksize=self.pool_chunksize)
+        return [demo for batch in batches for demo in batch]
+
+    def make_demo(self, job: DemoJob) -> Demo | Sequence[Demo]:
+        """The demo `job` names (or that demo and replays of it, as MIL-aug's), from `job.rng(...)` alone.
+        Runs in a worker process, which builds its own simulator."""
+        raise NotImplementedError(f"task {self.name!r} has no per-demo job: it overrides split_demos")
 
     def fingerprint(self, seed: int) -> str:
         options = {k: v for k, v in dataclasses.asdict(self.options).items() if k not in self.cache_neutral}
@@ -168,3 +217,27 @@ class Task(abc.ABC):
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
         return self.data_config(root)
+
+
+@dataclass(frozen=True)
+class DemoJob:
+    """Demo `index` of `split` for data seed `seed`, made by `task` (pickled into the worker that runs it)."""
+
+    task: Task
+    seed: int
+    split: str
+    index: int
+
+    def entropy(self, *words: int) -> list[int]:
+        """Seed words no other demo shares: [seed, split seed, index, *words]."""
+        return [self.seed, self.task.split_seeds[self.split], self.index, *words]
+
+    def rng(self, *words: int) -> np.random.Generator:
+        """The generator seeded with `entropy(*words)` (words: a demo's separate streams, e.g. its retries)."""
+        return np.random.default_rng(self.entropy(*words))
+
+
+def run_demo_job(job: DemoJob) -> list[Demo]:
+    """A worker's entry point (module level: a spawned worker unpickles it by name): the job's demos."""
+    made = job.task.make_demo(job)
+    return [made] if isinstance(made, Demo) else list(made)

@@ -13,15 +13,16 @@ The oracle mask is ``proprio=1, goal=1, goal_copy=0, distractor=0``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from mil_tune.data import DataConfig, Demo, Modality, write_split
+from mil_tune.data import DataConfig, Demo, Modality
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
 from mil_tune.tasks.base import Controller, EvalResult, Task
 from mil_tune.tasks.base import progress as progress_bar
+from mil_tune.tasks.point_mass import clip_norm, point_mass_episode, point_mass_rollouts
 
 # Per environment: where the goal marker sits relative to the goal, and the distractor's mean.
 ENVIRONMENTS: dict[str, dict[str, np.ndarray]] = {
@@ -29,7 +30,6 @@ ENVIRONMENTS: dict[str, dict[str, np.ndarray]] = {
     "val": {"marker_offset": np.array([0.5, -0.5]), "distractor_mean": np.array([1.5, -1.5, 1.5])},
     "test": {"marker_offset": np.array([-0.5, 0.5]), "distractor_mean": np.array([-1.5, 1.5, 1.5])},
 }
-SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
 
 
 @spec
@@ -55,7 +55,7 @@ class ToyReach(Task):
 
     def data_config(self, root: Path) -> DataConfig:
         return DataConfig(
-            splits={s: Path(root) / f"{s}.hdf5" for s in self.splits},
+            splits=self.split_paths(root),
             modalities=(Modality("proprio", ("pos", "vel")), Modality("goal", ("goal",)),
                         Modality("goal_copy", ("goal_marker",)), Modality("distractor", ("distractor",))),
             oracle_mask={"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0},
@@ -79,86 +79,49 @@ class ToyReach(Task):
                 "distractor": distractor.astype(np.float32)}
 
     def _clip(self, action: np.ndarray) -> np.ndarray:
-        n = float(np.linalg.norm(action))
-        return action if n <= self.options.max_step else action * (self.options.max_step / n)
+        return clip_norm(action, self.options.max_step)
 
     def expert(self, pos: np.ndarray, goal: np.ndarray) -> np.ndarray:
         return self._clip(self.options.gain * (goal - pos))
 
-    def _demo(self, rng: np.random.Generator, env: str, start: tuple | None = None, noise: float = 0.0) -> Demo:
-        """The expert's demo; with `noise` > 0, an augmented one: uniform action noise, actions as executed."""
+    def _demo(self, rng: np.random.Generator, env: str, start: tuple, noise: float = 0.0) -> Demo:
+        """The expert's demo from `start`; with `noise` > 0, an augmented one: uniform action noise, actions
+        recorded as executed."""
         o = self.options
-        pos, goal, distractor = start if start is not None else self._reset(rng, env)
-        pos, goal, distractor = pos.copy(), goal.copy(), distractor.copy()
-        vel = np.zeros(2)
-        steps: list[dict[str, np.ndarray]] = []
-        nexts: list[dict[str, np.ndarray]] = []
-        actions, rewards = [], []
-        for _ in range(o.horizon):
-            obs = self._obs(pos, vel, goal, distractor, env)
-            a = self.expert(pos, goal)
+        pos, goal, distractor = start
+
+        def act(at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            a = self.expert(at, goal)
             # The expert's action is recorded; a perturbed one is executed, so demos cover recoveries.
             executed = self._clip(a + o.action_noise * rng.standard_normal(2))
             if noise > 0:
                 executed = self._clip(a + rng.uniform(-noise, noise, 2))
-            pos, vel = pos + executed, executed
-            steps.append(obs)
-            nexts.append(self._obs(pos, vel, goal, distractor, env))
-            actions.append(executed if noise > 0 else a)
-            rewards.append(-float(np.linalg.norm(goal - pos)))
-        return point_mass_demo(steps, actions, nexts, rewards, success=np.linalg.norm(goal - pos) < o.success_radius)
+            return (executed if noise > 0 else a), executed
 
-    def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
+        return point_mass_episode(pos, goal, o.horizon, o.success_radius,
+                                  lambda at, vel: self._obs(at, vel, goal, distractor, env), act)
+
+    # --- the template's hooks ----------------------------------------------------------------------
+    def split_demos(self, seed: int, split: str, count: int, progress: bool) -> list[Demo]:
+        """All demos of a split from one generator (numpy is faster than a worker start)."""
         o = self.options
-        sizes = {"train": o.n_train, "val": o.n_val, "test": o.n_test}
-        for split, n in sizes.items():
-            rng = np.random.default_rng([seed, SPLIT_SEEDS[split]])
-            demos = []
-            for _ in progress_bar(range(n), n, f"toy {split}", progress):
-                start = self._reset(rng, split)
-                demos.append(self._demo(rng, split, start))
-                if split == "val":  # the paper's alphas, as fractions of the largest step
-                    for k in range(o.val_augment):
-                        demos.append(self._demo(rng, split, start, noise=(0.1, 0.5, 1.0)[k % 3] * o.max_step))
-            env = ENVIRONMENTS[split]
-            write_split(Path(root) / f"{split}.hdf5", demos,
-                        {"env": split, "task": self.name, "seed": seed,
-                         "marker_offset": env["marker_offset"], "distractor_mean": env["distractor_mean"]})
+        rng = self.split_rng(seed, split)
+        demos = []
+        for _ in progress_bar(range(count), count, f"toy {split}", progress):
+            start = self._reset(rng, split)
+            demos.append(self._demo(rng, split, start))
+            if split == "val":  # the paper's alphas, as fractions of the largest step
+                for k in range(o.val_augment):
+                    demos.append(self._demo(rng, split, start, noise=(0.1, 0.5, 1.0)[k % 3] * o.max_step))
+        return demos
+
+    def split_attrs(self, split: str) -> dict[str, Any]:
+        env = ENVIRONMENTS[split]
+        return {"marker_offset": env["marker_offset"], "distractor_mean": env["distractor_mean"]}
 
     def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
-        rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 7])
+        rng = self.split_rng(seed, env, 7)
         return point_mass_rollouts(
             controller, episodes, self.options.horizon, self.options.success_radius, self._clip,
             start=lambda: self._reset(rng, env),
             observe=lambda pos, vel, episode: self._obs(pos, vel, episode[1], episode[2], env))
-
-
-def point_mass_rollouts(controller: Controller, episodes: int, horizon: int, success_radius: float,
-                        clip: Callable[[np.ndarray], np.ndarray], start: Callable[[], tuple],
-                        observe: Callable[[np.ndarray, np.ndarray, tuple], dict[str, np.ndarray]]) -> EvalResult:
-    """Closed-loop episodes of a point mass that moves by its (clipped) action each step, as toy and trap
-    share: `start()` gives an episode's (position, goal, ...), `observe(pos, vel, episode)` the policy's obs.
-    Success: within `success_radius` of the goal at the end; the return is minus the summed distances."""
-    successes, returns, dists = 0, [], []
-    for _ in range(episodes):
-        episode = start()
-        pos, goal = episode[0], episode[1]
-        vel = np.zeros(2)
-        controller.reset()
-        ret = 0.0
-        for _ in range(horizon):
-            a = clip(np.asarray(controller.act(observe(pos, vel, episode)), np.float64).reshape(2))
-            pos, vel = pos + a, a
-            ret -= float(np.linalg.norm(goal - pos))
-        d = float(np.linalg.norm(goal - pos))
-        successes += d < success_radius
-        returns.append(ret)
-        dists.append(d)
-    return EvalResult(successes / episodes, episodes, {"final_distance": float(np.mean(dists))},
-                      mean_return=float(np.mean(returns)))
-
-
-def point_mass_demo(steps: list[dict[str, np.ndarray]], actions: list[np.ndarray],
-                    nexts: list[dict[str, np.ndarray]], rewards: list[float], success: bool) -> Demo:
-    """One point-mass episode (toy, trap) as a Demo: rows stacked, done at the last step, success labelled."""
-    return Demo.episode(steps, actions, nexts, rewards, success=int(success))
