@@ -1,57 +1,29 @@
 """Bookshelf reach (the paper's real-robot task, simulated): a Franka Panda reaches one of three shelf
 sections, chosen by the cover of a standing book; a book lying next to it carries a spurious cover.
 
-Scene. A Panda (pybullet_data ``franka_panda/panda.urdf``, end effector ``panda_grasptarget``) stands on
-a table facing a bookshelf with three sections (``left``, ``center``, ``right``, seen from the robot).
-To its left lie two books: a *standing* book whose cover faces the side camera, and behind it, from that
-camera, a book *lying* flat whose cover faces up.
+Scene. A PyBullet Panda on a table faces a bookshelf with three sections (left, center, right). To its left
+stand two books: a *standing* book whose off-white cover has a small coloured label (red / green / blue ->
+left / center / right, in every environment: the true cue) and, behind it from the side camera, a book
+*lying* flat whose top is one solid colour (yellow / cyan / magenta: the simpler, spurious cue).
 
-- Standing cover (the true cue, deliberately a little harder to read): an off-white cover with a small
-  coloured label (red / green / blue -> left / center / right in every environment).
-- Lying cover (the spurious cue, deliberately the simple one): one large solid colour (yellow / cyan /
-  magenta) filling the lying book's top.
-
-Modalities (and why each is there):
-- ``rgb_top``  (``top_image``) a top-down camera over the books: sees the lying cover, and of the standing
-  book only its white top edge (the cover faces away from it). Spurious: it must be masked.
-- ``rgb_side`` (``side_image``) a horizontal camera facing the standing cover: the standing book hides the
-  lying book completely. Needed: it is the only view of the goal.
+Modalities:
+- ``rgb_top``  (``top_image``) a top-down camera over the books: sees the lying cover only. Spurious.
+- ``rgb_side`` (``side_image``) a horizontal camera facing the standing cover, which hides the lying book
+  completely. Needed: the only view of the goal.
 - ``proprio``  (``joint_pos`` 7 joint angles, ``eef_pos`` end-effector position): needed to steer.
+The oracle mask is ``rgb_top=0, rgb_side=1, proprio=1``.
 
-Both camera properties are exact (a test changes one cover and compares the other camera's image pixel
-for pixel). The oracle mask is ``rgb_top=0, rgb_side=1, proprio=1``.
+Environments (one HDF5 file each; ``pairing`` and ``binding`` recorded as file attributes): in ``train``
+the lying cover is bound to the standing one by a fixed pairing, in ``val`` by another pairing, in ``test``
+the two are drawn independently.
 
-Environments (one HDF5 file each; ``pairing`` and ``binding`` are recorded as file attributes):
-- ``train``: the lying cover is bound to the standing one by a fixed pairing, so both predict the goal.
-- ``val``:   the same kind of binding with a different pairing (every standing cover gets another lying
-  cover than in train).
-- ``test``:  no binding; the two covers are drawn independently (``pairing`` is all -1).
-
-Expert and dynamics. Actions are end-effector position deltas in the world frame (3-D, at most
-``max_step`` metres). A step is kinematic: inverse kinematics (orientation fixed, gripper down) to
-``eef + action``, then ``resetJointState``; evaluation steps the policy's actions the same way. The
-expert is a state-feedback law, ``clip(gain * (target - eef), max_step)`` towards a point in front of the
-right section: a straight, saturated-then-decaying path of about 30 steps (start to goal is ~0.4 m, at
-3 cm/step ~13 steps, then an exponential settle). A feedback law is a function of the state alone, so BC
-can reproduce it closed-loop and recover from its own errors; demos execute the expert's action plus a
-little noise (the clean action is recorded) so that they cover recoveries. The arm's start pose is settled
-with IK before the episode starts (no wrist flip in the first step). Success: the end effector ends
-within ``success_radius`` of the correct section's target point (sections are 0.3 m apart).
-
-Data size and speed, chosen for a whole mask search (~10 BC trainings) in a few minutes on 2 cores:
-- images 32x32 px (default ``image_size``): the cues are solid colours and survive (the label is ~4 px
-  wide); lost is only detail no policy needs. TinyRenderer (DIRECT mode) with the Panda's collision meshes
-  as its visuals (a temporary URDF in a temp dir) renders ~450 camera pairs/s on one core at this size.
-- ``frame_skip`` = 2: every second step of each demo is stored (15 rows per demo). The expert is a
-  state-feedback law, so each stored (obs, action) row is a self-contained sample and the skipped rows
-  are near-duplicates of their neighbours; it halves training time at the cost of sample count only.
-- 150 train / 30 val / 30 test demos (the paper: 100-200 / 10-50), horizon 30, 60 evaluation episodes.
-Measured on the 2-core machine: 300 demos (both cameras) in ~17-23 s with 2 workers; a BC training on the
-default data (6-conv CNN per camera, 40 epochs, one thread) in ~30 s with both cameras, ~15 s with one;
-60 evaluation episodes in ~6 s. BC (4 training seeds): both cameras + proprio 32-37 % test success (it
-follows the lying cover: chance is 1/3), side camera + proprio (the oracle) 100 %.
-Synthesis uses one process per worker (each its own DIRECT client); same seed, same bytes, whatever the
-worker count.
+Expert and dynamics. Actions are end-effector position deltas (3-D, at most ``max_step`` m). A step is
+kinematic: inverse kinematics to ``eef + action``, then ``resetJointState``. The expert is the feedback law
+``clip(gain * (target - eef), max_step)`` towards the section's target point, a function of the state alone,
+so BC can reproduce it closed-loop; demos execute it plus a little noise and record the clean action.
+Success: the end effector ends within ``success_radius`` of the correct section's target point.
+Synthesis runs one DIRECT client per worker process; same seed, same bytes whatever the worker count.
+Sizes, speed and what BC reaches on them: docs/tasks/bookshelf.md.
 
 Preview: ``python -m mil_tune.tasks.bookshelf --preview DIR [--seed N]`` writes PNGs of both views.
 """
@@ -65,15 +37,14 @@ import re
 import shutil
 import tempfile
 from collections.abc import Mapping
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mil_tune.data import DataConfig, Demo, Modality, write_split
+from mil_tune.data import DataConfig, Demo, Modality
 from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
-from mil_tune.tasks.base import Controller, EvalResult, Task, pool_map
+from mil_tune.tasks.base import Controller, DemoJob, EvalResult, Task
 
 SECTIONS = ("left", "center", "right")
 SECTION_Y = (0.3, 0.0, -0.3)                  # left is +y seen from the robot (which faces +x)
@@ -88,7 +59,6 @@ PAGES = (0.97, 0.97, 0.95)
 
 # pairing[s] = the lying cover shown with standing cover s; -1: drawn independently.
 PAIRINGS = {"train": (1, 2, 0), "val": (2, 0, 1), "test": (-1, -1, -1)}
-SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
 
 HOME_Q = (0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785)
 ARM_JOINTS = tuple(range(7))
@@ -309,33 +279,6 @@ def _episode_start(scene: Scene, rng: np.random.Generator, env: str, o: Bookshel
     return standing, lying
 
 
-def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> Demo:
-    opts, seed, env, index = args
-    o = BookshelfOptions(**opts)
-    scene = _scene(o)
-    rng = np.random.default_rng([seed, SPLIT_SEEDS[env], index])
-    standing, lying = _episode_start(scene, rng, env, o)
-    rows, nexts, actions, rewards = [], [], [], []
-    obs = _obs(scene)
-    for _ in range(o.horizon):
-        a = expert_action(scene.eef(), standing, o)
-        executed = _clip(a + o.action_noise * rng.standard_normal(3), o.max_step)
-        scene.move_to(scene.eef() + executed)
-        nxt = _obs(scene)
-        rows.append(obs)
-        nexts.append({k: nxt[k] for k in ("joint_pos", "eef_pos")})
-        actions.append(a)
-        rewards.append(-float(np.linalg.norm(section_target(standing) - scene.eef())))
-        obs = nxt
-    keep = np.arange(0, o.horizon, o.frame_skip)
-    stack = lambda rs: {k: np.stack([rs[i][k] for i in keep]) for k in rs[0]}  # noqa: E731
-    dones = np.zeros(len(keep), np.int64)
-    dones[-1] = 1
-    return Demo(stack(rows), np.asarray(actions, np.float32)[keep], stack(nexts),
-                np.asarray(rewards, np.float32)[keep], dones,
-                attrs={"standing": standing, "lying": lying, "section": SECTIONS[standing]})
-
-
 class BookshelfReach(Task):
     """Reach the shelf section named by the standing book's cover; the lying book's cover is a shortcut."""
 
@@ -343,31 +286,48 @@ class BookshelfReach(Task):
     Options = BookshelfOptions
     options: BookshelfOptions
     state_keys = ("eef_pos", "joint_pos")
+    pool_chunksize = 4  # a demo takes a fraction of a second: hand them out a few at a time
 
     def data_config(self, root: Path) -> DataConfig:
         return DataConfig(
-            splits={s: Path(root) / f"{s}.hdf5" for s in self.splits},
+            splits=self.split_paths(root),
             modalities=(Modality("rgb_top", ("top_image",)), Modality("rgb_side", ("side_image",)),
                         Modality("proprio", ("joint_pos", "eef_pos"))),
             oracle_mask={"rgb_top": 0, "rgb_side": 1, "proprio": 1},
         )
 
-    def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
+    # --- the template's hooks ------------------------------------------------------------------------------
+    def make_demo(self, job: DemoJob) -> Demo:
+        """The expert from a random start to the standing cover's section, every `frame_skip`-th step kept."""
         o = self.options
-        sizes = {"train": o.n_train, "val": o.n_val, "test": o.n_test}
-        opts = asdict(o)
-        for split, n in sizes.items():
-            jobs = [(opts, seed, split, i) for i in range(n)]
-            demos = list(pool_map(_demo_job, jobs, o.workers, f"bookshelf {split}", progress, chunksize=4))
-            write_split(Path(root) / f"{split}.hdf5", demos,
-                        {"env": split, "task": self.name, "seed": seed, "pairing": np.array(PAIRINGS[split]),
-                         "binding": PAIRINGS[split][0] >= 0, "sections": ",".join(SECTIONS),
-                         "label_colours": np.array(LABEL_COLOURS), "lying_colours": np.array(LYING_COLOURS)})
+        scene = _scene(o)
+        rng = job.rng()
+        standing, lying = _episode_start(scene, rng, job.split, o)
+        rows, nexts, actions, rewards = [], [], [], []
+        obs = _obs(scene)
+        for _ in range(o.horizon):
+            a = expert_action(scene.eef(), standing, o)
+            executed = _clip(a + o.action_noise * rng.standard_normal(3), o.max_step)
+            scene.move_to(scene.eef() + executed)
+            nxt = _obs(scene)
+            rows.append(obs)
+            nexts.append({k: nxt[k] for k in ("joint_pos", "eef_pos")})
+            actions.append(a)
+            rewards.append(-float(np.linalg.norm(section_target(standing) - scene.eef())))
+            obs = nxt
+        keep = range(0, o.horizon, o.frame_skip)
+        return Demo.episode([rows[i] for i in keep], [actions[i] for i in keep], [nexts[i] for i in keep],
+                            [rewards[i] for i in keep], standing=standing, lying=lying, section=SECTIONS[standing])
+
+    def split_attrs(self, split: str) -> dict[str, Any]:
+        return {"pairing": np.array(PAIRINGS[split]), "binding": PAIRINGS[split][0] >= 0,
+                "sections": ",".join(SECTIONS), "label_colours": np.array(LABEL_COLOURS),
+                "lying_colours": np.array(LYING_COLOURS)}
 
     def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
         o = self.options
         scene = _scene(o)
-        rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 7, 7])
+        rng = self.split_rng(seed, env, 7, 7)
         per = {s: [0, 0] for s in SECTIONS}
         dists, returns = [], []
         for _ in range(episodes):
@@ -438,7 +398,7 @@ def preview(out: Path, seed: int = 0, episodes: int = 3, size: int = 160) -> lis
     scene = _scene(o)
     written = []
     for env in ("train", "val", "test"):
-        rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 99])
+        rng = task.split_rng(seed, env, 99)
         fig, axes = plt.subplots(episodes, 5, figsize=(12.5, 2.8 * episodes), squeeze=False)
         for e in range(episodes):
             standing, lying = _episode_start(scene, rng, env, o)
