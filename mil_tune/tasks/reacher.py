@@ -1,141 +1,30 @@
 """Reacher (the paper's MuJoCo task): a two-link planar arm brings its fingertip to a target.
 
-Scene. gymnasium's ``Reacher-v5``: links of 0.1 m and 0.11 m on hinge joints (``joint0`` unlimited,
-``joint1`` within +-3 rad), torque actions in [-1, 1]^2 (gear 200), 50 steps of 0.02 s. The reward is
-gymnasium's: ``-|fingertip - target| - |a|^2`` per step; a policy's score is its mean episode reward.
-After ``reset`` the episode's start is set through the simulator state (``set_state``): qpos[2:4] is the
-target's (x, y) in the world and qpos[0] the first joint's angle.
+Scene. gymnasium's ``Reacher-v5``: torque actions in [-1, 1]^2, 50 steps of 0.02 s, gymnasium's reward
+``-|fingertip - target| - |a|^2`` per step; a policy's score is its mean episode reward. After ``reset``
+the start is set through the simulator state: qpos[2:4] is the target's (x, y), qpos[0] the first joint.
 
-Setting 1 (targeted distribution shift; ``setting=1``). The whole scene turns half a turn about the base
-between environments (``arm_start="rotated"``): in train the arm starts at gymnasium's rest pose (q1, q2
-within +-0.1 rad) and targets lie in the *top* half (y > 0) of the reachable annulus (``min_radius`` <= r
-<= ``max_radius``); in val and test the arm starts at q1 + pi and targets lie in the *bottom* half. Every
-quantity measured from the arm has the same distribution in all environments; only the target's Cartesian
-position shifts. The target's distance is observed with per-step Gaussian noise (``distance_noise``, 0.02
-m, as a range estimate would be; ``angle_noise`` does the same for its bearing), its Cartesian position
-exactly (as motion capture would give it).
+Setting 1 (``setting=1``, the paper's targeted shift). The scene turns half a turn about the base between
+environments: in train the arm starts at rest and targets lie in the top half (y > 0) of the reachable
+annulus; in val and test the arm starts at q1 + pi and targets lie in the bottom half. Five modalities:
+``link_angle`` [q2], ``target_angle`` [sin phi, cos phi] (phi: the target's bearing from the first link),
+``target_distance`` [r] with per-step noise ``distance_noise``, ``joint_vel`` [qd1, qd2], and the exact
+``target_pos`` [tx, ty]. The first four are invariant under the rotation, and so are the dynamics;
+``target_pos`` shifts, and with a noisy distance it is the cleanest one in train, so BC takes it as a
+shortcut that does not extrapolate. The oracle masks it (11110). ``redundant`` adds a derived
+(``sincos``) or copied (``copy``, ``target_copy``) modality.
 
-Why both. Over-specification hurts only where the shifting modality is *predictive* in training: a
-shortcut that BC takes because it is cleaner than the invariant route. With noisy distances, |target_pos|
-is the cleanest distance in train, and with one rest pose the Cartesian target also tells the bearing at
-the start; an MLP fitted on y > 0 does not extrapolate to y < 0. Measured (bench/reacher_probe.py, BC
-all-ones vs the oracle 11110, test reward over 50 episodes, mean +- std over seeds 0-2 or 0-4, success in
-brackets; 50/10/10 demos):
+Setting 2 (``setting=2``, standard Reacher plus RGB): targets anywhere, gymnasium's arm start; modalities
+``image`` (a top-down render), ``joint_vel``, ``target_pos`` and ``fingertip_to_target``, the last two from
+a tracker with per-step error ``target_noise``. In the train image the target sits on a yellow pad (drawn
+at render time: the dynamics are untouched); in val and test the pad lies elsewhere, so the image is a
+shortcut in train and a distractor at test. The oracle masks the image (0111).
 
-=====================================  ======================  ======================  =====
-design                                 all-ones (BC-NoMask)     oracle 11110            gap
-=====================================  ======================  ======================  =====
-uniform start, clean (the old default) -4.68 +- 0.46 (74 %)    -4.02 +- 0.13 (100 %)   14 %
-rotated, clean                         -3.98 +- 0.20 (87 %)    -3.72 +- 0.13 (100 %)    7 %
-uniform, angle_noise 0.3               -6.71 +- 0.67 (21 %)    -4.59 +- 0.25 (58 %)    32 %
-rotated, angle_noise 0.2 / 0.3 / 0.5   -6.17 / -7.30 / -9.14   -3.95 / -4.21 / -4.73   36 / 42 / 48 %
-                                                               (87 / 66 / 39 %)
-uniform, distance_noise 0.02 (5 seeds) -7.43 +- 0.71 (8 %)     -4.31 +- 0.18 (78 %)    42 %
-**rotated, distance_noise 0.02**       -7.52 +- 0.58 (10 %)    -3.89 +- 0.15 (88 %)    48 %
-(5 seeds; the default)
-rotated, distance_noise 0.03 (5)       -7.88 +- 0.69 (9 %)     -4.08 +- 0.18 (65 %)    48 %
-rotated, angle 0.2 + distance 0.02     -7.96 +- 0.12 (1 %)     -4.09 +- 0.15 (77 %)    49 %
-  the same with 100 train demos        -7.79 +- 0.47 (1 %)     -4.08 +- 0.14 (77 %)    48 %
-  the same with action_noise 0         -7.88 +- 0.39 (0 %)     -4.34 +- 0.12 (43 %)    45 %
-=====================================  ======================  ======================  =====
-
-Clean, BC mostly ignores ``target_pos`` (it carries nothing the invariant modalities lack); with the
-noisy distance it leans on it (lower held-out loss than the oracle's in train, ~30x the oracle's action
-loss on val). Distance noise is the cheapest lever for the oracle (its success stays at ~88 %, bearing
-noise costs it more); the rotated start adds the bearing shortcut and gives the oracle a fixed start
-(gap 48 % vs 42 % with a uniform start). The paper's Table: BC-NoMask -9.16, OracleMask -5.10 (44 %).
-``"standard"`` (gymnasium's start in every environment) shifts the target's bearing from the arm too, so
-no mask generalizes (clean: BC all-ones -6.2/-5.9, oracle -6.2/-5.6 on two seeds). Five modalities, as
-the paper lists them:
-
-- ``link_angle``      (``link_angle``: [q2]) the angle between the two links, raw (joint-limited to +-3
-  rad, so it never wraps). Needed: the elbow's error.
-- ``target_angle``    (``target_angle``: [sin phi, cos phi]) phi = atan2(ty, tx) - q1, the target's bearing
-  from the first link. As sin/cos, because phi wraps at +-pi (a raw wrapped angle jumps by 2 pi there, for
-  the policy and for the forward model). Needed: the shoulder's error.
-- ``target_distance`` (``target_distance``: [r]) |target|, its distance from the base, plus the per-step
-  noise. Needed: the elbow's set point.
-- ``joint_vel``       (``joint_vel``: [qd1, qd2]) the joints' angular velocities. Needed: damping.
-- ``target_pos``      (``target_pos``: [tx, ty]) the target in Cartesian world coordinates. Redundant with
-  the others for the expert and the one whose distribution shifts (y > 0 -> y < 0): it must be masked.
-
-The first four are invariant under a rotation of the whole scene about the base, and the dynamics are
-too (the arm moves in a horizontal plane), so a policy of those four trained on top-half targets meets
-the same inputs on bottom-half ones. The oracle mask is every modality but ``target_pos``.
-``redundant`` adds a fifth/sixth modality: ``"sincos"`` [sin q2, cos q2] (derived from ``link_angle``),
-``"copy"`` a second copy of ``target_distance`` (redundant, not shifting), ``"target_copy"`` a second copy
-of ``target_pos`` (redundant and shifting; masked by the oracle).
-
-Setting 2 (``setting=2``, "standard Reacher plus RGB"): targets anywhere in the disc in every
-environment (``target_split="auto"`` = ``"disc"``), gymnasium's own arm start, and four modalities:
-
-- ``image``  (``image``: ``image_size`` x ``image_size`` x 3 uint8) a top-down render (free camera at
-  distance 0.75, elevation -90, azimuth 90: image right is +x, image up is +y). Over-specifying: see
-  below. The oracle masks it.
-- ``joint_vel`` [qd1, qd2]; ``target_pos`` [tx, ty]; ``fingertip_to_target`` [fx - tx, fy - ty]
-  (gymnasium's observation[8:10]). The target comes from a tracker with per-step error ``target_noise``
-  (0.03 m), one error shared by both keys (their sum is the exact fingertip); ``tip_noise`` would add
-  noise to ``fingertip_to_target`` alone.
-
-The image's cue (``image_cue="pad"``): in the train scene the target sits on a yellow pad of radius
-``pad_radius`` (0.05 m; drawn into the scene at render time, so the dynamics are untouched); in val and test
-the pad lies at a random place of the annulus, drawn from its own generator (the episode is the same with
-or without it). In train the pad is a cleaner target than the tracker's, so a CNN that finds it is a
-shortcut; at test it is a distractor. ``"floor"`` instead turns the floor blue-grey in val/test.
-Measured (3 seeds, 20/10/10 demos, 32 px; all-ones 1111 vs oracle 0111; how often the val action loss
-prefers the oracle):
-
-====================================  ======================  ======================  =====  ==========
-design                                all-ones (BC-NoMask)     oracle 0111             gap    action loss
-====================================  ======================  ======================  =====  ==========
-no cue, exact target (the old one)    -5.46 +- 0.55 (33 %)    -5.19 +- 0.06 (46 %)     5 %   1/3
-floor                                 -5.34 +- 0.45 (35 %)    -5.19 +- 0.06 (46 %)     3 %   1/3
-pad 0.03                              -6.12 +- 0.40 (19 %)    -5.50 +- 0.05 (40 %)    10 %   2/3
-tip_noise 0.02 / + floor / + pad 0.03  -5.51 / -5.49 / -5.85   -5.06 / -5.06 / -5.12   8 / 8 / 12 %  2/3, 3/3, 2/3
-target_noise 0.03 + pad 0.03          -6.58 +- 1.28 (13 %)    -5.35 +- 0.22 (19 %)    19 %   2/3
-**target_noise 0.03 + pad 0.05**      -8.06 +- 2.22 (9 %)     -5.23 +- 0.43 (20 %)    35 %   2/3
-====================================  ======================  ======================  =====  ==========
-
-With an exact low-dim target the CNN's features are all but ignored (a floor of another colour changes
-nothing), so the image over-specifies only where it carries a shortcut the low-dim modalities lack. The
-gap varies by seed (seed 0: -4.94 vs -4.67, the CNN did not take the pad; seeds 1, 2: -9.9 and -9.3).
-The paper's Table: BC-NoMask -12.17, OracleMask -6.23.
-
-Expert. Inverse kinematics with the elbow at q2 >= 0, then a PD law on the joint errors:
-``a = clip(kp * (wrap(q1* - q1), q2* - q2) - kd * qd, -1, 1)``. It depends on (q2, phi, r, qd) only,
-which is why the first four modalities of setting 1 suffice. Demos execute the expert's action plus
-Gaussian noise (``action_noise``, clipped) and record the clean action, so they cover recoveries.
-Success: the fingertip ends within ``success_radius`` (0.02 m) of the target.
-
-Validation and state keys. ``state_keys`` (the dynamics losses) are the arm's state as the modalities
-hold it: setting 1 ``link_angle, target_angle, joint_vel`` (the target is fixed, so phi turns with -q1 and
-the dynamics are rotation invariant; r and the target's position are constants of an episode, so the
-recorded values are the rollout's); setting 2 ``fingertip_to_target, joint_vel`` (the policy sees the
-recorded images during rollouts). Setting 1's outer loss is the dynamics rollout (Eq. 4-6). Measured, all
-31 masks of seed 0 with 2 training repeats each (``mil_tune.studies fidelity``): Spearman rho between the
-loss and the test reward -0.62 for the dynamics loss, -0.46 for the action loss (-0.92 online); both rank
-the oracle first (-4.02) and 11010 second (-4.92, the noisy distance dropped too). The action loss ranks
-the masks that keep the Cartesian target with the joint velocities (11011, 11111: test -6.6 and -6.7, the
-4th and 5th best) 29th and 28th of 31, as their per-step errors on val are large while the closed loop
-still ends near the target; the rollouts rank them 9th and 16th. In the probe above both
-losses prefer the oracle to all-ones on 5 of 5 seeds (rollout loss 3.4 vs 36.3); in the clean designs the
-dynamics loss preferred all-ones on 1 of 3 seeds (its error then is dominated by the joint velocities of
-the approach, not by the small final offset that separates the two). The forward model, fit on
-(s, clean action, s') with the executed noise unexplained, has a held-out one-step error of 0.21 of the
-change variance (seed 0; in the state's units, as it was first fitted, an MSE of ~0.33 from the joint
-velocities, and the same masks: MIL finds 11110 on seeds 0-4 either way).
-Eq. 6 in raw units or per-key normalised (MIL-aug's units) picked the same masks in every probe. Setting
-2's outer loss stays the action loss: the rollout loss preferred the oracle on 0-2 of 3 seeds in every
-setting-2 design (its state lacks the arm's angles, and the rollouts replay the recorded images).
-
-Sizes and speed (2-core machine shared with other jobs, so timings are noisy). MuJoCo steps at ~30k
-steps/s; one 64 px render ~4-5 ms, 32 px ~3 ms (EGL, Mesa llvmpipe). Setting 1 (50/10/10 demos, the
-default; the effect is weaker with the paper's 100) synthesizes in ~1 s in-process; setting 2 (20/10/10)
-in ~8 s with 2 forked workers. BC (one thread): setting 1 ~3-13 s per mask; setting 2 with the image
-~17 s at 32 px and ~1.5 s/epoch at 64 px (too slow for a search: use ``image_size=32``). 50 evaluation
-episodes: ~0.3 s (setting 1), ~10-12 s (setting 2, rendering). Forked workers, never after this process
-rendered (Mesa hangs the child); same seed, same bytes, whatever the worker count. ``MUJOCO_GL``
-defaults to ``egl``.
+Expert: inverse kinematics (elbow at q2 >= 0), then PD on the joint errors: a function of (q2, phi, r, qd).
+Demos execute it plus Gaussian ``action_noise`` and record the clean action. Success: the fingertip ends
+within ``success_radius`` of the target. Setting 2 synthesizes in forked workers, never from a process
+that has rendered (Mesa hangs the child); same seed, same bytes whatever the worker count. ``MUJOCO_GL``
+defaults to ``egl``. The designs measured, validation fidelity and speed: docs/tasks/reacher.md.
 """
 
 from __future__ import annotations
@@ -143,20 +32,18 @@ from __future__ import annotations
 import atexit
 import math
 import os
-from collections.abc import Iterator, Mapping
-from dataclasses import asdict
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
-from mil_tune.data import DataConfig, Demo, Modality, write_split
+from mil_tune.data import DataConfig, Demo, Modality
 from mil_tune.errors import ConfigError
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
-from mil_tune.tasks.base import Controller, EvalResult, Metric, Task, pool_map
+from mil_tune.tasks.base import Controller, DemoJob, EvalResult, Metric, Task
 
 L1, L2 = 0.1, 0.11                 # link lengths (m), from reacher.xml
-SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
 TOP_HALF = {"train": True, "val": False, "test": False}   # setting 1: where each environment's targets lie
 CAMERA = {"distance": 0.75, "elevation": -90.0, "azimuth": 90.0, "lookat": (0.0, 0.0, 0.0), "trackbodyid": -1}
 SIZES = {1: (50, 10, 10), 2: (20, 10, 10)}               # (train, val, test) demos when an option is 0
@@ -186,7 +73,7 @@ class ReacherOptions:
     angle_noise: NonNegFloat = 0.0      # setting 1: std (rad) of the per-step noise on the observed phi
     target_noise: NonNegFloat = 0.03    # setting 2: std (m) of the tracked target's per-step error (both keys)
     tip_noise: NonNegFloat = 0.0        # setting 2: std (m) of per-step noise on fingertip_to_target alone
-    image_cue: Literal["none", "pad", "floor"] = "pad"  # setting 2: what in the image shifts (see the docstring)
+    image_cue: Literal["none", "pad", "floor"] = "pad"  # setting 2: the pad under the target, or the val/test floor
     pad_radius: PosFloat = 0.05         # setting 2, image_cue="pad": the pad's radius (m)
     workers: PosInt = 2
 
@@ -299,6 +186,7 @@ class ReacherTask(Task):
     options: ReacherOptions
     data_version = 1
     metric = Metric("mean_reward", label="test reward", percent=False)
+    pool_chunksize = 2
 
     def __init__(self, **options: Any) -> None:
         super().__init__(**options)
@@ -327,7 +215,7 @@ class ReacherTask(Task):
             return o.arm_start
         return "rotated" if o.setting == 1 else "standard"
 
-    def sizes(self) -> dict[str, int]:
+    def split_sizes(self) -> dict[str, int]:
         d = SIZES[self.options.setting]
         o = self.options
         return {"train": o.n_train or d[0], "val": o.n_val or d[1], "test": o.n_test or d[2]}
@@ -350,25 +238,46 @@ class ReacherTask(Task):
         return {m.name: int(m.name not in masked) for m in self.modalities()}
 
     def data_config(self, root: Path) -> DataConfig:
-        return DataConfig(splits={s: Path(root) / f"{s}.hdf5" for s in self.splits},
-                          modalities=self.modalities(), oracle_mask=self.oracle_mask())
+        return DataConfig(splits=self.split_paths(root), modalities=self.modalities(),
+                          oracle_mask=self.oracle_mask())
 
-    # --- data and evaluation ------------------------------------------------------------------------------
-    def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
+    # --- the template's hooks ----------------------------------------------------------------------------
+    def synthesis_workers(self) -> int:
+        """Setting 1 in-process (faster than a process start). Setting 2 forks its workers, but never from a
+        process that has rendered: the child's first render hangs (Mesa's EGL state survives even env.close()),
+        and spawn would re-import the caller's __main__, which unguarded scripts do not survive."""
+        rendered = os.getpid() == _GL_PID or os.name == "nt"
+        return 1 if self.options.setting == 1 or rendered else self.options.workers
+
+    def split_attrs(self, split: str) -> dict[str, Any]:
+        half = ("top" if TOP_HALF[split] else "bottom") if self.halves else "disc"
+        return {"setting": self.options.setting, "target_half": half, "arm_start": self.arm_start}
+
+    def make_demo(self, job: DemoJob) -> Demo:
+        """The PD expert from the episode's start, with its sensor noise and executed-action noise."""
         o = self.options
-        opts = asdict(o)
-        for split, n in self.sizes().items():
-            jobs = [(opts, seed, split, i) for i in range(n)]
-            workers = min(o.workers, n) if o.setting == 2 else 1  # setting 1 is faster than a process start
-            demos = list(_map(jobs, workers, f"reacher {split}", progress))
-            write_split(Path(root) / f"{split}.hdf5", demos,
-                        {"env": split, "task": self.name, "seed": seed, "setting": o.setting,
-                         "target_half": ("top" if TOP_HALF[split] else "bottom") if self.halves else "disc",
-                         "arm_start": self.arm_start})
+        rng = job.rng()
+        sim = start_episode(self, rng, job.split)
+        rows, nexts, actions, rewards = [], [], [], []
+        obs = observe(self, sim, rng)
+        for _ in range(o.horizon):
+            data = sim.env.data
+            a = expert_action(data.qpos[:2], data.qvel[:2], data.qpos[2:4], o.kp, o.kd)
+            executed = np.clip(a + o.action_noise * rng.standard_normal(2), -1.0, 1.0)
+            reward = float(sim.env.step(executed)[1])
+            nxt = observe(self, sim, rng)
+            rows.append(obs)
+            nexts.append({k: nxt[k] for k in self.state_keys})
+            actions.append(a if o.labels == "clean" else executed)
+            rewards.append(reward)
+            obs = nxt
+        return Demo.episode(rows, actions, nexts, rewards, success=int(fingertip_distance(sim) < o.success_radius),
+                            target=sim.env.data.qpos[2:4].copy())
 
+    # --- evaluation ---------------------------------------------------------------------------------------
     def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
         o = self.options
-        rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 7])
+        rng = self.split_rng(seed, env, 7)
         returns, dists = [], []
         for _ in range(episodes):
             sim = start_episode(self, rng, env)
@@ -478,34 +387,3 @@ def observe(task: ReacherTask, sim: Sim, rng: np.random.Generator | None = None)
     elif extra == "target_copy":
         obs["target_pos_copy"] = obs["target_pos"].copy()
     return obs
-
-
-def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> Demo:
-    opts, seed, env, index = args
-    task = ReacherTask(**opts)
-    o = task.options
-    rng = np.random.default_rng([seed, SPLIT_SEEDS[env], index])
-    sim = start_episode(task, rng, env)
-    rows, nexts, actions, rewards = [], [], [], []
-    obs = observe(task, sim, rng)
-    for _ in range(o.horizon):
-        data = sim.env.data
-        a = expert_action(data.qpos[:2], data.qvel[:2], data.qpos[2:4], o.kp, o.kd)
-        executed = np.clip(a + o.action_noise * rng.standard_normal(2), -1.0, 1.0)
-        reward = float(sim.env.step(executed)[1])
-        nxt = observe(task, sim, rng)
-        rows.append(obs)
-        nexts.append({k: nxt[k] for k in task.state_keys})
-        actions.append(a if o.labels == "clean" else executed)
-        rewards.append(reward)
-        obs = nxt
-    return Demo.episode(rows, actions, nexts, rewards, success=int(fingertip_distance(sim) < o.success_radius),
-                        target=sim.env.data.qpos[2:4].copy())
-
-
-def _map(jobs: list[Any], workers: int, desc: str, progress: bool) -> Iterator[Demo]:
-    # Daemonic processes may not have children. A child forked after this process rendered hangs in its
-    # first render (measured: Mesa's EGL state survives even env.close()); spawn would re-import the
-    # caller's __main__, which unguarded scripts do not survive. So: fork before any render, else in-process.
-    in_process = os.getpid() == _GL_PID or os.name == "nt"
-    return pool_map(_demo_job, jobs, 1 if in_process else workers, desc, progress, chunksize=2)
