@@ -3,93 +3,43 @@ and drops it over the square peg. Six low-dimensional modalities; the end-effect
 velocities over-specify the state.
 
 Scene. robosuite's ``NutAssemblySquare`` (round nut removed), a Panda with an OSC on position only: the
-action is (dx, dy, dz, gripper) in [-1, 1]; a unit step moves the grip-site goal ``0.05 * speed`` metres,
-where ``speed`` belongs to the environment (see below). The gripper keeps the orientation it starts with
-(OSC_POSITION holds it). Each episode the nut is placed at x in [-0.13, -0.09], y in [0.11, 0.225] with a
-yaw in [-yaw_range, yaw_range] (the handle then lies between the fingers without rotating the gripper).
-The peg is 20 mm wide (``peg_half_width``; robosuite's is 32 mm): the nut's 45 mm hole then has about 1 cm
-of play each side, where robosuite's leaves 3-6.5 mm, which a BC policy trained on 100 scripted demos did
-not reach (seed 0: 0 of 10 test episodes; in 6 it stopped with the nut on the peg's top, 6-10 mm off).
-Success (robosuite's sparse reward): the nut around the peg, below 0.87 m, and the gripper away from it.
+action is (dx, dy, dz, gripper) in [-1, 1]; a unit step moves the grip-site goal ``0.05 * speed`` metres.
+Each episode places the nut at random in a patch of the table with a small yaw. The peg is thinned to
+20 mm (``peg_half_width``; robosuite's is 32 mm) so that a BC policy's placement error fits in the hole.
+Success (robosuite's sparse reward): the nut around the peg, low, and the gripper away from it.
 
-Modalities (robomimic's keys where they exist; world frame; the grip site is the end effector):
-- ``object``      ``nut_pos`` (3), ``nut_quat`` (4, x y z w): needed (where the handle and the nut are).
-- ``eef_pos``     ``robot0_eef_pos`` (3): needed.
-- ``eef_quat``    ``robot0_eef_quat`` (4, the grip site's, w >= 0): over-specifying.
-- ``eef_vel_ang`` ``robot0_eef_vel_ang`` (3, rad/s, ``get_site_xvelr`` of the grip site): over-specifying.
-- ``eef_vel_lin`` ``robot0_eef_vel_lin`` (3, m/s, ``get_site_xvelp``): over-specifying.
-- ``gripper``     ``robot0_gripper_qpos`` (2), ``robot0_gripper_qvel`` (2): needed (the phase).
-The oracle mask is ``object=1, eef_pos=1, eef_quat=0, eef_vel_ang=0, eef_vel_lin=0, gripper=1``: exactly
-what the expert reads.
+Modalities (robomimic's keys; world frame; the grip site is the end effector): ``object`` (nut pose),
+``eef_pos`` and ``gripper`` (finger positions and velocities) are needed; ``eef_quat``, ``eef_vel_ang``
+and ``eef_vel_lin`` over-specify. The oracle mask, 110001, is exactly what the expert reads.
 
-Environments (the over-specification). Each has its own robot: ``speeds`` (the OSC's step per unit
-action; think of a different arm's velocity limits) and ``tilts`` (offsets of the three wrist joints at
-the start pose, which the position controller then holds: the gripper points down at another angle).
-Neither changes what the expert does as a function of the nut, the grip site and the fingers, and the
-expert succeeds in all three. They change what the orientation and the velocities read: in training
-the wrist is never tilted and the arm moves at speed 1, so a policy that reads them has learnt its actions
-as a function of values that the validation and test robots never produce. Default: train speed 1.0,
-no tilt; val speed 0.7, tilt (0, 0.25, 0); test speed 0.55, tilt (0.2, 0, 0) (radians on joints 5-7).
+Environments. Each has its own robot: ``speeds`` (the OSC's step per unit action) and ``tilts`` (offsets
+of the three wrist joints at the start pose, which the controller then holds). Neither changes what the
+expert does as a function of the nut, the grip site and the fingers; both change what the orientation
+and velocity sensors read, and training sees one speed and no tilt.
 
-Expert (a state-feedback law, no hidden phase: the phase is read off the gripper opening, the nut's height
-and its distance to the peg). Open, down a funnel onto the handle (the height above the grasp point grows
-with the horizontal distance to it) -> close when the grip site is within 1.2 cm of the grasp point ->
-while holding (fingers 1.2-5 cm apart, handle within 3 cm): lift the nut to 1.01 m, move it over the peg,
-descending faster as it centres (from 2 cm), and once it is within 8 mm and below 0.96 m open the fingers
-while still lowering -> once the nut is down the peg, open and back off upwards. Position commands are
-``clip(15 * error, -1, 1)``. The law has no step where the arm stops: an earlier one lowered in steps and
-released in place, and BC averaged the two sides of each step into a hover just above the release height
-(7 of 10 train-environment episodes ended there). Demos execute the expert's action plus Gaussian noise
-on the position dims (``action_noise``) and record the clean action; a demo ends at success (a failed
-expert attempt is retried from a new start).
+Expert: a state-feedback law with no hidden phase (read off the finger opening, the nut's height and its
+distance to the peg): down a funnel onto the handle, close, lift, carry over the peg while descending
+faster as it centres, open while still lowering, back off. Demos execute it plus Gaussian noise on the
+position dims and record the clean action; a failed attempt is retried from a new start.
 
-MIL-aug (``val_augment`` > 0): from each val demo's start state, ``val_augment`` open-loop replays of its
-executed actions with uniform noise U(-alpha, alpha) on every action dim, alpha cycling through
-``aug_alphas`` (the paper's 0.005, 0.01, 0.05, scaled by ``aug_scale``; actions span [-1, 1]), for the
-demo's length; each is labelled ``success`` 1/0 by the simulator. Every val demo carries ``success``.
-
-Measured (0.005 s physics step; 2 cores): the expert succeeds 20/20 in train and test and 19/20 in val
-(episodes ~114 / 164 / 172 steps); synthesis ~70 s per seed. One BC training (~20-35 s), 20 test
-episodes, seed 1: the oracle 110001 13/20, all modalities 1/20. How the design got here (each step
-measured with `bench/mask_probe.py` or a closed-loop diagnosis of the failures):
-
-- BC capped at 100 epochs was still improving; converged (patience 40, ~200-350 epochs) the oracle went
-  from 0/20 to 12/20 on seed 1.
-- robosuite's 32 mm peg: BC stopped with the nut 6-10 mm off the centre on the peg's top (seed 0, 0/10).
-  The 20 mm peg: seed 0 18/20, seed 1 4/50, hovering 4-12 mm off at 0.98 m, because a descent that began
-  at 8 mm only went down within ~3 mm. Descending from 2 cm (the law above): seed 1 13/20.
-- The forward model replaying a val demo's own actions stays within 2 % of the state's variance for 50
-  steps and is at 178 % by step 100 (`bench/forward_replay.py`): full-length rollouts ranked the oracle
-  3rd-4th of 6 masks by both rollout losses, restarted every 30 steps 1st (seed 0).
-- With positions only in the rollout state, the velocities came from the recorded val demo, and the
-  rollout loss ranked the masks that read them first (seed 1: 100011, 0/50 at test); with every key
-  predicted it ranks the oracle first of 6 (0.0199 against 0.0236-0.0343).
-- MIL-aug's distances per-key normalised reached 1e3-1e20 (the exponentials at their cap); in the state's
-  units its values are ~0.45-0.97 and rank.
-- The forward model fitted in the state's units spent its fit on the velocities: the nut orientation's
-  one-step change had R^2 0.22 and the nut position's 0.90 (seed 3's val demos, part of its fit); per dimension
-  normalised, 0.76 and 0.98, and every key better. Fresh seeds 6-8: README, Square.
-- One training per mask decides most misses: on seed 6's val demos, over three training seeds, a mask's
-  rollout loss spreads by 5-18 % and the gaps between masks are of that size (`bench/mask_probe.py
-  --repeats 3 --episodes 0`); the action loss ranks the oracle first there (0.065 +- 0.002 against
-  0.095-0.199).
+MIL-aug (``val_augment`` > 0): open-loop replays of each val demo's executed actions with uniform noise
+(alpha cycling through ``aug_alphas``, scaled by ``aug_scale``), each labelled ``success`` 1/0 by the
+simulator. How the design got here, seed by seed: docs/tasks/square.md.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mil_tune.data import DataConfig, Demo, Modality, write_split
+from mil_tune.data import DataConfig, Demo, Modality
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
 from mil_tune.tasks import robosuite_common as rc
-from mil_tune.tasks.base import Controller, EvalResult, Task, pool_map
+from mil_tune.tasks.base import Controller, DemoJob, EvalResult, Task
 
-SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
 PEG_XY = np.array([0.23, 0.10])               # peg1 of robosuite's PegsArena (the square peg)
 GRASP_LOCAL = np.array([0.062, 0.0, 0.0])    # grasp point in the nut frame: 8 mm outside the handle site
 NUT_X, NUT_Y = (-0.13, -0.09), (0.11, 0.225)
@@ -254,30 +204,6 @@ def _to_demo(rows: list, actions: list, nexts: list, success: bool, attrs: dict[
     return Demo.episode(rows, actions, nexts, rewards, **attrs, success=int(success))
 
 
-def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> list[Demo]:
-    """Demo `index` of `split` (the expert, retried until it succeeds), then its MIL-aug replays."""
-    opts, seed, split, index = args
-    o = SquareOptions(**opts)
-    env = _env(o.speeds[env_index(split)], o.sim_timestep, o.peg_half_width)
-
-    def noisy_expert(obs, t, rng):
-        a = expert_action(obs)
-        e = a.copy()
-        e[:3] = np.clip(e[:3] + o.action_noise * rng.standard_normal(3), -1.0, 1.0)
-        return a, e
-
-    for attempt in range(10):
-        start = [seed, SPLIT_SEEDS[split], index, attempt]
-        rows, rec, exe, nexts, ok = _rollout(env, start, o, split, noisy_expert,
-                                             np.random.default_rng([*start, 1]), o.horizon)
-        if ok:
-            break
-    demos = [_to_demo(rows, rec, nexts, ok, {"attempt": attempt, "augmented": 0, "alpha": 0.0})]
-    if split == "val":
-        demos += _augmented(env, o, split, start, exe)
-    return demos
-
-
 def _augmented(env, o: SquareOptions, split: str, start: list[int], executed: list) -> list[Demo]:
     """Open-loop replays of a val demo's executed actions with uniform noise (MIL-aug's S/F data)."""
     out = []
@@ -308,7 +234,7 @@ class Square(Task):
 
     def data_config(self, root: Path) -> DataConfig:
         return DataConfig(
-            splits={s: Path(root) / f"{s}.hdf5" for s in self.splits},
+            splits=self.split_paths(root),
             modalities=(Modality("object", ("nut_pos", "nut_quat")), Modality("eef_pos", ("robot0_eef_pos",)),
                         Modality("eef_quat", ("robot0_eef_quat",)),
                         Modality("eef_vel_ang", ("robot0_eef_vel_ang",)),
@@ -318,24 +244,40 @@ class Square(Task):
                          "gripper": 1},
         )
 
-    def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
+    # --- the template's hooks ------------------------------------------------------------------------------
+    def make_demo(self, job: DemoJob) -> list[Demo]:
+        """The expert, retried from a new start until it succeeds, then (val only) its MIL-aug replays."""
         o = self.options
-        sizes = {"train": o.n_train, "val": o.n_val, "test": o.n_test}
-        opts = asdict(o)
-        for split, n in sizes.items():
-            jobs = [(opts, seed, split, i) for i in range(n)]
-            demos = [d for ds in pool_map(_demo_job, jobs, o.workers, f"square {split}", progress) for d in ds]
-            i = env_index(split)
-            write_split(Path(root) / f"{split}.hdf5", demos,
-                        {"env": split, "task": self.name, "seed": seed, "speed": o.speeds[i],
-                         "tilt": np.array(o.tilts[i]), "val_augment": o.val_augment if split == "val" else 0})
+        env = _env(o.speeds[env_index(job.split)], o.sim_timestep, o.peg_half_width)
+
+        def noisy_expert(obs, t, rng):
+            a = expert_action(obs)
+            e = a.copy()
+            e[:3] = np.clip(e[:3] + o.action_noise * rng.standard_normal(3), -1.0, 1.0)
+            return a, e
+
+        for attempt in range(10):
+            start = job.entropy(attempt)
+            rows, rec, exe, nexts, ok = _rollout(env, start, o, job.split, noisy_expert,
+                                                 np.random.default_rng([*start, 1]), o.horizon)
+            if ok:
+                break
+        demos = [_to_demo(rows, rec, nexts, ok, {"attempt": attempt, "augmented": 0, "alpha": 0.0})]
+        if job.split == "val":
+            demos += _augmented(env, o, job.split, start, exe)
+        return demos
+
+    def split_attrs(self, split: str) -> dict[str, Any]:
+        o, i = self.options, env_index(split)
+        return {"speed": o.speeds[i], "tilt": np.array(o.tilts[i]),
+                "val_augment": o.val_augment if split == "val" else 0}
 
     def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
         o = self.options
         sim = _env(o.speeds[env_index(env)], o.sim_timestep, o.peg_half_width)
         successes, returns, lengths = 0, [], []
         for ep in range(episodes):
-            obs = reset(sim, np.random.default_rng([seed, SPLIT_SEEDS[env], 7, ep]), o, env)
+            obs = reset(sim, self.split_rng(seed, env, 7, ep), o, env)
             controller.reset()
             ret, ok, steps = 0.0, False, 0
             while steps < o.horizon and not ok:
