@@ -2,80 +2,43 @@
 its compartment of the other. The can is red or blue; two demonstrators, one worse than the other, and
 each demonstrates one colour: RGB lets a policy copy the worse demonstrator on that colour.
 
-Scene. robosuite's ``PickPlaceCan`` (the can only), a Panda with an OSC on position only (action: dx, dy,
-dz, gripper in [-1, 1]; a unit step moves the grip-site goal 5 cm). The can stands at ``can_range`` around
-a point of the first bin (uniform in x and y). Its colour is a solid red or blue: the can's visual geom
-loses its texture material and takes ``geom_rgba`` (public MuJoCo model fields ``geom_matid``,
-``geom_rgba``); the colour changes nothing else (its collision geom is separate and invisible).
+Scene. robosuite's ``PickPlaceCan`` (the can only), a Panda with an OSC on position only (dx, dy, dz,
+gripper in [-1, 1]). The can stands within ``can_range`` of a point of the first bin; its visual geom is
+recoloured solid red or blue (public MuJoCo fields ``geom_matid``, ``geom_rgba``), which changes nothing
+else. Each episode starts with the open gripper above the bin, so the hand camera sees the can at once.
 Success (robosuite's sparse reward): the can inside its compartment and the gripper away from it.
 
 Modalities:
-- ``proprio``  ``robot0_eef_pos`` (3), ``robot0_eef_quat`` (4, grip site, w >= 0), ``robot0_gripper_qpos``
-  (2): needed (where the gripper is, whether it holds the can).
-- ``rgb``      ``agentview_image`` and ``robot0_eye_in_hand_image`` (uint8, ``image_size`` px): the side
-  and hand cameras. They show where the can is, and its colour: over-specifying.
-- ``depth``    ``agentview_depth`` and ``robot0_eye_in_hand_depth`` (float32 metres, H x W x 1, clipped
-  at 2 m): the same two cameras' depth. They show where the can is and are blind to its colour: needed.
+- ``proprio`` end-effector position and orientation, finger positions: needed.
+- ``rgb``     the side and hand cameras (``image_size`` px): where the can is, and its colour: over-specifying.
+- ``depth``   the same two cameras' depth (metres, clipped at 2 m): where the can is, blind to colour: needed.
 The oracle mask is ``proprio=1, rgb=0, depth=1``.
 
-Demonstrators. Both are the same state-feedback law (the phase from the finger opening and the can's
-height and distance, no hidden state): above the can -> down -> close -> lift to 1.0 m -> over the
-compartment -> lower -> open -> back off. ``poor`` is ``good`` slowed down: its position commands are
-scaled by ``poor_speed`` (0.35); its demos take ~255 steps, ``good``'s ~105. Demos run to ``demo_limit``
-(600) steps, and one that fails is retried from a new start (1 of 60 train demos failed before retries
-existed); test and val episodes end at ``horizon`` (200), which ``good`` meets and ``poor`` does not.
-Actions are recorded clean, executed with Gaussian noise ``action_noise`` (scaled with the speed).
+Demonstrators: one state-feedback law (no hidden phase); ``poor`` is ``good`` with its position commands
+scaled by ``poor_speed``. A demo runs to ``demo_limit`` steps and is retried from a new start if it
+fails; test and val episodes end at ``horizon``, which ``good`` meets and ``poor`` does not.
 
-Environments (colour -> demonstrator), the colours alternating by episode (half each):
-- ``train``: red cans are demonstrated by ``good``, blue ones by ``poor``.
-- ``val``:   the binding swapped: red by ``poor``, blue by ``good``.
-- ``test``:  red and blue, no demonstrator; a policy is scored on both within ``horizon`` steps.
-A policy that reads RGB moves blue cans at ``poor``'s speed and runs out of time on them (and its
-validation actions disagree with the swapped binding); one that does not see colour learns the mean speed
-(about 0.68 of ``good``'s, ~140 steps), which fits the horizon.
-Each episode starts with the open gripper ~1.02 m above the first bin (40 unrecorded controller steps
-after robosuite's reset), so the hand camera sees the can from the first step.
-
-Measured (2 cores, with other jobs on them; `bench/mask_probe.py --config configs/can.yaml --seed 0`, one
-BC training per mask, 30 test episodes, success per colour red / blue):
-- experts in the test environment, 6 episodes each: ``good`` 6/6 (95.5 steps on average), ``poor`` 0/6
-  within 200 steps.
-- ``can_range`` 0.06: all modalities 111 20 % (red 6/15, blue 0/15: the slow demonstrator copied on blue),
-  the oracle 101 0 %, 100 0 %, 011 3 %. With the can anywhere in +-6 cm, 24 px depth did not place the
-  grasp well enough for a 60-demo BC policy.
-- ``can_range`` 0.02 (the default): 111 20 % (red 6/15, blue 0/15), 101 30 % (red 6/15, blue 3/15). The
-  colour binding works as designed (RGB: no blue can in time); BC's own competence caps both (40 % on red).
-  Val action loss 0.32 (111) against 0.079 (101): the action loss prefers the oracle.
-- trained to convergence (``max_epochs`` 300, ``patience`` 20; 40 and 6 stopped at epochs 14-28): 111 17 %,
-  101 30 %, 100 27 %, 001 0 % (stopped at epochs 48, 35, 209, 42). Val action loss 0.324, 0.079, 0.042,
-  0.058: coordinate descent from 111 goes 111 -> 101 -> 100. The dynamics loss (proprio rollouts) ranks
-  001 first (0.0057 against 0.025-0.067): a policy that reads no proprio sees the val demo's recorded
-  images at each step, which show where the demo's arm went, so the rollout follows the demo. Images are
-  not in a proprio forward model's state, so Can validates with the action loss.
-- synthesis of 60 + 16 + 16 demos ~6 min; a training 40-120 s; 30 test episodes ~2 min.
-- rendering: software EGL (llvmpipe) pays per triangle, and the Panda's meshes are most of the scene's,
-  so they are not drawn (`fast_rendering`); both cameras at 32 px took 0.5-0.8 s per step with them and
-  0.035 s without.
-Images are 24 px (``image_size``): the can is a clear blob in the hand view (RGB and depth) and a few
-pixels of the side view, which is why each episode starts with the hand above the bin.
+Environments (colour -> demonstrator; the colours alternate by episode): in ``train`` red cans are shown
+by ``good`` and blue ones by ``poor``; ``val`` swaps the binding; ``test`` scores a policy on both colours.
+A policy that reads RGB moves blue cans at ``poor``'s speed and runs out of time; one blind to colour
+learns the mean speed, which fits the horizon. Synthesis spawns its workers (a forked renderer hangs).
+What was measured and chosen (seed 0): docs/tasks/can.md.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mil_tune.data import DataConfig, Demo, Modality, write_split
+from mil_tune.data import DataConfig, Demo, Modality
 from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
 from mil_tune.tasks import robosuite_common as rc
-from mil_tune.tasks.base import Controller, EvalResult, Task, pool_map
+from mil_tune.tasks.base import Controller, DemoJob, EvalResult, Task
 
-SPLIT_SEEDS = {"train": 0, "val": 1, "test": 2}
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 COLOURS = {"red": (0.85, 0.08, 0.08, 1.0), "blue": (0.08, 0.15, 0.85, 1.0)}
 # colour -> demonstrator, per environment; test draws the colour at random and scores the policy.
@@ -277,20 +240,6 @@ def draw_episode(index: int, split: str) -> tuple[str, str]:
     return colour, BINDINGS[split].get(colour, "good")
 
 
-def _demo_job(args: tuple[dict[str, Any], int, str, int]) -> Demo:
-    """Demo `index` of `split`: the episode's demonstrator, retried from a new start until it succeeds (a
-    demo stuck for `demo_limit` steps would teach standing still)."""
-    opts, seed, split, index = args
-    o = CanOptions(**opts)
-    colour, who = draw_episode(index, split)
-    for attempt in range(10):
-        demo = _attempt(o, np.random.default_rng([seed, SPLIT_SEEDS[split], index, attempt]), colour, who)
-        if demo.attrs["success"]:
-            break
-    demo.attrs["attempt"] = attempt
-    return demo
-
-
 def _attempt(o: CanOptions, rng: np.random.Generator, colour: str, who: str) -> Demo:
     env = _env(o)
     obs = reset(env, rng, o, colour)
@@ -319,25 +268,31 @@ class Can(Task):
     options: CanOptions
     data_version = 4
     state_keys = PROPRIO
+    pool_start = "spawn"  # a forked renderer hangs where this process has rendered (see base.pool_map)
 
     def data_config(self, root: Path) -> DataConfig:
         return DataConfig(
-            splits={s: Path(root) / f"{s}.hdf5" for s in self.splits},
+            splits=self.split_paths(root),
             modalities=(Modality("proprio", self.state_keys),
                         Modality("rgb", tuple(f"{c}_image" for c in CAMERAS)),
                         Modality("depth", tuple(f"{c}_depth" for c in CAMERAS))),
             oracle_mask={"proprio": 1, "rgb": 0, "depth": 1},
         )
 
-    def synthesize(self, root: Path, seed: int, progress: bool = True) -> None:
-        o = self.options
-        sizes = {"train": o.n_train, "val": o.n_val, "test": o.n_test}
-        for split, n in sizes.items():
-            jobs = [(asdict(o), seed, split, i) for i in range(n)]
-            demos = list(pool_map(_demo_job, jobs, o.workers, f"can {split}", progress, start="spawn"))
-            write_split(Path(root) / f"{split}.hdf5", demos,
-                        {"env": split, "task": self.name, "seed": seed, "binding": str(BINDINGS[split]),
-                         "poor_speed": o.poor_speed})
+    # --- the template's hooks ------------------------------------------------------------------------------
+    def make_demo(self, job: DemoJob) -> Demo:
+        """The episode's demonstrator, retried from a new start until it succeeds (a demo stuck for
+        `demo_limit` steps would teach standing still)."""
+        colour, who = draw_episode(job.index, job.split)
+        for attempt in range(10):
+            demo = _attempt(self.options, job.rng(attempt), colour, who)
+            if demo.attrs["success"]:
+                break
+        demo.attrs["attempt"] = attempt
+        return demo
+
+    def split_attrs(self, split: str) -> dict[str, Any]:
+        return {"binding": str(BINDINGS[split]), "poor_speed": self.options.poor_speed}
 
     def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
         o = self.options
@@ -345,7 +300,7 @@ class Can(Task):
         per = {c: [0, 0] for c in COLOURS}
         lengths = []
         for ep in range(episodes):
-            rng = np.random.default_rng([seed, SPLIT_SEEDS[env], 7, ep])
+            rng = self.split_rng(seed, env, 7, ep)
             colour, _ = draw_episode(ep, env)
             obs = reset(sim, rng, o, colour)
             controller.reset()

@@ -1,15 +1,20 @@
-"""What every task shares: options validated with their key, the cache, the lazy registry."""
+"""What every task shares: options validated with their key, the cache, the lazy registry, the synthesis
+template."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import h5py
+import numpy as np
 import pytest
 
+from mil_tune.data import DataConfig, Demo, Modality, load_dataset
 from mil_tune.errors import ConfigError
 from mil_tune.fields import PosInt, spec
 from mil_tune.tasks import TASKS, task_class
-from mil_tune.tasks.base import EvalResult, Task
+from mil_tune.tasks.base import SPLIT_SEEDS, DemoJob, EvalResult, Task
+from tests.helpers import split_digests
 
 
 @spec
@@ -87,3 +92,47 @@ def test_synthesis_workers_end_quietly_under_ray(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.strip() == "[None, None, None, None]"
     assert "SIGTERM" not in done.stderr
+
+
+@spec
+class DrawOptions:
+    n_train: PosInt = 5
+    n_val: PosInt = 3
+    n_test: PosInt = 2
+    workers: PosInt = 1
+
+
+class DrawTask(Task):
+    """A task that writes only its per-demo job: one row, two draws from the job's generator. Val demos come
+    with one replay each (a job may return several demos, as MIL-aug's do)."""
+
+    name = "draws"
+    Options = DrawOptions
+
+    def data_config(self, root: Path) -> DataConfig:
+        return DataConfig(splits=self.split_paths(root), modalities=(Modality("x", ("x",)),))
+
+    def evaluate(self, controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
+        raise NotImplementedError
+
+    def make_demo(self, job: DemoJob) -> list[Demo]:
+        x = job.rng().standard_normal(2).astype(np.float32)
+        demo = Demo.episode([{"x": x}], [x], index=job.index, replay=0)
+        return [demo, Demo.episode([{"x": -x}], [-x], index=job.index, replay=1)] if job.split == "val" else [demo]
+
+
+def test_template_writes_each_split_from_its_own_seed_whatever_the_workers(tmp_path):
+    one, two = DrawTask(workers=1), DrawTask(workers=2)
+    one.synthesize(tmp_path / "one", seed=7, progress=False)
+    two.synthesize(tmp_path / "two", seed=7, progress=False)
+    assert split_digests(tmp_path / "one") == split_digests(tmp_path / "two")
+    data = load_dataset(one.data_config(tmp_path / "one"), ("train", "val", "test"))
+    for split, per_job in (("train", 1), ("val", 2), ("test", 1)):
+        rows, jobs = data.splits[split].obs["x"], getattr(one.options, f"n_{split}")
+        assert len(rows) == jobs * per_job
+        first = [np.random.default_rng([7, SPLIT_SEEDS[split], i]).standard_normal(2) for i in range(jobs)]
+        assert np.array_equal(rows[::per_job], np.array(first, np.float32))
+        with h5py.File(tmp_path / "one" / f"{split}.hdf5") as f:
+            assert (f["data"].attrs["env"], f["data"].attrs["task"], f["data"].attrs["seed"]) == (split, "draws", 7)
+    DrawTask().synthesize(tmp_path / "other", seed=8, progress=False)
+    assert split_digests(tmp_path / "other") != split_digests(tmp_path / "one")
