@@ -250,7 +250,8 @@ class Square(Task):
         o = self.options
         env = _env(o.speeds[env_index(job.split)], o.sim_timestep, o.peg_half_width)
 
-        def noisy_expert(obs, t, rng):
+        def noisy_expert(obs: Mapping[str, np.ndarray], t: int,
+                         rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
             a = expert_action(obs)
             e = a.copy()
             e[:3] = np.clip(e[:3] + o.action_noise * rng.standard_normal(3), -1.0, 1.0)
