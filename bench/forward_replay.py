@@ -23,9 +23,9 @@ HORIZONS = (1, 2, 5, 10, 20, 30, 50, 100, 150, 200, 300)
 
 def replay_errors(model, split, keys) -> np.ndarray:
     """Mean over demos of ||s_hat_t - s_t||^2 at each step t, s_hat replaying the recorded actions."""
-    from mil_tune.losses import _padded
+    from mil_tune.validation.rollouts import padded_rows
 
-    rows, valid = _padded(split)
+    rows, valid = padded_rows(split)
     states = torch.as_tensor(np.concatenate([split.obs[k] for k in keys], -1)[rows])
     actions = torch.as_tensor(split.actions[rows])
     out, s = [], states[:, 0]

@@ -77,7 +77,7 @@ def _train(job: tuple[tuple[int, ...], int]) -> tuple[tuple[int, ...], int, Any,
 
 
 def _losses(policy: Any) -> dict[str, float]:
-    from mil_tune.losses import action_loss, augmented_loss, dynamics_loss
+    from mil_tune.validation import action_loss, augmented_loss, dynamics_loss
 
     s, v = _STATE, _STATE["exp"].validation
     out = {"action": action_loss(policy, s["plain"].val),

@@ -40,9 +40,10 @@ def probe_seed(exp: Any, options: dict[str, Any], seed: int, masks: list[str], s
     from mil_tune.bc import fit
     from mil_tune.data import load_dataset
     from mil_tune.dynamics import fit_forward_model
-    from mil_tune.losses import _step_distances, action_loss, dynamics_loss, rollout
     from mil_tune.policy import MaskedPolicy, Normalizer, PolicyController
     from mil_tune.tasks.reacher import ReacherTask
+    from mil_tune.validation import action_loss, dynamics_loss, rollout
+    from mil_tune.validation.rollouts import step_distances
 
     task = ReacherTask(**options)
     t0 = time.perf_counter()
@@ -65,7 +66,7 @@ def probe_seed(exp: Any, options: dict[str, Any], seed: int, masks: list[str], s
         if forward is not None:
             row["dynamics"] = dynamics_loss(policy, forward, ds.val)
             s_bar, states, valid = rollout(policy, forward, ds.val)
-            d = _step_distances(s_bar, states, forward.key_scale.cpu())
+            d = step_distances(s_bar, states, forward.key_scale.cpu())
             row["dyn_norm"] = float(d[torch.as_tensor(valid)].mean())
         ctrl = PolicyController(policy)
         v = task.evaluate(ctrl, seed=seed, episodes=20, env="val")

@@ -31,17 +31,22 @@ def _setup(run: Path, cache: str) -> tuple[Any, Any, Any]:
     task = make_task(exp)
     cfg = task.prepare(Path(cache), exp.seed) if task is not None else data_config(exp, None, Path(cache))
     exp = resolve(exp, cfg, task)
-    if not exp.validation.uses_dynamics:
+    if not exp.validation.kind.needs_forward_model:
         raise SystemExit(f"{run}: validation.loss {exp.validation.loss!r} has no rollouts to score")
     keys = exp.validation.state_keys
-    ds = load_dataset(cfg, ("train", "val"), keys, need_labels=exp.validation.loss == "dynamics_aug")
+    ds = load_dataset(cfg, ("train", "val"), keys, need_labels=exp.validation.kind.needs_labels)
     model, _ = fit_forward_model([ds.train, ds.val], keys, exp.seed)
     return exp, ds, model
 
 
+def _score(spec: Any, inputs: Any, policy: Any) -> float:
+    """The policy's loss under `spec` (a ValidationSpec), built from the registry as a search builds it."""
+    return float(spec.build_loss().build(inputs)(policy, 0))
+
+
 def main(argv: list[str] | None = None) -> int:
-    from mil_tune.losses import rollout_loss
     from mil_tune.policy.checkpoint import load_policy
+    from mil_tune.validation import ScoringInputs
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("run", type=Path, help="a finished search's run directory")
@@ -50,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     exp, ds, model = _setup(a.run, a.cache)
     spec, keys = exp.validation, list(exp.validation.state_keys)
+    inputs = ScoringInputs(ds.val, model)
     sets = {s: (() if s == "all" else tuple(s.split(","))) for s in (a.score or ["all"])}
     trials = {}
     for line in (a.run / "trials.jsonl").read_text().splitlines():
@@ -59,12 +65,10 @@ def main(argv: list[str] | None = None) -> int:
     rows, shares = {}, []
     for mask, ckpt in sorted(trials.items()):
         policy = load_policy(ckpt)
-        per_key = np.array([rollout_loss(policy, model, ds.val, dataclasses.replace(spec, loss="dynamics",
-                                                                                     score_keys=(k,)))
+        per_key = np.array([_score(dataclasses.replace(spec, loss="dynamics", score_keys=(k,)), inputs, policy)
                             for k in keys])
         shares.append(per_key / per_key.sum())
-        rows[mask] = {s: rollout_loss(policy, model, ds.val, dataclasses.replace(spec, score_keys=ks))
-                      for s, ks in sets.items()}
+        rows[mask] = {s: _score(dataclasses.replace(spec, score_keys=ks), inputs, policy) for s, ks in sets.items()}
     print(f"{a.run}: {len(rows)} masks; {spec.loss}, window {spec.rollout_window}")
     print("share of the squared rollout distance per key (mean over masks):")
     for k, share in zip(keys, np.mean(shares, 0)):

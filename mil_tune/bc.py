@@ -20,8 +20,8 @@ from pydantic import Field
 
 from mil_tune.data import Split
 from mil_tune.fields import Fraction, NonNegFloat, NonNegInt, PosFloat, PosInt, spec
-from mil_tune.losses import action_loss
 from mil_tune.policy import MaskedPolicy
+from mil_tune.validation.action import action_loss
 
 
 @spec

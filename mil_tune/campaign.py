@@ -86,7 +86,7 @@ class Campaign:
         the search (`searcher`, `rule`, `order`) and the validation loss (`loss`)."""
         exp = self.experiment
         search = dataclasses.replace(exp.search, **{k: v for k, v in changes.items() if k != "loss"})
-        validation = dataclasses.replace(exp.validation, loss=changes.get("loss", exp.validation.loss))
+        validation = exp.validation.with_loss(changes.get("loss", exp.validation.loss))
         return dataclasses.replace(exp, seed=seed, tracking=self.tracking, search=search, validation=validation)
 
     def say(self, what: str) -> None:

@@ -5,8 +5,10 @@
 An experiment is a tree of frozen dataclasses validated by pydantic (already installed with MLflow, so it
 costs no new dependency; it validates stdlib-style dataclasses, so each section stays a plain typed
 dataclass next to the code that reads it: `TrainConfig` in `mil_tune.bc`, `PolicyConfig` in
-`mil_tune.policy`). Unknown keys, wrong types and values out of range are refused with one line naming
-the file and the key (and, for a misspelt key, the nearest known one).
+`mil_tune.policy`, `ValidationSpec` in `mil_tune.validation`, `CompareSpec` in `mil_tune.methods`). The
+names a section may hold (searchers, rules, losses, methods) come from those modules' registries.
+Unknown keys, wrong types and values out of range are refused with one line naming the file and the key
+(and, for a misspelt key, the nearest known one).
 
 Sections: the data (a built-in `task` with its `options`, or HDF5 `data` + `modalities` + `kinds`),
 `oracle_mask`, `policy`, `train`, `validation`, `search`, `resources`, `tracking`, `evaluation`, `compare`.
@@ -32,16 +34,13 @@ from mil_tune.bc import TrainConfig
 from mil_tune.data import Kind
 from mil_tune.errors import ConfigError
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
+from mil_tune.masks import MaskField
+from mil_tune.methods import CompareSpec
 from mil_tune.policy import PolicyConfig
+from mil_tune.validation import ValidationSpec
+from searchers.registry import RULES, SEARCHER_NAMES
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"  # the experiment files of the built-in tasks
-VALIDATION_LOSSES = ("action", "dynamics", "dynamics_aug", "online")
-SEARCHERS = ("coord_descent", "random", "optuna", "exhaustive", "fixed")
-RULES = ("cyclic", "random", "gauss_southwell")
-METHODS = ("BC-NoMask", "MaskDropout", "MaskAverage", "OracleMask", "ContinuousMask", "MIL", "MIL-aug",
-           "MIL-online")
-COMPARE_SEARCHERS = ("coord_descent", "random", "optuna")
-MaskField = str | dict[str, int]  # "rgb_top=0,rgb_side=1,proprio=1", "011", or {rgb_top: 0, ...}
 
 
 @spec
@@ -53,37 +52,11 @@ class TaskSpec:
 
 
 @spec
-class ValidationSpec:
-    """The outer loss: per-step action L2 (Eq. 3), rollouts through a forward model of `state_keys` (Eq. 4-6),
-    those rollouts scored against successful and failed val trajectories (MIL-aug, temperatures t1 and t2),
-    or rollouts in the validation environment itself (`online`: MIL-online, `episodes` per trial).
-    `aug_distance`: MIL-aug's state distance, in the state's own units as Eq. 6 (`state`, the paper's: the
-    temperatures assume it) or per key in units of its spread (`spread`, for states that mix units).
-    `rollout_window` > 0 restarts the dynamics rollouts from the recorded state every that many steps (0: the
-    demo's full length, Eq. 5); `bench/forward_replay.py` shows how far the forward model's own error holds.
-    `score_keys`: the state keys the rollouts are scored on (default: all `state_keys`); the forward model
-    still predicts every state key, and the policy reads its predictions."""
-
-    loss: Literal["action", "dynamics", "dynamics_aug", "online"] = "action"
-    state_keys: tuple[str, ...] = ()
-    t1: PosFloat = 0.2
-    t2: PosFloat = 1.0
-    aug_distance: Literal["state", "spread"] = "state"
-    rollout_window: NonNegInt = 0
-    score_keys: tuple[str, ...] = ()
-    episodes: PosInt = 20
-
-    @property
-    def uses_dynamics(self) -> bool:
-        return self.loss in ("dynamics", "dynamics_aug")
-
-
-@spec
 class SearchSpec:
     """The outer loop: which searcher, and its settings (see `searchers/`)."""
 
-    searcher: Literal["coord_descent", "random", "optuna", "exhaustive", "fixed"] = "coord_descent"
-    rule: Literal["cyclic", "random", "gauss_southwell"] = "gauss_southwell"  # bench/rules.py
+    searcher: Literal[SEARCHER_NAMES] = "coord_descent"  # type: ignore[valid-type]
+    rule: Literal[RULES] = "gauss_southwell"  # type: ignore[valid-type]  # bench/rules.py
     reuse: bool = True
     repeats: PosInt = 1
     eps: NonNegFloat = 1e-6
@@ -120,20 +93,6 @@ class EvaluationSpec:
 
 
 @spec
-class CompareSpec:
-    """`mil_tune.compare`: the methods, the mask searches, the seeds (`seeds` of them from `first_seed`), and
-    the masks MaskAverage averages (default: five seeded draws of non-zero masks, as the paper does where
-    there are many)."""
-
-    methods: tuple[Literal[METHODS], ...] = ("BC-NoMask", "MaskDropout", "MaskAverage", "OracleMask",  # type: ignore[valid-type]
-                                             "ContinuousMask", "MIL", "MIL-online")
-    searchers: tuple[Literal[COMPARE_SEARCHERS], ...] = COMPARE_SEARCHERS  # type: ignore[valid-type]
-    seeds: PosInt = 5
-    first_seed: NonNegInt = 0
-    mask_average: tuple[MaskField, ...] | None = None
-
-
-@spec
 class Experiment:
     """One experiment: what `python -m mil_tune.run --config FILE` runs and `experiment.yaml` records."""
 
@@ -157,9 +116,9 @@ class Experiment:
     def _consistent(self) -> Experiment:
         _check_source(self)
         _check_search(self.search)
-        if self.validation.loss == "online" and self.task is None:
-            raise ValueError("validation.loss 'online' rolls policies out in a task's validation environment; "
-                             "your own data has none")
+        if self.validation.kind.needs_env and self.task is None:
+            raise ValueError(f"validation.loss {self.validation.loss!r} rolls policies out in a task's validation "
+                             "environment; your own data has none")
         return self
 
     @property
@@ -372,7 +331,7 @@ def dump_experiment(exp: Experiment, path: Path) -> Path:
     return path
 
 
-__all__ = ["CONFIGS", "METHODS", "RULES", "SEARCHERS", "VALIDATION_LOSSES", "CompareSpec", "EvaluationSpec",
+__all__ = ["CONFIGS", "CompareSpec", "EvaluationSpec",
            "Experiment", "ResourcesSpec", "SearchSpec", "TaskSpec", "TrackingSpec", "ValidationSpec",
            "builtin_config", "builtin_experiments", "dump_experiment", "explain", "load_experiment", "parse_value",
            "read_yaml", "set_key", "to_plain"]

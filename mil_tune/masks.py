@@ -9,6 +9,7 @@ from mil_tune.errors import ConfigError
 
 Mask = tuple[int, ...]
 MaskSpec = str | Mapping[str, Any]  # "proprio=1,goal=0", "10", or {proprio: 1, goal: 0}
+MaskField = str | dict[str, int]  # a mask as an experiment file writes it (a MaskSpec pydantic can validate)
 
 
 def flip(mask: Mask, j: int, bit: int) -> Mask:
@@ -59,4 +60,4 @@ def parse_mask(spec: MaskSpec, names: Sequence[str]) -> Mask:
     return tuple(bits)
 
 
-__all__ = ["Mask", "MaskSpec", "flip", "mask_dict", "mask_str", "parse_mask"]
+__all__ = ["Mask", "MaskField", "MaskSpec", "flip", "mask_dict", "mask_str", "parse_mask"]

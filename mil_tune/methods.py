@@ -18,15 +18,29 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Literal, Protocol
 
 import numpy as np
 
-from mil_tune.config import Experiment
 from mil_tune.errors import ConfigError
-from mil_tune.masks import Mask, parse_mask
+from mil_tune.fields import NonNegInt, PosInt, spec
+from mil_tune.masks import Mask, MaskField, parse_mask
+from mil_tune.validation import ValidationSpec
+from searchers.registry import COMPARE_SEARCHERS
 
 Training = tuple[Mask, str]  # (mask, variant)
 MASK_AVERAGE_DRAWS = 5
+
+
+class Experiment(Protocol):
+    """What a method reads of an experiment (`mil_tune.config.Experiment`)."""
+
+    @property
+    def oracle_mask(self) -> MaskField | None: ...
+    @property
+    def validation(self) -> ValidationSpec: ...
+    @property
+    def compare(self) -> CompareSpec: ...
 
 
 @dataclass(frozen=True)
@@ -64,8 +78,12 @@ def _oracle(names: Sequence[str], exp: Experiment, seed: int) -> list[Training]:
 
 
 def _offline_loss(exp: Experiment) -> str:
-    return exp.validation.loss if exp.validation.loss in ("action", "dynamics") else (
-        "dynamics" if exp.validation.uses_dynamics else "action")
+    """MIL's loss: the experiment's own where it needs only recorded demos, else its offline counterpart
+    (the rollouts without the success labels, or the actions)."""
+    kind = exp.validation.kind
+    if not (kind.needs_labels or kind.needs_env):
+        return exp.validation.loss
+    return "dynamics" if kind.needs_forward_model else "action"
 
 
 METHODS: dict[str, Method] = {m.name: m for m in (
@@ -78,6 +96,21 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Method("MIL-aug", validation=lambda e: "dynamics_aug"),
     Method("MIL-online", validation=lambda e: "online", needs_env=True),
 )}
+METHOD_NAMES: tuple[str, ...] = tuple(METHODS)
+
+
+@spec
+class CompareSpec:
+    """`mil_tune.compare`: the methods, the mask searches, the seeds (`seeds` of them from `first_seed`), and
+    the masks MaskAverage averages (default: five seeded draws of non-zero masks, as the paper does where
+    there are many)."""
+
+    methods: tuple[Literal[METHOD_NAMES], ...] = ("BC-NoMask", "MaskDropout", "MaskAverage",  # type: ignore[valid-type]
+                                                  "OracleMask", "ContinuousMask", "MIL", "MIL-online")
+    searchers: tuple[Literal[COMPARE_SEARCHERS], ...] = COMPARE_SEARCHERS  # type: ignore[valid-type]
+    seeds: PosInt = 5
+    first_seed: NonNegInt = 0
+    mask_average: tuple[MaskField, ...] | None = None
 
 
 def check_methods(names: Sequence[str], exp: Experiment, has_env: bool) -> list[Method]:
@@ -109,4 +142,5 @@ def baseline_trainings(methods: Sequence[Method], names: Sequence[str], exp: Exp
     return trainings, uses
 
 
-__all__ = ["METHODS", "Method", "baseline_trainings", "check_methods", "mask_average_masks"]
+__all__ = ["METHODS", "METHOD_NAMES", "CompareSpec", "Method", "baseline_trainings", "check_methods",
+           "mask_average_masks"]

@@ -35,7 +35,7 @@ class PolicyModel:
 
     def predict(self, model_input: Mapping[str, Any], params: dict[str, Any] | None = None) -> np.ndarray:
         from mil_tune.data import Split
-        from mil_tune.losses import predict_actions
+        from mil_tune.validation import predict_actions
 
         obs = {k: np.asarray(model_input[k]) for k in self.keys}
         steps = len(next(iter(obs.values())))

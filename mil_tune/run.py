@@ -42,7 +42,9 @@ class Parser(argparse.ArgumentParser):
 
 
 def _experiment_flags(p: argparse.ArgumentParser) -> None:
-    from mil_tune.config import RULES, SEARCHERS, VALIDATION_LOSSES
+    from mil_tune.validation import LOSS_NAMES as VALIDATION_LOSSES
+    from searchers.registry import RULES
+    from searchers.registry import SEARCHER_NAMES as SEARCHERS
 
     p.add_argument("--searcher", choices=SEARCHERS)
     p.add_argument("--rule", choices=RULES, help="coordinate rule of coord_descent")

@@ -41,33 +41,59 @@ def _metric_of(summary: dict[str, Any], key: str) -> float | None:
 
 
 # --- fidelity -----------------------------------------------------------------------------------------
-def _losses_of(session: Any, trials: list[dict[str, Any]], metric_key: str) -> None:
-    """Every validation loss and the test metric of each trained trial, in place."""
+def applicable_losses(p: Any) -> list[str]:
+    """The registry's losses this study can score: those whose needs (state keys for a forward model, a
+    validation environment) the prepared data meet. A loss on labelled val demos is scored where the
+    experiment's own loss is one: only then are the labelled (augmented) demos loaded."""
+    from mil_tune.validation import LOSSES
+
+    v = p.experiment.validation
+    return [name for name, kind in LOSSES.items()
+            if not (kind.needs_forward_model and not v.state_keys) and not (kind.needs_env and p.task is None)
+            and not (kind.needs_labels and not v.kind.needs_labels)]
+
+
+def _offline_scorers(p: Any, names: Sequence[str]) -> dict[str, Any]:
+    """The scorers of the losses in `names` that score recorded demos, built as a search builds its own."""
     from mil_tune.dynamics import fit_forward_model
-    from mil_tune.losses import action_loss, dynamics_loss, online_loss
+    from mil_tune.validation import ScoringInputs
+
+    exp = p.experiment
+    forward = p.forward_model
+    if forward is None and any(exp.validation.with_loss(n).kind.needs_forward_model for n in names):
+        forward = fit_forward_model([p.dataset.train, p.dataset.val], exp.validation.state_keys, exp.seed)[0]
+    inputs = ScoringInputs(p.dataset.val, forward, p.task)
+    return {n: exp.validation.with_loss(n).build_loss().build(inputs) for n in names
+            if not exp.validation.with_loss(n).kind.needs_env}
+
+
+def _losses_of(session: Any, trials: list[dict[str, Any]], metric_key: str) -> list[str]:
+    """Every applicable validation loss and the test metric of each trained trial, in place; the losses'
+    names. The losses run in a simulator are rolled out for all policies at once, in parallel."""
     from mil_tune.pipeline.evaluate import evaluate_policies, offline_test
+    from mil_tune.validation import online_loss
     from trainables import load_policy
 
     p = session.prepared
-    exp, val = p.experiment, p.dataset.val
-    keys = exp.validation.state_keys
-    forward = p.context.forward_model or (fit_forward_model([p.dataset.train, val], keys, exp.seed)[0]
-                                          if keys else None)
+    exp = p.experiment
+    names = applicable_losses(p)
+    scorers = _offline_scorers(p, names)
     done = [t for t in trials if t["checkpoint"]]
     for t in done:
         policy = load_policy(t["checkpoint"])
-        t["action"] = action_loss(policy, val)
-        t["dynamics"] = (dynamics_loss(policy, forward, val, window=exp.validation.rollout_window,
-                                       score_keys=exp.validation.score_keys) if forward is not None else None)
+        t.update({n: scorer(policy, exp.seed) for n, scorer in scorers.items()})
     ckpts = [t["checkpoint"] for t in done]
+    for n in names:
+        if n not in scorers:  # MIL-online's: episodes in the validation environment
+            for t, r in zip(done, evaluate_policies(p.task, ckpts, exp.seed, exp.validation.episodes, env="val")):
+                t[n] = online_loss(r)
     if p.task is not None:
-        online = evaluate_policies(p.task, ckpts, exp.seed, exp.validation.episodes, env="val")
-        test = evaluate_policies(p.task, ckpts, exp.seed, exp.evaluation.episodes)
-        for t, o, r in zip(done, online, test):
-            t["online"], t["test"] = online_loss(o), r.to_dict().get(metric_key)
+        for t, r in zip(done, evaluate_policies(p.task, ckpts, exp.seed, exp.evaluation.episodes)):
+            t["test"] = r.to_dict().get(metric_key)
     else:
         for t in done:
-            t["online"], t["test"] = None, offline_test(p, [t["checkpoint"]])["offline_action_loss"]
+            t["test"] = offline_test(p, [t["checkpoint"]])["offline_action_loss"]
+    return names
 
 
 def _train_every_mask(c: Campaign, repeats: int, out: Path) -> dict[str, Any]:
@@ -80,16 +106,21 @@ def _train_every_mask(c: Campaign, repeats: int, out: Path) -> dict[str, Any]:
             raise KeyboardInterrupt
         trials = s.trials()
         c.say(f"{len(trials)} trainings done; scoring every policy by every loss")
-        _losses_of(s, trials, c.metric.key)
-        summary = {"modalities": c.names, "metric": c.metric.key, "trial_table": trials, "wall_s": s.wall_s}
+        losses = _losses_of(s, trials, c.metric.key)
+        summary = {"modalities": c.names, "metric": c.metric.key, "losses": losses, "trial_table": trials,
+                   "wall_s": s.wall_s}
         write_json(out / "summary.json", summary)
         s.finish()
     return summary
 
 
-def fidelity_table(trials: Sequence[dict[str, Any]], higher_is_better: bool) -> dict[str, Any]:
-    """Per loss: Spearman rho (loss vs test, across masks: mean over repeats), and best-mask agreement."""
+def fidelity_table(trials: Sequence[dict[str, Any]], higher_is_better: bool,
+                   losses: Sequence[str] | None = None) -> dict[str, Any]:
+    """Per loss (default: every registered one the trials carry): Spearman rho (loss vs test, across masks:
+    mean over repeats), and best-mask agreement."""
     from scipy import stats
+
+    from mil_tune.validation import LOSS_NAMES
 
     by_mask: dict[str, list[dict[str, Any]]] = {}
     for t in trials:
@@ -99,7 +130,8 @@ def fidelity_table(trials: Sequence[dict[str, Any]], higher_is_better: bool) -> 
     test = np.array([np.mean([t["test"] for t in by_mask[m]]) for m in masks])
     best_test = masks[int(np.argmax(test) if higher_is_better else np.argmin(test))]
     rows = {}
-    for loss in ("action", "dynamics", "online"):
+    losses = list(LOSS_NAMES if losses is None else losses)
+    for loss in losses:
         values = [[t.get(loss) for t in by_mask[m]] for m in masks]
         if any(v is None for vs in values for v in vs):
             continue
@@ -110,8 +142,7 @@ def fidelity_table(trials: Sequence[dict[str, Any]], higher_is_better: bool) -> 
                       "best_mask_test": float(test[masks.index(best)]), "agrees": best == best_test}
     return {"masks": masks, "test": test.tolist(), "best_test_mask": best_test,
             "best_test": float(test[masks.index(best_test)]), "losses": rows,
-            "per_mask": {m: {k: float(np.mean([t[k] for t in by_mask[m]])) for k in ("action", "dynamics",
-                                                                                     "online", "test")
+            "per_mask": {m: {k: float(np.mean([t[k] for t in by_mask[m]])) for k in [*losses, "test"]
                              if all(t.get(k) is not None for t in by_mask[m])} for m in masks}}
 
 
@@ -158,7 +189,7 @@ def fidelity(exp: Experiment, output: str | None, cache: str | None, repeats: in
     plan = plan_campaign(exp, cache)
     with open_campaign("fidelity", plan, output, quiet, {"repeats": repeats}) as c:
         s = c.reuse_or_run(c.out / "masks", lambda: _train_every_mask(c, repeats, c.out / "masks"))
-        result = fidelity_table(s["trial_table"], c.metric.higher_is_better)
+        result = fidelity_table(s["trial_table"], c.metric.higher_is_better, s.get("losses"))
         c.publish("fidelity", result, render_fidelity(result, c),
                   {f"{k}.spearman": v["spearman"] for k, v in result["losses"].items()}, [_plot_fidelity(result, c)])
     return result

@@ -1,16 +1,12 @@
 """The comparisons: random search, Optuna (TPE), exhaustive, and a fixed mask, over the same trainable.
 
-Every searcher emits configs ``{"mask": {modality: 0|1}, "repeat": r, "variant": v}`` so trials, trainings
-and the MLflow record look the same whichever searcher ran. A resumed search passes the trainings already
-done (`done`): they are not trained again.
+A resumed search passes the trainings already done (`SearchSettings.done`): they are not trained again.
 """
 
 from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,23 +16,7 @@ from ray.tune.search.optuna import OptunaSearch
 
 from mil_tune.masks import Mask
 from mil_tune.scores import as_loss
-from searchers.coord_descent import CoordinateDescentSearcher
-
-SEARCHERS = ("coord_descent", "random", "optuna", "exhaustive", "fixed")
-Done = tuple[Mask, int, str, float]  # (mask, repeat, variant, loss) of a finished training
-
-
-@dataclass
-class SearchPlan:
-    """What the Tuner needs from a searcher choice. `num_samples` 0: nothing is left to train."""
-
-    search_alg: Searcher
-    param_space: dict[str, Any]
-    num_samples: int
-
-
-def trial_config(names: Sequence[str], mask: Sequence[int], repeat: int = 0, variant: str = "none") -> dict:
-    return {"mask": dict(zip(names, (int(b) for b in mask))), "repeat": int(repeat), "variant": variant}
+from searchers.plan import Done, SearchPlan, SearchSettings, trial_config
 
 
 class ListSearcher(Searcher):
@@ -114,34 +94,25 @@ def _optuna_plan(names: Sequence[str], budget: int, seed: int, done: Sequence[Do
     return SearchPlan(search, space, budget - len(finished))
 
 
-def build_searcher(name: str, modalities: Sequence[str], *, seed: int = 0, metric: str = "val_loss",
-                   rule: str = "cyclic", reuse: bool = True, repeats: int = 1, eps: float = 1e-6,
-                   max_passes: int = 5, num_samples: int | None = None,
-                   fixed_mask: Sequence[int] | None = None, state_file: str | Path | None = None,
-                   done: Sequence[Done] = (), order: Sequence[str] | None = None) -> SearchPlan:
-    """The search algorithm, param space and sample count for searcher `name`.
+def plan_random(names: list[str], s: SearchSettings) -> SearchPlan:
+    budget = s.num_samples or default_budget(len(names))
+    return list_plan(names, [(m, 0, "none") for m in random_masks(len(names), budget, s.seed)], s.done, s.metric)
 
-    >>> plan = build_searcher("optuna", ["proprio", "goal"], seed=0)
-    >>> tune.Tuner(trainable, param_space=plan.param_space,
-    ...            tune_config=tune.TuneConfig(search_alg=plan.search_alg, num_samples=plan.num_samples))
-    """
-    names = list(modalities)
-    budget = num_samples or default_budget(len(names))
-    if name == "coord_descent":
-        told = [(m, r, loss) for m, r, _, loss in done]
-        searcher = CoordinateDescentSearcher(names, metric=metric, mode="min", rule=rule, eps=eps, reuse=reuse,
-                                             repeats=repeats, max_passes=max_passes, seed=seed,
-                                             state_file=state_file, told=told, order=order)
-        return SearchPlan(searcher, {}, -1)  # it stops itself (Searcher.FINISHED)
-    if name == "random":
-        return list_plan(names, [(m, 0, "none") for m in random_masks(len(names), budget, seed)], done, metric)
-    if name == "optuna":
-        return _optuna_plan(names, budget, seed, done, metric)
-    if name == "exhaustive":
-        masks = itertools.product((0, 1), repeat=len(names))
-        return list_plan(names, [(m, r, "none") for m in masks for r in range(repeats)], done, metric)
-    if name == "fixed":
-        if fixed_mask is None:
-            raise ValueError("the fixed searcher needs a mask")
-        return list_plan(names, [(tuple(fixed_mask), r, "none") for r in range(repeats)], done, metric)
-    raise ValueError(f"unknown searcher {name!r}")
+
+def plan_optuna(names: list[str], s: SearchSettings) -> SearchPlan:
+    return _optuna_plan(names, s.num_samples or default_budget(len(names)), s.seed, s.done, s.metric)
+
+
+def plan_exhaustive(names: list[str], s: SearchSettings) -> SearchPlan:
+    masks = itertools.product((0, 1), repeat=len(names))
+    return list_plan(names, [(m, r, "none") for m in masks for r in range(s.repeats)], s.done, s.metric)
+
+
+def plan_fixed(names: list[str], s: SearchSettings) -> SearchPlan:
+    if s.fixed_mask is None:
+        raise ValueError("the fixed searcher needs a mask")
+    return list_plan(names, [(tuple(s.fixed_mask), r, "none") for r in range(s.repeats)], s.done, s.metric)
+
+
+__all__ = ["ListSearcher", "default_budget", "list_plan", "plan_exhaustive", "plan_fixed", "plan_optuna",
+           "plan_random", "random_masks"]

@@ -34,8 +34,8 @@ from ray.tune.search import Searcher
 
 from mil_tune.masks import Mask, flip, mask_str
 from mil_tune.scores import as_loss, finite_or_none
-
-RULES = ("cyclic", "random", "gauss_southwell")
+from searchers.plan import SearchPlan, SearchSettings
+from searchers.registry import RULES
 
 
 @dataclass
@@ -279,6 +279,31 @@ class CoordinateDescentSearcher(Searcher):
             self.set_state(json.load(f))
 
 
+@dataclass
+class CoordinateDescentPlan(SearchPlan):
+    """Coordinate descent stops itself (`num_samples` -1) and decides the mask step by step."""
+
+    search_alg: CoordinateDescentSearcher
+
+    def complete(self, results: int) -> bool:
+        return self.search_alg.algo.finished
+
+    def decisions(self) -> list[dict[str, Any]] | None:
+        return self.search_alg.summary()["mask_history"]  # type: ignore[no-any-return]
+
+    def outcome(self) -> tuple[dict[str, int], float | None, list[dict[str, Any]]] | None:
+        s = self.search_alg.summary()
+        return s["mask"], s["loss"], s["mask_history"]
+
+
+def plan_coord_descent(names: list[str], s: SearchSettings) -> CoordinateDescentPlan:
+    told = [(m, r, loss) for m, r, _, loss in s.done]
+    searcher = CoordinateDescentSearcher(names, metric=s.metric, mode="min", rule=s.rule, eps=s.eps, reuse=s.reuse,
+                                         repeats=s.repeats, max_passes=s.max_passes, seed=s.seed,
+                                         state_file=s.state_file, told=told, order=s.order)
+    return CoordinateDescentPlan(searcher, {}, -1)
+
+
 def _bits(mask: str) -> Mask:
     return tuple(int(c) for c in mask)
 
@@ -288,3 +313,6 @@ def _write_json(path: str, obj: Any) -> None:
     with open(tmp, "w") as f:
         json.dump(obj, f, indent=1)
     os.replace(tmp, path)
+
+
+__all__ = ["CoordinateDescent", "CoordinateDescentPlan", "CoordinateDescentSearcher", "Step", "plan_coord_descent"]

@@ -7,8 +7,8 @@ import torch
 
 from mil_tune.bc import TrainConfig, fit, split_holdout
 from mil_tune.dynamics import fit_forward_model
-from mil_tune.losses import action_loss, dynamics_loss
 from mil_tune.policy import MaskedPolicy, Normalizer
+from mil_tune.validation import action_loss, dynamics_loss
 
 FAST = TrainConfig(max_epochs=40, patience=5)
 
@@ -79,8 +79,8 @@ def test_lstm_head_trains_on_windows(toy_dataset):
 def test_lstm_is_scored_and_run_as_it_is_trained(toy_dataset):
     """Scoring a demo (batched windows) and closed-loop control (step by step) give the same actions:
     both restart the LSTM state every seq_len steps, as the training windows start from a zero state."""
-    from mil_tune.losses import predict_actions
     from mil_tune.policy import PolicyController
+    from mil_tune.validation import predict_actions
 
     ds = toy_dataset
     policy = _lstm(ds, seq_len=7)  # 30-step demos: windows of 7, 7, 7, 7, 2

@@ -10,8 +10,8 @@ import pytest
 import yaml
 
 from mil_tune.compare import main
-from mil_tune.config import COMPARE_SEARCHERS
 from mil_tune.methods import METHODS, baseline_trainings, check_methods, mask_average_masks
+from searchers.registry import COMPARE_SEARCHERS
 from tests.helpers import experiment
 
 DEFAULT_METHODS = ["BC-NoMask", "MaskDropout", "MaskAverage", "OracleMask", "ContinuousMask", "MIL", "MIL-online"]

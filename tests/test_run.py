@@ -88,7 +88,7 @@ def test_datasets_are_mlflow_inputs(toy_search):
 
 def test_chosen_policy_is_an_mlflow_model_loaded_in_a_fresh_process(toy_search, cache_dir):
     from mil_tune.data import load_dataset
-    from mil_tune.losses import predict_actions
+    from mil_tune.validation import predict_actions
     from trainables import load_policy
 
     s = toy_search

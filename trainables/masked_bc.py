@@ -21,31 +21,27 @@ import torch
 from ray import tune
 
 from mil_tune.bc import EpochLog, FitResult, TrainConfig, fit
-from mil_tune.config import ValidationSpec
 from mil_tune.data import Dataset
-from mil_tune.dynamics import ForwardModel
-from mil_tune.losses import action_loss, rollout_loss
 from mil_tune.masks import Mask
 from mil_tune.policy import MaskedPolicy, Normalizer, PolicyConfig
 from mil_tune.policy.checkpoint import load_policy as load_policy_dir
 from mil_tune.policy.checkpoint import save_policy
 from mil_tune.scores import as_loss
+from mil_tune.validation import Scorer
 
 METRIC = "val_loss"
 
 
 @dataclass
 class SearchContext:
-    """What every trial of a search shares: data, networks, inner-loop settings, the outer loss."""
+    """What every trial of a search shares: data, networks, inner-loop settings, the built outer loss."""
 
     dataset: Dataset
     policy: PolicyConfig
     train: TrainConfig
-    validation: ValidationSpec
+    scorer: Scorer  # the experiment's validation loss (`mil_tune.validation`), built on D_val
     seed: int
     normalizer: Normalizer
-    forward_model: ForwardModel | None = None
-    online_loss: Callable[[MaskedPolicy, int], float] | None = None  # MIL-online: rollouts in e_val
     report_interval_s: float = 1.0  # Tune gets an epoch's metrics at most this often; all epochs come at the end
 
     @property
@@ -63,14 +59,6 @@ class SearchContext:
         """The same seed for every mask of a repeat: comparisons differ in the mask alone."""
         return int(np.random.SeedSequence([self.seed, repeat]).generate_state(1)[0])
 
-    def validation_loss(self, policy: MaskedPolicy, seed: int, device: torch.device) -> float:
-        if self.online_loss is not None:
-            return self.online_loss(policy, seed)
-        spec = self.validation
-        if spec.uses_dynamics:
-            assert self.forward_model is not None, "the dynamics losses need a forward model"
-            return rollout_loss(policy, self.forward_model, self.dataset.val, spec, device)
-        return action_loss(policy, self.dataset.val, device)
 
 
 VARIANTS = ("none", "dropout", "continuous")
@@ -129,13 +117,12 @@ def train_one(context: SearchContext, mask: Mask, repeat: int = 0, variant: str 
     train_cfg = context.train
     if variant == "dropout" and train_cfg.mask_dropout == 0:
         train_cfg = dataclasses.replace(train_cfg, mask_dropout=0.5)
-    # Rollouts are costly: the online loss is measured once, on the early-stopped policy.
-    per_epoch_val = None if context.online_loss is not None else (
-        lambda p: context.validation_loss(p, seed, device))
+    score = context.scorer
+    per_epoch_val = (lambda p: score(p, seed, device)) if score.per_epoch else None
     result = fit(policy, context.dataset.train, train_cfg, seed, val_loss=per_epoch_val, on_epoch=on_epoch,
                  device=device)
-    if per_epoch_val is None:
-        result.val_loss = context.validation_loss(result.policy, seed, device)
+    if per_epoch_val is None:  # a costly loss (rollouts in a simulator) is measured once, on the early-stopped policy
+        result.val_loss = score(result.policy, seed, device)
     return Trained(result.policy, result, as_loss(result.val_loss), time.perf_counter() - t0)
 
 

@@ -41,7 +41,7 @@ def evaluate_policies(task: Task, checkpoints: Sequence[str], seed: int, episode
 
 def offline_test(prepared: Prepared, checkpoints: Sequence[str]) -> dict[str, Any] | None:
     """Your own data: the action loss (Eq. 3) of each policy on the test split, if there is one."""
-    from mil_tune.losses import action_loss
+    from mil_tune.validation import action_loss
     from trainables import load_policy
 
     cfg = prepared.dataset.config

@@ -9,11 +9,13 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
-from mil_tune.config import Experiment, TaskSpec, ValidationSpec
+from mil_tune.config import Experiment, TaskSpec
 from mil_tune.data import DataConfig, Dataset, Modality, load_dataset
+from mil_tune.dynamics import ForwardModel
 from mil_tune.errors import ConfigError
 from mil_tune.masks import Mask, mask_dict, parse_mask
 from mil_tune.tasks import Task, get_task
+from mil_tune.validation import ScoringInputs, ValidationSpec
 from trainables import SearchContext
 
 
@@ -25,6 +27,7 @@ class Prepared:
     task: Task | None
     dataset: Dataset
     context: SearchContext
+    forward_model: ForwardModel | None = None  # where the validation loss rolls out through one
     forward_error: float | None = None
 
     @property
@@ -63,7 +66,7 @@ def _masks(where: str, specs, names: list[str]) -> list[Mask]:
 
 def _validation(v: ValidationSpec, cfg: DataConfig, task: Task | None) -> ValidationSpec:
     keys = v.state_keys or (task.state_keys if task is not None else ())
-    if v.uses_dynamics and not keys:
+    if v.kind.needs_forward_model and not keys:
         raise ConfigError(f"validation.loss {v.loss!r} needs validation.state_keys (the proprioceptive obs keys)")
     for k in keys:
         if k not in cfg.keys:
@@ -110,28 +113,28 @@ def load(exp: Experiment, task: Task | None, cache: Path, progress: bool = True)
     if task is not None:
         cfg = dataclasses.replace(task.prepare(cache, exp.seed, progress=progress), oracle_mask=exp.oracle_mask)
     v = exp.validation
-    dataset = load_dataset(cfg, ("train", "val"), v.state_keys if v.uses_dynamics else (),
-                           need_labels=v.loss == "dynamics_aug")
+    dataset = load_dataset(cfg, ("train", "val"), v.state_keys if v.kind.needs_forward_model else (),
+                           need_labels=v.kind.needs_labels)
     _check_encoders(exp, dataset)
     return exp, dataset
 
 
 def prepare(exp: Experiment, cache: Path, progress: bool = True) -> Prepared:
-    """The task, data, forward model and trial context of `exp`."""
+    """The task, data, forward model and trial context of `exp`: the validation loss is built here, from
+    the registry, with what it declares it needs."""
     from mil_tune.dynamics import fit_forward_model
-    from mil_tune.losses import OnlineLoss
     from mil_tune.policy import Normalizer
 
     task = make_task(exp)
     exp, dataset = load(exp, task, cache, progress)
     v = exp.validation
     forward, err = None, None
-    if v.uses_dynamics:
+    if v.kind.needs_forward_model:
         forward, err = fit_forward_model([dataset.train, dataset.val], v.state_keys, exp.seed)
-    online = OnlineLoss(task, v.episodes) if v.loss == "online" and task is not None else None
-    context = SearchContext(dataset=dataset, policy=exp.policy, train=exp.train, validation=v, seed=exp.seed,
-                            normalizer=Normalizer.fit(dataset), forward_model=forward, online_loss=online)
-    return Prepared(exp, task, dataset, context, err)
+    scorer = v.build_loss().build(ScoringInputs(dataset.val, forward, task))
+    context = SearchContext(dataset=dataset, policy=exp.policy, train=exp.train, scorer=scorer, seed=exp.seed,
+                            normalizer=Normalizer.fit(dataset))
+    return Prepared(exp, task, dataset, context, forward, err)
 
 
 __all__ = ["Prepared", "data_config", "load", "make_task", "prepare", "resolve"]

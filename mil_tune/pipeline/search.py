@@ -20,7 +20,7 @@ from mil_tune.pipeline.rundir import RunOptions
 from mil_tune.pipeline.session import SearchSession, open_session
 from mil_tune.report import plot_mask_history, plot_trial_losses, write_json
 from mil_tune.scores import fmt_loss
-from searchers import CoordinateDescentSearcher, SearchPlan
+from searchers import SearchPlan
 
 TRIAL_COLUMNS = ("index", "trial_id", "attempt", "mask", "repeat", "variant", "val_loss", "epochs", "error",
                  "started", "ended", "checkpoint", "node", "device", "retries", "test", "continuous_mask")
@@ -36,9 +36,10 @@ class Outcome:
 
 
 def decide(plan: SearchPlan, trials: list[dict[str, Any]], names: list[str]) -> Outcome:
-    if isinstance(plan.search_alg, CoordinateDescentSearcher):
-        s = plan.search_alg.summary()
-        return Outcome(mask_str([s["mask"][n] for n in names]), s["loss"], s["mask_history"])
+    own = plan.outcome()
+    if own is not None:
+        mask, loss, history = own
+        return Outcome(mask_str([mask[n] for n in names]), loss, history)
     final, loss, history = best_by_mean([t for t in trials if t["variant"] == "none"])
     if final is None:
         raise MilTuneError("no trial finished")

@@ -28,7 +28,7 @@ from mil_tune.pipeline.records import TrialRecords
 from mil_tune.pipeline.rundir import RunDir, RunOptions, locate_run
 from mil_tune.pipeline.tracking import SearchTracking, open_tracking
 from mil_tune.scores import as_loss, fmt_loss
-from searchers import CoordinateDescentSearcher, SearchPlan, build_searcher, list_plan
+from searchers import SearchPlan, build_searcher, list_plan
 
 
 @dataclass
@@ -73,10 +73,7 @@ class SearchSession:
     def fit(self, plan: SearchPlan, callbacks: Sequence[Any] = ()) -> bool:
         """Train the plan's trials; False (and the run marked interrupted) if the search was stopped.
         `callbacks`: more Tune callbacks (your own logging, say) beside the search's own."""
-        decisions = None
-        if isinstance(plan.search_alg, CoordinateDescentSearcher):
-            searcher = plan.search_alg
-            decisions = lambda: searcher.summary()["mask_history"]  # noqa: E731
+        decisions = plan.decisions if plan.decisions() is not None else None
         recorded = self.run.trials()
         records = TrialRecords(self.run.trials_file, self.names, self.run.attempt,
                                1 + max((t["index"] for t in recorded), default=0), self.opts.quiet, decisions,

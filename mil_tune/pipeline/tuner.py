@@ -20,7 +20,7 @@ from mil_tune.config import ResourcesSpec
 from mil_tune.errors import ConfigError
 from mil_tune.pipeline.prepare import Prepared
 from mil_tune.pipeline.rundir import RunDir
-from searchers import CoordinateDescentSearcher, SearchPlan
+from searchers import SearchPlan
 
 MAX_FAILURES = 2  # a trial whose worker or node dies is retried; a trial that raises is recorded, not retried
 
@@ -127,9 +127,7 @@ def fit(prepared: Prepared, run: RunDir, plan: SearchPlan, callbacks: Sequence[A
                                   checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
     results = list(tuner.fit())
     unfinished = any(r.error is None and not (r.metrics or {}).get("done") for r in results)
-    if isinstance(plan.search_alg, CoordinateDescentSearcher):
-        return not unfinished and plan.search_alg.algo.finished
-    return not unfinished and len(results) >= plan.num_samples
+    return not unfinished and plan.complete(len(results))
 
 
 __all__ = ["MAX_FAILURES", "connect_ray", "fit", "trial_resources"]

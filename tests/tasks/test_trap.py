@@ -89,7 +89,7 @@ def trap(tmp_path_factory) -> tuple[Prepared, Callable[[Mask], float]]:
             seed = ctx.training_seed(0)
             torch.manual_seed(seed)
             policy = fit(build_policy(ctx, mask), ctx.dataset.train, ctx.train, seed).policy
-            losses[mask] = ctx.validation_loss(policy, seed, torch.device("cpu"))
+            losses[mask] = ctx.scorer(policy, seed, torch.device("cpu"))
         return losses[mask]
 
     return prepared, loss

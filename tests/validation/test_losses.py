@@ -13,9 +13,9 @@ from mil_tune.bc import TrainConfig, fit
 from mil_tune.data import load_dataset
 from mil_tune.dynamics import _demo_holdout, fit_forward_model, key_scales
 from mil_tune.errors import DataError
-from mil_tune.losses import augmented_loss, dynamics_loss, rollout
 from mil_tune.policy import MaskedPolicy, Normalizer
 from mil_tune.tasks import get_task
+from mil_tune.validation import augmented_loss, dynamics_loss, rollout
 
 
 @pytest.fixture(scope="module")
@@ -111,12 +111,12 @@ def test_augmented_loss_in_state_units_is_the_papers_formula(augmented, score_ke
     """Recomputed by hand from the rollout: per start state, L_s and L_f are the mean squared distances (summed
     over the scored state dimensions, no rescaling) to the closest successful and failed paths, and the loss is
     the mean of exp(L_s/t1) - exp(L_f/t2)."""
-    from mil_tune.losses import _start_groups
+    from mil_tune.validation.augmented import start_groups
 
     ds, model = augmented
     policy = trained(ds, (1, 1, 0, 0))
     s_bar, states, valid = rollout(policy, model, ds.val)
-    groups = _start_groups(states, model.key_scale)
+    groups = start_groups(states, model.key_scale)
     if score_keys:  # pos is the state's first two dimensions
         s_bar, states = s_bar[..., :2], states[..., :2]
     expected = []
@@ -148,7 +148,7 @@ def test_scored_keys_split_the_dynamics_loss(augmented):
 def test_state_distances_are_per_key_and_unit_free(augmented):
     """MIL-aug's `spread` distance measures each key in units of its own spread: pos in millimetres instead of
     metres gives the same distances, and a key with a large unit does not drown the others."""
-    from mil_tune.losses import _step_distances
+    from mil_tune.validation.rollouts import step_distances
 
     ds, _ = augmented
     s = np.concatenate([ds.train.obs["pos"], ds.train.obs["vel"]], -1)
@@ -157,8 +157,8 @@ def test_state_distances_are_per_key_and_unit_free(augmented):
     assert np.allclose(scale_mm / scale, to_mm) and scale[0] == scale[1] and scale[2] == scale[3]
     rng = np.random.default_rng(0)
     a, b = rng.normal(size=(5, 8, 4)), rng.normal(size=(5, 8, 4))
-    d = _step_distances(torch.as_tensor(a), torch.as_tensor(b), torch.as_tensor(scale))
-    d_mm = _step_distances(torch.as_tensor(a * to_mm), torch.as_tensor(b * to_mm), torch.as_tensor(scale_mm))
+    d = step_distances(torch.as_tensor(a), torch.as_tensor(b), torch.as_tensor(scale))
+    d_mm = step_distances(torch.as_tensor(a * to_mm), torch.as_tensor(b * to_mm), torch.as_tensor(scale_mm))
     assert torch.allclose(d, d_mm)
 
 

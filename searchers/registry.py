@@ -1,0 +1,47 @@
+"""The searchers by name: every searcher and rule name in an experiment and the CLI comes from here.
+
+The table holds import paths, as the task registry does, so naming a searcher (validating a config,
+listing the CLI's choices) does not import Ray; the builder's module loads when a search is planned.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from searchers.plan import SearchPlan, SearchSettings
+
+# name -> "module:function", a builder (modalities, SearchSettings) -> SearchPlan
+SEARCHERS: dict[str, str] = {
+    "coord_descent": "searchers.coord_descent:plan_coord_descent",
+    "random": "searchers.comparisons:plan_random",
+    "optuna": "searchers.comparisons:plan_optuna",
+    "exhaustive": "searchers.comparisons:plan_exhaustive",
+    "fixed": "searchers.comparisons:plan_fixed",
+}
+SEARCHER_NAMES: tuple[str, ...] = tuple(SEARCHERS)
+COMPARE_SEARCHERS: tuple[str, ...] = ("coord_descent", "random", "optuna")  # the mask searches `compare` runs
+RULES: tuple[str, ...] = ("cyclic", "random", "gauss_southwell")  # coordinate descent's rules (Wright 2015)
+
+
+def searcher_builder(name: str) -> Callable[[list[str], SearchSettings], SearchPlan]:
+    """The plan builder of searcher `name`."""
+    if name not in SEARCHERS:
+        raise ValueError(f"unknown searcher {name!r}; choose one of {', '.join(SEARCHER_NAMES)}")
+    module, function = SEARCHERS[name].split(":")
+    return getattr(importlib.import_module(module), function)  # type: ignore[no-any-return]
+
+
+def build_searcher(name: str, modalities: Sequence[str], **settings: Any) -> SearchPlan:
+    """The search algorithm, param space and sample count for searcher `name`; `settings` are
+    `SearchSettings`' fields.
+
+    >>> plan = build_searcher("optuna", ["proprio", "goal"], seed=0)
+    >>> tune.Tuner(trainable, param_space=plan.param_space,
+    ...            tune_config=tune.TuneConfig(search_alg=plan.search_alg, num_samples=plan.num_samples))
+    """
+    return searcher_builder(name)(list(modalities), SearchSettings(**settings))
+
+
+__all__ = ["COMPARE_SEARCHERS", "RULES", "SEARCHERS", "SEARCHER_NAMES", "build_searcher", "searcher_builder"]
