@@ -86,6 +86,23 @@ def _mean(xs: list[float]) -> float | None:
     return statistics.fmean(xs) if xs else None
 
 
+def print_seeds(rows: list[dict[str, Any]], seeds: int) -> None:
+    """One line per seed: coord_descent's mask and test success beside the fixed all-ones policy's."""
+    print(f"\nbookshelf, {seeds} seed(s) (seeds 0..{seeds - 1})")
+    print(f"{'seed':>4s}  {'coord_descent mask':20s} {'rgb_top':>8s} {'test':>7s} {'wall s':>7s}   "
+          f"{'fixed 111 test':>14s} {'wall s':>7s}")
+    for seed in range(seeds):
+        c = next((r for r in rows if r["searcher"] == "coord_descent" and r["seed"] == seed), {})
+        f = next((r for r in rows if r["searcher"] == "fixed" and r["seed"] == seed), {})
+        cm = c.get("mask_bits", "FAILED" if "error" in c else "-")
+        top = "-" if "error" in c else ("masked" if c["rgb_top_masked"] else "kept")
+        cw = "-" if "error" in c else f"{c['wall_s']:.1f}"
+        ft = "FAILED" if "error" in f else _pct(f["test_success"])
+        fw = "-" if "error" in f else f"{f['wall_s']:.1f}"
+        print(f"{seed:>4d}  {cm:20s} {top:>8s} {_pct(c.get('test_success')):>7s} {cw:>7s}   {ft:>14s} {fw:>7s}")
+    print()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 (default 5)")
@@ -125,19 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         "synthesis": synth["seconds"] <= TARGETS["synthesis_300_s"] * args.synth_demos / 300,
     }
 
-    print(f"\nbookshelf, {args.seeds} seed(s) (seeds 0..{args.seeds - 1})")
-    print(f"{'seed':>4s}  {'coord_descent mask':20s} {'rgb_top':>8s} {'test':>7s} {'wall s':>7s}   "
-          f"{'fixed 111 test':>14s} {'wall s':>7s}")
-    for seed in range(args.seeds):
-        c = next((r for r in rows if r["searcher"] == "coord_descent" and r["seed"] == seed), {})
-        f = next((r for r in rows if r["searcher"] == "fixed" and r["seed"] == seed), {})
-        cm = c.get("mask_bits", "FAILED" if "error" in c else "-")
-        top = "-" if "error" in c else ("masked" if c["rgb_top_masked"] else "kept")
-        cw = "-" if "error" in c else f"{c['wall_s']:.1f}"
-        ft = "FAILED" if "error" in f else _pct(f["test_success"])
-        fw = "-" if "error" in f else f"{f['wall_s']:.1f}"
-        print(f"{seed:>4d}  {cm:20s} {top:>8s} {_pct(c.get('test_success')):>7s} {cw:>7s}   {ft:>14s} {fw:>7s}")
-    print()
+    print_seeds(rows, args.seeds)
     mark = {True: "ok", False: "MISSED"}
     cd_s = "-" if cd_mean is None else f"{100 * cd_mean:.1f}%"
     fx_s = "-" if fx_mean is None else f"{100 * fx_mean:.1f}%"

@@ -102,6 +102,26 @@ def aggregate(rows: list[dict[str, Any]], label: str) -> dict[str, Any]:
             "mean_wall_s": _mean([r["wall_s"] for r in ok]), "mean_test_success": _mean(tests)}
 
 
+def concurrency_runs(output: Path, cache: Path) -> list[dict[str, Any]]:
+    """The same searches at max_concurrent 1 and 2, seed 0: what running trials side by side buys."""
+    # Exhaustive's 16 trainings are independent: the upper bound of what concurrency can give.
+    rules = ("cyclic", "gauss_southwell")
+    pairs = [(r, Config(f"coord_descent {r} reuse", "coord_descent", r, True)) for r in rules]
+    # A toy training takes about a second, so Tune's per-trial work in the driver dominates there;
+    # two Bookshelf trainings of the all-ones mask (about 25 s each) show what concurrency buys.
+    bookshelf = Config("bookshelf fixed 111 x2", "fixed", task="bookshelf",
+                       extra=(("mask", "rgb_top=1,rgb_side=1,proprio=1"), ("repeats", 2)))
+    conc = []
+    for rule, cfg in [*pairs, ("exhaustive", Config("exhaustive", "exhaustive")), ("bookshelf x2", bookshelf)]:
+        seq = run_one(cfg, 0, output, cache, max_concurrent=1)
+        par = run_one(cfg, 0, output, cache, max_concurrent=2)
+        ok = "error" not in seq and "error" not in par
+        conc.append({"rule": rule, "sequential": seq, "concurrent": par,
+                     "ratio": par["wall_s"] / seq["wall_s"] if ok else None,
+                     "same_mask": seq.get("mask") == par.get("mask") if ok else None})
+    return conc
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per configuration (default 5)")
@@ -125,22 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = [run_one(c, s, args.output, args.cache) for c in cfgs for s in range(seeds)]
     table = [aggregate(rows, c.label) for c in cfgs]
 
-    conc: list[dict[str, Any]] = []
-    if not args.quick and (only is None or "concurrency" in only):
-        # Exhaustive's 16 trainings are independent: the upper bound of what concurrency can give.
-        rules = ("cyclic", "gauss_southwell")
-        pairs = [(r, Config(f"coord_descent {r} reuse", "coord_descent", r, True)) for r in rules]
-        # A toy training takes about a second, so Tune's per-trial work in the driver dominates there;
-        # two Bookshelf trainings of the all-ones mask (about 25 s each) show what concurrency buys.
-        bookshelf = Config("bookshelf fixed 111 x2", "fixed", task="bookshelf",
-                           extra=(("mask", "rgb_top=1,rgb_side=1,proprio=1"), ("repeats", 2)))
-        for rule, cfg in [*pairs, ("exhaustive", Config("exhaustive", "exhaustive")), ("bookshelf x2", bookshelf)]:
-            seq = run_one(cfg, 0, args.output, args.cache, max_concurrent=1)
-            par = run_one(cfg, 0, args.output, args.cache, max_concurrent=2)
-            ok = "error" not in seq and "error" not in par
-            conc.append({"rule": rule, "sequential": seq, "concurrent": par,
-                         "ratio": par["wall_s"] / seq["wall_s"] if ok else None,
-                         "same_mask": seq.get("mask") == par.get("mask") if ok else None})
+    run_conc = not args.quick and (only is None or "concurrency" in only)
+    conc = concurrency_runs(args.output, args.cache) if run_conc else []
 
     print(f"\nsearch cost on toy, {seeds} seed(s) (seeds 0..{seeds - 1}), 2 concurrent trials")
     print(f"{'configuration':35s} {'oracle':>7s} {'trainings':>10s} {'wall s':>8s} {'test':>7s}")

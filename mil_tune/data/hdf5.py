@@ -140,6 +140,18 @@ def _demo_order(name: str) -> tuple[int, str]:
     return (int(m.group(1)) if m else -1, name)
 
 
+def _check_demos_agree(name: str, obs: dict[str, list[np.ndarray]], actions: list[np.ndarray]) -> None:
+    """Every demo's obs key has one shape and dtype, and every demo one action dimension."""
+    for k, parts in obs.items():
+        shapes = {p.shape[1:] for p in parts}
+        dtypes = {p.dtype for p in parts}
+        if len(shapes) > 1 or len(dtypes) > 1:
+            raise DataError(f"{name} split: obs key {k!r} has shapes/dtypes that disagree across demos: "
+                            f"{sorted(map(str, shapes))} {sorted(map(str, dtypes))}")
+    if len({a.shape[1] for a in actions}) > 1:
+        raise DataError(f"{name} split: action dimensions disagree across demos")
+
+
 def _read_split(name: str, path: Path, keys: tuple[str, ...], state_keys: tuple[str, ...],
                 keep_augmented: bool = True) -> Split:
     """One split's demos, in order; without `keep_augmented`, demos marked ``augmented=1`` are skipped."""
@@ -188,14 +200,7 @@ def _read_split(name: str, path: Path, keys: tuple[str, ...], state_keys: tuple[
         except (OSError, KeyError, RuntimeError) as e:
             raise DataError(f"{name} split: {path} is corrupt ({type(e).__name__}: {e})") from None
         attrs = {k: (v.item() if hasattr(v, "item") and np.ndim(v) == 0 else v) for k, v in f["data"].attrs.items()}
-    for k, parts in obs.items():
-        shapes = {p.shape[1:] for p in parts}
-        dtypes = {p.dtype for p in parts}
-        if len(shapes) > 1 or len(dtypes) > 1:
-            raise DataError(f"{name} split: obs key {k!r} has shapes/dtypes that disagree across demos: "
-                            f"{sorted(map(str, shapes))} {sorted(map(str, dtypes))}")
-    if len({a.shape[1] for a in actions}) > 1:
-        raise DataError(f"{name} split: action dimensions disagree across demos")
+    _check_demos_agree(name, obs, actions)
     lengths_arr = np.asarray(lengths, dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(lengths_arr)[:-1]]).astype(np.int64)
     cat = {k: np.concatenate(v) for k, v in obs.items()}
