@@ -111,8 +111,8 @@ class EvalResult:
 
 
 class Task(abc.ABC):
-    """A synthetic task. Subclasses set `name`, an `Options` dataclass, `data_config`, `evaluate`, and either
-    `make_demo` (one demo per job, the template's synthesis loop) or `synthesize` itself."""
+    """A synthetic task. Subclasses set `name`, an `Options` dataclass, `data_config`, `evaluate`, and
+    `make_demo` (one demo per job), or `split_demos` where a split's demos share one generator."""
 
     name: ClassVar[str]
     Options: ClassVar[type]
