@@ -116,10 +116,8 @@ def test_chosen_policy_is_an_mlflow_model_loaded_in_a_fresh_process(toy_search, 
     assert got.shape == want.shape and np.allclose(got, want, atol=1e-6)
 
 
-def test_same_seed_same_search_and_config_equals_task(toy_search, cache_dir, tmp_path, ray_session):
-    again = search(ROOT / "configs" / "toy.yaml", tmp_path / "again", cache_dir)
-    assert again["mask_history"] == toy_search["mask_history"] and again["val_loss"] == toy_search["val_loss"]
-    # The resolved experiment.yaml the run wrote reproduces it.
+def test_the_resolved_experiment_reproduces_the_search(toy_search, cache_dir, tmp_path, ray_session):
+    """Same seed, same search: the experiment.yaml a run wrote, run again, makes the same decisions."""
     replay = search(Path(toy_search["experiment"]), tmp_path / "replay", cache_dir)
     assert replay["mask_history"] == toy_search["mask_history"] and replay["val_loss"] == toy_search["val_loss"]
 

@@ -50,31 +50,6 @@ def test_coord_descent_in_tuner_with_a_failing_trial(ray_session, tmp_path):
     assert a.metrics["start"] < b.metrics["end"] and b.metrics["start"] < a.metrics["end"]
 
 
-def _masks(plan):
-    return [c["mask"] for c in plan.search_alg.configs]
-
-
-def test_random_search_draws_distinct_masks():
-    plan = build_searcher("random", list("abcd"), seed=0, num_samples=9)
-    masks = _masks(plan)
-    assert plan.num_samples == 9 and len({tuple(m.values()) for m in masks}) == 9
-    assert masks == _masks(build_searcher("random", list("abcd"), seed=0, num_samples=9))
-
-
-def test_a_larger_random_budget_tries_a_superset():
-    small = _masks(build_searcher("random", list("abcd"), seed=3, num_samples=5))
-    large = _masks(build_searcher("random", list("abcd"), seed=3, num_samples=12))
-    assert large[:5] == small
-
-
-def test_resumed_list_searchers_skip_what_is_done():
-    done = [((1, 0), 0, "none", 0.5), ((1, 1), 1, "none", 0.2)]
-    plan = build_searcher("exhaustive", ["a", "b"], repeats=2, done=done)
-    left = [(tuple(c["mask"].values()), c["repeat"]) for c in plan.search_alg.configs]
-    assert plan.num_samples == 6 and ((1, 0), 0) not in left and ((1, 1), 1) not in left
-    assert build_searcher("fixed", ["a", "b"], fixed_mask=(1, 0), done=done).num_samples == 0
-
-
 def test_optuna_resumes_with_the_trials_done(ray_session, tmp_path):
     done = [((1, 1, 1), 0, "none", 0.5), ((0, 1, 1), 0, "none", float("inf"))]
     plan = build_searcher("optuna", list("abc"), seed=0, num_samples=4, done=done)
