@@ -28,6 +28,7 @@ test: setup
 
 lint: setup
 	$(BIN)/ruff check mil_tune searchers trainables tests bench
+	$(BIN)/mypy
 
 clean:
 	rm -rf runs .pytest_cache

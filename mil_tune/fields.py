@@ -8,10 +8,12 @@ unknown keys, wrong types and values out of range are refused where the value is
 
 from __future__ import annotations
 
+from dataclasses import field
 from typing import Annotated, Any, TypeVar
 
-from pydantic import ConfigDict, Field
+from pydantic import ConfigDict, Field, PrivateAttr
 from pydantic.dataclasses import dataclass
+from typing_extensions import dataclass_transform  # typing's from Python 3.11
 
 T = TypeVar("T")
 
@@ -25,6 +27,7 @@ Fraction = Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)]
 SPEC_CONFIG = ConfigDict(extra="forbid", arbitrary_types_allowed=False)
 
 
+@dataclass_transform(frozen_default=True, field_specifiers=(field, Field, PrivateAttr))
 def spec(cls: type[T]) -> type[T]:
     """A frozen, validated dataclass that refuses unknown keys."""
     return dataclass(frozen=True, config=SPEC_CONFIG)(cls)  # type: ignore[return-value]

@@ -70,7 +70,7 @@ def connect_ray(resources: ResourcesSpec, key: Path) -> dict[str, float]:
     from mil_tune.reaper import ray_dir, reap, start_watchdog
 
     if not ray.is_initialized():
-        common = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.ERROR,
+        common: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.ERROR,
                   "configure_logging": True}
         if resources.address:
             with _native_stderr_held() as held:
@@ -125,7 +125,8 @@ def fit(prepared: Prepared, run: RunDir, plan: SearchPlan, callbacks: Sequence[A
                                   callbacks=list(callbacks),
                                   failure_config=tune.FailureConfig(max_failures=MAX_FAILURES, fail_fast=False),
                                   checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
-    results = list(tuner.fit())
+    grid = tuner.fit()
+    results = [grid[i] for i in range(len(grid))]  # a ResultGrid is indexed, not iterable to a type checker
     unfinished = any(r.error is None and not (r.metrics or {}).get("done") for r in results)
     return not unfinished and plan.complete(len(results))
 
