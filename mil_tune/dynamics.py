@@ -34,6 +34,15 @@ class ForwardModel(nn.Module):
     data's range allows, which still ranks it last."""
 
     MARGIN = 0.1
+    # buffers (register_buffer), declared for the type checker
+    s_mean: torch.Tensor
+    s_std: torch.Tensor
+    a_mean: torch.Tensor
+    a_std: torch.Tensor
+    d_std: torch.Tensor
+    key_scale: torch.Tensor
+    s_min: torch.Tensor
+    s_max: torch.Tensor
 
     def __init__(self, state_keys: Sequence[str], key_dims: Sequence[int], action_dim: int, hidden: int = 256,
                  stats: dict[str, np.ndarray] | None = None) -> None:

@@ -278,12 +278,14 @@ def load_dataset(config: DataConfig, splits: Iterable[str] = ("train", "val"), s
     ref = loaded["train"] if "train" in loaded else next(iter(loaded.values()))
     features = _features(config, ref)
     _check_agreement(loaded, ref, features)
-    if need_labels and "val" in loaded and loaded["val"].success is None:
-        raise DataError(f"validation loss 'dynamics_aug' needs a 'success' attribute (0 or 1) on every demo of "
-                        f"the val split ({loaded['val'].path})")
-    if need_labels and "val" in loaded and not loaded["val"].success.any():
-        raise DataError(f"validation loss 'dynamics_aug' needs successful val demos (success=1); "
-                        f"{loaded['val'].path} has none")
+    if need_labels and "val" in loaded:
+        val = loaded["val"]
+        if val.success is None:
+            raise DataError(f"validation loss 'dynamics_aug' needs a 'success' attribute (0 or 1) on every demo of "
+                            f"the val split ({val.path})")
+        if not val.success.any():
+            raise DataError(f"validation loss 'dynamics_aug' needs successful val demos (success=1); "
+                            f"{val.path} has none")
     for k in state_keys:
         if features[k].kind is not Kind.LOW_DIM:
             raise DataError(f"state key {k!r} of the dynamics loss must be low-dim, not {features[k].kind.value}")

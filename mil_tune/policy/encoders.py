@@ -71,7 +71,13 @@ class EncoderConfig:
         return getattr(self, kind.value)
 
 
-class Identity(nn.Module):
+class Encoder(nn.Module):
+    """Maps a batch of one obs key to (B, out_dim)."""
+
+    out_dim: int
+
+
+class Identity(Encoder):
     def __init__(self, feature: Feature) -> None:
         super().__init__()
         self.out_dim = feature.dim
@@ -80,7 +86,7 @@ class Identity(nn.Module):
         return x.flatten(1).float()
 
 
-class LowDimMLP(nn.Module):
+class LowDimMLP(Encoder):
     def __init__(self, feature: Feature, hidden: int) -> None:
         super().__init__()
         self.out_dim = hidden
@@ -90,7 +96,7 @@ class LowDimMLP(nn.Module):
         return self.net(x.flatten(1).float())
 
 
-class Conv(nn.Module):
+class Conv(Encoder):
     """A stack of 3x3 convolutions with LeakyReLU, then a linear feature. RGB is scaled from 0-255 to 0-1."""
 
     def __init__(self, feature: Feature, channels: tuple[int, ...], strides: tuple[int, ...], out_dim: int) -> None:
@@ -126,7 +132,7 @@ def _image_only(feature: Feature, kind: str) -> str | None:
 
 
 # type -> (what shapes it accepts, how it is built)
-ENCODERS: dict[str, tuple[Callable[[Feature, str], str | None], Callable[[Feature, object], nn.Module]]] = {
+ENCODERS: dict[str, tuple[Callable[[Feature, str], str | None], Callable[[Feature, object], Encoder]]] = {
     "identity": (_vector_only, lambda f, s: Identity(f)),
     "mlp": (_vector_only, lambda f, s: LowDimMLP(f, s.hidden)),  # type: ignore[attr-defined]
     "conv": (_image_only, lambda f, s: Conv(f, s.channels, s.strides, s.feature)),  # type: ignore[attr-defined]
@@ -142,7 +148,7 @@ def check_encoder(feature: Feature, config: EncoderConfig) -> None:
                           f"policy.encoders.{feature.kind.value} or declare the key's kind under 'kinds:'")
 
 
-def build_encoder(feature: Feature, config: EncoderConfig) -> nn.Module:
+def build_encoder(feature: Feature, config: EncoderConfig) -> Encoder:
     check_encoder(feature, config)
     enc = config.for_kind(feature.kind)
     return ENCODERS[enc.type][1](feature, enc)

@@ -76,6 +76,11 @@ class MaskedPolicy(nn.Module):
     >>> action = policy({"pos": pos, "vel": vel, "goal": goal, ...})   # batches of obs keys
     """
 
+    # buffers (register_buffer), declared for the type checker; mean_<key>/std_<key> are read with getattr
+    mask: torch.Tensor
+    act_mean: torch.Tensor
+    act_std: torch.Tensor
+
     def __init__(self, modalities: Sequence[Modality], features: Mapping[str, Feature], action_dim: int,
                  mask: Mask, config: PolicyConfig | None = None, normalizer: Normalizer | None = None,
                  continuous: bool = False) -> None:
@@ -90,9 +95,9 @@ class MaskedPolicy(nn.Module):
         self.continuous = continuous
         # ContinuousMask: sigmoid(logit) in [0, 1], learned with the policy; starts near 1 (all on).
         self.mask_logits = nn.Parameter(torch.full((len(mask),), 2.0)) if continuous else None
-        self.encoders = nn.ModuleDict({k: build_encoder(self.features[k], self.config.encoders)
-                                       for m in self.modalities for k in m.keys})
-        self.dims = [sum(self.encoders[k].out_dim for k in m.keys) for m in self.modalities]
+        encoders = {k: build_encoder(self.features[k], self.config.encoders) for m in self.modalities for k in m.keys}
+        self.encoders = nn.ModuleDict(encoders)
+        self.dims = [sum(encoders[k].out_dim for k in m.keys) for m in self.modalities]
         width = sum(self.dims)
         h = self.config.hidden
         if self.config.head == "mlp":
@@ -148,7 +153,8 @@ class MaskedPolicy(nn.Module):
         return torch.cat(parts, -1)
 
     def forward(self, obs: Mapping[str, torch.Tensor], mask: torch.Tensor | None = None,
-                state: tuple[torch.Tensor, torch.Tensor] | None = None):
+                state: tuple[torch.Tensor, torch.Tensor] | None = None
+                ) -> torch.Tensor | tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """Normalised action for a batch (MLP head), or for (B, T) sequences with the LSTM head.
 
         Returns the action in data units; the LSTM head also returns its state.

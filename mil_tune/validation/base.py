@@ -35,7 +35,8 @@ class Scorer(Protocol):
     """A built validation loss: `scorer(policy, seed, device)` is the policy's loss on D_val.
     `per_epoch`: cheap enough to be logged every epoch (a rollout in a simulator is not)."""
 
-    per_epoch: bool
+    @property
+    def per_epoch(self) -> bool: ...  # read-only: a frozen dataclass's field satisfies it
 
     def __call__(self, policy: MaskedPolicy, seed: int, device: torch.device | str = "cpu") -> float: ...
 
