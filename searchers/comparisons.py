@@ -32,7 +32,8 @@ class ListSearcher(Searcher):
         self.next = 0
         self.live: set[str] = set()
 
-    def suggest(self, trial_id: str) -> dict[str, Any] | str | None:
+    # Ray's Searcher.suggest is annotated dict | None, yet Searcher.FINISHED (a str) is how a searcher says it is done
+    def suggest(self, trial_id: str) -> dict[str, Any] | str | None:  # type: ignore[override]
         if self.next >= len(self.configs):
             return Searcher.FINISHED
         self.next += 1

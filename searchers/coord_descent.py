@@ -198,8 +198,9 @@ class CoordinateDescentSearcher(Searcher):
             raise ValueError("coordinate descent minimises a validation loss: mode must be 'min'")
         super().__init__(metric=metric, mode=mode)
         self.names = list(modalities)
-        self.settings = {"rule": rule, "eps": eps, "reuse": reuse, "repeats": repeats, "max_passes": max_passes,
-                         "seed": seed, "order": None if order is None else [self.names.index(n) for n in order]}
+        self.settings: dict[str, Any] = {
+            "rule": rule, "eps": eps, "reuse": reuse, "repeats": repeats, "max_passes": max_passes, "seed": seed,
+            "order": None if order is None else [self.names.index(n) for n in order]}
         self.state_file = str(Path(state_file).resolve()) if state_file else None
         self.live: dict[str, tuple[Mask, int]] = {}
         self._rebuild(list(told))
@@ -224,7 +225,8 @@ class CoordinateDescentSearcher(Searcher):
         self.told.append((mask, repeat, loss))
         self.algo.tell(mask, repeat, loss)
 
-    def suggest(self, trial_id: str) -> dict[str, Any] | str | None:
+    # Ray's Searcher.suggest is annotated dict | None, yet Searcher.FINISHED (a str) is how a searcher says it is done
+    def suggest(self, trial_id: str) -> dict[str, Any] | str | None:  # type: ignore[override]
         self.queue.extend(self.algo.ask())
         if not self.queue:
             return Searcher.FINISHED if self.algo.finished and not self.live else None
@@ -289,7 +291,7 @@ class CoordinateDescentPlan(SearchPlan):
         return self.search_alg.algo.finished
 
     def decisions(self) -> list[dict[str, Any]] | None:
-        return self.search_alg.summary()["mask_history"]  # type: ignore[no-any-return]
+        return self.search_alg.summary()["mask_history"]
 
     def outcome(self) -> tuple[dict[str, int], float | None, list[dict[str, Any]]] | None:
         s = self.search_alg.summary()

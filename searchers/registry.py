@@ -30,7 +30,7 @@ def searcher_builder(name: str) -> Callable[[list[str], SearchSettings], SearchP
     if name not in SEARCHERS:
         raise ValueError(f"unknown searcher {name!r}; choose one of {', '.join(SEARCHER_NAMES)}")
     module, function = SEARCHERS[name].split(":")
-    return getattr(importlib.import_module(module), function)  # type: ignore[no-any-return]
+    return getattr(importlib.import_module(module), function)
 
 
 def build_searcher(name: str, modalities: Sequence[str], **settings: Any) -> SearchPlan:
