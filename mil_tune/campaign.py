@@ -136,10 +136,12 @@ def _open_parent(c: Campaign, params: dict[str, Any]) -> None:
 
     from mil_tune.tracking import experiment_id, log_flat
 
-    c.client = MlflowClient(c.tracking.uri)
+    tracking = c.tracking
+    assert tracking.experiment is not None  # a campaign's tracking names its experiment
+    c.client = MlflowClient(tracking.uri)
     state_path = c.out / f"{c.kind}.json"
     state = json.loads(state_path.read_text()) if state_path.exists() else {}
-    exp_id = experiment_id(c.client, c.tracking.experiment, c.out / "mlartifacts")
+    exp_id = experiment_id(c.client, tracking.experiment, c.out / "mlartifacts")
     if "parent_run_id" in state:
         c.parent = state["parent_run_id"]
         c.client.update_run(c.parent, status="RUNNING")

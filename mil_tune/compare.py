@@ -15,6 +15,7 @@ command continues where it stopped. Everything is logged under one MLflow parent
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import sys
@@ -39,7 +40,11 @@ def test_each(prepared: Any, trials: Sequence[dict[str, Any]], metric: Metric) -
 
     done = [t for t in trials if t["checkpoint"]]
     if prepared.task is None:
-        values = [offline_test(prepared, [t["checkpoint"]])["offline_action_loss"] for t in done]
+        values = []
+        for t in done:
+            result = offline_test(prepared, [t["checkpoint"]])
+            assert result is not None, "your own data needs a test split to test the policies on"
+            values.append(result["offline_action_loss"])
     else:
         exp = prepared.experiment
         res = evaluate_policies(prepared.task, [t["checkpoint"] for t in done], exp.seed, exp.evaluation.episodes)
@@ -151,7 +156,7 @@ def _searches(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> No
     for name, e in runs:
         c.say(f"seed {seed}: {name} ({e.search.searcher}, validation {e.validation.loss})")
         d = c.out / f"seed{seed}" / name
-        s = c.reuse_or_run(d, lambda e=e, d=d: run_search(e, c.options(d), c.parent))
+        s = c.reuse_or_run(d, functools.partial(run_search, e, c.options(d), c.parent))
         if name in tally.methods:
             tally.methods[name]["per_seed"].append(_test_value(s, c.metric))
             tally.methods[name]["masks"].append(_mask(s))
@@ -171,7 +176,7 @@ def aggregate(exp: Experiment, names: Sequence[str], tally: Tally, metric: Metri
         vals = [x for x in r["per_seed"] if x is not None]
         methods[m] = {"mean": mean, "std": std, "per_seed": r["per_seed"], "masks": r["masks"],
                       "p_vs_MIL": None if m == "MIL" or not mil else welch_p(mil, vals)}
-    searchers = {}
+    searchers: dict[str, dict[str, Any]] = {}
     for s, r in tally.searchers.items():
         searchers[s] = {k: float(np.mean(r[k])) for k in ("trainings", "wall_s", "trainings_to_best",
                                                           "wall_s_to_best")}

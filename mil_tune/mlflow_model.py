@@ -17,9 +17,13 @@ import tempfile
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from mlflow.models import ModelSignature
+    from mlflow.types import ColSpec
 
 FLAVOUR_MODULE = "mil_tune.mlflow_model"
 
@@ -48,7 +52,7 @@ def _load_pyfunc(data_path: str) -> PolicyModel:  # MLflow's loader-module entry
     return PolicyModel(data_path)
 
 
-def _signature(policy_dir: Path):
+def _signature(policy_dir: Path) -> ModelSignature:
     from mlflow.models import ModelSignature
     from mlflow.types import Schema, TensorSpec
 
@@ -56,9 +60,10 @@ def _signature(policy_dir: Path):
     from mil_tune.policy.checkpoint import load_policy
 
     policy = load_policy(policy_dir)
-    inputs = [TensorSpec(np.dtype(np.uint8 if f.kind is Kind.RGB else np.float32), (-1, *f.shape), name=k)
-              for k, f in policy.features.items()]
-    outputs = [TensorSpec(np.dtype(np.float32), (-1, policy.action_dim), name="actions")]
+    inputs: list[ColSpec | TensorSpec] = [
+        TensorSpec(np.dtype(np.uint8 if f.kind is Kind.RGB else np.float32), (-1, *f.shape), name=k)
+        for k, f in policy.features.items()]
+    outputs: list[ColSpec | TensorSpec] = [TensorSpec(np.dtype(np.float32), (-1, policy.action_dim), name="actions")]
     return ModelSignature(Schema(inputs), Schema(outputs))
 
 

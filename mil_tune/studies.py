@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import sys
@@ -92,7 +93,9 @@ def _losses_of(session: Any, trials: list[dict[str, Any]], metric_key: str) -> l
             t["test"] = r.to_dict().get(metric_key)
     else:
         for t in done:
-            t["test"] = offline_test(p, [t["checkpoint"]])["offline_action_loss"]
+            result = offline_test(p, [t["checkpoint"]])
+            assert result is not None, "your own data needs a test split to test the policies on"
+            t["test"] = result["offline_action_loss"]
     return names
 
 
@@ -132,10 +135,9 @@ def fidelity_table(trials: Sequence[dict[str, Any]], higher_is_better: bool,
     rows = {}
     losses = list(LOSS_NAMES if losses is None else losses)
     for loss in losses:
-        values = [[t.get(loss) for t in by_mask[m]] for m in masks]
-        if any(v is None for vs in values for v in vs):
+        if any(t.get(loss) is None for m in masks for t in by_mask[m]):
             continue
-        mean = np.array([np.mean(vs) for vs in values])
+        mean = np.array([np.mean([t[loss] for t in by_mask[m]]) for m in masks])
         rho = float(stats.spearmanr(mean, test).statistic)
         best = masks[int(np.argmin(mean))]
         rows[loss] = {"spearman": None if math.isnan(rho) else rho, "best_mask": best,
@@ -210,11 +212,12 @@ def ordering(exp: Experiment, output: str | None, cache: str | None, seeds: int,
                 e = c.search_experiment(seed, searcher="coord_descent", rule="cyclic", order=order)
                 d = c.out / f"seed{seed}" / f"order{k}"
                 c.say(f"seed {seed}, order {k + 1}/{orders}: {' '.join(order)}")
-                s = c.reuse_or_run(d, lambda e=e, d=d: run_search(e, c.options(d), c.parent))
+                s = c.reuse_or_run(d, functools.partial(run_search, e, c.options(d), c.parent))
                 rows.append({"seed": seed, "order": list(order), "mask": _mask(s), "trainings": s["trainings"],
                              "test": _metric_of(s, c.metric.key)})
-        result = {"rows": rows, "per_seed": {str(sd): spread([r["test"] for r in rows if r["seed"] == sd])
-                                             for sd in range(seeds)}, "all": spread([r["test"] for r in rows])}
+        result: dict[str, Any] = {"rows": rows,
+                                  "per_seed": {str(sd): spread([r["test"] for r in rows if r["seed"] == sd])
+                                               for sd in range(seeds)}, "all": spread([r["test"] for r in rows])}
         c.publish("ordering", result, render_ordering(result, c), {"mean": result["all"]["mean"],
                                                                    "std": result["all"]["std"]})
     return result
@@ -253,10 +256,10 @@ def redundant(exp: Experiment, changes: list[tuple[str, Any]], output: str | Non
                 d = c.out / f"seed{seed}" / label
                 e = camp.search_experiment(seed, searcher="coord_descent")
                 c.say(f"seed {seed}: {label}")
-                s = c.reuse_or_run(d, lambda e=e, d=d: run_search(e, c.options(d), c.parent))
+                s = c.reuse_or_run(d, functools.partial(run_search, e, c.options(d), c.parent))
                 row[label] = {"mask": _mask(s), "modalities": s["modalities"], "test": _metric_of(s, c.metric.key)}
             rows.append(row)
-        result = {"changes": [[k, v] for k, v in changes], "rows": rows,
+        result: dict[str, Any] = {"changes": [[k, v] for k, v in changes], "rows": rows,
                   "base": spread([r["base"]["test"] for r in rows]),
                   "variant": spread([r["variant"]["test"] for r in rows])}
         c.publish("redundant", result, render_redundant(result, c), {"base.mean": result["base"]["mean"],

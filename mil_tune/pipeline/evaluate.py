@@ -13,7 +13,7 @@ from mil_tune.pipeline.prepare import Prepared
 from mil_tune.tasks import EvalResult, Task
 
 
-def _evaluate_one(task: Task, checkpoint: str, seed: int, episodes: int, env: str = "test") -> EvalResult:
+def _evaluate_one(task: Task, checkpoint: str, seed: int, episodes: int, env: str) -> EvalResult:
     import torch
 
     from mil_tune.policy import PolicyController
@@ -72,8 +72,9 @@ def test_mask(prepared: Prepared, trials: Sequence[dict[str, Any]], mask: str) -
     key = prepared.task.metric.key
     for k in ("success_rate", "mean_return", key):
         values = [p.to_dict().get(k) for p in per]
-        if all(isinstance(v, (int, float)) for v in values):
-            out[k] = float(np.mean(values))
+        numbers = [v for v in values if isinstance(v, (int, float))]
+        if len(numbers) == len(values):
+            out[k] = float(np.mean(numbers))
     out["per_repeat"] = [p.to_dict().get(key) for p in per]
     return out
 

@@ -73,11 +73,12 @@ class SearchSession:
     def fit(self, plan: SearchPlan, callbacks: Sequence[Any] = ()) -> bool:
         """Train the plan's trials; False (and the run marked interrupted) if the search was stopped.
         `callbacks`: more Tune callbacks (your own logging, say) beside the search's own."""
-        decisions = plan.decisions if plan.decisions() is not None else None
+        shown = plan.decisions()  # None: the plan does not decide step by step
+        decisions = (lambda: plan.decisions() or []) if shown is not None else None
         recorded = self.run.trials()
         records = TrialRecords(self.run.trials_file, self.names, self.run.attempt,
                                1 + max((t["index"] for t in recorded), default=0), self.opts.quiet, decisions,
-                               steps_shown=len(decisions()) if decisions else 0,
+                               steps_shown=len(shown) if shown is not None else 0,
                                storage=self.experiment.resources.storage)
         finished = tuner.fit(self.prepared, self.run, plan, [self.tracking.trial_runs, records, *callbacks])
         if not finished:
