@@ -143,7 +143,7 @@ def default_tracking_uri(output: Path) -> str:
     return f"sqlite:///{Path(output).resolve() / 'mlflow.db'}"
 
 
-def experiment_id(client: MlflowClient, name: str, artifacts: Path | None = None) -> str:
+def experiment_id(client: MlflowClient | BufferedClient, name: str, artifacts: Path | None = None) -> str:
     """The experiment's id, created on first use (artifacts beside the SQLite store, not in the cwd)."""
     exp = client.get_experiment_by_name(name)
     if exp is not None:
@@ -159,7 +159,7 @@ def _metric(key: str, value: Any, step: int, ts: int) -> Metric | None:
     return Metric(key, v, ts, step) if math.isfinite(v) else None
 
 
-def log_flat(client: MlflowClient, run_id: str, metrics: dict[str, Any] | None = None,
+def log_flat(client: MlflowClient | BufferedClient, run_id: str, metrics: dict[str, Any] | None = None,
              params: dict[str, Any] | None = None, step: int = 0) -> None:
     ts = int(time.time() * 1000)
     ms = [m for k, v in (metrics or {}).items() if (m := _metric(k, v, step, ts)) is not None]
@@ -277,8 +277,8 @@ class MlflowTrialRuns(Callback):
         self.close_all()
 
 
-def open_parent(client: MlflowClient, experiment: str, name: str, nested_in: str | None, tags: dict[str, str],
-                params: dict[str, Any]) -> str:
+def open_parent(client: MlflowClient | BufferedClient, experiment: str, name: str, nested_in: str | None,
+                tags: dict[str, str], params: dict[str, Any]) -> str:
     """A search's parent run (itself a child of `nested_in`, a comparison's run, where given)."""
     if nested_in:
         tags = {**tags, "mlflow.parentRunId": nested_in}
@@ -287,7 +287,7 @@ def open_parent(client: MlflowClient, experiment: str, name: str, nested_in: str
     return run_id
 
 
-def close_stale_children(client: MlflowClient, experiment: str, parent: str) -> int:
+def close_stale_children(client: MlflowClient | BufferedClient, experiment: str, parent: str) -> int:
     """End (KILLED) the child runs an interrupted attempt left RUNNING; returns how many."""
     stale = client.search_runs([experiment], f"tags.mlflow.parentRunId = '{parent}' and attributes.status = "
                                "'RUNNING'", max_results=10000)
@@ -296,7 +296,8 @@ def close_stale_children(client: MlflowClient, experiment: str, parent: str) -> 
     return len(stale)
 
 
-def log_search(client: MlflowClient, run_id: str, summary: dict[str, Any], artifacts: Sequence[Path]) -> None:
+def log_search(client: MlflowClient | BufferedClient, run_id: str, summary: dict[str, Any],
+               artifacts: Sequence[Path]) -> None:
     """The outcome on the parent run: the mask and loss at each outer step, the final mask, test success."""
     names = summary["modalities"]
     for i, step in enumerate(summary["mask_history"]):
@@ -315,7 +316,7 @@ def close_parent(client: Any, run_id: str, status: str) -> None:
     client.set_terminated(run_id, status)
 
 
-def reopen_parent(client: MlflowClient, run_id: str) -> None:
+def reopen_parent(client: MlflowClient | BufferedClient, run_id: str) -> None:
     client.update_run(run_id, status="RUNNING")
     client.set_tag(run_id, "resumed", "true")
 
