@@ -85,7 +85,7 @@ def _to_best(summary: dict[str, Any]) -> tuple[int, float]:
     for i, t in enumerate(rows):
         if t["mask"] == final:
             return i + 1, float(t["ended"] - summary["started_at"])
-    return summary["trainings"], float(summary["wall_s"])
+    return summary["trainings"] + summary.get("from_store", 0), float(summary["wall_s"])
 
 
 def welch_p(a: Sequence[float], b: Sequence[float]) -> float | None:
@@ -117,7 +117,8 @@ class Tally:
     def add_search(self, name: str, s: dict[str, Any], metric: Metric) -> None:
         n_best, w_best = _to_best(s)
         row = self.searchers[name]
-        for k, v in (("trainings", s["trainings"]), ("wall_s", s["wall_s"]), ("trainings_to_best", n_best),
+        asked = s["trainings"] + s.get("from_store", 0)  # the searcher's cost, wherever its policies came from
+        for k, v in (("trainings", asked), ("wall_s", s["wall_s"]), ("trainings_to_best", n_best),
                      ("wall_s_to_best", w_best), ("masks", _mask(s)), ("test", _test_value(s, metric)),
                      ("found_oracle", s["found_oracle"])):
             row[k].append(v)

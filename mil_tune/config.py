@@ -37,6 +37,7 @@ from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
 from mil_tune.masks import MaskField
 from mil_tune.methods import CompareSpec
 from mil_tune.policy import PolicyConfig
+from mil_tune.store import StoreSpec
 from mil_tune.validation import ValidationSpec
 from searchers.registry import RULES, SEARCHER_NAMES
 
@@ -111,6 +112,7 @@ class Experiment:
     tracking: TrackingSpec = TrackingSpec()
     evaluation: EvaluationSpec = EvaluationSpec()
     compare: CompareSpec = CompareSpec()
+    store: StoreSpec = StoreSpec()
 
     @model_validator(mode="after")
     def _consistent(self) -> Experiment:

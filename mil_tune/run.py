@@ -32,7 +32,7 @@ FLAG_KEYS = {"searcher": "search.searcher", "rule": "search.rule", "reuse": "sea
              "seed": "seed", "max_concurrent": "resources.max_concurrent", "address": "resources.address",
              "gpus_per_trial": "resources.gpus_per_trial", "tracking_uri": "tracking.uri",
              "experiment": "tracking.experiment", "test_episodes": "evaluation.episodes",
-             "max_epochs": "train.max_epochs"}
+             "max_epochs": "train.max_epochs", "store": "store.enabled"}
 
 
 class Parser(argparse.ArgumentParser):
@@ -50,6 +50,8 @@ def _experiment_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rule", choices=RULES, help="coordinate rule of coord_descent")
     p.add_argument("--no-reuse", dest="reuse", action="store_const", const=False,
                    help="retrain both masks of every comparison (the paper's 2M trainings a pass)")
+    p.add_argument("--no-store", dest="store", action="store_const", const=False,
+                   help="train every policy anew (default: reuse trainings from the training store)")
     p.add_argument("--repeats", type=int, help="training seeds per mask (compared on the mean)")
     p.add_argument("--eps", type=float, help="convergence: stop when a pass changes the loss by <= eps")
     p.add_argument("--max-passes", type=int)

@@ -9,7 +9,6 @@ and a resumed search first ends (KILLED) the children its interrupted attempt le
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import math
@@ -27,6 +26,8 @@ from mlflow.entities import DatasetInput, InputTag, Metric, Param
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from ray.tune import Callback
+
+from mil_tune.store import file_digest
 
 EPOCH_METRICS = ("train_loss", "holdout_loss", "best_holdout", "val_loss")
 CONTEXTS = {"train": "training", "val": "validation", "test": "test"}
@@ -168,14 +169,6 @@ def log_flat(client: MlflowClient | BufferedClient, run_id: str, metrics: dict[s
         client.log_batch(run_id, metrics=ms[i:i + 500], params=ps[i:i + 500])
 
 
-def file_digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while chunk := f.read(1 << 20):
-            h.update(chunk)
-    return h.hexdigest()[:16]
-
-
 def dataset_inputs(splits: dict[str, Any], name: str) -> dict[str, DatasetInput]:
     """Each split (a `mil_tune.data.Split`) as an MLflow dataset input: name, content digest, source file."""
     out = {}
@@ -254,6 +247,7 @@ class MlflowTrialRuns(Callback):
             final = {f"final_{k}": result.get(k) for k in ("val_loss", "best_holdout", "best_epoch",
                                                          "train_samples_per_s")}
             log_flat(self.client, run, final, step=int(result.get("epoch", 0)))
+            self.client.set_tag(run, "from_store", str(bool(result.get("from_store"))).lower())
             if result.get("error"):
                 status = "FAILED"
                 self.client.set_tag(run, "error", str(result["error"])[:5000])
@@ -304,6 +298,7 @@ def log_search(client: MlflowClient | BufferedClient, run_id: str, summary: dict
         log_flat(client, run_id, {"step_val_loss": step["loss"],
                                   **{f"mask.{n}": int(step["kept"][j]) for j, n in enumerate(names)}}, step=i)
     final = {"val_loss": summary["val_loss"], "trials": summary["trials"], "trainings": summary["trainings"],
+             "from_store": summary.get("from_store", 0),
              "wall_s": summary["wall_s"], **{f"final_mask.{n}": b for n, b in summary["mask"].items()}}
     final.update({f"test_{k}": v for k, v in (summary["test"] or {}).items() if isinstance(v, (int, float))})
     log_flat(client, run_id, final, params={"final_mask": "".join(str(summary["mask"][n]) for n in names)},

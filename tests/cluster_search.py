@@ -47,7 +47,8 @@ def main(out: Path, cache: Path, lose_worker: bool) -> None:
     try:
         exp = load_experiment(builtin_config("toy"), [("resources.address", cluster.address),
                                                       ("resources.max_concurrent", 2),
-                                                      ("train.max_epochs", 80), ("train.patience", 80)])
+                                                      ("train.max_epochs", 80), ("train.patience", 80),
+                                                      ("store.enabled", False)])  # train, so a node can be lost
         s = run_search(exp, RunOptions(output=str(out), cache=str(cache), quiet=True),
                        callbacks=[LoseWorker()] if lose_worker else [])
         nodes = {t["node"] for t in s["trial_table"]}

@@ -54,7 +54,7 @@ def test_methods_that_cannot_run_are_refused():
 def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     out = tmp_path / "cmp"
     args = ["--task", "toy", "--seeds", "1", "--max-epochs", "25", "--output", str(out), "--cache", str(cache_dir),
-            "--quiet"]
+            "--set", f"store.path={tmp_path / 'store'}", "--quiet"]
     assert main(args) == 0
     result = json.loads((out / "comparison.json").read_text())
     assert result["task"] == "toy" and result["seeds"] == 1 and result["metric"]["key"] == "success_rate"
@@ -85,7 +85,8 @@ def test_compare_runs_the_seeds_from_first_seed(ray_session, cache_dir, tmp_path
     """A setting chosen on seeds 0..N-1 is checked on a fresh range: --first-seed 2 --seeds 1 runs seed 2."""
     out = tmp_path / "cmp"
     assert main(["--task", "toy", "--seeds", "1", "--first-seed", "2", "--methods", "BC-NoMask", "--searchers", "",
-                 "--max-epochs", "5", "--output", str(out), "--cache", str(cache_dir), "--quiet"]) == 0
+                 "--max-epochs", "5", "--output", str(out), "--cache", str(cache_dir), "--set",
+                 f"store.path={tmp_path / 'store'}", "--quiet"]) == 0
     assert [p.name for p in out.glob("seed*")] == ["seed2"]
     assert json.loads((out / "seed2/baselines/summary.json").read_text())["seed"] == 2
     result = json.loads((out / "comparison.json").read_text())

@@ -196,7 +196,7 @@ def test_kill_9_leaves_no_process_and_resume_closes_the_runs_it_left_running(tmp
 
     out = tmp_path / "run"
     proc = _cli("--task", "toy", "--output", str(out), "--cache", str(cache_dir), "--max-concurrent", "2",
-                "--set", "train.max_epochs=60", "--set", "train.patience=60")
+                "--no-store", "--set", "train.max_epochs=60", "--set", "train.patience=60")
     _wait_for_trials(out, proc, 1)
     ray_pids = set(processes_using(ray_dir(out))) | {proc.pid}
     listening = _listeners(ray_pids)
@@ -271,7 +271,8 @@ def test_search_survives_the_mlflow_server_going_away(tmp_path, cache_dir):
         _wait_healthy(port)
         out = tmp_path / "run"
         proc = _cli("--task", "toy", "--output", str(out), "--cache", str(cache_dir), "--tracking-uri",
-                    f"http://127.0.0.1:{port}", "--set", "train.max_epochs=60", "--set", "train.patience=60")
+                    f"http://127.0.0.1:{port}", "--no-store", "--set", "train.max_epochs=60", "--set",
+                    "train.patience=60")
         _wait_for_trials(out, proc, 1)
         os.killpg(server.pid, signal.SIGKILL)
         server.wait()

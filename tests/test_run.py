@@ -254,7 +254,7 @@ def _wait_for_decisions(state: Path, proc: subprocess.Popen, n: int) -> None:
 def test_interrupted_search_resumes_from_a_new_process(tmp_path, cache_dir):
     out = tmp_path / "run"
     proc = _cli("--task", "toy", "--cache", str(cache_dir), "--output", str(out), "--max-concurrent", "2",
-                start_new_session=True)
+                "--no-store", start_new_session=True)
     state = out / "search_state.json"
     _wait_for_decisions(state, proc, 2)
     os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C

@@ -22,7 +22,7 @@ def test_fidelity_on_toy(ray_session, cache_dir, tmp_path, capsys):
     out = tmp_path / "fid"
     args = ["fidelity", "--task", "toy", "--repeats", "1", "--set", "train.max_epochs=15", "--set",
             "evaluation.episodes=20", "--set", "validation.episodes=5", "--output", str(out), "--cache",
-            str(cache_dir), "--quiet"]
+            str(cache_dir), "--set", f"store.path={tmp_path / 'store'}", "--quiet"]
     assert main(args) == 0
     r = json.loads((out / "fidelity.json").read_text())
     assert len(r["masks"]) == 15 and set(r["losses"]) == {"action", "dynamics", "online"}
@@ -35,7 +35,7 @@ def test_fidelity_on_toy(ray_session, cache_dir, tmp_path, capsys):
 
 def test_ordering_and_redundant_on_toy(ray_session, cache_dir, tmp_path):
     common = ["--task", "toy", "--seeds", "1", "--set", "train.max_epochs=15", "--set", "evaluation.episodes=20",
-              "--cache", str(cache_dir), "--quiet"]
+              "--cache", str(cache_dir), "--set", f"store.path={tmp_path / 'store'}", "--quiet"]
     assert main(["ordering", *common, "--orders", "2", "--output", str(tmp_path / "ord")]) == 0
     r = json.loads((tmp_path / "ord" / "ordering.json").read_text())
     assert len(r["rows"]) == 2 and all(sorted(row["order"]) == sorted(["proprio", "goal", "goal_copy",

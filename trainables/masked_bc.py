@@ -27,6 +27,7 @@ from mil_tune.policy import MaskedPolicy, Normalizer, PolicyConfig
 from mil_tune.policy.checkpoint import load_policy as load_policy_dir
 from mil_tune.policy.checkpoint import save_policy
 from mil_tune.scores import as_loss
+from mil_tune.store import PolicyStore, fit_record, scratch_dir, store_key
 from mil_tune.validation import Scorer
 
 METRIC = "val_loss"
@@ -42,6 +43,8 @@ class SearchContext:
     scorer: Scorer  # the experiment's validation loss (`mil_tune.validation`), built on D_val
     seed: int
     normalizer: Normalizer
+    store_uri: str | None = None  # the training store (`mil_tune.store`); None: every trial trains
+    data_key: str = ""  # what every policy here depends on beyond its mask and seed (`store.data_key`)
     report_interval_s: float = 1.0  # Tune gets an epoch's metrics at most this often; all epochs come at the end
 
     @property
@@ -58,6 +61,19 @@ class SearchContext:
     def training_seed(self, repeat: int) -> int:
         """The same seed for every mask of a repeat: comparisons differ in the mask alone."""
         return int(np.random.SeedSequence([self.seed, repeat]).generate_state(1)[0])
+
+    def store(self) -> PolicyStore | None:
+        return None if self.store_uri is None else _open_store(self.store_uri)
+
+
+_STORES: dict[str, PolicyStore] = {}
+
+
+def _open_store(uri: str) -> PolicyStore:
+    """One store object per process and URI (a trial's worker opens it once, not per trial)."""
+    if uri not in _STORES:
+        _STORES[uri] = PolicyStore.open(uri)
+    return _STORES[uri]
 
 
 
@@ -97,6 +113,32 @@ class Trained:
     fit: FitResult
     val_loss: float
     seconds: float
+    from_store: bool = False  # the policy was trained before, by this or another search, and re-scored
+
+
+def _stored(context: SearchContext, key: str, seed: int, device: torch.device) -> Trained | None:
+    """The stored training of `key`, re-scored under this search's validation loss; None if not stored."""
+    store = context.store()
+    assert store is not None
+    t0 = time.perf_counter()
+    with scratch_dir() as d:
+        hit = store.get(key, Path(d))
+        if hit is None:
+            return None
+        policy = load_policy_dir(hit.policy_dir).to(device)
+    rec = hit.fit
+    result = FitResult(policy, rec["epochs"], rec["best_epoch"], rec["best_holdout"], None, rec["samples"],
+                       rec["train_s"], [EpochLog(**h) for h in rec["history"]])
+    result.val_loss = context.scorer(policy, seed, device)
+    return Trained(policy, result, as_loss(result.val_loss), time.perf_counter() - t0, from_store=True)
+
+
+def _keep(context: SearchContext, key: str, result: FitResult) -> None:
+    store = context.store()
+    assert store is not None
+    with scratch_dir() as d:
+        save_policy(result.policy, Path(d))
+        store.put(key, Path(d), fit_record(result))
 
 
 def train_one(context: SearchContext, mask: Mask, repeat: int = 0, variant: str = "none",
@@ -112,6 +154,9 @@ def train_one(context: SearchContext, mask: Mask, repeat: int = 0, variant: str 
     if variant not in VARIANTS:
         raise ValueError(f"unknown training variant {variant!r}; choose one of {', '.join(VARIANTS)}")
     seed = context.training_seed(repeat)
+    key = store_key(context.data_key, mask, variant, seed) if context.store_uri is not None else None
+    if key is not None and (hit := _stored(context, key, seed, device)) is not None:
+        return hit
     torch.manual_seed(seed)
     policy = build_policy(context, mask, variant)
     train_cfg = context.train
@@ -123,6 +168,8 @@ def train_one(context: SearchContext, mask: Mask, repeat: int = 0, variant: str 
                  device=device)
     if per_epoch_val is None:  # a costly loss (rollouts in a simulator) is measured once, on the early-stopped policy
         result.val_loss = score(result.policy, seed, device)
+    if key is not None:
+        _keep(context, key, result)
     return Trained(result.policy, result, as_loss(result.val_loss), time.perf_counter() - t0)
 
 
@@ -145,10 +192,13 @@ def _train(config: dict[str, Any], context: SearchContext, base: dict[str, Any])
 
     trained = train_one(context, context.mask_of(config), base["repeat"], base["variant"], device, on_epoch)
     result, policy = trained.fit, trained.policy
+    if trained.from_store:  # the stored curves of the inner loop; its val losses were another loss's
+        history = [{"epoch": h.epoch, "train_loss": h.train_loss, "holdout_loss": h.holdout_loss,
+                    "best_holdout": h.best_holdout} for h in result.history]
     final = {**base, "epoch": result.epochs - 1, "best_epoch": result.best_epoch,
              "best_holdout": result.best_holdout, METRIC: trained.val_loss, "trained": True, "done": True,
              "train_samples_per_s": result.samples / max(result.train_s, 1e-9), "history": history,
-             "device": str(device)}
+             "device": str(device), "from_store": trained.from_store}
     if base["variant"] == "continuous":
         final["continuous_mask"] = [float(b) for b in policy.bits().detach().cpu()]
     with tempfile.TemporaryDirectory() as d:

@@ -14,6 +14,7 @@ from mil_tune.data import DataConfig, Dataset, Modality, load_dataset
 from mil_tune.dynamics import ForwardModel
 from mil_tune.errors import ConfigError
 from mil_tune.masks import Mask, mask_dict, parse_mask
+from mil_tune.store import data_key, file_digest
 from mil_tune.tasks import Task, get_task
 from mil_tune.validation import ScoringInputs, ValidationSpec
 from trainables import SearchContext
@@ -119,6 +120,17 @@ def load(exp: Experiment, task: Task | None, cache: Path, progress: bool = True)
     return exp, dataset
 
 
+def store_uri(exp: Experiment, cache: Path) -> str | None:
+    """Where the training store lives: `store.path`, else beside the trials' storage on a cluster (every
+    node reads it), else under the dataset cache. None where the store is off."""
+    if not exp.store.enabled:
+        return None
+    if exp.store.path is not None:
+        return exp.store.path
+    storage = exp.resources.storage
+    return f"{storage.rstrip('/')}/policies" if storage else str(Path(cache).resolve() / "policies")
+
+
 def prepare(exp: Experiment, cache: Path, progress: bool = True) -> Prepared:
     """The task, data, forward model and trial context of `exp`: the validation loss is built here, from
     the registry, with what it declares it needs."""
@@ -133,7 +145,9 @@ def prepare(exp: Experiment, cache: Path, progress: bool = True) -> Prepared:
         forward, err = fit_forward_model([dataset.train, dataset.val], v.state_keys, exp.seed)
     scorer = v.build_loss().build(ScoringInputs(dataset.val, forward, task))
     context = SearchContext(dataset=dataset, policy=exp.policy, train=exp.train, scorer=scorer, seed=exp.seed,
-                            normalizer=Normalizer.fit(dataset))
+                            normalizer=Normalizer.fit(dataset), store_uri=store_uri(exp, cache),
+                            data_key=data_key(file_digest(dataset.train.path), dataset.features,
+                                              dataset.config.modalities, exp.policy, exp.train))
     return Prepared(exp, task, dataset, context, forward, err)
 
 

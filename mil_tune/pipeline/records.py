@@ -54,7 +54,8 @@ def _record(trial: Any, index: int, attempt: int, names: Sequence[str], started:
             "best_epoch": r.get("best_epoch"), "started": started, "ended": time.time(),
             "checkpoint": checkpoint_uri(ckpt, storage) if ckpt is not None and r.get("done") and not error else None,
             "node": r.get("node"), "device": r.get("device"), "retries": int(trial.num_failures),
-            "train_samples_per_s": r.get("train_samples_per_s"), "continuous_mask": r.get("continuous_mask")}
+            "train_samples_per_s": r.get("train_samples_per_s"), "continuous_mask": r.get("continuous_mask"),
+            "from_store": bool(r.get("from_store", False))}
 
 
 class TrialRecords(Callback):
@@ -109,7 +110,8 @@ def _line(row: dict[str, Any], elapsed: float) -> str:
         head += f" {row['variant']}"
     if row["error"]:
         return f"{head}  FAILED (counted as an infinite loss): {row['error']}"
-    return f"{head}  val_loss {fmt_loss(row['val_loss'], 5)}  ({row['epochs']} epochs)"
+    source = "from the store" if row.get("from_store") else f"{row['epochs']} epochs"
+    return f"{head}  val_loss {fmt_loss(row['val_loss'], 5)}  ({source})"
 
 
 def best_by_mean(trials: Sequence[dict[str, Any]]) -> tuple[str | None, float | None, list[dict[str, Any]]]:

@@ -23,7 +23,8 @@ from mil_tune.scores import fmt_loss
 from searchers import SearchPlan
 
 TRIAL_COLUMNS = ("index", "trial_id", "attempt", "mask", "repeat", "variant", "val_loss", "epochs", "error",
-                 "started", "ended", "checkpoint", "node", "device", "retries", "test", "continuous_mask")
+                 "started", "ended", "checkpoint", "node", "device", "retries", "test", "continuous_mask",
+                 "from_store")
 
 
 @dataclass
@@ -57,7 +58,9 @@ def build_summary(session: SearchSession, outcome: Outcome, test: dict[str, Any]
         "mask": mask_dict(mask, names), "oracle_mask": mask_dict(oracle, names) if oracle else None,
         "found_oracle": (mask == oracle) if oracle else None, "val_loss": outcome.val_loss,
         "validation_loss": exp.validation.loss, "metric": p.task.metric.key if p.task else "offline_action_loss",
-        "started_at": session.started, "trials": len(trials), "trainings": sum(t["trained"] for t in trials),
+        "started_at": session.started, "trials": len(trials),
+        "trainings": sum(t["trained"] and not t.get("from_store") for t in trials),
+        "from_store": sum(bool(t.get("from_store")) for t in trials),
         "failed_trials": sum(t["error"] is not None for t in trials), "retries": sum(t["retries"] for t in trials),
         "wall_s": round(session.wall_s, 2), "mask_history": outcome.history, "test": test,
         "rule": exp.search.rule if cd else None, "reuse": exp.search.reuse if cd else None,
@@ -127,7 +130,8 @@ def print_summary(s: dict[str, Any]) -> None:
     if s["oracle_mask"] is not None:
         print(f"oracle mask: {'  '.join(f'{n}={b}' for n, b in s['oracle_mask'].items())}"
               f"  -> {'found' if s['found_oracle'] else 'not found'}")
-    print(f"validation loss {fmt_loss(s['val_loss'])}; {s['trials']} trials, {s['trainings']} trainings, "
+    stored = f" ({s['from_store']} from the training store)" if s.get("from_store") else ""
+    print(f"validation loss {fmt_loss(s['val_loss'])}; {s['trials']} trials, {s['trainings']} trainings{stored}, "
           f"{s['wall_s']:.1f} s")
     t = s["test"]
     repeats = f" x {len(t['per_repeat'])} policies" if t and len(t.get("per_repeat", [])) > 1 else ""

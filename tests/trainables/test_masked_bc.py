@@ -20,7 +20,7 @@ EPOCHS = 3
 def context(cache_dir) -> SearchContext:
     """The toy task's context as a search builds it (`prepare`), with a 3-epoch inner loop. The one place this
     file builds a SearchContext."""
-    return prepare(experiment("toy", train__max_epochs=EPOCHS, train__min_epochs=1), cache_dir,
+    return prepare(experiment("toy", train__max_epochs=EPOCHS, train__min_epochs=1, store__enabled=False), cache_dir,
                    progress=False).context
 
 

@@ -1,0 +1,175 @@
+"""The training store: each trained policy kept once, by everything it depends on, for every search,
+method and study on the same data to reuse.
+
+The inner loop does not depend on the validation loss (early stopping uses held-out *training* demos) and
+the training seed depends only on the experiment's seed and the repeat, so MIL, MIL-aug, MIL-online,
+BC-NoMask and OracleMask train the same (mask, seed) policies, and so does a search re-run with another
+rule, eps or loss. A stored policy is re-scored under whichever loss the caller needs.
+
+    store = PolicyStore.open("runs/cache/policies")
+    key = store_key(data_key, mask=(1, 1, 0), variant="none", seed=1234)
+    hit = store.get(key)          # (policy, fit record) or None
+    store.put(key, policy, fit)   # atomic; a second writer of the same key is harmless
+
+An entry is a folder of files and a manifest with their SHA-256, written last: an entry whose manifest
+is missing is not there yet, and one whose files do not match it is reported, removed and retrained,
+never loaded. Policies load with `torch.load(weights_only=True)`. The root is a local path or a URI
+(`s3://`, `gs://`, `file://`) that every node of a cluster reads, through pyarrow's filesystems.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import sys
+import tempfile
+import uuid
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mil_tune.fields import spec
+
+MANIFEST = "manifest.json"
+STORE_VERSION = 1  # bump when what an entry holds changes: older entries are then not found
+
+
+@spec
+class StoreSpec:
+    """The training store: `enabled` (default on; `--no-store` turns it off for one run) and `path`, a
+    folder or URI every node reads (default: `<resources.storage>/policies` where a storage is set, else
+    `policies` under the dataset cache)."""
+
+    enabled: bool = True
+    path: str | None = None
+
+
+def file_digest(path: Path) -> str:
+    """A file's content digest (SHA-256, 16 hex digits): a split's identity in the store and in MLflow."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+def store_key(data_key: str, mask: Sequence[int], variant: str, seed: int) -> str:
+    """The entry of one training: the data and specs it was trained from (`data_key`), the mask, the
+    training variant and the training seed."""
+    blob = json.dumps({"v": STORE_VERSION, "data": data_key, "mask": [int(b) for b in mask], "variant": variant,
+                       "seed": int(seed)}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:32]
+
+
+def data_key(train_digest: str, features: Mapping[str, Any], modalities: Any, policy: Any, train: Any) -> str:
+    """What every policy of a search depends on beyond its mask and seed: the train split's content, the
+    obs features (kinds, shapes), the modalities, and the policy and inner-loop specs."""
+    def plain(x: Any) -> Any:
+        return dataclasses.asdict(x) if dataclasses.is_dataclass(x) and not isinstance(x, type) else x
+
+    blob = json.dumps({"train": train_digest, "features": {k: plain(f) for k, f in features.items()},
+                       "modalities": [plain(m) for m in modalities], "policy": plain(policy),
+                       "train_spec": plain(train)}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class Stored:
+    """A stored training: the policy's folder (read from a local copy) and its fit record."""
+
+    policy_dir: Path
+    fit: dict[str, Any]
+
+
+class PolicyStore:
+    """Trained policies by key, on a local path or any filesystem pyarrow reaches."""
+
+    def __init__(self, uri: str) -> None:
+        from pyarrow import fs as pafs
+
+        self.uri = uri
+        self.fs, self.root = pafs.FileSystem.from_uri(uri if "://" in uri else str(Path(uri).resolve()))
+        self.fs.create_dir(self.root, recursive=True)
+
+    @classmethod
+    def open(cls, uri: str | Path) -> PolicyStore:
+        return cls(str(uri))
+
+    def _path(self, *parts: str) -> str:
+        return "/".join([self.root.rstrip("/"), *parts])
+
+    def _read(self, path: str) -> bytes:
+        with self.fs.open_input_stream(path) as f:
+            return bytes(f.read())
+
+    def _write(self, path: str, data: bytes) -> None:
+        with self.fs.open_output_stream(path) as f:
+            f.write(data)
+
+    def get(self, key: str, into: Path) -> Stored | None:
+        """The entry `key` copied into the folder `into`, or None (absent, unfinished, or corrupt: a corrupt
+        entry is reported on stderr and removed, so the caller trains it again)."""
+        from pyarrow import fs as pafs
+
+        if self.fs.get_file_info(self._path(key, MANIFEST)).type != pafs.FileType.File:
+            return None
+        try:
+            manifest = json.loads(self._read(self._path(key, MANIFEST)))
+            for name, digest in manifest["files"].items():
+                data = self._read(self._path(key, name))
+                if hashlib.sha256(data).hexdigest() != digest:
+                    raise ValueError(f"{name} does not match its checksum")
+                (into / name).write_bytes(data)
+            return Stored(into, dict(manifest["fit"]))
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            print(f"mil_tune: training store: entry {key} is corrupt ({e}); removing it and training again",
+                  file=sys.stderr, flush=True)
+            self.fs.delete_dir_contents(self._path(key), missing_dir_ok=True)
+            self.fs.delete_dir(self._path(key))
+            return None
+
+    def put(self, key: str, files: Path, fit: dict[str, Any]) -> None:
+        """Store the files of folder `files` and the fit record under `key`. The entry appears whole: its
+        files go to a private folder, the manifest last, then one rename (on object stores, where a rename
+        copies, the manifest written last still marks the entry complete)."""
+        from pyarrow import fs as pafs
+
+        final = self._path(key)
+        if self.fs.get_file_info(self._path(key, MANIFEST)).type == pafs.FileType.File:
+            return  # another search stored it first: same key, same training
+        partial = self._path(f".{key}.{uuid.uuid4().hex}.partial")
+        self.fs.create_dir(partial, recursive=True)
+        digests = {}
+        for p in sorted(files.iterdir()):
+            data = p.read_bytes()
+            self._write(f"{partial}/{p.name}", data)
+            digests[p.name] = hashlib.sha256(data).hexdigest()
+        manifest = {"version": STORE_VERSION, "key": key, "files": digests, "fit": fit}
+        self._write(f"{partial}/{MANIFEST}", json.dumps(manifest).encode())
+        try:
+            self.fs.move(partial, final)
+        except OSError:  # the key appeared meanwhile (another writer): keep theirs
+            self.fs.delete_dir_contents(partial, missing_dir_ok=True)
+            self.fs.delete_dir(partial)
+
+    def __len__(self) -> int:
+        from pyarrow import fs as pafs
+
+        infos = self.fs.get_file_info(pafs.FileSelector(self.root, allow_not_found=True))
+        return sum(i.type == pafs.FileType.Directory and not i.base_name.startswith(".") for i in infos)
+
+
+def fit_record(fit: Any) -> dict[str, Any]:
+    """A `bc.FitResult` without its policy, as JSON: what a reuse reports in the trained one's place."""
+    return {"epochs": fit.epochs, "best_epoch": fit.best_epoch, "best_holdout": fit.best_holdout,
+            "samples": fit.samples, "train_s": fit.train_s,
+            "history": [dataclasses.asdict(h) | {"val_loss": None} for h in fit.history]}
+
+
+def scratch_dir() -> tempfile.TemporaryDirectory[str]:
+    return tempfile.TemporaryDirectory(prefix="mil_tune-store-")
+
+
+__all__ = ["PolicyStore", "StoreSpec", "Stored", "data_key", "file_digest", "fit_record", "scratch_dir", "store_key"]

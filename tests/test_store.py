@@ -1,0 +1,111 @@
+"""The training store: entries whole or absent, corrupt ones retrained, and searches that share trainings."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from mil_tune.store import MANIFEST, PolicyStore, file_digest, store_key
+from tests.helpers import search
+
+TOY_FAST = {"train__max_epochs": 12, "evaluation__episodes": 10, "store__enabled": True}
+
+
+def _files(tmp_path, payload: bytes = b"weights"):
+    d = tmp_path / "src"
+    d.mkdir(exist_ok=True)
+    (d / "policy.pt").write_bytes(payload)
+    return d
+
+
+def test_an_entry_round_trips_and_a_second_writer_is_harmless(tmp_path):
+    store = PolicyStore.open(tmp_path / "store")
+    key = store_key("data", (1, 0), "none", 7)
+    assert store.get(key, tmp_path) is None and len(store) == 0
+    store.put(key, _files(tmp_path), {"epochs": 3})
+    store.put(key, _files(tmp_path, b"other"), {"epochs": 9})  # same key, same training: the first one stays
+    out = tmp_path / "out"
+    out.mkdir()
+    hit = store.get(key, out)
+    assert hit is not None and hit.fit == {"epochs": 3} and (out / "policy.pt").read_bytes() == b"weights"
+    assert len(store) == 1 and not [p for p in (tmp_path / "store").iterdir() if p.name.endswith(".partial")]
+
+
+def test_keys_differ_in_every_part():
+    base = store_key("data", (1, 0), "none", 7)
+    assert len({base, store_key("other", (1, 0), "none", 7), store_key("data", (1, 1), "none", 7),
+                store_key("data", (1, 0), "dropout", 7), store_key("data", (1, 0), "none", 8)}) == 5
+    assert store_key("data", [1, 0], "none", 7) == base
+
+
+def test_a_corrupt_entry_is_reported_removed_and_missed(tmp_path, capsys):
+    store = PolicyStore.open(tmp_path / "store")
+    key = store_key("data", (1,), "none", 0)
+    store.put(key, _files(tmp_path), {"epochs": 3})
+    (tmp_path / "store" / key / "policy.pt").write_bytes(b"weightz")  # flipped bytes on disk
+    assert store.get(key, tmp_path) is None
+    assert "corrupt" in capsys.readouterr().err and not (tmp_path / "store" / key).exists()
+
+
+def test_an_unfinished_entry_is_not_there(tmp_path):
+    """A writer that died before its manifest leaves nothing a reader loads."""
+    store = PolicyStore.open(tmp_path / "store")
+    key = store_key("data", (1,), "none", 0)
+    (tmp_path / "store" / key).mkdir()
+    (tmp_path / "store" / key / "policy.pt").write_bytes(b"half")
+    assert store.get(key, tmp_path) is None
+    (tmp_path / "store" / key / MANIFEST).write_text("{not json")
+    assert store.get(key, tmp_path) is None and not (tmp_path / "store" / key).exists()
+
+
+def test_file_digest_is_the_content(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.write_bytes(b"x" * 3_000_000)
+    b.write_bytes(b"x" * 3_000_000)
+    assert file_digest(a) == file_digest(b)
+    b.write_bytes(b"x" * 2_999_999 + b"y")
+    assert file_digest(a) != file_digest(b)
+
+
+@pytest.fixture(scope="module")
+def shared_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("store-cache")
+
+
+@pytest.fixture(scope="module")
+def first(ray_session, shared_cache, tmp_path_factory):
+    """An exhaustive toy search: every mask of repeat 0 in the store."""
+    return search("toy", tmp_path_factory.mktemp("first") / "run", shared_cache, search__searcher="exhaustive",
+                  **TOY_FAST)
+
+
+def test_a_search_under_another_loss_trains_nothing_and_decides_as_a_fresh_one(first, shared_cache, tmp_path):
+    rescored = search("toy", tmp_path / "rescored", shared_cache, validation__loss="dynamics", **TOY_FAST)
+    assert first["trainings"] == first["trials"] and first["from_store"] == 0
+    assert rescored["trainings"] == 0 and rescored["from_store"] == rescored["trials"] > 0
+    assert all(t["from_store"] for t in rescored["trial_table"])
+    fresh = search("toy", tmp_path / "fresh", shared_cache, validation__loss="dynamics",
+                   **{**TOY_FAST, "store__enabled": False})
+    assert fresh["from_store"] == 0 and fresh["trainings"] == fresh["trials"]
+    assert rescored["mask_history"] == fresh["mask_history"] and rescored["val_loss"] == fresh["val_loss"]
+    assert rescored["test"] == fresh["test"]
+
+
+def test_a_search_trains_only_what_the_store_lacks(first, shared_cache, tmp_path):
+    """A second repeat of a stored mask: repeat 0 comes from the store, repeat 1 (another seed) is trained."""
+    two = search("toy", tmp_path / "two", shared_cache, search__searcher="fixed", search__repeats=2,
+                 search__mask="1100", **TOY_FAST)
+    by_repeat = {t["repeat"]: t["from_store"] for t in two["trial_table"]}
+    assert by_repeat == {0: True, 1: False} and two["trainings"] == 1 and two["from_store"] == 1
+
+
+def test_stored_policies_load_without_code(first, shared_cache):
+    """Entries hold weights and a plain spec: torch's weights-only loader reads every one."""
+    root = shared_cache / "policies"
+    entries = [p for p in root.iterdir() if (p / MANIFEST).exists()]
+    assert len(entries) >= first["trials"]
+    for entry in entries:
+        torch.load(entry / "policy.pt", map_location="cpu", weights_only=True)
+        assert json.loads((entry / MANIFEST).read_text())["fit"]["epochs"] > 0
