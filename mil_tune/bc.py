@@ -105,7 +105,8 @@ def _sample_index(split: Split, cfg: TrainConfig, seq_len: int | None) -> np.nda
     return np.concatenate(rows)
 
 
-def _batch(data: Mapping[str, torch.Tensor], keys: list[str], idx: torch.Tensor, seq: int | None):
+def _batch(data: Mapping[str, torch.Tensor], keys: list[str], idx: torch.Tensor,
+           seq: int | None) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
     if seq is None:
         return {k: data[k][idx] for k in keys}, data["actions"][idx]
     rows = idx[:, None] + torch.arange(seq, device=idx.device)[None]

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 # Quieter, leaner Tune: no TensorBoard/CSV loggers, no per-trial stdout fan-in.
 os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
@@ -24,6 +24,10 @@ os.environ.setdefault("RAY_DEDUP_LOGS", "0")
 os.environ.setdefault("PYTHONWARNINGS", "ignore::DeprecationWarning")
 
 from mil_tune.errors import ConfigError  # noqa: E402
+
+if TYPE_CHECKING:
+    from mil_tune.config import Experiment
+    from mil_tune.pipeline import RunOptions
 
 # flag -> the experiment key it sets
 FLAG_KEYS = {"searcher": "search.searcher", "rule": "search.rule", "reuse": "search.reuse",
@@ -36,7 +40,7 @@ FLAG_KEYS = {"searcher": "search.searcher", "rule": "search.rule", "reuse": "sea
 
 
 class Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2 (argparse prints usage too)
+    def error(self, message: str) -> NoReturn:  # one line, exit 2 (argparse prints usage too)
         print(f"mil_tune: error: {message}", file=sys.stderr)
         raise SystemExit(2)
 
@@ -110,7 +114,7 @@ def overrides(args: argparse.Namespace) -> list[tuple[str, Any]]:
     return out
 
 
-def experiment_from_args(args: argparse.Namespace):
+def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptions]:
     """The experiment and run options the command line asks for."""
     from pathlib import Path
 

@@ -6,6 +6,7 @@ here, and neither Ray nor MLflow has started: bad input ends the run before eith
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,7 +14,7 @@ from mil_tune.config import Experiment, TaskSpec
 from mil_tune.data import DataConfig, Dataset, Modality, load_dataset
 from mil_tune.dynamics import ForwardModel
 from mil_tune.errors import ConfigError
-from mil_tune.masks import Mask, mask_dict, parse_mask
+from mil_tune.masks import Mask, MaskSpec, mask_dict, parse_mask
 from mil_tune.store import data_key, file_digest
 from mil_tune.tasks import Task, get_task
 from mil_tune.validation import ScoringInputs, ValidationSpec
@@ -58,7 +59,7 @@ def data_config(exp: Experiment, task: Task | None, cache: Path) -> DataConfig:
     return DataConfig({s: Path(p) for s, p in exp.data.items()}, mods, exp.oracle_mask, dict(exp.kinds))
 
 
-def _masks(where: str, specs, names: list[str]) -> list[Mask]:
+def _masks(where: str, specs: Iterable[MaskSpec], names: list[str]) -> list[Mask]:
     try:
         return [parse_mask(s, names) for s in specs]
     except ConfigError as e:

@@ -118,7 +118,7 @@ def best_by_mean(trials: Sequence[dict[str, Any]]) -> tuple[str | None, float | 
     """For the comparison searchers: after each trial, the mask with the lowest mean loss so far (ties keep
     the one tried first); the last of these is the final mask. A mask with a failed repeat has mean inf."""
     by_mask: dict[str, list[float]] = {}
-    history = []
+    history: list[dict[str, Any]] = []
     for i, t in enumerate(trials):
         by_mask.setdefault(t["mask"], []).append(as_loss(t["val_loss"]))
         means = {m: (math.inf if any(math.isinf(x) for x in v) else sum(v) / len(v)) for m, v in by_mask.items()}
