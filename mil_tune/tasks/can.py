@@ -70,10 +70,10 @@ class CanOptions:
 
 # --- the simulator ----------------------------------------------------------------------------------------
 _ENV: Any = None
-_ENV_KEY: tuple[int, int] | None = None
+_ENV_KEY: tuple[int, float] | None = None
 
 
-def _env(o: CanOptions):
+def _env(o: CanOptions) -> Any:  # a robosuite environment
     global _ENV, _ENV_KEY
     key = (os.getpid(), o.sim_timestep)
     if key != _ENV_KEY:
@@ -86,7 +86,7 @@ def _env(o: CanOptions):
 ARM_BODIES = ("robot0_link", "fixed_mount0")  # the arm's links and pedestal (the gripper is drawn)
 
 
-def fast_rendering(env) -> None:
+def fast_rendering(env: Any) -> None:
     """No multisampling, reflections or shadows, and the arm's visual meshes not drawn.
 
     Software EGL (llvmpipe) pays per triangle: the Panda's link and pedestal meshes are ~175k of the scene's
@@ -107,14 +107,14 @@ def fast_rendering(env) -> None:
             model.geom_rgba[g, 3] = 0.0
 
 
-def can_geoms(env) -> tuple[int, ...]:
+def can_geoms(env: Any) -> tuple[int, ...]:
     """The can's visual geoms (the ones a camera sees)."""
     model = env.sim.model
     obj = env.objects[env.object_id]
     return tuple(model.geom_name2id(g) for g in obj.visual_geoms)
 
 
-def set_colour(env, colour: str) -> None:
+def set_colour(env: Any, colour: str) -> None:
     """A solid colour for the can: its visual geoms drop the texture material and take the rgba."""
     model = env.sim.model
     for g in can_geoms(env):
@@ -122,11 +122,11 @@ def set_colour(env, colour: str) -> None:
         model.geom_rgba[g] = COLOURS[colour]
 
 
-def render(env, size: int) -> dict[str, np.ndarray]:
+def render(env: Any, size: int) -> dict[str, np.ndarray]:
     """RGB (uint8) and metric depth (float32, H x W x 1) of both cameras, top row first."""
     from robosuite.utils.camera_utils import get_real_depth_map
 
-    out = {}
+    out: dict[str, np.ndarray] = {}
     for cam in CAMERAS:
         rgb, depth = env.sim.render(width=size, height=size, camera_name=cam, depth=True)
         depth = np.clip(get_real_depth_map(env.sim, depth), 0.0, MAX_DEPTH)
@@ -135,26 +135,26 @@ def render(env, size: int) -> dict[str, np.ndarray]:
     return out
 
 
-def can_pos(env) -> np.ndarray:
+def can_pos(env: Any) -> np.ndarray:
     obj = env.objects[env.object_id]
     return np.array(env.sim.data.get_body_xpos(obj.root_body))
 
 
-def observe(env, size: int) -> dict[str, np.ndarray]:
+def observe(env: Any, size: int) -> dict[str, np.ndarray]:
     robot = rc.robot_obs(env)
     obs = {k: robot[k] for k in PROPRIO}
     obs.update(render(env, size))
     return obs
 
 
-def pre_position(env, target: np.ndarray, steps: int = 40) -> None:
+def pre_position(env: Any, target: np.ndarray, steps: int = 40) -> None:
     """Before an episode: drive the open gripper to `target` (not rendered, not recorded)."""
     for _ in range(steps):
         eef = np.array(env.sim.data.get_site_xpos(rc.GRIP_SITE))
         env.step(np.concatenate([np.clip(GAIN * (target - eef), -1.0, 1.0), [-1.0]]))
 
 
-def reset(env, rng: np.random.Generator, o: CanOptions, colour: str) -> dict[str, np.ndarray]:
+def reset(env: Any, rng: np.random.Generator, o: CanOptions, colour: str) -> dict[str, np.ndarray]:
     """Can placed and coloured, then the gripper brought above the bin (the hand camera sees the can)."""
     rc.reset_robot(env, rc.home_qpos(env))
     xy = CAN_CENTRE + rng.uniform(-o.can_range, o.can_range, 2)
@@ -166,7 +166,7 @@ def reset(env, rng: np.random.Generator, o: CanOptions, colour: str) -> dict[str
     return observe(env, o.image_size)
 
 
-def step(env, action: np.ndarray, size: int) -> tuple[dict[str, np.ndarray], bool]:
+def step(env: Any, action: np.ndarray, size: int) -> tuple[dict[str, np.ndarray], bool]:
     a = np.clip(np.nan_to_num(np.asarray(action, np.float64).reshape(4)), -1.0, 1.0)
     _, reward, _, _ = env.step(a)
     return observe(env, size), bool(reward >= 1.0)
@@ -177,7 +177,7 @@ def _act(target: np.ndarray, eef: np.ndarray, grip: float) -> np.ndarray:
     return np.concatenate([np.clip(GAIN * (target - eef), -1.0, 1.0), [grip]]).astype(np.float32)
 
 
-def place_target(env) -> np.ndarray:
+def place_target(env: Any) -> np.ndarray:
     """The can's compartment centre (x, y), where both demonstrators put it."""
     return np.array(env.target_bin_placements[CAN_ID][:2])
 

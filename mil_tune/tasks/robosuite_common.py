@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -56,7 +57,7 @@ def controller_config(speed: float) -> dict[str, Any]:
 
 
 def make_env(name: str, speed: float, cameras: tuple[str, ...] = (), timestep: float = SIM_TIMESTEP,
-             **kwargs: Any):
+             **kwargs: Any) -> Any:  # robosuite ships no types
     """A robosuite environment with sparse reward (1 on success), no built-in horizon and a soft reset.
 
     With `cameras` it gets an offscreen renderer (the task renders them itself, see can.render).
@@ -92,7 +93,7 @@ def mat_to_quat(mat: np.ndarray) -> np.ndarray:
     return canonical_quat(T.mat2quat(np.asarray(mat, np.float64).reshape(3, 3)))
 
 
-def robot_obs(env) -> dict[str, np.ndarray]:
+def robot_obs(env: Any) -> dict[str, np.ndarray]:
     """End-effector (grip site) pose and velocities, gripper finger positions and velocities, world frame.
 
     The velocities are MuJoCo's site velocities (``get_site_xvelp``/``xvelr``): robosuite has no eef velocity
@@ -109,23 +110,23 @@ def robot_obs(env) -> dict[str, np.ndarray]:
     }
 
 
-def gripper_width(obs: dict[str, np.ndarray]) -> float:
+def gripper_width(obs: Mapping[str, np.ndarray]) -> float:
     q = obs["robot0_gripper_qpos"]
     return float(q[0] - q[1])
 
 
-def reset_robot(env, qpos: np.ndarray) -> None:
+def reset_robot(env: Any, qpos: np.ndarray) -> None:
     """Reset `env` with the arm at joint angles `qpos` (robosuite reads the public ``init_qpos``)."""
     env.robots[0].init_qpos = np.asarray(qpos, np.float64)
     env.reset()
 
 
-def home_qpos(env) -> np.ndarray:
+def home_qpos(env: Any) -> np.ndarray:
     """The Panda's default start pose (robosuite's robot model ``init_qpos``)."""
     return np.array(env.robots[0].robot_model.init_qpos, np.float64)
 
 
-def set_free_body(env, joint: str, pos: np.ndarray, quat_wxyz: np.ndarray) -> None:
+def set_free_body(env: Any, joint: str, pos: np.ndarray, quat_wxyz: np.ndarray) -> None:
     env.sim.data.set_joint_qpos(joint, np.concatenate([pos, quat_wxyz]))
     env.sim.data.set_joint_qvel(joint, np.zeros(6))
     env.sim.forward()

@@ -29,7 +29,7 @@ simulator. How the design got here, seed by seed: docs/tasks/square.md.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -82,7 +82,7 @@ _ENVS: dict[tuple[float, float, float], Any] = {}
 _ENVS_PID = -1
 
 
-def _env(speed: float, timestep: float = rc.SIM_TIMESTEP, peg_half_width: float = PEG_HALF_WIDTH):
+def _env(speed: float, timestep: float = rc.SIM_TIMESTEP, peg_half_width: float = PEG_HALF_WIDTH) -> Any:
     global _ENVS_PID
     import os
 
@@ -96,7 +96,7 @@ def _env(speed: float, timestep: float = rc.SIM_TIMESTEP, peg_half_width: float 
     return _ENVS[key]
 
 
-def set_peg_width(env, half_width: float) -> None:
+def set_peg_width(env: Any, half_width: float) -> None:
     """The square peg's cross-section (its collision and visual boxes; public MuJoCo `geom_size`)."""
     model = env.sim.model
     for g in range(model.ngeom):
@@ -104,7 +104,7 @@ def set_peg_width(env, half_width: float) -> None:
             model.geom_size[g, :2] = half_width
 
 
-def observe(env) -> dict[str, np.ndarray]:
+def observe(env: Any) -> dict[str, np.ndarray]:
     data = env.sim.data
     nut = env.nuts[env.nut_id]
     obs = {"nut_pos": np.array(data.get_body_xpos(nut.root_body), np.float32),
@@ -113,7 +113,7 @@ def observe(env) -> dict[str, np.ndarray]:
     return obs
 
 
-def reset(env, rng: np.random.Generator, o: SquareOptions, split: str) -> dict[str, np.ndarray]:
+def reset(env: Any, rng: np.random.Generator, o: SquareOptions, split: str) -> dict[str, np.ndarray]:
     """A fresh episode of environment `split`: start pose (tilt + noise) and nut pose from `rng`."""
     q = rc.home_qpos(env)
     q[4:7] += np.asarray(o.tilts[env_index(split)])
@@ -124,7 +124,7 @@ def reset(env, rng: np.random.Generator, o: SquareOptions, split: str) -> dict[s
     return observe(env)
 
 
-def step(env, action: np.ndarray) -> tuple[dict[str, np.ndarray], bool]:
+def step(env: Any, action: np.ndarray) -> tuple[dict[str, np.ndarray], bool]:
     a = np.clip(np.nan_to_num(np.asarray(action, np.float64).reshape(4)), -1.0, 1.0)
     _, reward, _, _ = env.step(a)
     return observe(env), bool(reward >= 1.0)
@@ -179,8 +179,9 @@ class ExpertController:
 
 
 # --- demos (run in worker processes) ----------------------------------------------------------------------
-def _rollout(env, start_rng_seed: list[int], o: SquareOptions, split: str, policy, noise_rng,
-             limit: int) -> tuple[list, list, list, list, bool]:
+def _rollout(env: Any, start_rng_seed: list[int], o: SquareOptions, split: str,
+             policy: Callable[[Mapping[str, np.ndarray], int, np.random.Generator], tuple[np.ndarray, np.ndarray]],
+             noise_rng: np.random.Generator, limit: int) -> tuple[list, list, list, list, bool]:
     """From the start drawn by `start_rng_seed`: (obs, recorded actions, executed, next states, success)."""
     obs = reset(env, np.random.default_rng(start_rng_seed), o, split)
     rows, recorded, executed, nexts = [], [], [], []
@@ -204,14 +205,15 @@ def _to_demo(rows: list, actions: list, nexts: list, success: bool, attrs: dict[
     return Demo.episode(rows, actions, nexts, rewards, **attrs, success=int(success))
 
 
-def _augmented(env, o: SquareOptions, split: str, start: list[int], executed: list) -> list[Demo]:
+def _augmented(env: Any, o: SquareOptions, split: str, start: list[int], executed: list) -> list[Demo]:
     """Open-loop replays of a val demo's executed actions with uniform noise (MIL-aug's S/F data)."""
     out = []
     for k in range(o.val_augment):
         alpha = o.aug_alphas[k % len(o.aug_alphas)] * o.aug_scale
         rng = np.random.default_rng([*start, 2, k])
 
-        def replay(obs, t, r, alpha=alpha):
+        def replay(obs: Mapping[str, np.ndarray], t: int, r: np.random.Generator,
+                   alpha: float = alpha) -> tuple[np.ndarray, np.ndarray]:
             a = np.clip(executed[t] + r.uniform(-alpha, alpha, 4), -1.0, 1.0).astype(np.float32)
             return a, a
 
