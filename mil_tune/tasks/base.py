@@ -132,7 +132,7 @@ class Task(abc.ABC):
             raise ConfigError(f"task {self.name!r} has no option {unknown[0]!r}; options: "
                               f"{', '.join(sorted(fields))}")
         try:
-            self.options = TypeAdapter(self.Options).validate_python(options)
+            self.options: Any = TypeAdapter(self.Options).validate_python(options)  # subclasses declare its type
         except ValidationError as e:
             err = e.errors()[0]
             key = ".".join(str(k) for k in err["loc"])

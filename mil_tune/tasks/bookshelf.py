@@ -375,8 +375,8 @@ def read_label(side_image: np.ndarray) -> int:
     """Which label colour the side image shows most pixels of."""
     img = side_image.reshape(-1, 3).astype(np.float32) / 255.0
     counts = []
-    for c in LABEL_COLOURS:
-        c = np.asarray(c, np.float32)
+    for colour in LABEL_COLOURS:
+        c = np.asarray(colour, np.float32)
         # Shading scales a colour; compare chromaticity.
         chroma = img / np.maximum(img.sum(1, keepdims=True), 1e-3)
         counts.append(int((np.abs(chroma - c / c.sum()).sum(1) < 0.12).sum()))

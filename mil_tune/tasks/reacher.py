@@ -117,8 +117,11 @@ class Sim:
         os.environ.setdefault("MUJOCO_GL", "egl")  # headless; read when the first GL context is made
         import gymnasium as gym
         import mujoco
+        from gymnasium.envs.mujoco.reacher_v5 import ReacherEnv
 
-        self.env = gym.make("Reacher-v5").unwrapped
+        env = gym.make("Reacher-v5").unwrapped
+        assert isinstance(env, ReacherEnv)
+        self.env = env
         self.renderer = None
         self.pad: tuple[float, float, float] | None = None   # (x, y, radius) of the rendered pad, if any
         self.ground = mujoco.mj_name2id(self.env.model, mujoco.mjtObj.mjOBJ_GEOM, "ground")
