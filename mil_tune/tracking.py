@@ -59,6 +59,7 @@ class BufferedClient:
         self.names: dict[str, str] = {}  # run ref -> run name (for `unlogged`)
         self.dropped: list[str] = []  # writes the server refused (not a connection problem)
         self.down_until = 0.0
+        self.write_s = 0.0  # time spent sending writes: what MLflow costs the search's driver
 
     def __getattr__(self, name: str) -> Any:
         if name in self.WRITES:
@@ -86,6 +87,13 @@ class BufferedClient:
         self.pump()
 
     def _send(self, method: str, args: tuple, kw: dict) -> None:
+        t0 = time.perf_counter()
+        try:
+            self._send_now(method, args, kw)
+        finally:
+            self.write_s += time.perf_counter() - t0
+
+    def _send_now(self, method: str, args: tuple, kw: dict) -> None:
         if method == "create_run":
             ref, experiment_id = args
             self.ids[ref] = self.raw.create_run(experiment_id, **kw).info.run_id

@@ -11,6 +11,7 @@ from mil_tune.store import MANIFEST, PolicyStore, file_digest, store_key
 from tests.helpers import search
 
 TOY_FAST = {"train__max_epochs": 12, "evaluation__episodes": 10, "store__enabled": True}
+RANDOM3 = {"search__searcher": "random", "search__num_samples": 3}
 
 
 def _files(tmp_path, payload: bytes = b"weights"):
@@ -76,27 +77,29 @@ def shared_cache(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def first(ray_session, shared_cache, tmp_path_factory):
-    """An exhaustive toy search: every mask of repeat 0 in the store."""
-    return search("toy", tmp_path_factory.mktemp("first") / "run", shared_cache, search__searcher="exhaustive",
-                  **TOY_FAST)
+    """A toy search of three seeded random masks (and the oracle's among them): the store fills."""
+    return search("toy", tmp_path_factory.mktemp("first") / "run", shared_cache, **RANDOM3, **TOY_FAST)
 
 
 def test_a_search_under_another_loss_trains_nothing_and_decides_as_a_fresh_one(first, shared_cache, tmp_path):
-    rescored = search("toy", tmp_path / "rescored", shared_cache, validation__loss="dynamics", **TOY_FAST)
+    rescored = search("toy", tmp_path / "rescored", shared_cache, validation__loss="dynamics", **RANDOM3, **TOY_FAST)
     assert first["trainings"] == first["trials"] and first["from_store"] == 0
     assert rescored["trainings"] == 0 and rescored["from_store"] == rescored["trials"] > 0
     assert all(t["from_store"] for t in rescored["trial_table"])
-    fresh = search("toy", tmp_path / "fresh", shared_cache, validation__loss="dynamics",
+    fresh = search("toy", tmp_path / "fresh", shared_cache, validation__loss="dynamics", **RANDOM3,
                    **{**TOY_FAST, "store__enabled": False})
     assert fresh["from_store"] == 0 and fresh["trainings"] == fresh["trials"]
     assert rescored["mask_history"] == fresh["mask_history"] and rescored["val_loss"] == fresh["val_loss"]
+    assert {t["mask"]: t["val_loss"] for t in rescored["trial_table"]} == \
+        {t["mask"]: t["val_loss"] for t in fresh["trial_table"]}
     assert rescored["test"] == fresh["test"]
 
 
 def test_a_search_trains_only_what_the_store_lacks(first, shared_cache, tmp_path):
     """A second repeat of a stored mask: repeat 0 comes from the store, repeat 1 (another seed) is trained."""
+    mask = first["trial_table"][0]["mask"]
     two = search("toy", tmp_path / "two", shared_cache, search__searcher="fixed", search__repeats=2,
-                 search__mask="1100", **TOY_FAST)
+                 search__mask=mask, **TOY_FAST)
     by_repeat = {t["repeat"]: t["from_store"] for t in two["trial_table"]}
     assert by_repeat == {0: True, 1: False} and two["trainings"] == 1 and two["from_store"] == 1
 

@@ -97,7 +97,7 @@ def train_mask(config: dict[str, Any], context: SearchContext) -> None:
     torch.set_num_threads(1)  # trials share the machine's cores; more threads per trial only contend
     base = {"mask": "".join(str(config.get("mask", {}).get(n, "?")) for n in context.names),
             "repeat": int(config.get("repeat", 0)), "variant": str(config.get("variant", "none")),
-            "node": ray.get_runtime_context().get_node_id()}
+            "node": ray.get_runtime_context().get_node_id(), "entered": time.time()}
     try:
         _train(config, context, base)
     except Exception as e:
@@ -114,6 +114,7 @@ class Trained:
     val_loss: float
     seconds: float
     from_store: bool = False  # the policy was trained before, by this or another search, and re-scored
+    score_s: float = 0.0  # of `seconds`, in the validation loss
 
 
 def _stored(context: SearchContext, key: str, seed: int, device: torch.device) -> Trained | None:
@@ -129,8 +130,10 @@ def _stored(context: SearchContext, key: str, seed: int, device: torch.device) -
     rec = hit.fit
     result = FitResult(policy, rec["epochs"], rec["best_epoch"], rec["best_holdout"], None, rec["samples"],
                        rec["train_s"], [EpochLog(**h) for h in rec["history"]])
+    t1 = time.perf_counter()
     result.val_loss = context.scorer(policy, seed, device)
-    return Trained(policy, result, as_loss(result.val_loss), time.perf_counter() - t0, from_store=True)
+    now = time.perf_counter()
+    return Trained(policy, result, as_loss(result.val_loss), now - t0, from_store=True, score_s=now - t1)
 
 
 def _keep(context: SearchContext, key: str, result: FitResult) -> None:
@@ -162,15 +165,23 @@ def train_one(context: SearchContext, mask: Mask, repeat: int = 0, variant: str 
     train_cfg = context.train
     if variant == "dropout" and train_cfg.mask_dropout == 0:
         train_cfg = dataclasses.replace(train_cfg, mask_dropout=0.5)
-    score = context.scorer
-    per_epoch_val = (lambda p: score(p, seed, device)) if score.per_epoch else None
+    spent = [0.0]
+
+    def score(p: MaskedPolicy) -> float:
+        t = time.perf_counter()
+        try:
+            return context.scorer(p, seed, device)
+        finally:
+            spent[0] += time.perf_counter() - t
+
+    per_epoch_val = score if context.scorer.per_epoch else None
     result = fit(policy, context.dataset.train, train_cfg, seed, val_loss=per_epoch_val, on_epoch=on_epoch,
                  device=device)
     if per_epoch_val is None:  # a costly loss (rollouts in a simulator) is measured once, on the early-stopped policy
-        result.val_loss = score(result.policy, seed, device)
+        result.val_loss = score(result.policy)
     if key is not None:
         _keep(context, key, result)
-    return Trained(result.policy, result, as_loss(result.val_loss), time.perf_counter() - t0)
+    return Trained(result.policy, result, as_loss(result.val_loss), time.perf_counter() - t0, score_s=spent[0])
 
 
 def _train(config: dict[str, Any], context: SearchContext, base: dict[str, Any]) -> None:
@@ -198,7 +209,9 @@ def _train(config: dict[str, Any], context: SearchContext, base: dict[str, Any])
     final = {**base, "epoch": result.epochs - 1, "best_epoch": result.best_epoch,
              "best_holdout": result.best_holdout, METRIC: trained.val_loss, "trained": True, "done": True,
              "train_samples_per_s": result.samples / max(result.train_s, 1e-9), "history": history,
-             "device": str(device), "from_store": trained.from_store}
+             "device": str(device), "from_store": trained.from_store,
+             "timings": {"entered": base["entered"], "total_s": trained.seconds, "fit_s": result.train_s,
+                         "score_s": trained.score_s}}
     if base["variant"] == "continuous":
         final["continuous_mask"] = [float(b) for b in policy.bits().detach().cpu()]
     with tempfile.TemporaryDirectory() as d:

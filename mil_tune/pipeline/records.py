@@ -40,6 +40,16 @@ def checkpoint_uri(checkpoint: Any, storage: str | None) -> str:
     return checkpoint.path if scheme in ("", "file") else f"{scheme}://{checkpoint.path}"
 
 
+def _timings(worker: dict[str, float] | None, started: float) -> dict[str, float] | None:
+    """Where a trial's time went: start-up (the driver's start to the trainable's first line), the
+    trainable's total, the inner loop (`fit_s`) and the validation loss (`score_s`) inside it."""
+    if not worker:
+        return None
+    return {"startup_s": round(worker["entered"] - started, 3), "total_s": round(worker["total_s"], 3),
+            "fit_s": round(worker["fit_s"], 3), "score_s": round(worker["score_s"], 3),
+            "exit": round(worker["entered"] + worker["total_s"], 3)}
+
+
 def _record(trial: Any, index: int, attempt: int, names: Sequence[str], started: float,
             storage: str | None) -> dict[str, Any]:
     r = trial.last_result or {}
@@ -55,7 +65,7 @@ def _record(trial: Any, index: int, attempt: int, names: Sequence[str], started:
             "checkpoint": checkpoint_uri(ckpt, storage) if ckpt is not None and r.get("done") and not error else None,
             "node": r.get("node"), "device": r.get("device"), "retries": int(trial.num_failures),
             "train_samples_per_s": r.get("train_samples_per_s"), "continuous_mask": r.get("continuous_mask"),
-            "from_store": bool(r.get("from_store", False))}
+            "from_store": bool(r.get("from_store", False)), "timings": _timings(r.get("timings"), started)}
 
 
 class TrialRecords(Callback):

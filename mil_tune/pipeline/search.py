@@ -116,8 +116,13 @@ def run_search(exp: Any, opts: RunOptions, nested_in: str | None = None,
         outcome = decide(plan, trials, session.names)
         if session.prepared.task is not None:
             session.say(f"  evaluating mask {outcome.mask} closed-loop in the test environment")
-        summary = build_summary(session, outcome, test_mask(session.prepared, trials, outcome.mask), trials)
-        report(session, summary)
+        with session.phase("test"):
+            test = test_mask(session.prepared, trials, outcome.mask)
+        summary = build_summary(session, outcome, test, trials)
+        with session.phase("report"):
+            report(session, summary)
+        summary["timings"] = dict(session.timings)
+        write_json(session.run.path / "summary.json", summary)
         session.finish()
     if not opts.quiet:
         print_summary(summary)

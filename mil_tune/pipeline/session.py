@@ -13,6 +13,7 @@ resources) before the run directory is created, and closing ends every MLflow ru
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -38,6 +39,16 @@ class SearchSession:
     tracking: SearchTracking
     opts: RunOptions
     started: float
+    timings: dict[str, float] = dataclasses.field(default_factory=dict)  # seconds per phase, in order
+
+    @contextlib.contextmanager
+    def phase(self, name: str) -> Iterator[None]:
+        """Time a phase of the search (`summary.json`'s `timings`; `bench/default_job.py` tables them)."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[f"{name}_s"] = round(self.timings.get(f"{name}_s", 0.0) + time.perf_counter() - t0, 3)
 
     @property
     def experiment(self) -> Experiment:
@@ -80,7 +91,10 @@ class SearchSession:
                                1 + max((t["index"] for t in recorded), default=0), self.opts.quiet, decisions,
                                steps_shown=len(shown) if shown is not None else 0,
                                storage=self.experiment.resources.storage)
-        finished = tuner.fit(self.prepared, self.run, plan, [self.tracking.trial_runs, records, *callbacks])
+        mlflow_before = self.tracking.client.write_s
+        with self.phase("tune"):
+            finished = tuner.fit(self.prepared, self.run, plan, [self.tracking.trial_runs, records, *callbacks])
+        self.timings["tune_mlflow_s"] = round(self.tracking.client.write_s - mlflow_before, 3)
         if not finished:
             self.run.mark("interrupted", wall_before_s=self.wall_s)
             self.tracking.status = "KILLED"
@@ -117,12 +131,21 @@ def open_session(exp: Experiment, opts: RunOptions, nested_in: str | None = None
     check_tracking(exp.tracking.uri)
     check_address(exp.resources.address)
     check_local_gpus(exp.resources.address, exp.resources.gpus_per_trial)
+    marks = [time.perf_counter()]
+
+    def lap() -> float:  # seconds since the last lap
+        marks.append(time.perf_counter())
+        return round(marks[-1] - marks[-2], 3)
+
     prepared = prepare(exp, opts.cache_dir, progress=not opts.quiet)
+    timings = {"data_s": lap()}
     tuner.connect_ray(prepared.experiment.resources, run.path)
+    timings["ray_start_s"] = lap()
     run.create(prepared.experiment)
     tracking = open_tracking(prepared, run, nested_in)
     run.mark("running", mlflow=tracking.info)
-    session = SearchSession(prepared, run, tracking, opts, started)
+    timings["mlflow_open_s"] = lap()
+    session = SearchSession(prepared, run, tracking, opts, started, timings)
     _announce(session)
     try:
         yield session
