@@ -43,6 +43,7 @@ def trial_sums(trials: list[dict[str, Any]]) -> dict[str, float]:
 
 
 def run(cache: Path, output: Path, store: bool) -> dict[str, Any]:
+    import mil_tune.run  # noqa: F401  (the CLI's quiet Ray and Tune environment, set before they load)
     from mil_tune.config import builtin_config, load_experiment
     from mil_tune.pipeline import RunOptions, run_search
 

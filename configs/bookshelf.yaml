@@ -42,7 +42,7 @@ validation:
 
 search: {searcher: coord_descent, rule: gauss_southwell, reuse: true, repeats: 1, eps: 1.0e-6, max_passes: 5}
 
-resources: {cpus_per_trial: 1}      # gpus_per_trial: default 1 where the cluster has GPUs; max_concurrent: CPUs
+resources: {cpus_per_trial: 1}      # gpus_per_trial: default 0.5 where the cluster has GPUs; max_concurrent: CPUs
 
 evaluation: {episodes: 60}
 
