@@ -148,6 +148,8 @@ class PolicyStore:
             digests[p.name] = hashlib.sha256(data).hexdigest()
         manifest = {"version": STORE_VERSION, "key": key, "files": digests, "fit": fit}
         self._write(f"{partial}/{MANIFEST}", json.dumps(manifest).encode())
+        if self.fs.get_file_info(final).type == pafs.FileType.Directory:  # a folder left without a manifest
+            self.fs.delete_dir(final)
         try:
             self.fs.move(partial, final)
         except OSError:  # the key appeared meanwhile (another writer): keep theirs

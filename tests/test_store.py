@@ -57,6 +57,10 @@ def test_an_unfinished_entry_is_not_there(tmp_path):
     (tmp_path / "store" / key).mkdir()
     (tmp_path / "store" / key / "policy.pt").write_bytes(b"half")
     assert store.get(key, tmp_path) is None
+    store.put(key, _files(tmp_path), {"epochs": 3})  # a writer that finishes replaces what was left
+    out = tmp_path / "out"
+    out.mkdir()
+    assert (hit := store.get(key, out)) is not None and hit.fit == {"epochs": 3}
     (tmp_path / "store" / key / MANIFEST).write_text("{not json")
     assert store.get(key, tmp_path) is None and not (tmp_path / "store" / key).exists()
 
