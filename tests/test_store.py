@@ -93,7 +93,9 @@ def test_a_search_under_another_loss_trains_nothing_and_decides_as_a_fresh_one(f
     fresh = search("toy", tmp_path / "fresh", shared_cache, validation__loss="dynamics", **RANDOM3,
                    **{**TOY_FAST, "store__enabled": False})
     assert fresh["from_store"] == 0 and fresh["trainings"] == fresh["trials"]
-    assert rescored["mask_history"] == fresh["mask_history"] and rescored["val_loss"] == fresh["val_loss"]
+    # A list searcher's history follows the order its concurrent trials ended in, which nothing fixes: the
+    # decision and every mask's loss are what must agree.
+    assert rescored["mask"] == fresh["mask"] and rescored["val_loss"] == fresh["val_loss"]
     assert {t["mask"]: t["val_loss"] for t in rescored["trial_table"]} == \
         {t["mask"]: t["val_loss"] for t in fresh["trial_table"]}
     assert rescored["test"] == fresh["test"]
