@@ -20,10 +20,9 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import enum
 import types
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
@@ -33,7 +32,7 @@ from pydantic import TypeAdapter, ValidationError, model_validator
 from mil_tune.bc import TrainConfig
 from mil_tune.data import Kind
 from mil_tune.errors import ConfigError
-from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
+from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec, to_plain
 from mil_tune.masks import MaskField
 from mil_tune.methods import CompareSpec
 from mil_tune.policy import PolicyConfig
@@ -311,21 +310,6 @@ def explain(err: ValidationError, source: str, overridden: set[str] = frozenset(
 
 
 # --- writing -------------------------------------------------------------------------------------------
-def to_plain(obj: Any) -> Any:
-    """Dataclasses, tuples, enums and paths as YAML's plain mappings, lists and strings."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, Mapping):
-        return {str(k): to_plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_plain(v) for v in obj]
-    if isinstance(obj, enum.Enum):
-        return obj.value
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
-
-
 def dump_experiment(exp: Experiment, path: Path) -> Path:
     header = ("# The resolved experiment of this run: every setting, defaults included.\n"
               "# python -m mil_tune.run --config <this file> reproduces it (same seed -> same mask).\n")

@@ -8,7 +8,11 @@ unknown keys, wrong types and values out of range are refused where the value is
 
 from __future__ import annotations
 
+import dataclasses
+import enum
+from collections.abc import Mapping
 from dataclasses import field
+from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
 from pydantic import ConfigDict, Field, PrivateAttr
@@ -37,4 +41,20 @@ def field_names(cls: Any) -> list[str]:
     return list(getattr(cls, "__dataclass_fields__", {}))
 
 
-__all__ = ["Fraction", "NonNegFloat", "NonNegInt", "PosFloat", "PosInt", "field_names", "spec"]
+def to_plain(obj: Any) -> Any:
+    """Dataclasses, tuples, enums and paths as YAML's plain mappings, lists and strings."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, Mapping):
+        return {str(k): to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_plain(v) for v in obj]
+    if isinstance(obj, enum.Enum):
+        return obj.value
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+
+__all__ = ["Fraction", "NonNegFloat", "NonNegInt", "PosFloat", "PosInt", "field_names", "spec", "to_plain"]

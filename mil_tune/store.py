@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mil_tune.fields import spec
+from mil_tune.fields import spec, to_plain
 
 MANIFEST = "manifest.json"
 STORE_VERSION = 1  # bump when what an entry holds changes: older entries are then not found
@@ -66,12 +66,8 @@ def store_key(data_key: str, mask: Sequence[int], variant: str, seed: int) -> st
 def data_key(train_digest: str, features: Mapping[str, Any], modalities: Any, policy: Any, train: Any) -> str:
     """What every policy of a search depends on beyond its mask and seed: the train split's content, the
     obs features (kinds, shapes), the modalities, and the policy and inner-loop specs."""
-    def plain(x: Any) -> Any:
-        return dataclasses.asdict(x) if dataclasses.is_dataclass(x) and not isinstance(x, type) else x
-
-    blob = json.dumps({"train": train_digest, "features": {k: plain(f) for k, f in features.items()},
-                       "modalities": [plain(m) for m in modalities], "policy": plain(policy),
-                       "train_spec": plain(train)}, sort_keys=True, default=str)
+    blob = json.dumps(to_plain({"train": train_digest, "features": features, "modalities": modalities,
+                                "policy": policy, "train_spec": train}), sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 

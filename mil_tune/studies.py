@@ -60,12 +60,12 @@ def _offline_scorers(p: Any, names: Sequence[str]) -> dict[str, Any]:
     from mil_tune.validation import ScoringInputs
 
     exp = p.experiment
+    specs = {n: exp.validation.with_loss(n) for n in names if not exp.validation.with_loss(n).kind.needs_env}
     forward = p.forward_model
-    if forward is None and any(exp.validation.with_loss(n).kind.needs_forward_model for n in names):
+    if forward is None and any(s.kind.needs_forward_model for s in specs.values()):
         forward = fit_forward_model([p.dataset.train, p.dataset.val], exp.validation.state_keys, exp.seed)[0]
     inputs = ScoringInputs(p.dataset.val, forward, p.task)
-    return {n: exp.validation.with_loss(n).build_loss().build(inputs) for n in names
-            if not exp.validation.with_loss(n).kind.needs_env}
+    return {n: s.build_loss().build(inputs) for n, s in specs.items()}
 
 
 def _losses_of(session: Any, trials: list[dict[str, Any]], metric_key: str) -> list[str]:

@@ -55,10 +55,5 @@ class ValidationLoss(abc.ABC):
     def build(self, inputs: ScoringInputs) -> Scorer:
         """The scorer of this loss on the prepared data."""
 
-    @property
-    def offline(self) -> bool:
-        """Scores from recorded demos alone (no labels, no simulator): what any dataset supports."""
-        return not (self.needs_labels or self.needs_env)
-
 
 __all__ = ["Scorer", "ScoringInputs", "ValidationLoss"]
