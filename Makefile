@@ -14,14 +14,15 @@ $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -c constraints.txt -e '.[dev]'
-	$(BIN)/pip install -q -c constraints.txt --no-deps robosuite==1.5.2  # its mink pin would force numpy<2
+	$(BIN)/pip install -q -c constraints.txt --no-deps robosuite==1.5.2  # its mink pin forces numpy<2: docs/install.md
+	$(BIN)/pip install -q -c constraints.txt --no-deps lerobot-dataset==0.4.4  # the tests' LeRobot writer: docs/own_data.md
 	touch $(STAMP)
 
 run: setup
-	$(BIN)/python -m mil_tune.run --config $(CONFIG) $(ARGS)
+	$(BIN)/mil-tune run --config $(CONFIG) $(ARGS)
 
 ui: setup
-	$(BIN)/python -m mil_tune.ui $(RUN)
+	$(BIN)/mil-tune ui $(RUN)
 
 test: setup
 	$(BIN)/python -m pytest -q tests

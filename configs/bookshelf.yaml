@@ -42,13 +42,13 @@ validation:
 
 search: {searcher: coord_descent, rule: gauss_southwell, reuse: true, repeats: 1, eps: 1.0e-6, max_passes: 5}
 
-resources: {cpus_per_trial: 1}      # gpus_per_trial: default 0.5 where the cluster has GPUs; max_concurrent: CPUs
+resources: {cpus_per_trial: 1}      # gpus_per_trial: default 0.5 where the cluster has GPUs, else 0; max_concurrent: CPUs
 
 evaluation: {episodes: 60}
 
 compare:
   seeds: 5
-  methods: [BC-NoMask, MaskDropout, MaskAverage, OracleMask, ContinuousMask, MIL, MIL-online]
+  methods: [BC-NoMask, MaskDropout, MaskAverage, OracleMask, ContinuousMask, MIL-paper, MIL, MIL-online]
   searchers: [coord_descent, random, optuna]
   # The paper's real Bookshelf has only the two views and averages "both, either one": here the camera
   # bits vary with proprioception on (a policy without it cannot steer).

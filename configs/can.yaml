@@ -30,5 +30,5 @@ evaluation: {episodes: 50}
 
 compare:
   seeds: 3
-  methods: [BC-NoMask, MaskDropout, MaskAverage, OracleMask, ContinuousMask, MIL]
+  methods: [BC-NoMask, MaskDropout, MaskAverage, OracleMask, ContinuousMask, MIL-paper, MIL]
   searchers: []

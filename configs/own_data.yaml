@@ -1,19 +1,32 @@
-# Your own robomimic-style HDF5 demonstrations: a template. Copy it next to your data and edit.
+# Your own demonstrations (robomimic HDF5 or a LeRobot dataset): a template. Copy it next to your data and edit.
 #   python -m mil_tune.run --config path/to/own_data.yaml
 #   python -m mil_tune.compare --config path/to/own_data.yaml --seeds 3
 #
-# One file per environment, robomimic's layout: data/<demo>/obs/<key> (T, ...), data/<demo>/actions (T, A),
-# optionally data/<demo>/next_obs/<key>. Images uint8 HxWx3 (rgb) or HxW[x1] (depth); low-dim as float.
+# robomimic's layout: data/<demo>/obs/<key> (T, ...), data/<demo>/actions (T, A), optionally
+# data/<demo>/next_obs/<key>; rewards, dones, states, num_samples and data/@env_args load too. Images uint8
+# HxWx3 (rgb) or HxW[x1] (depth); low-dim as float. docs/own_data.md has the formats and their errors.
 # D_val should come from a *shifted* environment (another lab, operator or object set): the validation
 # loss can only expose a spurious modality where its shortcut breaks.
 name: my_robot
 
-data:                       # paths relative to this file
-  train: demos/train.hdf5
+data:                       # paths relative to this file; a split is one of three forms:
+  train: demos/train.hdf5   #   a whole HDF5 file
   val: demos/val.hdf5
   test: demos/test.hdf5     # optional: reported as the offline action loss of the chosen policy
+  # One robomimic file, its splits named by filter keys (mask/<key>: arrays of demo names). On robomimic's
+  # multi-human datasets the keys name operators by quality: train on some, validate on others, and D_val
+  # is shifted for free (a modality that only recognises an operator's habits stops helping there);
+  # train/valid split every operator's demos at random (held out, not shifted):
+  #   train: {file: demos/multi_operator.hdf5, filter_key: better}
+  #   val: {file: demos/multi_operator.hdf5, filter_key: worse}
+  #   test: {file: demos/multi_operator.hdf5, filter_key: okay}
+  # A LeRobot (v3.0) dataset's episodes, a list or "start:stop" (either end open):
+  #   train: {lerobot: datasets/my_robot, episodes: "0:40"}
+  #   val: {lerobot: datasets/my_robot_other_table}
+  # A val split sharing a demo with train, or a test split sharing one with either, is refused.
 
 modalities:                 # one mask bit per modality; a modality groups obs keys
+  # (LeRobot: features, e.g. [observation.images.wrist], or named components, ["observation.state[x,y,z]"])
   proprio: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]
   object: [object]
   rgb_agentview: [agentview_image]
@@ -49,7 +62,7 @@ search:
 
 resources:
   cpus_per_trial: 1
-  gpus_per_trial: null      # default: 1 where the cluster has GPUs
+  gpus_per_trial: null      # default: 0.5 where the cluster has GPUs (a pair of masks shares one), else 0
   max_concurrent: null      # default: the CPUs Ray sees
   address: null             # a Ray cluster (ray://host:10001 or host:6379); default: local Ray
 

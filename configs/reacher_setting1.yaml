@@ -31,5 +31,5 @@ evaluation: {episodes: 50}  # the test metric: mean episode reward (and success:
 
 compare:
   seeds: 5
-  methods: [BC-NoMask, MaskDropout, MaskAverage, OracleMask, ContinuousMask, MIL, MIL-online]
+  methods: [BC-NoMask, MaskDropout, MaskAverage, OracleMask, ContinuousMask, MIL-paper, MIL, MIL-online]
   searchers: [coord_descent, random, optuna]

@@ -30,5 +30,5 @@ evaluation: {episodes: 50}
 
 compare:
   seeds: 5
-  methods: [BC-NoMask, MaskDropout, MaskAverage, OracleMask, ContinuousMask, MIL, MIL-online]
+  methods: [BC-NoMask, MaskDropout, MaskAverage, OracleMask, ContinuousMask, MIL-paper, MIL, MIL-online]
   searchers: [coord_descent, random, optuna]

@@ -40,5 +40,5 @@ evaluation: {episodes: 50}
 
 compare:
   seeds: 3
-  methods: [BC-NoMask, MaskDropout, MaskAverage, OracleMask, ContinuousMask, MIL, MIL-aug]
+  methods: [BC-NoMask, MaskDropout, MaskAverage, OracleMask, ContinuousMask, MIL-paper, MIL, MIL-aug]
   searchers: []

@@ -29,6 +29,6 @@ evaluation: {episodes: 100}
 
 compare:
   seeds: 5
-  methods: [BC-NoMask, MaskDropout, MaskAverage, OracleMask, ContinuousMask, MIL, MIL-online]
+  methods: [BC-NoMask, MaskDropout, MaskAverage, OracleMask, ContinuousMask, MIL-paper, MIL, MIL-online]
   searchers: [coord_descent, random, optuna]
   # mask_average: unset -> five seeded draws of non-zero masks, as the paper does with many modalities

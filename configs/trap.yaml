@@ -32,5 +32,5 @@ evaluation: {episodes: 100}
 
 compare:
   seeds: 5
-  methods: [BC-NoMask, OracleMask, MIL]
+  methods: [BC-NoMask, OracleMask, MIL-paper, MIL]
   searchers: [coord_descent, random]

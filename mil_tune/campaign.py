@@ -13,12 +13,11 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from mil_tune.config import Experiment, TrackingSpec, dump_experiment
 from mil_tune.pipeline.rundir import RunOptions, resume_experiment
@@ -73,10 +72,13 @@ class Campaign:
 
     @property
     def tracking(self) -> TrackingSpec:
+        """The experiment's `tracking` section (its server, system metrics, wait), for the campaign and each
+        of its searches; by default a SQLite store in the campaign's folder, experiment mil_tune-<kind>-<task>."""
         from mil_tune.tracking import default_tracking_uri
 
-        return TrackingSpec(uri=default_tracking_uri(self.out),
-                            experiment=f"mil_tune-{self.kind}-{self.experiment.source}")
+        t = self.experiment.tracking
+        return dataclasses.replace(t, uri=t.uri or default_tracking_uri(self.out),
+                                   experiment=t.experiment or f"mil_tune-{self.kind}-{self.experiment.source}")
 
     def options(self, out: Path, resume: bool = False) -> RunOptions:
         return RunOptions(output=str(out), cache=self.plan.cache, resume=resume, quiet=True)
@@ -125,30 +127,36 @@ class Campaign:
             print(f"written: {self.out / f'{stem}.md'}, {self.out / f'{stem}.json'}")
 
 
-def spread(values: Sequence[float | None]) -> dict[str, float | None]:
-    """Mean and standard deviation of the values there are (None where there is none)."""
+def spread(values: Sequence[float | None]) -> dict[str, Any]:
+    """Mean, sample std (ddof 1) and the 95 % t-interval of the values there are (None where undefined)."""
+    from mil_tune.stats import mean_interval
+
     v = [float(x) for x in values if x is not None]
-    return {"mean": float(np.mean(v)) if v else None, "std": float(np.std(v)) if v else None}
+    if not v:
+        return {"mean": None, "std": None, "ci": None, "n": 0}
+    m = mean_interval(v)
+    std = m.std if math.isfinite(m.std) else None
+    return {"mean": m.mean, "std": std, "ci": [m.low, m.high] if m.n > 1 else None, "n": m.n}
 
 
 def _open_parent(c: Campaign, params: dict[str, Any]) -> None:
-    from mlflow.tracking import MlflowClient
-
-    from mil_tune.tracking import experiment_id, log_flat
+    """The campaign's MLflow run, created or (rerun) reopened, through a client that queues what an
+    unreachable server cannot take, as a search's does."""
+    from mil_tune.tracking import RUN_DIR_TAG, BufferedClient, experiment_id, log_flat, source_tags
 
     tracking = c.tracking
-    assert tracking.experiment is not None  # a campaign's tracking names its experiment
-    c.client = MlflowClient(tracking.uri)
+    assert tracking.uri is not None and tracking.experiment is not None  # a campaign's tracking names both
+    c.client = BufferedClient(tracking.uri)
     state_path = c.out / f"{c.kind}.json"
     state = json.loads(state_path.read_text()) if state_path.exists() else {}
-    exp_id = experiment_id(c.client, tracking.experiment, c.out / "mlartifacts")
+    exp_id = experiment_id(c.client, tracking.experiment, None if c.experiment.tracking.uri else c.out / "mlartifacts")
     if "parent_run_id" in state:
         c.parent = state["parent_run_id"]
         c.client.update_run(c.parent, status="RUNNING")
     else:
         source = c.experiment.source
-        c.parent = c.client.create_run(exp_id, run_name=f"{c.kind}-{source}",
-                                       tags={"task": source, "kind": c.kind}).info.run_id
+        tags = {**source_tags(), RUN_DIR_TAG: str(c.out), "task": source, "kind": c.kind}
+        c.parent = c.client.create_run(exp_id, run_name=f"{c.kind}-{source}", tags=tags).info.run_id
         log_flat(c.client, c.parent, params={"task": source, "modalities": ",".join(c.names), **params})
     write_json(state_path, {"parent_run_id": c.parent, "task": c.experiment.source, "kind": c.kind})
 
@@ -187,13 +195,13 @@ def _yaml_roundtrip(tree: Any) -> Any:
 def open_campaign(kind: str, plan: CampaignPlan, output: str | None = None, quiet: bool = False,
                   params: dict[str, Any] | None = None) -> Iterator[Campaign]:
     """The campaign's directory, Ray and MLflow parent run; the parent is closed however the block ends."""
-    from mil_tune.checks import check_address, check_output
+    from mil_tune.checks import check_address, check_output, check_tracking
     from mil_tune.pipeline.tuner import connect_ray
-    from mil_tune.tracking import close_parent
 
     c = Campaign(kind, plan, Path(output or f"runs/{kind}-{plan.experiment.source}").resolve(), quiet)
     check_output(c.out)
     check_same_experiment(plan.experiment, c.out)
+    check_tracking(plan.experiment.tracking.uri)
     check_address(plan.experiment.resources.address)
     connect_ray(plan.experiment.resources, c.out)
     c.out.mkdir(parents=True, exist_ok=True)  # only once the input is known to be good
@@ -207,7 +215,22 @@ def open_campaign(kind: str, plan: CampaignPlan, output: str | None = None, quie
         status = "KILLED"
         raise
     finally:
-        close_parent(c.client, c.parent, status)
+        _close_parent(c, status)
+
+
+def _close_parent(c: Campaign, status: str) -> None:
+    """End the campaign's run; what the server did not take (it went away) is said on stderr. Each search
+    of the campaign has said its own, and `python -m mil_tune.sync DIR` logs a search's directory."""
+    import sys
+
+    from mil_tune.tracking import close_parent
+
+    close_parent(c.client, c.parent, status)
+    unlogged = c.client.flush(c.experiment.tracking.wait_for_server_s)
+    if unlogged:
+        n = c.client.pending()
+        print(f"mil_tune: mlflow: {c.tracking.uri} did not take {n['metrics']} metrics, {n['params']} params and "
+              f"{n['artifacts']} files of the {c.kind} run {c.parent}", file=sys.stderr, flush=True)
 
 
 __all__ = ["OFFLINE", "Campaign", "CampaignPlan", "open_campaign", "plan_campaign", "spread"]

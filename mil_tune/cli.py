@@ -1,11 +1,35 @@
-"""What every command line shares: bad input is one line and exit 2; Ctrl-C says how to continue."""
+"""The `mil-tune` command, and what every command line shares: bad input is one line and exit 2; Ctrl-C says
+how to continue.
+
+    mil-tune run --task toy                      # = python -m mil_tune.run --task toy
+    mil-tune compare --config configs/bookshelf.yaml --seeds 5
+    mil-tune studies fidelity --task reacher_setting1
+    mil-tune ui runs/toy-coord_descent-seed0
+    mil-tune export runs/toy-coord_descent-seed0
+    mil-tune sync runs/toy-coord_descent-seed0
+
+`mil-tune COMMAND ARGS` runs `mil_tune.COMMAND`'s `main(ARGS)`; each module is imported only when its
+command runs, so `mil-tune ui` does not load torch and Ray, and `python -m mil_tune.COMMAND` stays the same
+command. `python -m mil_tune` is `mil-tune`.
+"""
 
 from __future__ import annotations
 
+import importlib
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from mil_tune.errors import MilTuneError
+
+# command -> (the module whose main(argv) runs it, what it does)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("mil_tune.run", "search the modality mask of one experiment (default configs/bookshelf.yaml)"),
+    "compare": ("mil_tune.compare", "MIL against the paper's baselines and random/Optuna searches, over seeds"),
+    "studies": ("mil_tune.studies", "when MIL can be trusted: fidelity, ordering, redundant"),
+    "ui": ("mil_tune.ui", "open a run in MLflow's UI (a lean server on 127.0.0.1)"),
+    "export": ("mil_tune.export", "write a run's mask as obs keys, robomimic and LeRobot config fragments"),
+    "sync": ("mil_tune.sync", "log to MLflow what a search could not log (its server was away)"),
+}
 
 RERUN = "rerun the same command to continue"
 
@@ -21,3 +45,45 @@ def guarded(body: Callable[[], int], on_interrupt: str = RERUN, interrupt_code: 
         if on_interrupt:
             print(f"mil_tune: interrupted; {on_interrupt}", file=sys.stderr)
         return interrupt_code
+
+
+_running: list[str] = []  # the subcommand running now (`mil-tune run`), for its parser's usage line
+
+
+def invoked_as() -> str | None:
+    """`mil-tune COMMAND` while the dispatcher runs COMMAND, else None (`python -m mil_tune.COMMAND`)."""
+    return f"mil-tune {_running[-1]}" if _running else None
+
+
+def usage() -> str:
+    """The dispatcher's help: its synopsis and one line per command."""
+    width = max(len(name) for name in COMMANDS)
+    lines = [f"usage: mil-tune {{{','.join(COMMANDS)}}} [ARGS ...]", "", "commands:"]
+    lines += [f"  {name:<{width}}  {what}" for name, (_, what) in COMMANDS.items()]
+    lines += ["", "mil-tune COMMAND --help shows a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`mil-tune COMMAND ARGS`: import the command's module (only now) and return its `main(ARGS)`. No command
+    or an unknown one is one line and the usage on stderr, exit 2, as argparse answers a bad argument."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] in ("-h", "--help"):
+        print(usage())
+        return 0
+    if args and args[0] == "--version":
+        from mil_tune import __version__
+
+        print(f"mil-tune {__version__}")
+        return 0
+    if not args or args[0] not in COMMANDS:
+        problem = "no command given" if not args else f"unknown command {args[0]!r}"
+        print(f"mil_tune: error: {problem}; choose one of {', '.join(COMMANDS)}", file=sys.stderr)
+        print(usage(), file=sys.stderr)
+        return 2
+    command: Callable[[list[str]], int] = importlib.import_module(COMMANDS[args[0]][0]).main
+    _running.append(args[0])
+    try:
+        return command(args[1:])
+    finally:
+        _running.pop()

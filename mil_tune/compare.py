@@ -17,10 +17,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import math
 import sys
 import time
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -78,6 +76,12 @@ def _test_value(summary: dict[str, Any], metric: Metric) -> float | None:
     return (summary.get("test") or {}).get(metric.key)
 
 
+def _test_episodes(summary: dict[str, Any]) -> int:
+    """The episodes behind a search's test number: each of the chosen mask's policies ran `episodes`."""
+    t = summary.get("test") or {}
+    return int(t.get("episodes", 0)) * max(1, len(t.get("per_repeat", [])))
+
+
 def _to_best(summary: dict[str, Any]) -> tuple[int, float]:
     """Trainings and wall time until the trial that first trained the final mask finished."""
     final = _mask(summary)
@@ -86,18 +90,6 @@ def _to_best(summary: dict[str, Any]) -> tuple[int, float]:
         if t["mask"] == final:
             return i + 1, float(t["ended"] - summary["started_at"])
     return summary["trainings"] + summary.get("from_store", 0), float(summary["wall_s"])
-
-
-def welch_p(a: Sequence[float], b: Sequence[float]) -> float | None:
-    """Welch's t-test p-value of a against b (None where it is undefined: one seed, or no variance)."""
-    from scipy import stats
-
-    if len(a) < 2 or len(b) < 2:
-        return None
-    with warnings.catch_warnings():  # near-constant samples: scipy warns, and the p-value says so itself
-        warnings.simplefilter("ignore", RuntimeWarning)
-        p = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
-    return None if math.isnan(p) else p
 
 
 @dataclasses.dataclass
@@ -110,7 +102,7 @@ class Tally:
 
     @classmethod
     def empty(cls, methods: Sequence[str], searchers: Sequence[str]) -> Tally:
-        return cls({m: {"per_seed": [], "masks": []} for m in methods},
+        return cls({m: {"per_seed": [], "masks": [], "episodes": []} for m in methods},
                    {s: {k: [] for k in ("trainings", "wall_s", "masks", "test", "trainings_to_best",
                                         "wall_s_to_best", "found_oracle")} for s in searchers})
 
@@ -136,6 +128,7 @@ def _baselines(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> N
         picked = [rows.get(("".join(map(str, trainings[i][0])), trainings[i][1])) for i in idx]
         values = [t["test"] for t in picked if t is not None and t.get("test") is not None]
         tally.methods[name]["per_seed"].append(float(np.mean(values)) if values else None)
+        tally.methods[name]["episodes"].append(len(values) * c.experiment.evaluation.episodes)
         cm = picked[0].get("continuous_mask") if picked and picked[0] else None
         tally.methods[name]["masks"].extend(
             ["[" + ", ".join(f"{v:.2f}" for v in cm) + "]"] if cm else [t["mask"] for t in picked if t])
@@ -147,7 +140,7 @@ def _searches(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> No
 
     exp = c.experiment
     mil_loss = METHODS["MIL"].validation(exp)  # type: ignore[misc]
-    runs = [(m.name, c.search_experiment(seed, searcher="coord_descent", loss=m.validation(exp)))
+    runs = [(m.name, c.search_experiment(seed, searcher="coord_descent", loss=m.validation(exp), **dict(m.search)))
             for m in methods if m.validation is not None]
     if "coord_descent" in tally.searchers and "MIL" not in [n for n, _ in runs]:
         runs.append(("MIL", c.search_experiment(seed, searcher="coord_descent", loss=mil_loss)))
@@ -160,6 +153,7 @@ def _searches(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> No
         s = c.reuse_or_run(d, functools.partial(run_search, e, c.options(d), c.parent))
         if name in tally.methods:
             tally.methods[name]["per_seed"].append(_test_value(s, c.metric))
+            tally.methods[name]["episodes"].append(_test_episodes(s))
             tally.methods[name]["masks"].append(_mask(s))
         if name == "MIL":
             tally.mil.append(s)
@@ -168,15 +162,30 @@ def _searches(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> No
             tally.add_search(searcher, s, c.metric)
 
 
-def aggregate(exp: Experiment, names: Sequence[str], tally: Tally, metric: Metric) -> dict[str, Any]:
-    mil = [x for x in tally.methods.get("MIL", {}).get("per_seed", []) if x is not None]
-    methods = {}
+def method_rows(tally: Tally, metric: Metric) -> dict[str, dict[str, Any]]:
+    """Per method: mean, sample std and 95 % CI over seeds; per seed, the Wilson interval of a success rate;
+    against MIL, the paired t-test over the seeds both have, Holm-corrected across the methods."""
+    from mil_tune.stats import holm, paired_difference, wilson_interval
+
+    mil = tally.methods.get("MIL", {}).get("per_seed", [])
+    rows: dict[str, dict[str, Any]] = {}
     for m, r in tally.methods.items():
-        sp = spread(r["per_seed"])
-        mean, std = sp["mean"], sp["std"]
-        vals = [x for x in r["per_seed"] if x is not None]
-        methods[m] = {"mean": mean, "std": std, "per_seed": r["per_seed"], "masks": r["masks"],
-                      "p_vs_MIL": None if m == "MIL" or not mil else welch_p(mil, vals)}
+        row = {**spread(r["per_seed"]), "per_seed": r["per_seed"], "masks": r["masks"], "episodes": r["episodes"]}
+        if metric.key == "success_rate":
+            row["per_seed_ci"] = [None if v is None or not n else list(wilson_interval(round(v * n), n))
+                                  for v, n in zip(r["per_seed"], r["episodes"])]
+        pairs = [(a, b) for a, b in zip(mil, r["per_seed"]) if a is not None and b is not None]
+        if m != "MIL" and len(pairs) >= 2:
+            d = paired_difference([a for a, _ in pairs], [b for _, b in pairs], 0.95)
+            row["vs_MIL"] = {"seeds": d.n, "diff": d.mean, "ci": [d.low, d.high], "p": d.p}
+        rows[m] = row
+    tested = [m for m, row in rows.items() if "vs_MIL" in row]
+    for m, adjusted in zip(tested, holm([rows[m]["vs_MIL"]["p"] for m in tested])):
+        rows[m]["vs_MIL"].update(p_holm=adjusted, significant=adjusted < 0.05)
+    return rows
+
+
+def aggregate(exp: Experiment, names: Sequence[str], tally: Tally, metric: Metric) -> dict[str, Any]:
     searchers: dict[str, dict[str, Any]] = {}
     for s, r in tally.searchers.items():
         searchers[s] = {k: float(np.mean(r[k])) for k in ("trainings", "wall_s", "trainings_to_best",
@@ -189,7 +198,7 @@ def aggregate(exp: Experiment, names: Sequence[str], tally: Tally, metric: Metri
             "modalities": list(names),
             "metric": dataclasses.asdict(metric),
             "oracle_mask": "".join(str(oracle[n]) for n in names) if isinstance(oracle, dict) else None,
-            "methods": methods, "searchers": searchers}
+            "methods": method_rows(tally, metric), "searchers": searchers}
 
 
 def _masks_str(masks: Sequence[str]) -> str:
@@ -199,23 +208,37 @@ def _masks_str(masks: Sequence[str]) -> str:
     return ", ".join(f"{m}×{c}" if c > 1 else m for m, c in sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
+def _seed_cell(metric: Metric, value: float | None, ci: list[float] | None) -> str:
+    if value is None:
+        return "—"
+    return metric.show(value) + ("" if ci is None else f" [{metric.show(ci[0])}, {metric.show(ci[1])}]")
+
+
+def _method_line(m: str, row: dict[str, Any], metric: Metric) -> str:
+    std = "" if row["std"] is None else f" ± {metric.show(row['std'])}"
+    ci = "—" if row["ci"] is None else f"[{metric.show(row['ci'][0])}, {metric.show(row['ci'][1])}]"
+    cis = row.get("per_seed_ci") or [None] * len(row["per_seed"])
+    seeds = ", ".join(_seed_cell(metric, v, c) for v, c in zip(row["per_seed"], cis))
+    v = row.get("vs_MIL")
+    test = "— | — | — | —" if v is None else (
+        f"{metric.show(v['diff'])} | {v['p']:.3g} | {v['p_holm']:.3g} | {'yes' if v['significant'] else 'no'}")
+    return f"| {m} | {metric.show(row['mean'])}{std} | {ci} | {seeds} | {_masks_str(row['masks'])} | {test} |"
+
+
 def render_markdown(r: dict[str, Any]) -> str:
     metric = Metric(**r["metric"])
     first, last = r.get("first_seed", 0), r.get("first_seed", 0) + r["seeds"] - 1
-    seeds = "" if not first else f" (seed {first})" if first == last else f" (seeds {first}-{last})"
+    seeds = f" (seed {first})" if first == last else f" (seeds {first}-{last})"
+    episode_ci = " [Wilson 95 % interval over its episodes]" if metric.key == "success_rate" else ""
     lines = [f"# Masked Imitation Learning on `{r['task']}`: {r['seeds']} seed(s){seeds}", "",
              f"{metric.label} of each method ({'higher' if metric.higher_is_better else 'lower'} is better); "
              f"masks are bits in the order `{' '.join(r['modalities'])}`"
-             + (f" (oracle `{r['oracle_mask']}`)." if r["oracle_mask"] else "."), "",
-             f"| method | {metric.label} (mean ± std) | per seed | masks | p (Welch, MIL vs method) |",
-             "|---|---|---|---|---|"]
-    for m, row in r["methods"].items():
-        if row["mean"] is None:
-            continue
-        p = row["p_vs_MIL"]
-        lines.append(f"| {m} | {metric.show(row['mean'])} ± {metric.show(row['std'])} | "
-                     f"{', '.join(metric.show(x) for x in row['per_seed'])} | {_masks_str(row['masks'])} | "
-                     f"{'—' if p is None else f'{p:.3g}'} |")
+             + (f" (oracle `{r['oracle_mask']}`)." if r["oracle_mask"] else ".") + " ± is the sample std over "
+             "seeds, CI the 95 % t-interval of the mean. MIL minus each method: paired t-test over the seeds "
+             "both ran, p Holm-corrected across the methods.", "",
+             f"| method | mean ± std | 95 % CI | per seed{episode_ci} | masks | MIL − method | p (paired t) | "
+             "p (Holm) | significant at 0.05 |", "|---|---|---|---|---|---|---|---|---|"]
+    lines += [_method_line(m, row, metric) for m, row in r["methods"].items() if row["mean"] is not None]
     if r["searchers"]:
         lines += ["", "Mask searches through the same trainable (means over seeds):", "",
                   "| searcher | found oracle | trainings | trainings to best | wall s | wall s to best | "
@@ -237,7 +260,8 @@ def _plots(result: dict[str, Any], mil: list[dict[str, Any]], c: Campaign, prepa
     if rows:
         scale = 100 if metric.percent else 1
         fig, ax = plt.subplots(figsize=(1.1 * len(rows) + 2, 3.6))
-        ax.bar(range(len(rows)), [scale * r["mean"] for _, r in rows], yerr=[scale * r["std"] for _, r in rows],
+        ax.bar(range(len(rows)), [scale * r["mean"] for _, r in rows],
+               yerr=[scale * (r["std"] or 0.0) for _, r in rows],
                capsize=4, color=["tab:green" if m.startswith("MIL") else "tab:gray" for m, _ in rows])
         ax.set_xticks(range(len(rows)), [m for m, _ in rows], rotation=25, ha="right")
         ax.set_ylabel(metric.label)
@@ -305,8 +329,8 @@ def parser() -> Any:
     src.add_argument("--config", help="an experiment YAML file (default configs/bookshelf.yaml)")
     src.add_argument("--task", choices=builtin_experiments(), help="a built-in experiment: configs/<name>.yaml")
     p.add_argument("--seeds", type=int, help="how many seeds (default: compare.seeds)")
-    p.add_argument("--first-seed", type=int, help="the first seed (default 0: seeds 0..N-1); a new range "
-                   "checks a setting chosen on the old one")
+    p.add_argument("--first-seed", type=int, help="the first seed (default compare.first_seed, 100: report "
+                   "seeds, which no design choice looked at; design probes use seeds below 100)")
     p.add_argument("--methods", help=f"comma list of {', '.join(METHODS)}")
     p.add_argument("--searchers", help=f"comma list of {', '.join(COMPARE_SEARCHERS)} (empty for none)")
     p.add_argument("--output", help="default runs/compare-<name>")

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import importlib.util
+import re
 import types
 import typing
 from collections.abc import Sequence
@@ -30,7 +32,7 @@ import yaml
 from pydantic import TypeAdapter, ValidationError, model_validator
 
 from mil_tune.bc import TrainConfig
-from mil_tune.data import Kind
+from mil_tune.data import Hdf5Source, Kind, LeRobotSource, SplitSource
 from mil_tune.errors import ConfigError
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec, to_plain
 from mil_tune.masks import MaskField
@@ -38,9 +40,25 @@ from mil_tune.methods import CompareSpec
 from mil_tune.policy import PolicyConfig
 from mil_tune.store import StoreSpec
 from mil_tune.validation import ValidationSpec
-from searchers.registry import RULES, SEARCHER_NAMES
+from searchers.plan import Evidence
+from searchers.registry import DECISIONS, RULES, SEARCHER_NAMES, TIES
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"  # the experiment files of the built-in tasks
+
+def _configs_dir() -> Path | None:
+    """Where the built-in tasks' experiment files are: the package data `mil_tune.configs`, which pyproject
+    maps onto the repository's top-level configs/. Found through importlib.resources, so an editable install
+    reads the repository's files and `pip install .` the installed copy; None where the package is missing
+    (an install older than the mapping: reinstall)."""
+    from importlib import resources
+
+    try:
+        root = resources.files("mil_tune.configs")
+    except ModuleNotFoundError:
+        return None
+    return root if isinstance(root, Path) else None  # a zipped install has no folder to pass as --config
+
+
+CONFIGS = _configs_dir()  # the experiment files of the built-in tasks
 
 
 @spec
@@ -58,12 +76,29 @@ class SearchSpec:
     searcher: Literal[SEARCHER_NAMES] = "coord_descent"  # type: ignore[valid-type]
     rule: Literal[RULES] = "gauss_southwell"  # type: ignore[valid-type]  # bench/rules.py
     reuse: bool = True
-    repeats: PosInt = 1
+    decision: Literal[DECISIONS] = "sequential"  # type: ignore[valid-type]  # coord_descent: bench/decisions.py
+    min_repeats: PosInt = 2  # sequential: training seeds every candidate of a step starts with
+    max_repeats: PosInt = 4  # sequential: the cap; not separated by then is a tie
+    confidence: float = 0.8  # sequential: level of the paired t-interval that separates two masks
+    tie: Literal[TIES] = "fewer"  # type: ignore[valid-type]  # sequential: a tie keeps the mask reading fewer modalities
+    repeats: PosInt = 1  # decision mean (and the other searchers): training seeds per mask, compared on the mean
     eps: NonNegFloat = 1e-6
     max_passes: PosInt = 5
     num_samples: PosInt | None = None  # random / optuna budget; default 2M+1
     mask: MaskField | None = None  # the fixed searcher's mask
     order: tuple[str, ...] | None = None  # cyclic coord_descent: the modalities' visiting order
+
+    def evidence(self) -> Evidence:
+        """How coord_descent's steps decide: sequential paired tests, or the mean of `repeats` seeds."""
+        if self.decision == "sequential":
+            return Evidence(sequential=True, min_repeats=self.min_repeats, max_repeats=self.max_repeats,
+                            confidence=self.confidence, tie=self.tie)
+        return Evidence(min_repeats=self.repeats, max_repeats=self.repeats)
+
+
+# Half a GPU per trial where the cluster has GPUs, so that the pair of masks a comparison trains shares one GPU
+# (mil_tune.pipeline.tuner.trial_resources applies it; --gpus-per-trial and resources.gpus_per_trial set it).
+DEFAULT_GPUS_PER_TRIAL = 0.5
 
 
 @spec
@@ -71,7 +106,7 @@ class ResourcesSpec:
     """What each trial asks Ray for, and where Ray runs."""
 
     cpus_per_trial: PosFloat = 1.0
-    gpus_per_trial: NonNegFloat | None = None  # default: 1 where the cluster has GPUs, else 0
+    gpus_per_trial: NonNegFloat | None = None  # default: DEFAULT_GPUS_PER_TRIAL where the cluster has GPUs, else 0
     max_concurrent: PosInt | None = None  # default: the CPUs Ray sees / cpus_per_trial
     address: str | None = None  # a Ray cluster; default: start Ray locally
     storage: str | None = None  # the trials' checkpoints: a path or URI every node sees; default <output>/tune
@@ -79,10 +114,21 @@ class ResourcesSpec:
 
 @spec
 class TrackingSpec:
-    """MLflow: default a SQLite store in the run directory, experiment `mil_tune-<name>`."""
+    """MLflow: default a SQLite store in the run directory, experiment `mil_tune-<name>`. `system_metrics`
+    logs CPU, memory, disk and network (and GPU) use on the search's parent run (needs psutil);
+    `wait_for_server_s` is how long a search's end waits for an unreachable server before it lists what
+    was not logged (`python -m mil_tune.sync` logs it later)."""
 
     uri: str | None = None
     experiment: str | None = None
+    system_metrics: bool = False
+    wait_for_server_s: NonNegFloat = 30.0
+
+    @model_validator(mode="after")
+    def _monitor_installed(self) -> TrackingSpec:
+        if self.system_metrics and importlib.util.find_spec("psutil") is None:
+            raise ValueError("system_metrics needs psutil, which MLflow's monitor reads: pip install psutil")
+        return self
 
 
 @spec
@@ -92,6 +138,54 @@ class EvaluationSpec:
     episodes: PosInt = 50
 
 
+EPISODE_RANGE = re.compile(r"^\s*(\d*)\s*:\s*(\d*)\s*$")
+
+
+@spec
+class SplitSpec:
+    """A split given as a mapping: a robomimic HDF5 `file` and one of its `filter_key`s (``mask/<key>``),
+    or a `lerobot` dataset root and its `episodes` (a list of indices, or ``"start:stop"`` as Python slices
+    them, stop excluded, either end open: ``"0:40"``, ``"40:"``). Paths are relative to the YAML file."""
+
+    file: str | None = None
+    filter_key: str | None = None
+    lerobot: str | None = None
+    episodes: list[NonNegInt] | str | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self) -> SplitSpec:
+        if (self.file is None) == (self.lerobot is None):
+            raise ValueError("a split names either 'file' (an HDF5 file, with an optional filter_key) or 'lerobot' "
+                             "(a LeRobot dataset's root, with optional episodes)")
+        if self.filter_key is not None and self.file is None:
+            raise ValueError("filter_key names demos of a robomimic HDF5 file: give it with 'file'")
+        if self.episodes is not None and self.lerobot is None:
+            raise ValueError("episodes select from a LeRobot dataset: give them with 'lerobot'")
+        if isinstance(self.episodes, str):
+            m = EPISODE_RANGE.match(self.episodes)
+            if m is None or (m.group(1) and m.group(2) and int(m.group(2)) <= int(m.group(1))):
+                raise ValueError(f"episodes {self.episodes!r}: expected a list of indices or 'start:stop' with "
+                                 "start < stop (either may be left out)")
+        return self
+
+    def source(self) -> SplitSource:
+        """The data layer's description of this split."""
+        if self.file is not None:
+            return Hdf5Source(Path(self.file), self.filter_key)
+        assert self.lerobot is not None
+        if isinstance(self.episodes, str):
+            m = EPISODE_RANGE.match(self.episodes)
+            assert m is not None
+            return LeRobotSource(Path(self.lerobot), None, int(m.group(1) or 0),
+                                 int(m.group(2)) if m.group(2) else None)
+        return LeRobotSource(Path(self.lerobot), None if self.episodes is None else tuple(self.episodes))
+
+
+def split_sources(data: dict[str, SplitSpec | str]) -> dict[str, SplitSource]:
+    """The `data` section as the data layer reads it: a plain path is a whole HDF5 file."""
+    return {name: Path(value) if isinstance(value, str) else value.source() for name, value in data.items()}
+
+
 @spec
 class Experiment:
     """One experiment: what `python -m mil_tune.run --config FILE` runs and `experiment.yaml` records."""
@@ -99,7 +193,7 @@ class Experiment:
     name: str | None = None
     seed: NonNegInt = 0
     task: TaskSpec | None = None
-    data: dict[str, str] | None = None  # split -> HDF5 file (relative to the YAML file)
+    data: dict[str, SplitSpec | str] | None = None  # split -> HDF5 file, {file, filter_key}, {lerobot, episodes}
     modalities: dict[str, list[str] | str] | None = None
     kinds: dict[str, Kind] = dataclasses.field(default_factory=dict)
     oracle_mask: MaskField | None = None
@@ -143,6 +237,12 @@ def _check_search(s: SearchSpec) -> None:
         raise ValueError("search.mask is only for search.searcher 'fixed'")
     if s.repeats > 1 and s.searcher in ("random", "optuna"):
         raise ValueError("search.repeats applies to coord_descent, exhaustive and fixed")
+    if s.decision == "sequential" and s.searcher == "coord_descent":
+        if not 2 <= s.min_repeats <= s.max_repeats:
+            raise ValueError("sequential decisions need 2 <= search.min_repeats <= search.max_repeats (one seed per "
+                             "mask cannot be tested; search.decision: mean trains search.repeats seeds each)")
+        if not 0.5 <= s.confidence < 1:
+            raise ValueError(f"search.confidence {s.confidence} must lie in [0.5, 1)")
     if s.order is not None and (s.searcher != "coord_descent" or s.rule != "cyclic"):
         raise ValueError("search.order is the visiting order of cyclic coord_descent: set search.rule to cyclic too")
 
@@ -170,13 +270,16 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
 
 def builtin_experiments() -> list[str]:
     """The experiments of the built-in tasks: the files in configs/ that name a task (own_data.yaml does not)."""
-    if not CONFIGS.is_dir():
+    if CONFIGS is None or not CONFIGS.is_dir():
         return []
     return sorted(p.stem for p in CONFIGS.glob("*.yaml") if "\ntask:" in "\n" + p.read_text())
 
 
 def builtin_config(name: str) -> Path:
     """configs/<name>.yaml, a built-in task's experiment file."""
+    if CONFIGS is None:
+        raise ConfigError("the built-in experiment files (package mil_tune.configs) are not installed; "
+                          "reinstall mil_tune (pip install . or make setup)")
     path = CONFIGS / f"{name}.yaml"
     if not path.exists():
         raise ConfigError(f"no experiment file {path}; built-in experiments: {', '.join(builtin_experiments())}")
@@ -221,17 +324,36 @@ def load_experiment(path: str | Path | None, overrides: Sequence[tuple[str, Any]
     if path is not None:
         raw.setdefault("name", Path(path).stem)
         if isinstance(raw.get("data"), dict):
-            base = Path(path).resolve().parent
-            raw["data"] = {s: str((base / str(p)).resolve()) if isinstance(p, (str, Path)) else p
-                           for s, p in raw["data"].items()}
+            raw["data"] = _resolve_data_paths(raw["data"], Path(path).resolve().parent)
     try:
         exp = TypeAdapter(Experiment).validate_python(raw)
     except ValidationError as e:
         raise explain(e, source, overridden) from None
-    for split, file in (exp.data or {}).items():
-        if not Path(file).is_file():
-            raise ConfigError(f"{source}: data.{split}: file not found: {file}")
+    _check_data_paths(exp, source)
     return exp
+
+
+def _resolve_data_paths(data: dict[str, Any], base: Path) -> dict[str, Any]:
+    """Each split's path (a plain one, or a mapping's `file` or `lerobot`) resolved against `base`, the
+    YAML file's folder; values of other types are left for validation to refuse."""
+    def resolved(p: Any) -> Any:
+        return str((base / str(p)).resolve()) if isinstance(p, (str, Path)) else p
+
+    return {s: {k: resolved(v) if k in ("file", "lerobot") else v for k, v in p.items()} if isinstance(p, dict)
+            else resolved(p) for s, p in data.items()}
+
+
+def _check_data_paths(exp: Experiment, source: str) -> None:
+    """Every split's file (or LeRobot root) exists: one line naming the key before anything is read."""
+    for split, value in (exp.data or {}).items():
+        if isinstance(value, str) or value.file is not None:
+            file = value if isinstance(value, str) else value.file
+            where = f"data.{split}" if isinstance(value, str) else f"data.{split}.file"
+            if not Path(str(file)).is_file():
+                raise ConfigError(f"{source}: {where}: file not found: {file}")
+        elif not (Path(str(value.lerobot)) / "meta" / "info.json").is_file():
+            raise ConfigError(f"{source}: data.{split}.lerobot: not a LeRobot dataset (no meta/info.json): "
+                              f"{value.lerobot}")
 
 
 # --- errors --------------------------------------------------------------------------------------------
@@ -264,8 +386,10 @@ def _child(tp: Any, key: Any) -> tuple[Any, bool] | None:
 
 
 def _is_member_tag(tp: Any, key: Any) -> bool:
+    """Whether `key` is pydantic's name for the union member it tried (a type, or a dataclass wrapped by its
+    model validator, e.g. 'function-after[_one_source(), SplitSpec]'), not a key of the file."""
     return (len(_members(tp)) > 1 and isinstance(key, str) and key not in _fields_of(tp)
-            and (key in ("str", "int", "float", "bool") or key.startswith(("dict[", "list[", "tuple["))))
+            and (key in ("str", "int", "float", "bool") or key.startswith(("dict[", "list[", "tuple[", "function-"))))
 
 
 def _fields_of(tp: Any) -> list[str]:
@@ -317,7 +441,7 @@ def dump_experiment(exp: Experiment, path: Path) -> Path:
     return path
 
 
-__all__ = ["CONFIGS", "CompareSpec", "EvaluationSpec",
-           "Experiment", "ResourcesSpec", "SearchSpec", "TaskSpec", "TrackingSpec", "ValidationSpec",
+__all__ = ["CONFIGS", "DEFAULT_GPUS_PER_TRIAL", "CompareSpec", "EvaluationSpec",
+           "Experiment", "ResourcesSpec", "SearchSpec", "SplitSpec", "TaskSpec", "TrackingSpec", "ValidationSpec",
            "builtin_config", "builtin_experiments", "dump_experiment", "explain", "load_experiment", "parse_value",
-           "read_yaml", "set_key", "to_plain"]
+           "read_yaml", "set_key", "split_sources", "to_plain"]

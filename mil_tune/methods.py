@@ -5,8 +5,10 @@ Every method shares MIL's encoders, head, data and inner loop:
 - MaskAverage: the mean over fixed masks (`compare.mask_average`; default five seeded draws of non-zero masks).
 - MaskDropout: a fresh random mask per sample and update; tested with every modality on.
 - ContinuousMask: a mask in [0, 1] (a sigmoid per modality) learnt jointly with the policy.
-- MIL: coordinate descent with the offline validation loss (action, or dynamics where the experiment
-  uses MIL-aug). - MIL-aug: coordinate descent with the success/failure-augmented loss.
+- MIL: mil_tune's search (the experiment's rule and decisions) with the offline validation loss (action, or
+  dynamics where the experiment uses MIL-aug).
+- MIL-paper: Algorithm 1 as written: the same loss, the cyclic rule, one training seed per mask.
+- MIL-aug: coordinate descent with the success/failure-augmented loss.
 - MIL-online: coordinate descent whose outer loss comes from rollouts in e_val (an upper bound).
 
 A *fixed* method is a list of (mask, training variant) trainings whose test results are averaged; a
@@ -49,6 +51,7 @@ class Method:
     trainings: Callable[[Sequence[str], Experiment, int], list[Training]] | None = None  # fixed methods
     validation: Callable[[Experiment], str] | None = None  # search methods: their outer loss
     needs_env: bool = False
+    search: tuple[tuple[str, object], ...] = ()  # search methods: changes to the experiment's `search` section
 
     @property
     def is_search(self) -> bool:
@@ -93,6 +96,7 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Method("OracleMask", trainings=_oracle),
     Method("ContinuousMask", trainings=lambda n, e, s: [(_ones(n), "continuous")]),
     Method("MIL", validation=_offline_loss),
+    Method("MIL-paper", validation=_offline_loss, search=(("rule", "cyclic"), ("decision", "mean"), ("repeats", 1))),
     Method("MIL-aug", validation=lambda e: "dynamics_aug"),
     Method("MIL-online", validation=lambda e: "online", needs_env=True),
 )}
@@ -106,10 +110,11 @@ class CompareSpec:
     there are many)."""
 
     methods: tuple[Literal[METHOD_NAMES], ...] = ("BC-NoMask", "MaskDropout", "MaskAverage",  # type: ignore[valid-type]
-                                                  "OracleMask", "ContinuousMask", "MIL", "MIL-online")
+                                                  "OracleMask", "ContinuousMask", "MIL-paper", "MIL",
+                                                  "MIL-online")
     searchers: tuple[Literal[COMPARE_SEARCHERS], ...] = COMPARE_SEARCHERS  # type: ignore[valid-type]
     seeds: PosInt = 5
-    first_seed: NonNegInt = 0
+    first_seed: NonNegInt = 100  # report seeds: every design choice looked at seeds below 100
     mask_average: tuple[MaskField, ...] | None = None
 
 

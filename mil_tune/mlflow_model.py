@@ -1,21 +1,24 @@
-"""The chosen mask's policy as an MLflow model of the search's parent run.
+"""The chosen mask's policy as an MLflow model of the search's parent run, loadable where mil_tune is not.
 
-It is a pyfunc model with this module as its loader (no pickled Python object: the model's files are the
-policy's weights and plain spec, read with `torch.load(weights_only=True)`). Loading it needs mil_tune
-installed:
+It is a pyfunc model with this module as its loader, logged with `mlflow.pyfunc.log_model`: the model
+carries mil_tune's code (`code_paths`, put on `sys.path` when it loads), its requirements (torch, numpy,
+h5py, pydantic: what that code imports), a signature (one tensor per obs key, the actions out) and an
+input example. No Python object is pickled: its files are the policy's weights and plain spec, read with
+`torch.load(weights_only=True)`. So any environment with those packages loads it, without mil_tune:
 
     model = mlflow.pyfunc.load_model("models:/<model_id>")     # the id is in summary.json's mlflow.model_id
     actions = model.predict({"pos": pos, "vel": vel, ...})      # the steps of one trajectory, in order
 
 The input holds one array per obs key, whose rows are consecutive steps of one trajectory (the LSTM head
-runs them in `seq_len` windows, as in training; the MLP head treats each row alone).
+runs them in `seq_len` windows, as in training; the MLP head treats each row alone). Loading runs the code
+the model carries, as every pyfunc loader module does (MLflow refuses it where
+`MLFLOW_ALLOW_MODEL_CODE_EXECUTION=false`).
 """
 
 from __future__ import annotations
 
-import tempfile
-import warnings
-from collections.abc import Mapping
+import contextlib
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -24,6 +27,8 @@ import numpy as np
 if TYPE_CHECKING:
     from mlflow.models import ModelSignature
     from mlflow.types import ColSpec
+
+    from mil_tune.policy import MaskedPolicy
 
 FLAVOUR_MODULE = "mil_tune.mlflow_model"
 
@@ -52,14 +57,13 @@ def _load_pyfunc(data_path: str) -> PolicyModel:  # MLflow's loader-module entry
     return PolicyModel(data_path)
 
 
-def _signature(policy_dir: Path) -> ModelSignature:
+def signature(policy: MaskedPolicy) -> ModelSignature:
+    """One tensor per obs key (uint8 images, float32 otherwise; rows are steps), the actions out."""
     from mlflow.models import ModelSignature
     from mlflow.types import Schema, TensorSpec
 
     from mil_tune.data import Kind
-    from mil_tune.policy.checkpoint import load_policy
 
-    policy = load_policy(policy_dir)
     inputs: list[ColSpec | TensorSpec] = [
         TensorSpec(np.dtype(np.uint8 if f.kind is Kind.RGB else np.float32), (-1, *f.shape), name=k)
         for k, f in policy.features.items()]
@@ -67,24 +71,55 @@ def _signature(policy_dir: Path) -> ModelSignature:
     return ModelSignature(Schema(inputs), Schema(outputs))
 
 
-def log_policy_model(client: Any, experiment_id: str, run_id: str, policy_dir: str | Path,
+# The third-party packages the loader imports (mil_tune.policy, .data and .validation), pinned as installed.
+REQUIREMENTS = ("torch", "numpy", "h5py", "pydantic")
+
+
+def requirements() -> list[str]:
+    """REQUIREMENTS pinned to the versions installed here (torch without a local build tag such as +cpu)."""
+    from importlib.metadata import version
+
+    return [f"{name}=={version(name).split('+')[0]}" for name in REQUIREMENTS]
+
+
+def input_example(policy: MaskedPolicy, steps: int = 2) -> dict[str, np.ndarray]:
+    """A trajectory of `steps` zero observations, one array per obs key, typed as the signature says."""
+    from mil_tune.data import Kind
+
+    return {k: np.zeros((steps, *f.shape), np.uint8 if f.kind is Kind.RGB else np.float32)
+            for k, f in policy.features.items()}
+
+
+@contextlib.contextmanager
+def tracking_uri(uri: str) -> Iterator[None]:
+    """MLflow's fluent tracking URI set to `uri` while the block runs (`mlflow.pyfunc.log_model` logs
+    through it), and set back after."""
+    import mlflow
+
+    before = mlflow.get_tracking_uri()
+    mlflow.set_tracking_uri(uri)
+    try:
+        yield
+    finally:
+        mlflow.set_tracking_uri(before)
+
+
+def log_policy_model(client: Any, uri: str, experiment_id: str, run_id: str, policy_dir: str | Path,
                      name: str = "policy") -> str:
-    """Save the policy in `policy_dir` as a pyfunc model, log it as a model of run `run_id`; its id."""
+    """Log the policy in `policy_dir` as a pyfunc model of run `run_id` on the server at `uri`; its id."""
     import mlflow.pyfunc
-    import torch
     from mlflow.entities import LoggedModelOutput
 
+    from mil_tune.policy.checkpoint import load_policy
+
+    policy = load_policy(policy_dir)
     model = client.create_logged_model(experiment_id, name=name, source_run_id=run_id, model_type="policy")
     try:
-        with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
-            # MLflow suggests an input example; the signature already types every input.
-            warnings.filterwarnings("ignore", message=".*input example was not provided.*")
-            out = Path(tmp) / "model"
-            mlflow.pyfunc.save_model(str(out), loader_module=FLAVOUR_MODULE, data_path=str(policy_dir),
-                                     signature=_signature(Path(policy_dir)),
-                                     pip_requirements=[f"torch>={torch.__version__.split('+')[0]}", "numpy",
-                                                       "mil_tune"])
-            client.log_model_artifacts(model.model_id, str(out))
+        with tracking_uri(uri):
+            mlflow.pyfunc.log_model(name=name, model_id=model.model_id, loader_module=FLAVOUR_MODULE,
+                                    data_path=str(policy_dir), code_paths=[str(Path(__file__).parent)],
+                                    signature=signature(policy), input_example=input_example(policy),
+                                    pip_requirements=requirements())
     except Exception:
         client.finalize_logged_model(model.model_id, "FAILED")
         raise
@@ -93,4 +128,4 @@ def log_policy_model(client: Any, experiment_id: str, run_id: str, policy_dir: s
     return model.model_id
 
 
-__all__ = ["PolicyModel", "log_policy_model"]
+__all__ = ["REQUIREMENTS", "PolicyModel", "input_example", "log_policy_model", "requirements", "signature"]

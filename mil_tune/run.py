@@ -31,7 +31,9 @@ if TYPE_CHECKING:
 
 # flag -> the experiment key it sets
 FLAG_KEYS = {"searcher": "search.searcher", "rule": "search.rule", "reuse": "search.reuse",
-             "repeats": "search.repeats", "eps": "search.eps", "max_passes": "search.max_passes",
+             "repeats": "search.repeats", "decision": "search.decision",
+             "min_repeats": "search.min_repeats", "max_repeats": "search.max_repeats",
+             "confidence": "search.confidence", "eps": "search.eps", "max_passes": "search.max_passes",
              "num_samples": "search.num_samples", "mask": "search.mask", "validation": "validation.loss",
              "seed": "seed", "max_concurrent": "resources.max_concurrent", "address": "resources.address",
              "gpus_per_trial": "resources.gpus_per_trial", "tracking_uri": "tracking.uri",
@@ -40,14 +42,24 @@ FLAG_KEYS = {"searcher": "search.searcher", "rule": "search.rule", "reuse": "sea
 
 
 class Parser(argparse.ArgumentParser):
+    """The CLIs' parser: errors are one line and exit 2; its usage names the command as it was typed
+    (`mil-tune run` through the dispatcher, else the `prog` given, `python -m mil_tune.run`)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        from mil_tune import cli
+
+        super().__init__(*args, **kwargs)
+        self.prog = cli.invoked_as() or self.prog
+
     def error(self, message: str) -> NoReturn:  # one line, exit 2 (argparse prints usage too)
         print(f"mil_tune: error: {message}", file=sys.stderr)
         raise SystemExit(2)
 
 
 def _experiment_flags(p: argparse.ArgumentParser) -> None:
+    from mil_tune.config import DEFAULT_GPUS_PER_TRIAL
     from mil_tune.validation import LOSS_NAMES as VALIDATION_LOSSES
-    from searchers.registry import RULES
+    from searchers.registry import DECISIONS, RULES
     from searchers.registry import SEARCHER_NAMES as SEARCHERS
 
     p.add_argument("--searcher", choices=SEARCHERS)
@@ -56,7 +68,14 @@ def _experiment_flags(p: argparse.ArgumentParser) -> None:
                    help="retrain both masks of every comparison (the paper's 2M trainings a pass)")
     p.add_argument("--no-store", dest="store", action="store_const", const=False,
                    help="train every policy anew (default: reuse trainings from the training store)")
-    p.add_argument("--repeats", type=int, help="training seeds per mask (compared on the mean)")
+    p.add_argument("--decision", choices=DECISIONS,
+                   help="coord_descent: sequential paired tests over training seeds (default) or the mean of "
+                        "--repeats seeds (mean, with --repeats 1: the paper's one draw per mask)")
+    p.add_argument("--min-repeats", type=int, help="sequential: seeds every candidate starts with")
+    p.add_argument("--max-repeats", type=int, help="sequential: the most seeds a step trains before a tie")
+    p.add_argument("--confidence", type=float, help="sequential: level of the paired t-interval")
+    p.add_argument("--repeats", type=int, help="training seeds per mask, compared on the mean (decision mean, "
+                                               "and the other searchers)")
     p.add_argument("--eps", type=float, help="convergence: stop when a pass changes the loss by <= eps")
     p.add_argument("--max-passes", type=int)
     p.add_argument("--num-samples", type=int, help="trials for random/optuna (default 2M+1, min 2^M)")
@@ -65,7 +84,8 @@ def _experiment_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, help="fixes data, initialisation and so the mask chosen")
     p.add_argument("--max-concurrent", type=int, help="concurrent trials (default: CPUs Ray sees)")
     p.add_argument("--address", help="Ray cluster address (default: start Ray locally)")
-    p.add_argument("--gpus-per-trial", type=float, help="GPUs per trial (default 1 where the cluster has GPUs)")
+    p.add_argument("--gpus-per-trial", type=float,
+                   help=f"GPUs per trial (default {DEFAULT_GPUS_PER_TRIAL:g} where the cluster has GPUs, else 0)")
     p.add_argument("--tracking-uri", help="MLflow tracking URI (default sqlite:///<output>/mlflow.db)")
     p.add_argument("--experiment", help="MLflow experiment name (default mil_tune-<name>)")
     p.add_argument("--test-episodes", type=int, help="closed-loop test episodes")

@@ -233,7 +233,10 @@ def render_ordering(r: dict[str, Any], c: Campaign) -> str:
         sp = r["per_seed"][str(row["seed"])]
         lines.append(f"| {row['seed']} | {' '.join(row['order'])} | {row['mask']} | {row['trainings']} | "
                      f"{m.show(row['test'])} | {m.show(sp['mean'])} ± {m.show(sp['std'])} |")
-    lines.append(f"\nAll orders and seeds: {m.show(r['all']['mean'])} ± {m.show(r['all']['std'])}.")
+    ci = r["all"].get("ci")
+    interval = "" if not ci else f" (95 % CI of the mean [{m.show(ci[0])}, {m.show(ci[1])}])"
+    lines.append(f"\nAll orders and seeds: {m.show(r['all']['mean'])} ± {m.show(r['all']['std'])} (sample std)"
+                 f"{interval}.")
     return "\n".join(lines) + "\n"
 
 
@@ -261,10 +264,22 @@ def redundant(exp: Experiment, changes: list[tuple[str, Any]], output: str | Non
             rows.append(row)
         result: dict[str, Any] = {"changes": [[k, v] for k, v in changes], "rows": rows,
                   "base": spread([r["base"]["test"] for r in rows]),
-                  "variant": spread([r["variant"]["test"] for r in rows])}
+                  "variant": spread([r["variant"]["test"] for r in rows]), "paired": _paired_variant(rows)}
         c.publish("redundant", result, render_redundant(result, c), {"base.mean": result["base"]["mean"],
                                                                      "variant.mean": result["variant"]["mean"]})
     return result
+
+
+def _paired_variant(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """variant - base over the seeds both have a number for: the paired t-test (the seeds are shared)."""
+    from mil_tune.stats import paired_difference
+
+    pairs = [(r["variant"]["test"], r["base"]["test"]) for r in rows
+             if r["variant"]["test"] is not None and r["base"]["test"] is not None]
+    if len(pairs) < 2:
+        return None
+    d = paired_difference([v for v, _ in pairs], [b for _, b in pairs], 0.95)
+    return {**d.to_dict(), "significant": d.p < 0.05}
 
 
 def _apply(exp: Experiment, changes: list[tuple[str, Any]], load: Any) -> Experiment:
@@ -288,8 +303,14 @@ def render_redundant(r: dict[str, Any], c: Campaign) -> str:
         b, v = row["base"], row["variant"]
         lines.append(f"| {row['seed']} | {b['mask']} | {m.show(b['test'])} | {' '.join(v['modalities'])} | "
                      f"{v['mask']} | {m.show(v['test'])} |")
-    lines.append(f"\nMean ± std: base {m.show(r['base']['mean'])} ± {m.show(r['base']['std'])}, variant "
+    lines.append(f"\nMean ± sample std: base {m.show(r['base']['mean'])} ± {m.show(r['base']['std'])}, variant "
                  f"{m.show(r['variant']['mean'])} ± {m.show(r['variant']['std'])}.")
+    d = r.get("paired")
+    if d is not None:
+        lo, hi = d["ci"]
+        lines.append(f"Variant − base, paired by seed over {d['seeds']} seeds: {m.show(d['diff'])} (95 % CI "
+                     f"[{m.show(lo)}, {m.show(hi)}]), paired t p = {d['p']:.3g}: "
+                     f"{'significant' if d['significant'] else 'not significant'} at 0.05.")
     return "\n".join(lines) + "\n"
 
 

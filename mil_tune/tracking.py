@@ -133,6 +133,16 @@ class BufferedClient:
         refs = {str(args[0]) for _, args, _ in self.queue if args}
         return sorted({self.names.get(r, self.names.get(self.ids.get(r, ""), r)) for r in refs})
 
+    def pending(self) -> dict[str, int]:
+        """What the queue holds, counted for the console: runs with writes queued, runs not yet created on
+        the server, and the metrics, params and artifacts queued."""
+        def count(method: str, field: str) -> int:  # entities of `field` in the queued `method` calls
+            return sum(len(kw.get(field) or ()) for m, _, kw in self.queue if m == method)
+
+        return {"runs": len(self.unlogged()), "new_runs": sum(m == "create_run" for m, _, _ in self.queue),
+                "metrics": count("log_batch", "metrics"), "params": count("log_batch", "params"),
+                "artifacts": sum(m == "log_artifact" for m, _, _ in self.queue)}
+
 
 def _transient(e: MlflowException) -> bool:
     """A connection problem (worth retrying later), not a refusal by the server."""
@@ -145,6 +155,17 @@ def _transient(e: MlflowException) -> bool:
         return int(e.get_http_status_code()) >= 500
     except (TypeError, ValueError):
         return False
+
+
+RUN_DIR_TAG = "mil_tune.run_dir"  # with `trial_id`, what names a run across processes (`mil_tune.sync` reads it)
+
+
+def source_tags() -> dict[str, str]:
+    """The tags MLflow's own `start_run` gives a run: user, `mlflow.source.name` (the program) and type, and
+    `mlflow.source.git.commit` / `.branch` where the program is in a git repository."""
+    from mlflow.tracking.context.registry import resolve_tags
+
+    return {k: str(v) for k, v in resolve_tags({}).items() if k.startswith(("mlflow.source.", "mlflow.user"))}
 
 
 def default_tracking_uri(output: Path) -> str:
@@ -160,7 +181,8 @@ def experiment_id(client: MlflowClient | BufferedClient, name: str, artifacts: P
     return client.create_experiment(name, artifact_location=artifacts.resolve().as_uri() if artifacts else None)
 
 
-def _metric(key: str, value: Any, step: int, ts: int) -> Metric | None:
+def as_metric(key: str, value: Any, step: int, ts: int) -> Metric | None:
+    """An MLflow metric of a finite number; None for anything else (MLflow stores no NaN or inf here)."""
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -171,10 +193,10 @@ def _metric(key: str, value: Any, step: int, ts: int) -> Metric | None:
 def log_flat(client: MlflowClient | BufferedClient, run_id: str, metrics: dict[str, Any] | None = None,
              params: dict[str, Any] | None = None, step: int = 0) -> None:
     ts = int(time.time() * 1000)
-    ms = [m for k, v in (metrics or {}).items() if (m := _metric(k, v, step, ts)) is not None]
+    ms = [m for k, v in (metrics or {}).items() if (m := as_metric(k, v, step, ts)) is not None]
     ps = [Param(k, str(v)[:6000]) for k, v in (params or {}).items()]
-    for i in range(0, max(len(ms), len(ps), 1), 500):
-        client.log_batch(run_id, metrics=ms[i:i + 500], params=ps[i:i + 500])
+    if ms or ps:  # MLflow's client splits a batch into requests of the sizes its server accepts
+        client.log_batch(run_id, metrics=ms, params=ps)
 
 
 def dataset_inputs(splits: dict[str, Any], name: str) -> dict[str, DatasetInput]:
@@ -182,20 +204,37 @@ def dataset_inputs(splits: dict[str, Any], name: str) -> dict[str, DatasetInput]
     out = {}
     for split, s in splits.items():
         profile = json.dumps({"demos": int(s.num_demos), "steps": int(len(s))})
-        ds = MlflowDataset(name=f"{name}-{split}", digest=file_digest(s.path), source_type="local",
+        ds = MlflowDataset(name=f"{name}-{split}", digest=s.content_digest(), source_type="local",
                            source=json.dumps({"uri": Path(s.path).resolve().as_uri()}), profile=profile)
         out[split] = DatasetInput(ds, tags=[InputTag("mlflow.data.context", CONTEXTS.get(split, split))])
     return out
+
+
+def epoch_metrics(rows: Sequence[dict[str, Any]]) -> list[Metric]:
+    """EPOCH_METRICS of each epoch row (a trial's `history`), stamped with the time it was trained."""
+    return [m for row in rows for k in EPOCH_METRICS
+            if (m := as_metric(k, row.get(k), int(row.get("epoch", 0)),
+                               int(1000 * row.get("time", time.time())))) is not None]
+
+
+def trial_identity(bits: str, names: Sequence[str], repeat: int, variant: str,
+                   trial_id: str) -> tuple[str, dict[str, str]]:
+    """A trial's child run name (mask-<bits>-r<repeat>[-variant]) and params: its mask bits, repeat, variant."""
+    name = f"mask-{bits}-r{repeat}" + ("" if variant == "none" else f"-{variant}")
+    params = {**{f"mask.{n}": b for n, b in zip(names, bits)}, "repeat": str(repeat), "variant": str(variant),
+              "trial_id": trial_id}
+    return name, params
 
 
 class MlflowTrialRuns(Callback):
     """A child MLflow run per Tune trial: the mask's bits as params, per-epoch losses as metrics."""
 
     def __init__(self, tracking_uri: str, experiment: str, parent_run_id: str, modalities: Sequence[str],
-                 inputs: Sequence[DatasetInput] = ()) -> None:
+                 inputs: Sequence[DatasetInput] = (), tags: dict[str, str] | None = None) -> None:
         self.tracking_uri, self.experiment, self.parent = tracking_uri, experiment, parent_run_id
         self.names = list(modalities)
         self.inputs = list(inputs)
+        self.tags = dict(tags or {})  # on every child: the source, the run directory
         self.runs: dict[str, str] = {}
         self.logged: dict[str, set[int]] = {}  # epochs already written, per trial
         self._client: BufferedClient | None = None
@@ -221,13 +260,12 @@ class MlflowTrialRuns(Callback):
         mask = trial.config.get("mask", {})
         bits = "".join(str(mask.get(n, "?")) for n in self.names)
         repeat, variant = trial.config.get("repeat", 0), trial.config.get("variant", "none")
+        name, params = trial_identity(bits, self.names, repeat, variant, trial.trial_id)
         run = self.client.create_run(
-            self.experiment, run_name=f"mask-{bits}-r{repeat}" + ("" if variant == "none" else f"-{variant}"),
-            tags={"mlflow.parentRunId": self.parent, "trial_id": trial.trial_id, "mask": bits})
+            self.experiment, run_name=name,
+            tags={**self.tags, "mlflow.parentRunId": self.parent, "trial_id": trial.trial_id, "mask": bits})
         self.runs[trial.trial_id] = run.info.run_id
-        self.client.log_batch(run.info.run_id, params=[Param(f"mask.{n}", str(mask.get(n))) for n in self.names]
-                              + [Param("repeat", str(repeat)), Param("variant", str(variant)),
-                                 Param("trial_id", trial.trial_id)])
+        self.client.log_batch(run.info.run_id, params=[Param(k, v) for k, v in params.items()])
         if self.inputs:
             self.client.log_inputs(run.info.run_id, datasets=self.inputs)
 
@@ -239,12 +277,10 @@ class MlflowTrialRuns(Callback):
 
     def _log_epochs(self, run: str, trial_id: str, rows: list[dict]) -> None:
         seen = self.logged.setdefault(trial_id, set())
-        metrics = [m for row in rows if int(row.get("epoch", -1)) not in seen for k in EPOCH_METRICS
-                   if (m := _metric(k, row.get(k), int(row.get("epoch", 0)),
-                                    int(1000 * row.get("time", time.time())))) is not None]
+        metrics = epoch_metrics([row for row in rows if int(row.get("epoch", -1)) not in seen])
         seen.update(int(row.get("epoch", -1)) for row in rows)
-        for i in range(0, len(metrics), 500):
-            self.client.log_batch(run, metrics=metrics[i:i + 500])
+        if metrics:
+            self.client.log_batch(run, metrics=metrics)
 
     def _close(self, trial: Any, status: str, result: dict | None = None) -> None:
         run = self.runs.pop(trial.trial_id, None)
@@ -298,21 +334,39 @@ def close_stale_children(client: MlflowClient | BufferedClient, experiment: str,
     return len(stale)
 
 
-def log_search(client: MlflowClient | BufferedClient, run_id: str, summary: dict[str, Any],
-               artifacts: Sequence[Path]) -> None:
-    """The outcome on the parent run: the mask and loss at each outer step, the final mask, test success."""
-    names = summary["modalities"]
-    for i, step in enumerate(summary["mask_history"]):
-        log_flat(client, run_id, {"step_val_loss": step["loss"],
-                                  **{f"mask.{n}": int(step["kept"][j]) for j, n in enumerate(names)}}, step=i)
+def outcome_metrics(summary: dict[str, Any]) -> tuple[list[Metric], dict[str, str]]:
+    """A search's outcome as its parent run's metrics (the mask, loss and evidence after each outer step, then
+    the final mask, loss, counts and test metric) and params (`final_mask`)."""
+    names, ts = summary["modalities"], int(time.time() * 1000)
+    rows = [({"step_val_loss": step["loss"], **step_evidence(step),
+              **{f"mask.{n}": int(step["kept"][j]) for j, n in enumerate(names)}}, i)
+            for i, step in enumerate(summary["mask_history"])]
     final = {"val_loss": summary["val_loss"], "trials": summary["trials"], "trainings": summary["trainings"],
+             **{f"decisions_{k}": v for k, v in (summary.get("evidence") or {}).items()},
              "from_store": summary.get("from_store", 0),
              "wall_s": summary["wall_s"], **{f"final_mask.{n}": b for n, b in summary["mask"].items()}}
     final.update({f"test_{k}": v for k, v in (summary["test"] or {}).items() if isinstance(v, (int, float))})
-    log_flat(client, run_id, final, params={"final_mask": "".join(str(summary["mask"][n]) for n in names)},
-             step=len(summary["mask_history"]))
+    rows.append((final, len(summary["mask_history"])))
+    metrics = [m for values, step in rows for k, v in values.items() if (m := as_metric(k, v, step, ts)) is not None]
+    return metrics, {"final_mask": "".join(str(summary["mask"][n]) for n in names)}
+
+
+def log_search(client: MlflowClient | BufferedClient, run_id: str, summary: dict[str, Any],
+               artifacts: Sequence[Path]) -> None:
+    """The outcome on the parent run (`outcome_metrics`) and its files."""
+    metrics, params = outcome_metrics(summary)
+    client.log_batch(run_id, metrics=metrics, params=[Param(k, v) for k, v in params.items()])
     for path in artifacts:
         client.log_artifact(run_id, str(path))
+
+
+def step_evidence(step: dict[str, Any]) -> dict[str, float | None]:
+    """A step's evidence as metrics: seeds, decided (1) or not (0), and the closest rival's paired test."""
+    c = step.get("closest")
+    if step.get("evidence", "untested") == "untested" or c is None:
+        return {}
+    return {"step_seeds": step["seeds"], "step_decided": float(step["evidence"] == "decided"),
+            "step_diff": c["diff"], "step_ci_low": c["ci"][0], "step_ci_high": c["ci"][1], "step_p": c["p"]}
 
 
 def close_parent(client: Any, run_id: str, status: str) -> None:
@@ -324,6 +378,7 @@ def reopen_parent(client: MlflowClient | BufferedClient, run_id: str) -> None:
     client.set_tag(run_id, "resumed", "true")
 
 
-__all__ = ["BufferedClient", "MlflowTrialRuns", "close_parent", "close_stale_children", "dataset_inputs",
-           "default_tracking_uri", "experiment_id", "file_digest", "log_flat", "log_search", "open_parent",
-           "reopen_parent"]
+__all__ = ["EPOCH_METRICS", "RUN_DIR_TAG", "BufferedClient", "MlflowTrialRuns", "as_metric", "close_parent",
+           "close_stale_children", "dataset_inputs", "default_tracking_uri", "epoch_metrics", "experiment_id",
+           "file_digest", "log_flat", "log_search", "open_parent", "outcome_metrics", "reopen_parent", "source_tags",
+           "trial_identity"]

@@ -10,7 +10,13 @@ Options beyond the paper:
 - ``rule``: the coordinate rule (Wright 2015). ``cyclic`` is the paper's; ``random`` draws a new bit
   order each pass; ``gauss_southwell`` trains every single-bit flip of the current mask concurrently,
   moves to the best one, and stops when no flip improves by more than eps.
-- ``repeats``: each mask is trained with that many seeds and compared on the mean loss.
+- ``evidence``: how a step decides (`Evidence`). The paper trains each mask once and keeps the lower
+  loss; a mask's loss varies over training seeds as much as the gaps between masks do, so mil_tune's
+  default is *sequential*: the candidates train on shared seeds (seed r is the same for every mask, so
+  the comparison is paired), and while the best mean is not separated from a rival by a paired
+  t-interval, the masks still in contention train one more seed, up to a cap; at the cap it is a tie,
+  broken towards the mask that reads fewer modalities. Each step records its seeds, the paired
+  difference to every rival, the interval, p, and whether it was decided.
 
 The decision logic (`CoordinateDescent`) knows nothing of Ray; `CoordinateDescentSearcher` feeds it
 Tune's trials. The searcher's whole state is the list of losses it was told, in order: replaying them
@@ -20,6 +26,7 @@ through a fresh `CoordinateDescent` (same settings, same seed) rebuilds every de
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -34,32 +41,48 @@ from ray.tune.search import Searcher
 
 from mil_tune.masks import Mask, flip, mask_str
 from mil_tune.scores import as_loss, finite_or_none
-from searchers.plan import SearchPlan, SearchSettings
+from mil_tune.stats import PairedDifference, paired_difference
+from searchers.plan import Evidence, SearchPlan, SearchSettings
 from searchers.registry import RULES
 
 
 @dataclass
 class Step:
-    """One outer step: the bits considered, the masks tried, the mask kept."""
+    """One outer step: the bits considered, the masks tried (with their losses per training seed), the mask
+    kept, and the evidence: how many seeds the decision used and whether it was significant."""
 
     index: int
     pass_index: int
     bits: list[int]
     candidates: list[Mask]
-    losses: dict[Mask, float] = field(default_factory=dict)
+    seed_losses: dict[Mask, list[float]] = field(default_factory=dict)
     kept: Mask | None = None
     loss: float | None = None
+    evidence: str = "untested"  # decided | tie | untested (one seed each: nothing to test)
+    versus: dict[Mask, PairedDifference] = field(default_factory=dict)  # each other candidate - kept
+
+    @property
+    def losses(self) -> dict[Mask, float]:
+        return {m: _mean(v) for m, v in self.seed_losses.items()}
 
     def to_dict(self, names: Sequence[str]) -> dict[str, Any]:
-        return {"step": self.index, "pass": self.pass_index, "bits": [names[j] for j in self.bits],
-                "tried": [{"mask": mask_str(m), "loss": finite_or_none(self.losses.get(m))} for m in self.candidates],
-                "kept": mask_str(self.kept) if self.kept is not None else None, "loss": finite_or_none(self.loss)}
+        tried = []
+        for m in self.candidates:
+            row: dict[str, Any] = {"mask": mask_str(m), "loss": finite_or_none(self.losses.get(m, math.inf)),
+                                   "seeds": len(self.seed_losses.get(m, []))}
+            if m in self.versus:
+                row["vs_kept"] = self.versus[m].to_dict()
+            tried.append(row)
+        return {"step": self.index, "pass": self.pass_index, "bits": [names[j] for j in self.bits], "tried": tried,
+                "kept": mask_str(self.kept) if self.kept is not None else None, "loss": finite_or_none(self.loss),
+                "evidence": self.evidence, "seeds": max((len(v) for v in self.seed_losses.values()), default=0),
+                "closest": _closest(self)}
 
 
 class CoordinateDescent:
     """The outer loop, as an ask/tell state machine over masks.
 
-    >>> cd = CoordinateDescent(num_bits=3)
+    >>> cd = CoordinateDescent(num_bits=3, evidence=Evidence(sequential=True, min_repeats=2, max_repeats=5))
     >>> while not cd.finished:
     ...     for mask, repeat in cd.ask():
     ...         cd.tell(mask, repeat, validation_loss(mask, repeat))
@@ -67,7 +90,8 @@ class CoordinateDescent:
     """
 
     def __init__(self, num_bits: int, rule: str = "cyclic", eps: float = 1e-6, reuse: bool = True,
-                 repeats: int = 1, max_passes: int = 5, seed: int = 0, order: Sequence[int] | None = None) -> None:
+                 repeats: int = 1, max_passes: int = 5, seed: int = 0, order: Sequence[int] | None = None,
+                 evidence: Evidence | None = None) -> None:
         if rule not in RULES:
             raise ValueError(f"unknown rule {rule!r}; choose one of {', '.join(RULES)}")
         if num_bits < 1 or repeats < 1 or max_passes < 1:
@@ -76,7 +100,8 @@ class CoordinateDescent:
             raise ValueError(f"order {list(order)} is not a permutation of the {num_bits} bits")
         self.fixed_order = None if order is None else [int(j) for j in order]  # cyclic: the bits' visiting order
         self.num_bits, self.rule, self.eps, self.reuse = num_bits, rule, eps, reuse
-        self.repeats, self.max_passes = repeats, max_passes
+        self.evidence = evidence or Evidence(min_repeats=repeats, max_repeats=repeats)
+        self.repeats, self.max_passes = self.evidence.min_repeats, max_passes
         self.rng = np.random.default_rng(seed)
         self.mask: Mask = (1,) * num_bits  # Psi <- 1^M
         self.loss_current = math.inf
@@ -88,6 +113,9 @@ class CoordinateDescent:
         self.cache: dict[tuple[Mask, int], float] = {}  # (mask, repeat) -> loss, for reuse
         self.pending: set[tuple[Mask, int]] = set()
         self.step_results: dict[tuple[Mask, int], float] = {}
+        self.contenders: list[Mask] = []
+        self.seeds = self.repeats
+        self._queue: list[tuple[Mask, int]] = []
         self.finished = False
         self.trainings = 0
         self._start_step()
@@ -107,16 +135,27 @@ class CoordinateDescent:
             bits, candidates = [j], [flip(self.mask, j, 0), flip(self.mask, j, 1)]  # Psi^0, Psi^1
         self.steps.append(Step(len(self.steps), self.pass_index, bits, candidates))
         self.step_results = {}
-        self.pending = set()
-        for m in candidates:
-            for r in range(self.repeats):
-                if self.reuse and (m, r) in self.cache:
-                    self.step_results[(m, r)] = self.cache[(m, r)]
-                else:
-                    self.pending.add((m, r))
-        self._queue = sorted(self.pending, key=lambda mr: (candidates.index(mr[0]), mr[1]))
-        if not self.pending:
-            self._decide()
+        self.contenders, self.seeds = list(candidates), self.evidence.min_repeats
+        self._request()
+
+    def _request(self) -> None:
+        """Queue what the contenders lack at the current number of seeds; weigh the step when nothing is."""
+        step = self.steps[-1]
+        while True:
+            self.pending = set()
+            for m in self.contenders:
+                for r in range(self.seeds):
+                    if (m, r) in self.step_results:
+                        continue
+                    if self.reuse and (m, r) in self.cache:
+                        self.step_results[(m, r)] = self.cache[(m, r)]
+                    else:
+                        self.pending.add((m, r))
+            if self.pending:
+                self._queue = sorted(self.pending, key=lambda mr: (step.candidates.index(mr[0]), mr[1]))
+                return
+            if self._weigh():
+                return
 
     def ask(self) -> list[tuple[Mask, int]]:
         """Masks (with repeat index) to train now; they may all run concurrently."""
@@ -134,33 +173,78 @@ class CoordinateDescent:
         self.cache[key] = loss
         self.step_results[key] = loss
         if not self.pending:
-            self._decide()
+            self._request()
 
-    def _mean(self, mask: Mask) -> float:
-        vals = [self.step_results[(mask, r)] for r in range(self.repeats)]
-        return math.inf if any(math.isinf(v) for v in vals) else float(np.mean(vals))
+    # --- the evidence -------------------------------------------------------------------------------
+    def _weigh(self) -> bool:
+        """Drop the rivals separated as worse than the best mean; decide (True) or ask for one more seed."""
+        step, ev = self.steps[-1], self.evidence
+        step.seed_losses = {m: [self.step_results[(m, r)] for r in range(self.seeds)
+                                if (m, r) in self.step_results] for m in step.candidates}
+        best = min(self.contenders, key=lambda m: (_mean(step.seed_losses[m]), step.candidates.index(m)))
+        if ev.sequential:
+            versus = {m: paired_difference(step.seed_losses[m], step.seed_losses[best], ev.confidence)
+                      for m in self.contenders if m != best}
+            self.contenders = [best] + [m for m, d in versus.items() if not (d.separated and d.mean > 0)]
+            if len(self.contenders) > 1 and self.seeds < ev.max_repeats:
+                self.seeds += 1
+                return False
+        self._decide(best)
+        return True
 
-    def _decide(self) -> None:
-        step = self.steps[-1]
-        step.losses = {m: self._mean(m) for m in step.candidates}
+    def _tie_break(self, best: Mask) -> Mask:
+        if self.evidence.tie == "fewer":
+            fewest = min(sum(m) for m in self.contenders)
+            pool = [m for m in self.contenders if sum(m) == fewest]
+        else:
+            pool = list(self.contenders)
+        return self.mask if self.mask in pool else min(pool, key=lambda m: self.steps[-1].losses[m])
+
+    def _decide(self, best: Mask) -> None:
+        step, ev = self.steps[-1], self.evidence
+        tied = ev.sequential and len(self.contenders) > 1
         if self.rule == "gauss_southwell":
-            current = step.losses[self.mask]
-            best = min(step.candidates[1:], key=lambda m: step.losses[m])
-            improves = step.losses[best] < current - self.eps
-            step.kept = best if improves else self.mask
-            step.loss = step.losses[step.kept]
-            self.mask, self.loss_current = step.kept, step.loss
-            if not improves or len(self.steps) >= self.max_passes * self.num_bits:
-                self.finished = True
-                return
-            self.pass_index += 1
-            self._start_step()
+            kept = self._tie_break(best) if tied else best
+            if not tied and kept != self.mask and not step.losses[kept] < step.losses[self.mask] - self.eps:
+                kept = self.mask
+        else:
+            psi0, psi1 = step.candidates
+            if tied:
+                kept = psi0 if ev.tie == "fewer" else self.mask
+            else:  # Algorithm 1, lines 19-25: keep Psi^0 only if it is strictly better.
+                kept = psi0 if step.losses[psi0] < step.losses[psi1] else psi1
+        self._record(step, kept, tied)
+        if self.rule == "gauss_southwell":
+            self._after_gauss_southwell(kept)
+        else:
+            self._after_cyclic(kept)
+
+    def _record(self, step: Step, kept: Mask, tied: bool) -> None:
+        step.kept, step.loss = kept, step.losses[kept]
+        ref = step.seed_losses[kept]
+        for m, v in step.seed_losses.items():
+            n = min(len(v), len(ref))  # a rival that dropped out early is compared on the seeds it trained
+            if m != kept and n >= 2:
+                step.versus[m] = paired_difference(v[:n], ref[:n], self.evidence.confidence)
+        if tied:
+            step.evidence = "tie"
+        elif len(ref) < 2:
+            step.evidence = "untested"
+        else:
+            step.evidence = "decided" if all(d.separated for d in step.versus.values()) else "tie"
+
+    def _after_gauss_southwell(self, kept: Mask) -> None:
+        moved = kept != self.mask
+        self.mask, self.loss_current = kept, self.steps[-1].losses[kept]
+        if not moved or len(self.steps) >= self.max_passes * self.num_bits:
+            self.finished = True
             return
-        psi0, psi1 = step.candidates
-        # Algorithm 1, lines 19-25: keep Psi^0 only if it is strictly better.
-        step.kept = psi0 if step.losses[psi0] < step.losses[psi1] else psi1
-        step.loss = step.losses[step.kept]
-        self.mask, self.loss_current = step.kept, step.loss
+        self.pass_index += 1
+        self._start_step()
+
+    def _after_cyclic(self, kept: Mask) -> None:
+        step = self.steps[-1]
+        self.mask, self.loss_current = kept, step.losses[kept]
         self.position += 1
         if self.position == self.num_bits:  # end of a pass: until |L_current - L_last| <= eps
             converged = (math.isfinite(self.loss_last) and abs(self.loss_current - self.loss_last) <= self.eps) or (
@@ -175,6 +259,20 @@ class CoordinateDescent:
 
     def history(self, names: Sequence[str]) -> list[dict[str, Any]]:
         return [s.to_dict(names) for s in self.steps if s.kept is not None]
+
+
+def _mean(values: Sequence[float]) -> float:
+    return math.inf if not values or any(math.isinf(v) for v in values) else float(np.mean(values))
+
+
+def _closest(step: Step) -> dict[str, Any] | None:
+    """The rival whose difference from the kept mask is least certain (the largest p): the comparison that
+    the decision's evidence rests on."""
+    if not step.versus:
+        return None
+    mask, d = max(step.versus.items(), key=lambda kv: (kv[1].p, -abs(kv[1].mean) if math.isfinite(kv[1].mean)
+                                                       else 0.0))
+    return {"mask": mask_str(mask), **d.to_dict()}
 
 
 class CoordinateDescentSearcher(Searcher):
@@ -193,21 +291,26 @@ class CoordinateDescentSearcher(Searcher):
     def __init__(self, modalities: Sequence[str], metric: str = "val_loss", mode: str = "min",
                  rule: str = "cyclic", eps: float = 1e-6, reuse: bool = True, repeats: int = 1,
                  max_passes: int = 5, seed: int = 0, state_file: str | os.PathLike | None = None,
-                 told: Iterable[tuple[Mask, int, float]] = (), order: Sequence[str] | None = None) -> None:
+                 told: Iterable[tuple[Mask, int, float]] = (), order: Sequence[str] | None = None,
+                 evidence: Evidence | None = None) -> None:
         if mode != "min":
             raise ValueError("coordinate descent minimises a validation loss: mode must be 'min'")
         super().__init__(metric=metric, mode=mode)
         self.names = list(modalities)
         self.settings: dict[str, Any] = {
             "rule": rule, "eps": eps, "reuse": reuse, "repeats": repeats, "max_passes": max_passes, "seed": seed,
-            "order": None if order is None else [self.names.index(n) for n in order]}
+            "order": None if order is None else [self.names.index(n) for n in order],
+            "evidence": None if evidence is None else dataclasses.asdict(evidence)}
         self.state_file = str(Path(state_file).resolve()) if state_file else None
         self.live: dict[str, tuple[Mask, int]] = {}
         self._rebuild(list(told))
 
     def _rebuild(self, told: list[tuple[Mask, int, float]]) -> None:
         """A fresh algorithm with `told` replayed: every decision they allow is made again, in order."""
-        self.algo = CoordinateDescent(len(self.names), **self.settings)
+        settings = dict(self.settings)
+        evidence = settings.pop("evidence", None)  # absent from a state saved before evidence was recorded
+        self.algo = CoordinateDescent(len(self.names), **settings,
+                                      evidence=None if evidence is None else Evidence(**evidence))
         self.told: list[tuple[Mask, int, float]] = []
         self.queue: deque[tuple[Mask, int]] = deque()
         known: dict[tuple[Mask, int], deque[float]] = defaultdict(deque)
@@ -246,7 +349,7 @@ class CoordinateDescentSearcher(Searcher):
         a = self.algo
         return {"finished": a.finished, "mask": dict(zip(self.names, a.mask)), "loss": finite_or_none(a.loss_current),
                 "passes": a.pass_index, "trainings": a.trainings, "rule": a.rule, "reuse": a.reuse,
-                "repeats": a.repeats, "mask_history": a.history(self.names)}
+                "repeats": a.repeats, "evidence": dataclasses.asdict(a.evidence), "mask_history": a.history(self.names)}
 
     def _write_state(self) -> None:
         """Decisions so far, for the run's report and for anyone watching a long search."""
@@ -302,7 +405,7 @@ def plan_coord_descent(names: list[str], s: SearchSettings) -> CoordinateDescent
     told = [(m, r, loss) for m, r, _, loss in s.done]
     searcher = CoordinateDescentSearcher(names, metric=s.metric, mode="min", rule=s.rule, eps=s.eps, reuse=s.reuse,
                                          repeats=s.repeats, max_passes=s.max_passes, seed=s.seed,
-                                         state_file=s.state_file, told=told, order=s.order)
+                                         state_file=s.state_file, told=told, order=s.order, evidence=s.evidence)
     return CoordinateDescentPlan(searcher, {}, -1)
 
 
@@ -317,4 +420,5 @@ def _write_json(path: str, obj: Any) -> None:
     os.replace(tmp, path)
 
 
-__all__ = ["CoordinateDescent", "CoordinateDescentPlan", "CoordinateDescentSearcher", "Step", "plan_coord_descent"]
+__all__ = ["CoordinateDescent", "CoordinateDescentPlan", "CoordinateDescentSearcher", "Evidence", "Step",
+           "plan_coord_descent"]

@@ -12,11 +12,37 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from mil_tune.masks import Mask
+from searchers.registry import TIES
 
 if TYPE_CHECKING:
     from ray.tune.search import Searcher
 
 Done = tuple[Mask, int, str, float]  # (mask, repeat, variant, loss) of a finished training
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """How a step decides. `sequential` (mil_tune's default): every candidate trains `min_repeats` seeds;
+    while the best mean is not separated from a rival by a paired t-interval at `confidence`, the masks
+    still in contention train one more seed, up to `max_repeats`; a rival separated as worse drops out.
+    Not separated at the cap is a tie, broken by `tie`. Otherwise (`sequential` False) each mask trains
+    `min_repeats` seeds and the lower mean wins, as Algorithm 1 (one seed) does."""
+
+    sequential: bool = False
+    min_repeats: int = 1
+    max_repeats: int = 1
+    confidence: float = 0.9
+    tie: str = "fewer"  # fewer: the contender that reads fewer modalities; current: stay where the search is
+
+    def __post_init__(self) -> None:
+        if self.min_repeats < 1 or self.max_repeats < self.min_repeats:
+            raise ValueError("repeats: need 1 <= min_repeats <= max_repeats")
+        if self.sequential and self.min_repeats < 2:
+            raise ValueError("sequential decisions need min_repeats >= 2: one seed per mask cannot be tested")
+        if not 0 < self.confidence < 1:
+            raise ValueError("confidence must lie in (0, 1)")
+        if self.tie not in TIES:
+            raise ValueError(f"unknown tie rule {self.tie!r}; choose one of {', '.join(TIES)}")
 
 
 @dataclass(frozen=True)
@@ -36,6 +62,7 @@ class SearchSettings:
     state_file: str | Path | None = None
     done: Sequence[Done] = ()
     order: Sequence[str] | None = None
+    evidence: Evidence | None = None  # coord_descent: how a step decides (None: the mean of `repeats`)
 
 
 @dataclass
@@ -64,4 +91,4 @@ def trial_config(names: Sequence[str], mask: Sequence[int], repeat: int = 0, var
     return {"mask": dict(zip(names, (int(b) for b in mask))), "repeat": int(repeat), "variant": variant}
 
 
-__all__ = ["Done", "SearchPlan", "SearchSettings", "trial_config"]
+__all__ = ["Done", "Evidence", "SearchPlan", "SearchSettings", "trial_config"]

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from searchers.plan import SearchPlan, SearchSettings
+if TYPE_CHECKING:  # plan.py reads this module's names
+    from searchers.plan import SearchPlan, SearchSettings
 
 # name -> "module:function", a builder (modalities, SearchSettings) -> SearchPlan
 SEARCHERS: dict[str, str] = {
@@ -23,6 +24,8 @@ SEARCHERS: dict[str, str] = {
 SEARCHER_NAMES: tuple[str, ...] = tuple(SEARCHERS)
 COMPARE_SEARCHERS: tuple[str, ...] = ("coord_descent", "random", "optuna")  # the mask searches `compare` runs
 RULES: tuple[str, ...] = ("cyclic", "random", "gauss_southwell")  # coordinate descent's rules (Wright 2015)
+DECISIONS: tuple[str, ...] = ("sequential", "mean")  # how a coord_descent step decides (plan.Evidence)
+TIES: tuple[str, ...] = ("fewer", "current")  # a sequential step that is not separated at the cap
 
 
 def searcher_builder(name: str) -> Callable[[list[str], SearchSettings], SearchPlan]:
@@ -41,7 +44,10 @@ def build_searcher(name: str, modalities: Sequence[str], **settings: Any) -> Sea
     >>> tune.Tuner(trainable, param_space=plan.param_space,
     ...            tune_config=tune.TuneConfig(search_alg=plan.search_alg, num_samples=plan.num_samples))
     """
+    from searchers.plan import SearchSettings
+
     return searcher_builder(name)(list(modalities), SearchSettings(**settings))
 
 
-__all__ = ["COMPARE_SEARCHERS", "RULES", "SEARCHERS", "SEARCHER_NAMES", "build_searcher", "searcher_builder"]
+__all__ = ["COMPARE_SEARCHERS", "DECISIONS", "RULES", "SEARCHERS", "SEARCHER_NAMES", "TIES", "build_searcher",
+           "searcher_builder"]

@@ -48,13 +48,15 @@ def main(out: Path, cache: Path, lose_worker: bool) -> None:
         exp = load_experiment(builtin_config("toy"), [("resources.address", cluster.address),
                                                       ("resources.max_concurrent", 2),
                                                       ("train.max_epochs", 80), ("train.patience", 80),
-                                                      ("store.enabled", False)])  # train, so a node can be lost
+                                                      ("store.enabled", False),  # train, so a node can be lost
+                                                      ("search.decision", "mean")])
         s = run_search(exp, RunOptions(output=str(out), cache=str(cache), quiet=True),
                        callbacks=[LoseWorker()] if lose_worker else [])
         nodes = {t["node"] for t in s["trial_table"]}
         print(json.dumps({"mask_history": s["mask_history"], "mask": s["mask"], "retries": s["retries"],
                           "nodes": sorted("head" if n == head else "worker" for n in nodes),
-                          "retried": [t["mask"] for t in s["trial_table"] if t["retries"]]}))
+                          "retried": [t["mask"] for t in s["trial_table"] if t["retries"]],
+                          "losses": {t["mask"]: t["val_loss"] for t in s["trial_table"]}}))
     finally:
         import ray
 

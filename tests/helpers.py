@@ -55,10 +55,13 @@ def experiment(source: str | Path, *overrides: tuple[str, object], **sets: objec
 def search(source: str | Path, output: Path, cache: Path | None = None, *overrides: tuple[str, object],
            **sets: object):
     """run_search on an experiment, quietly, into `output`. The training store is off unless `sets` turn it
-    on: a test's trainings must not depend on which tests ran before it on the same cache."""
+    on: a test's trainings must not depend on which tests ran before it on the same cache. Steps decide on one
+    seed per mask (`search.decision` mean) unless `sets` say otherwise: a test of the pipeline needs a search,
+    not the 2-4x trainings of sequential decisions, which tests/searchers and test_run's CLI searches cover."""
     from mil_tune.pipeline import RunOptions, run_search
 
     sets.setdefault("store__enabled", False)
+    sets.setdefault("search__decision", "mean")
     return run_search(experiment(source, *overrides, **sets),
                       RunOptions(output=str(output), cache=None if cache is None else str(cache), quiet=True))
 

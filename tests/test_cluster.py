@@ -19,13 +19,18 @@ def _search(out: Path, cache: Path, *flags: str) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def test_search_spans_both_nodes_and_survives_losing_one(tmp_path, cache_dir):
-    calm = _search(tmp_path / "calm", cache_dir)
-    assert calm["nodes"] == ["head", "worker"] and calm["retries"] == 0
+def test_search_spans_both_nodes_and_survives_losing_one(ray_session, tmp_path, cache_dir):
+    from tests.helpers import search
+
     lost = _search(tmp_path / "lost", cache_dir, "--lose-worker")
-    assert lost["retries"] == 1 and len(lost["retried"]) == 1  # Tune retried the trial that was on the worker
-    assert lost["mask_history"] == calm["mask_history"]  # the same decisions: same mask, same losses
+    # The worker is removed when a trial reports from it: one retry means a trial ran there, and Tune moved it
+    assert lost["retries"] == 1 and len(lost["retried"]) == 1 and "worker" not in lost["nodes"]
     assert lost["mask"] == {"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0}
+    # The retry trained the same policy a calm run trains: the mask's loss is the one a lone trial gets.
+    retried = lost["retried"][0]
+    alone = search("toy", tmp_path / "alone", cache_dir, search__searcher="fixed", search__mask=retried,
+                   train__max_epochs=80, train__patience=80)
+    assert lost["losses"][retried] == alone["trial_table"][0]["val_loss"]
 
 
 def test_checkpoints_go_to_the_storage_uri_and_are_read_back_through_it(ray_session, cache_dir, tmp_path):

@@ -14,7 +14,8 @@ from mil_tune.methods import METHODS, baseline_trainings, check_methods, mask_av
 from searchers.registry import COMPARE_SEARCHERS
 from tests.helpers import experiment
 
-DEFAULT_METHODS = ["BC-NoMask", "MaskDropout", "MaskAverage", "OracleMask", "ContinuousMask", "MIL", "MIL-online"]
+DEFAULT_METHODS = ["BC-NoMask", "MaskDropout", "MaskAverage", "OracleMask", "ContinuousMask", "MIL-paper", "MIL",
+                   "MIL-online"]
 
 
 def resolved(exp):
@@ -53,14 +54,17 @@ def test_methods_that_cannot_run_are_refused():
 
 def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     out = tmp_path / "cmp"
+    # One seed per mask (decision mean): this tests the comparison, not the decisions (tests/searchers, test_run)
     args = ["--task", "toy", "--seeds", "1", "--max-epochs", "25", "--output", str(out), "--cache", str(cache_dir),
-            "--set", f"store.path={tmp_path / 'store'}", "--quiet"]
+            "--set", f"store.path={tmp_path / 'store'}", "--set", "search.decision=mean", "--test-episodes", "20",
+            "--quiet"]
     assert main(args) == 0
     result = json.loads((out / "comparison.json").read_text())
     assert result["task"] == "toy" and result["seeds"] == 1 and result["metric"]["key"] == "success_rate"
     assert set(result["methods"]) == set(DEFAULT_METHODS)
+    assert result["first_seed"] == 100  # report seeds by default
     for row in result["methods"].values():
-        assert set(row) >= {"mean", "std", "per_seed", "masks"} and len(row["per_seed"]) == 1
+        assert set(row) >= {"mean", "std", "ci", "per_seed", "per_seed_ci", "masks"} and len(row["per_seed"]) == 1
         assert 0.0 <= row["mean"] <= 1.0
     assert set(result["searchers"]) == set(COMPARE_SEARCHERS)
     for row in result["searchers"].values():
@@ -72,9 +76,10 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
         assert f"| {name} |" in table
     assert (out / "comparison_bars.png").exists() and (out / "mil_trajectory.png").exists()
     # Rerunning the same command reuses every finished run: nothing is trained again.
-    before = sorted(p.stat().st_mtime for p in out.glob("seed0/*/summary.json"))
+    before = sorted(p.stat().st_mtime for p in out.glob("seed100/*/summary.json"))
+    assert len(before) == 6  # baselines, MIL-paper, MIL (also the coord_descent searcher), MIL-online, random, optuna
     assert main(args) == 0
-    assert sorted(p.stat().st_mtime for p in out.glob("seed0/*/summary.json")) == before
+    assert sorted(p.stat().st_mtime for p in out.glob("seed100/*/summary.json")) == before
     # The same folder with another experiment would mix its runs into this one's: refused before Ray starts.
     assert main([*args, "--set", "search.rule=random"]) == 2
     assert "holds a campaign of another experiment (search.rule: 'gauss_southwell' there, 'random' now)" \
@@ -134,3 +139,23 @@ def test_compare_own_data_refuses_online_methods(capsys, tmp_path):
     assert main(["--config", str(path), "--output", str(tmp_path / "out")]) == 2
     assert "MIL-online rolls policies out in a validation environment" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_method_rows_pair_by_seed_and_correct_for_the_methods():
+    from mil_tune.compare import Tally, method_rows
+    from mil_tune.stats import holm
+    from mil_tune.tasks import Metric
+
+    t = Tally.empty(["MIL", "BC-NoMask", "OracleMask"], [])
+    t.methods["MIL"].update(per_seed=[0.8, 0.6, 0.9, 0.7], episodes=[50] * 4)
+    t.methods["BC-NoMask"].update(per_seed=[0.6, 0.45, 0.7, 0.5], episodes=[50] * 4)  # MIL +0.15..0.2 on every seed
+    t.methods["OracleMask"].update(per_seed=[0.85, 0.55, 0.9, None], episodes=[50, 50, 50, 0])
+    rows = method_rows(t, Metric())
+    bc, oracle = rows["BC-NoMask"]["vs_MIL"], rows["OracleMask"]["vs_MIL"]
+    assert bc["seeds"] == 4 and bc["diff"] == pytest.approx(0.1875) and oracle["seeds"] == 3  # seeds both ran
+    assert [bc["p_holm"], oracle["p_holm"]] == pytest.approx(holm([bc["p"], oracle["p"]]))
+    assert bc["significant"] and not oracle["significant"]
+    assert rows["MIL"]["std"] == pytest.approx(0.1290994, rel=1e-6)  # sample std, ddof 1
+    low, high = rows["MIL"]["per_seed_ci"][0]
+    assert low < 0.8 < high and high - low > 0.2  # 50 episodes: about +-11 points at 80 %
+    assert "vs_MIL" not in rows["MIL"] and rows["OracleMask"]["per_seed_ci"][3] is None

@@ -196,7 +196,8 @@ def test_kill_9_leaves_no_process_and_resume_closes_the_runs_it_left_running(tmp
 
     out = tmp_path / "run"
     proc = _cli("--task", "toy", "--output", str(out), "--cache", str(cache_dir), "--max-concurrent", "2",
-                "--no-store", "--set", "train.max_epochs=60", "--set", "train.patience=60")
+                "--no-store", "--set", "train.max_epochs=60", "--set", "train.patience=60",
+                "--decision", "mean")  # one seed per mask: the processes are tested here, test_run resumes decisions
     _wait_for_trials(out, proc, 1)
     ray_pids = set(processes_using(ray_dir(out))) | {proc.pid}
     listening = _listeners(ray_pids)
@@ -230,63 +231,8 @@ def test_buffered_tracking_names_what_a_dead_server_did_not_take():
     c.set_terminated(run, "FINISHED")
     start = time.time()
     assert c.unlogged() == ["mask-1100-r0"] and not c.healthy()
+    assert c.pending() == {"runs": 1, "new_runs": 1, "metrics": 0, "params": 0, "artifacts": 0}
     assert c.flush(timeout_s=1.0) == ["mask-1100-r0"] and time.time() - start < 10
 
 
-def _mlflow_server(db: Path, port: int) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{db}",
-                             "--default-artifact-root", (db.parent / "artifacts").as_uri(), "--host", "127.0.0.1",
-                             "--port", str(port), "--workers", "1"],
-                            env={**ENV, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
-
-
-def _wait_healthy(port: int, timeout: float = 120) -> None:
-    import urllib.request
-
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        try:
-            with urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=2):
-                return
-        except OSError:
-            time.sleep(0.5)
-    pytest.fail("the MLflow server did not start")
-
-
-def test_search_survives_the_mlflow_server_going_away(tmp_path, cache_dir):
-    """A real `mlflow server`, stopped mid-search and started again: the search finishes, its summary is
-    complete, and every run is on the server, FINISHED, once it is back."""
-    import socket
-
-    from mlflow.tracking import MlflowClient
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    db = tmp_path / "server" / "mlflow.db"
-    db.parent.mkdir()
-    server = _mlflow_server(db, port)
-    try:
-        _wait_healthy(port)
-        out = tmp_path / "run"
-        proc = _cli("--task", "toy", "--output", str(out), "--cache", str(cache_dir), "--tracking-uri",
-                    f"http://127.0.0.1:{port}", "--no-store", "--set", "train.max_epochs=60", "--set",
-                    "train.patience=60")
-        _wait_for_trials(out, proc, 1)
-        os.killpg(server.pid, signal.SIGKILL)
-        server.wait()
-        _wait_for_trials(out, proc, 3)  # trials end while the server is away
-        server = _mlflow_server(db, port)
-        _, err = proc.communicate(timeout=400)
-        assert proc.returncode == 0, err[-3000:]
-        summary = json.loads((out / "summary.json").read_text())
-        assert summary["mask"] == {"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0}
-        assert summary["test"]["success_rate"] >= 0.9 and not summary["mlflow"].get("unlogged")
-        client = MlflowClient(f"http://127.0.0.1:{port}")
-        runs = client.search_runs([summary["mlflow"]["experiment_id"]], max_results=100)
-        children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == summary["mlflow"]["parent_run_id"]]
-        assert len(children) == summary["trials"] and all(r.info.status == "FINISHED" for r in runs)
-    finally:
-        if server.poll() is None:
-            os.killpg(server.pid, signal.SIGKILL)
+# A real MLflow server stopped mid-search, and the sync that logs what it missed: tests/test_sync.py.

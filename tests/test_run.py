@@ -66,7 +66,10 @@ def test_mlflow_run_structure(toy_search):
     last = max(client.get_metric_history(parent.info.run_id, "mask.goal_copy"), key=lambda m: m.step)
     assert last.value == 0
     arts = {a.path for a in client.list_artifacts(parent.info.run_id)}
-    assert {"summary.json", "mask_history.png", "experiment.yaml"} <= arts
+    assert {"summary.json", "mask_history.png", "experiment.yaml", "export"} <= arts
+    exported = {a.path for a in client.list_artifacts(parent.info.run_id, "export")}
+    assert exported == {f"export/{n}" for n in ("obs_keys.yaml", "obs_keys.json", "robomimic.json", "lerobot.json")}
+    assert parent.data.tags["mlflow.source.name"] and parent.data.tags["mil_tune.run_dir"] == toy_search["output"]
     child = children[0]
     assert set(child.data.params) >= {"mask.proprio", "mask.goal", "mask.goal_copy", "mask.distractor", "repeat"}
     for key in ("train_loss", "val_loss"):
@@ -254,7 +257,7 @@ def _wait_for_decisions(state: Path, proc: subprocess.Popen, n: int) -> None:
 def test_interrupted_search_resumes_from_a_new_process(tmp_path, cache_dir):
     out = tmp_path / "run"
     proc = _cli("--task", "toy", "--cache", str(cache_dir), "--output", str(out), "--max-concurrent", "2",
-                "--no-store", start_new_session=True)
+                "--no-store", "--max-epochs", "60", "--decision", "mean", start_new_session=True)
     state = out / "search_state.json"
     _wait_for_decisions(state, proc, 2)
     os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C
@@ -273,8 +276,8 @@ def test_interrupted_search_resumes_from_a_new_process(tmp_path, cache_dir):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mask_history"][:len(decided)] == decided  # finished work was kept, not redone
     assert summary["mask"] == ORACLE
-    trained = [t["mask"] for t in summary["trial_table"]]
-    assert trained[:len(before)] == [t["mask"] for t in before] and len(set(trained)) == len(trained)
+    trained = [(t["mask"], t["repeat"]) for t in summary["trial_table"]]
+    assert trained[:len(before)] == [(t["mask"], t["repeat"]) for t in before] and len(set(trained)) == len(trained)
     assert [t["index"] for t in summary["trial_table"]] == list(range(1, len(trained) + 1))  # one numbering
     runs = client.search_runs([info["experiment_id"]])
     assert all(r.info.status in ("FINISHED", "KILLED") for r in runs)
@@ -328,3 +331,26 @@ def test_ui_serves_the_search_on_loopback(toy_search):
         assert proc.wait(timeout=30) == 0
     with pytest.raises(OSError):  # the server went with it
         urllib.request.urlopen(f"{base}/health", timeout=3)
+
+
+def test_sequential_decisions_reach_the_console_the_summary_and_mlflow(ray_session, cache_dir, tmp_path, capsys):
+    """The default decision rule end to end: each step trains paired seeds until it is separated, and says so."""
+    out = tmp_path / "run"
+    assert main(["--task", "toy", "--output", str(out), "--cache", str(cache_dir), "--no-store", "--max-epochs",
+                 "40"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["decision"] == {"decision": "sequential", "min_repeats": 2, "max_repeats": 4, "confidence": 0.8,
+                             "tie": "fewer"}
+    assert s["mask"] == ORACLE and s["evidence"]["steps"] == len(s["mask_history"]) >= 2
+    assert s["evidence"]["decided"] + s["evidence"]["tie"] == s["evidence"]["steps"]
+    first = s["mask_history"][0]
+    assert first["seeds"] >= 2 and {t["seeds"] for t in first["tried"]} <= set(range(2, 5))
+    assert all({"diff", "ci", "p", "seeds"} <= set(t["vs_kept"]) for t in first["tried"] if t["mask"] != first["kept"])
+    repeats = {(t["mask"], t["repeat"]) for t in s["trial_table"]}
+    assert len(repeats) == s["trials"] and {r for _, r in repeats} >= {0, 1}  # every mask on paired seeds
+    console = capsys.readouterr().out
+    assert f"{first['evidence']} over {first['seeds']} seeds (vs " in console
+    assert f"decisions: {s['evidence']['decided']} of {s['evidence']['steps']} significant at 80% confidence" in console
+    parent = MlflowClient(s["mlflow"]["tracking_uri"]).get_run(s["mlflow"]["parent_run_id"])
+    assert parent.data.metrics["decisions_decided"] == s["evidence"]["decided"]
+    assert "step_p" in parent.data.metrics and "step_seeds" in parent.data.metrics

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from mil_tune.studies import fidelity_table, main
 
 
@@ -35,7 +37,8 @@ def test_fidelity_on_toy(ray_session, cache_dir, tmp_path, capsys):
 
 def test_ordering_and_redundant_on_toy(ray_session, cache_dir, tmp_path):
     common = ["--task", "toy", "--seeds", "1", "--set", "train.max_epochs=15", "--set", "evaluation.episodes=20",
-              "--cache", str(cache_dir), "--set", f"store.path={tmp_path / 'store'}", "--quiet"]
+              "--cache", str(cache_dir), "--set", f"store.path={tmp_path / 'store'}", "--quiet",
+              "--set", "search.decision=mean"]  # the studies' plumbing, not the decisions: one seed per mask
     assert main(["ordering", *common, "--orders", "2", "--output", str(tmp_path / "ord")]) == 0
     r = json.loads((tmp_path / "ord" / "ordering.json").read_text())
     assert len(r["rows"]) == 2 and all(sorted(row["order"]) == sorted(["proprio", "goal", "goal_copy",
@@ -51,3 +54,13 @@ def test_studies_refuse_bad_input_and_write_nothing(tmp_path, capsys):
     assert main(["redundant", "--task", "toy", "--output", str(tmp_path / "o")]) == 2
     assert "pass the variant with --with" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_redundant_compares_the_variant_with_the_base_paired_by_seed():
+    from mil_tune.studies import _paired_variant
+
+    rows = [{"base": {"test": b}, "variant": {"test": v}} for b, v in [(0.5, 0.4), (0.9, 0.82), (0.7, 0.61),
+                                                                       (0.6, None)]]
+    d = _paired_variant(rows)
+    assert d["seeds"] == 3 and d["diff"] == pytest.approx(-0.09) and d["significant"]  # the same drop on each seed
+    assert _paired_variant(rows[:1]) is None

@@ -2,11 +2,14 @@
 
 An experiment's YAML (see `mil_tune.config`) names the splits and groups the keys::
 
-    data: {train: demos/train.hdf5, val: demos/val.hdf5}
+    data: {train: {file: demos/all.hdf5, filter_key: train}, val: demos/val.hdf5}
     modalities:
       proprio: [robot0_eef_pos, robot0_gripper_qpos]
       rgb_side: [side_image]
     kinds: {side_image: rgb}            # optional; otherwise inferred from shape and dtype
+
+A split's source is an HDF5 file (`Path`), an HDF5 file's filter key (`Hdf5Source`) or a LeRobot dataset's
+episodes (`LeRobotSource`); `mil_tune.data.dataset.load_dataset` reads any of them into a `Split`.
 """
 
 from __future__ import annotations
@@ -64,10 +67,43 @@ class Modality:
 
 
 @dataclass(frozen=True)
+class Hdf5Source:
+    """A robomimic HDF5 file, or the demos one of its filter keys names (``mask/<filter_key>``)."""
+
+    path: Path
+    filter_key: str | None = None
+
+    def describe(self) -> str:
+        return str(self.path) if self.filter_key is None else f"{self.path} (filter key {self.filter_key!r})"
+
+
+@dataclass(frozen=True)
+class LeRobotSource:
+    """A LeRobot dataset's root folder (``meta/info.json``, ``data/``, ``videos/``) and the episodes taken
+    from it: the listed episode indices, or else those in [first, stop) (stop None: to the last)."""
+
+    root: Path
+    episodes: tuple[int, ...] | None = None
+    first: int = 0
+    stop: int | None = None
+
+    def describe(self) -> str:
+        return f"LeRobot dataset {self.root}"
+
+
+SplitSource = Path | Hdf5Source | LeRobotSource  # a bare Path is a whole HDF5 file, as the tasks write them
+
+
+def describe_source(source: SplitSource) -> str:
+    """A source as the error lines name it: the file, with its filter key, or the LeRobot root."""
+    return str(source) if isinstance(source, Path) else source.describe()
+
+
+@dataclass(frozen=True)
 class DataConfig:
     """Where the splits are and how their obs keys group into modalities."""
 
-    splits: Mapping[str, Path]
+    splits: Mapping[str, SplitSource]
     modalities: tuple[Modality, ...]
     oracle_mask: MaskSpec | None = None
     kinds: Mapping[str, Kind] = field(default_factory=dict)

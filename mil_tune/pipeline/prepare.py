@@ -10,12 +10,12 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from mil_tune.config import Experiment, TaskSpec
+from mil_tune.config import Experiment, TaskSpec, split_sources
 from mil_tune.data import DataConfig, Dataset, Modality, load_dataset
 from mil_tune.dynamics import ForwardModel
 from mil_tune.errors import ConfigError
 from mil_tune.masks import Mask, MaskSpec, mask_dict, parse_mask
-from mil_tune.store import data_key, file_digest
+from mil_tune.store import data_key
 from mil_tune.tasks import Task, get_task
 from mil_tune.validation import ScoringInputs, ValidationSpec
 from trainables import SearchContext
@@ -56,7 +56,7 @@ def data_config(exp: Experiment, task: Task | None, cache: Path) -> DataConfig:
         return task.data_config(task.data_root(cache, exp.seed))
     assert exp.data is not None and exp.modalities is not None
     mods = tuple(Modality(n, (k,) if isinstance(k, str) else tuple(k)) for n, k in exp.modalities.items())
-    return DataConfig({s: Path(p) for s, p in exp.data.items()}, mods, exp.oracle_mask, dict(exp.kinds))
+    return DataConfig(split_sources(exp.data), mods, exp.oracle_mask, dict(exp.kinds))
 
 
 def _masks(where: str, specs: Iterable[MaskSpec], names: list[str]) -> list[Mask]:
@@ -147,7 +147,7 @@ def prepare(exp: Experiment, cache: Path, progress: bool = True) -> Prepared:
     scorer = v.build_loss().build(ScoringInputs(dataset.val, forward, task))
     context = SearchContext(dataset=dataset, policy=exp.policy, train=exp.train, scorer=scorer, seed=exp.seed,
                             normalizer=Normalizer.fit(dataset), store_uri=store_uri(exp, cache),
-                            data_key=data_key(file_digest(dataset.train.path), dataset.features,
+                            data_key=data_key(dataset.train.content_digest(), dataset.features,
                                               dataset.config.modalities, exp.policy, exp.train))
     return Prepared(exp, task, dataset, context, forward, err)
 

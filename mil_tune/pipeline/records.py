@@ -65,7 +65,8 @@ def _record(trial: Any, index: int, attempt: int, names: Sequence[str], started:
             "checkpoint": checkpoint_uri(ckpt, storage) if ckpt is not None and r.get("done") and not error else None,
             "node": r.get("node"), "device": r.get("device"), "retries": int(trial.num_failures),
             "train_samples_per_s": r.get("train_samples_per_s"), "continuous_mask": r.get("continuous_mask"),
-            "from_store": bool(r.get("from_store", False)), "timings": _timings(r.get("timings"), started)}
+            "from_store": bool(r.get("from_store", False)), "timings": _timings(r.get("timings"), started),
+            "history": r.get("history") if r.get("done") else None}  # per-epoch losses: what mil_tune.sync logs
 
 
 class TrialRecords(Callback):
@@ -108,10 +109,33 @@ class TrialRecords(Callback):
             return
         steps = self.decisions()
         for step in steps[self.steps_shown:]:
-            tried = ", ".join(f"{t['mask']}={fmt_loss(t['loss'])}" for t in step["tried"])
-            print(f"  step {step['step']} (pass {step['pass'] + 1}, bit {'/'.join(step['bits'])}): {tried}"
-                  f" -> keep {step['kept']}", flush=True)
+            print(step_line(step), flush=True)
         self.steps_shown = len(steps)
+
+
+def step_line(step: dict[str, Any]) -> str:
+    """One outer step on the console: each mask's mean loss (and seeds), the kept mask, and the evidence."""
+    seeds = step.get("seeds", 1)
+    tried = ", ".join(f"{t['mask']}={fmt_loss(t['loss'])}" + (f" ({t['seeds']} seeds)" if seeds > 1 else "")
+                      for t in step["tried"])
+    head = f"  step {step['step']} (pass {step['pass'] + 1}, bit {'/'.join(step['bits'])})"
+    return f"{head}: {tried} -> keep {step['kept']}{evidence_text(step)}"
+
+
+def evidence_text(step: dict[str, Any]) -> str:
+    """': decided over 3 seeds (vs 1011: diff +0.0021, 80% CI [+0.0008, +0.0034], p 0.03)', or ''."""
+    c, evidence = step.get("closest"), step.get("evidence", "untested")
+    if evidence == "untested" or c is None:
+        return ""
+    lo, hi = c["ci"]
+    ci = f"[{_signed(lo)}, {_signed(hi)}]"
+    p = "n/a" if c["p"] is None else f"{c['p']:.2g}"
+    return (f": {evidence} over {step['seeds']} seeds (vs {c['mask']}: diff {_signed(c['diff'])}, CI {ci}, "
+            f"p {p})")
+
+
+def _signed(x: float | None) -> str:
+    return "inf" if x is None else f"{x:+.4g}"
 
 
 def _line(row: dict[str, Any], elapsed: float) -> str:
@@ -141,4 +165,4 @@ def best_by_mean(trials: Sequence[dict[str, Any]]) -> tuple[str | None, float | 
     return history[-1]["kept"], history[-1]["loss"], history
 
 
-__all__ = ["TrialRecords", "best_by_mean", "error_line"]
+__all__ = ["TrialRecords", "best_by_mean", "error_line", "evidence_text", "step_line"]

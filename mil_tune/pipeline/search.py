@@ -8,11 +8,13 @@ Phases: open the session (run dir, data, Ray, MLflow) -> plan the searcher -> fi
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mil_tune.errors import MilTuneError
+from mil_tune.export import EXPORT_DIR, features_record, write_export
 from mil_tune.masks import mask_dict, mask_str
 from mil_tune.pipeline.evaluate import test_mask
 from mil_tune.pipeline.records import best_by_mean
@@ -21,6 +23,9 @@ from mil_tune.pipeline.session import SearchSession, open_session
 from mil_tune.report import plot_mask_history, plot_trial_losses, write_json
 from mil_tune.scores import fmt_loss
 from searchers import SearchPlan
+
+if TYPE_CHECKING:
+    from mil_tune.config import Experiment
 
 TRIAL_COLUMNS = ("index", "trial_id", "attempt", "mask", "repeat", "variant", "val_loss", "epochs", "error",
                  "started", "ended", "checkpoint", "node", "device", "retries", "test", "continuous_mask",
@@ -64,19 +69,36 @@ def build_summary(session: SearchSession, outcome: Outcome, test: dict[str, Any]
         "failed_trials": sum(t["error"] is not None for t in trials), "retries": sum(t["retries"] for t in trials),
         "wall_s": round(session.wall_s, 2), "mask_history": outcome.history, "test": test,
         "rule": exp.search.rule if cd else None, "reuse": exp.search.reuse if cd else None,
-        "repeats": exp.search.repeats, "mlflow": session.tracking.info, "output": str(session.run.path),
+        "repeats": exp.search.repeats, "decision": decision_settings(exp) if cd else None,
+        "evidence": evidence_counts(outcome.history) if cd else None,
+        "mlflow": session.tracking.info, "output": str(session.run.path),
+        "features": features_record(p.dataset.config.modalities, p.dataset.features),
         "experiment": str(session.run.path / "experiment.yaml"),
         "trial_table": [{k: t.get(k) for k in TRIAL_COLUMNS} for t in trials],
     }
 
 
-def report(session: SearchSession, summary: dict[str, Any]) -> None:
-    """summary.json and the plots; the outcome, the plots and the chosen policy in MLflow. Writes the
-    tracking server could not take are waited for a while, and the runs still unlogged are named in the
-    summary (`mlflow.unlogged`)."""
-    from ray import tune
+def decision_settings(exp: Experiment) -> dict[str, Any]:
+    s = exp.search
+    if s.decision == "sequential":
+        return {"decision": "sequential", "min_repeats": s.min_repeats, "max_repeats": s.max_repeats,
+                "confidence": s.confidence, "tie": s.tie}
+    return {"decision": "mean", "repeats": s.repeats}
 
-    from mil_tune.mlflow_model import log_policy_model
+
+def evidence_counts(history: Sequence[dict[str, Any]]) -> dict[str, int]:
+    """How many of the search's decisions were significant (decided), ties, or untested (one seed each)."""
+    counts = {"steps": len(history), "decided": 0, "tie": 0, "untested": 0}
+    for step in history:
+        counts[step.get("evidence", "untested")] += 1
+    return counts
+
+
+def report(session: SearchSession, summary: dict[str, Any]) -> None:
+    """summary.json, the plots and the export (`mil_tune.export`); the outcome, the plots, the export and
+    the chosen policy in MLflow. Writes the tracking server could not take are waited for a while
+    (`tracking.wait_for_server_s`); what is still not logged then is counted in the summary
+    (`mlflow.unlogged`, `mlflow.unlogged_counts`) for the console and `mil_tune.sync`."""
     from mil_tune.pipeline.evaluate import policies_of
     from mil_tune.tracking import log_search
 
@@ -86,19 +108,54 @@ def report(session: SearchSession, summary: dict[str, Any]) -> None:
     made = [plot_mask_history(summary["mask_history"], names, plots / "mask_history.png",
                               f"{exp.search.searcher} on {exp.source} (seed {exp.seed})"),
             plot_trial_losses(summary["trial_table"], plots / "trial_losses.png")]
+    exported = write_export(summary, out / EXPORT_DIR)
     t = session.tracking
     ckpts = policies_of(summary["trial_table"], "".join(str(summary["mask"][n]) for n in names))
     if ckpts and not t.flush():  # the model is written directly: only once the server has taken the rest
-        with tune.Checkpoint(ckpts[0]).as_directory() as policy_dir:
-            summary["mlflow"]["model_id"] = log_policy_model(t.client, t.experiment_id, t.parent_id, policy_dir)
+        _log_model(session, summary, ckpts[0])
     write_json(out / "summary.json", summary)
     log_search(t.client, t.parent_id, summary, [out / "summary.json", *[m for m in made if m is not None]])
+    for path in exported:
+        t.client.log_artifact(t.parent_id, str(path), EXPORT_DIR)
     unlogged = t.flush()
-    if ckpts and "model_id" not in summary["mlflow"]:
+    model_missing = bool(ckpts) and "model_id" not in summary["mlflow"]
+    if model_missing:
         unlogged.append("the chosen policy's MLflow model")
     if unlogged:
         summary["mlflow"]["unlogged"] = unlogged
+        summary["mlflow"]["unlogged_counts"] = {**t.client.pending(), "model": int(model_missing)}
         write_json(out / "summary.json", summary)
+
+
+def _log_model(session: SearchSession, summary: dict[str, Any], checkpoint: str) -> None:
+    """The chosen policy as an MLflow model (its id into the summary). A failure, such as the server going
+    away during the upload, leaves the model unlogged (`mil_tune.sync` logs it) and the search finished."""
+    from ray import tune
+
+    from mil_tune.mlflow_model import log_policy_model
+
+    t = session.tracking
+    try:
+        with tune.Checkpoint(checkpoint).as_directory() as policy_dir:
+            summary["mlflow"]["model_id"] = log_policy_model(t.client, t.uri, t.experiment_id, t.parent_id,
+                                                             policy_dir)
+    except Exception as e:  # tracking must not fail a search whose answer is on disk
+        summary["mlflow"]["model_error"] = f"{type(e).__name__}: {str(e)[:300]}"
+
+
+def unlogged_line(s: dict[str, Any]) -> str | None:
+    """What the tracking server did not take, in one line with the command that logs it; None if all was."""
+    counts = s["mlflow"].get("unlogged_counts")
+    if not s["mlflow"].get("unlogged") or not counts:
+        return None
+    parts = [f"{counts['runs']} runs" + (f" ({counts['new_runs']} never created)" if counts["new_runs"] else ""),
+             f"{counts['metrics']} metrics", f"{counts['params']} params", f"{counts['artifacts']} files"]
+    parts = [p for p in parts if not p.startswith("0 ")]
+    if counts["model"]:
+        error = s["mlflow"].get("model_error")
+        parts.append("the chosen policy's model" + (f" ({error})" if error else ""))
+    return (f"mlflow: {s['mlflow']['tracking_uri']} did not take {', '.join(parts) or 'some writes'}; once it "
+            f"answers, log them with: python -m mil_tune.sync {s['output']}")
 
 
 def run_search(exp: Any, opts: RunOptions, nested_in: str | None = None,
@@ -126,6 +183,8 @@ def run_search(exp: Any, opts: RunOptions, nested_in: str | None = None,
         session.finish()
     if not opts.quiet:
         print_summary(summary)
+    elif (line := unlogged_line(summary)) is not None:
+        print(f"mil_tune: {line}", file=sys.stderr, flush=True)
     return summary
 
 
@@ -135,6 +194,8 @@ def print_summary(s: dict[str, Any]) -> None:
     if s["oracle_mask"] is not None:
         print(f"oracle mask: {'  '.join(f'{n}={b}' for n, b in s['oracle_mask'].items())}"
               f"  -> {'found' if s['found_oracle'] else 'not found'}")
+    if s.get("evidence"):
+        print(decisions_line(s))
     stored = f" ({s['from_store']} from the training store)" if s.get("from_store") else ""
     print(f"validation loss {fmt_loss(s['val_loss'])}; {s['trials']} trials, {s['trainings']} trainings{stored}, "
           f"{s['wall_s']:.1f} s")
@@ -147,7 +208,22 @@ def print_summary(s: dict[str, Any]) -> None:
               f"(success {100 * t['success_rate']:.1f}%)")
     elif t:
         print(f"test success: {100 * t['success_rate']:.1f}% over {t['episodes']} episodes{repeats}")
-    print(f"summary: {s['output']}/summary.json   mlflow: {s['mlflow']['tracking_uri']}")
+    line = unlogged_line(s)
+    if line is None:
+        print(f"summary: {s['output']}/summary.json   mlflow: {s['mlflow']['tracking_uri']}")
+    else:
+        print(f"summary: {s['output']}/summary.json\n{line}")
 
 
-__all__ = ["Outcome", "build_summary", "decide", "print_summary", "report", "run_search"]
+def decisions_line(s: dict[str, Any]) -> str:
+    e, d = s["evidence"], s["decision"]
+    if d["decision"] == "mean" and d["repeats"] == 1:
+        return f"decisions: {e['steps']} steps, one training seed per mask (untested, as in Algorithm 1)"
+    level = f" at {100 * d['confidence']:.0f}% confidence" if d["decision"] == "sequential" else ""
+    tie = f"; ties keep the mask reading {'fewer modalities' if d.get('tie') == 'fewer' else 'the current mask'}" \
+        if e["tie"] and d["decision"] == "sequential" else ""
+    return f"decisions: {e['decided']} of {e['steps']} significant{level} ({e['tie']} not separated){tie}"
+
+
+__all__ = ["Outcome", "build_summary", "decide", "decisions_line", "print_summary", "report", "run_search",
+           "unlogged_line"]

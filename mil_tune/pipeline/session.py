@@ -79,7 +79,7 @@ class SearchSession:
         return build_searcher(s.searcher, self.names, seed=self.experiment.seed, rule=s.rule, reuse=s.reuse,
                               repeats=s.repeats, eps=s.eps, max_passes=s.max_passes, num_samples=s.num_samples,
                               fixed_mask=self.prepared.fixed_mask, state_file=self.run.path / "search_state.json",
-                              done=self._done(), order=s.order)
+                              done=self._done(), order=s.order, evidence=s.evidence())
 
     def fit(self, plan: SearchPlan, callbacks: Sequence[Any] = ()) -> bool:
         """Train the plan's trials; False (and the run marked interrupted) if the search was stopped.

@@ -4,6 +4,7 @@ and the one place that closes them, whatever way the search ends."""
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -11,6 +12,7 @@ from mil_tune.config import to_plain
 from mil_tune.pipeline.prepare import Prepared
 from mil_tune.pipeline.rundir import EXPERIMENT_FILE, RunDir
 from mil_tune.tracking import (
+    RUN_DIR_TAG,
     BufferedClient,
     MlflowTrialRuns,
     close_parent,
@@ -21,6 +23,7 @@ from mil_tune.tracking import (
     log_flat,
     open_parent,
     reopen_parent,
+    source_tags,
 )
 
 
@@ -45,27 +48,41 @@ class SearchTracking:
     trial_runs: MlflowTrialRuns
     status: str = "FAILED"  # what the parent run is closed with unless the search says otherwise
     inputs: dict[str, Any] = field(default_factory=dict)
+    wait_s: float = 30.0  # how long, in all, the search's end waits for an unreachable server
+    monitor: Any = None  # MLflow's system metrics monitor, where `tracking.system_metrics` asks for one
 
     @property
     def info(self) -> dict[str, str]:
         return {"tracking_uri": self.uri, "experiment_id": self.experiment_id, "parent_run_id": self.parent_id}
 
-    def flush(self, timeout_s: float = 30.0) -> list[str]:
-        """Wait (a while) for writes the tracking server could not take; the runs still not logged."""
-        return self.client.flush(timeout_s)
+    def flush(self) -> list[str]:
+        """Wait for writes the tracking server could not take, within what is left of `wait_s` (one budget
+        for the whole end of a search, so a dead server costs it `wait_s`, not a wait per flush); the runs
+        still not logged."""
+        t0 = time.monotonic()
+        try:
+            return self.client.flush(self.wait_s)
+        finally:
+            self.wait_s = max(0.0, self.wait_s - (time.monotonic() - t0))
 
     def close(self) -> None:
+        """Stop the system metrics, end the open children (KILLED) and the parent, and send what can be sent
+        in what is left of the wait."""
+        if self.monitor is not None:
+            self.monitor.finish()
+            self.monitor = None
         self.trial_runs.close_all("KILLED")
         close_parent(self.client, self.parent_id, self.status)
-        self.client.flush(10.0)
+        self.client.flush(min(self.wait_s, 10.0))
 
 
-def _new_parent(client: BufferedClient, prepared: Prepared, exp_id: str, nested_in: str | None, run: RunDir) -> str:
+def _new_parent(client: BufferedClient, prepared: Prepared, exp_id: str, nested_in: str | None, run: RunDir,
+                tags: dict[str, str]) -> str:
     exp, ds = prepared.experiment, prepared.dataset
     params = {**flat_params(to_plain(exp)), "modalities": ",".join(prepared.names),
               "train_demos": ds.train.num_demos, "val_demos": ds.val.num_demos}
     parent = open_parent(client, exp_id, f"{exp.search.searcher}-{exp.source}-seed{exp.seed}", nested_in,
-                         tags={"searcher": exp.search.searcher, "task": exp.source, "output": str(run.path),
+                         tags={**tags, "searcher": exp.search.searcher, "task": exp.source, "output": str(run.path),
                                "mlflow.note.content": f"mil_tune search; experiment file {run.path / EXPERIMENT_FILE}"},
                          params={})
     log_flat(client, parent, params=params)
@@ -78,6 +95,7 @@ def open_tracking(prepared: Prepared, run: RunDir, nested_in: str | None = None)
     exp = prepared.experiment
     uri = exp.tracking.uri or default_tracking_uri(run.path)
     client = BufferedClient(uri)
+    tags = {**source_tags(), RUN_DIR_TAG: str(run.path)}
     saved = run.state.get("mlflow")
     if run.resume and saved:
         exp_id, parent = saved["experiment_id"], saved["parent_run_id"]
@@ -86,12 +104,27 @@ def open_tracking(prepared: Prepared, run: RunDir, nested_in: str | None = None)
     else:
         name = exp.tracking.experiment or f"mil_tune-{exp.source}"
         exp_id = experiment_id(client, name, None if exp.tracking.uri else run.path / "mlartifacts")
-        parent = _new_parent(client, prepared, exp_id, nested_in, run)
+        parent = _new_parent(client, prepared, exp_id, nested_in, run, tags)
     inputs = dataset_inputs(prepared.dataset.splits, exp.source)
     if not (run.resume and saved):
         client.log_inputs(parent, datasets=list(inputs.values()))
-    trial_runs = MlflowTrialRuns(uri, exp_id, parent, prepared.names, [inputs[s] for s in ("train", "val")])
-    return SearchTracking(client, uri, exp_id, parent, trial_runs.use(client), inputs=inputs)
+    trial_runs = MlflowTrialRuns(uri, exp_id, parent, prepared.names, [inputs[s] for s in ("train", "val")], tags)
+    return SearchTracking(client, uri, exp_id, parent, trial_runs.use(client), inputs=inputs,
+                          wait_s=exp.tracking.wait_for_server_s,
+                          monitor=system_metrics(uri, parent) if exp.tracking.system_metrics else None)
 
 
-__all__ = ["SearchTracking", "flat_params", "open_tracking"]
+def system_metrics(uri: str, run_id: str) -> Any:
+    """MLflow's system metrics monitor (`system/cpu_utilization_percentage`, memory, disk, network, GPU),
+    sampling in a thread of the driver and logging to `run_id` until `finish()`; None while the run has no
+    id on the server yet (created while it was away)."""
+    from mlflow.system_metrics.system_metrics_monitor import SystemMetricsMonitor
+
+    if run_id.startswith("pending-"):
+        return None
+    monitor = SystemMetricsMonitor(run_id, resume_logging=True, tracking_uri=uri)
+    monitor.start()
+    return monitor
+
+
+__all__ = ["SearchTracking", "flat_params", "open_tracking", "system_metrics"]

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mil_tune.config import ResourcesSpec
+from mil_tune.config import DEFAULT_GPUS_PER_TRIAL, ResourcesSpec
 from mil_tune.errors import ConfigError
 from mil_tune.pipeline.prepare import Prepared
 from mil_tune.pipeline.rundir import RunDir
@@ -94,7 +94,7 @@ def trial_resources(resources: ResourcesSpec, cluster: dict[str, float]) -> tupl
     """What each trial asks for, and how many run at once."""
     # Half a GPU each by default: the Psi^0 / Psi^1 pair of a comparison shares one GPU instead of waiting.
     gpus = resources.gpus_per_trial if resources.gpus_per_trial is not None else (
-        0.5 if cluster.get("GPU", 0) else 0.0)
+        DEFAULT_GPUS_PER_TRIAL if cluster.get("GPU", 0) else 0.0)
     cpus = resources.cpus_per_trial
     concurrent = resources.max_concurrent or max(1, int(cluster.get("CPU", 1) // cpus))
     return {"cpu": cpus, "gpu": gpus}, concurrent

@@ -26,6 +26,13 @@ from mil_tune.masks import Mask
 from mil_tune.policy.encoders import EncoderConfig, build_encoder
 
 
+def module_name(key: str) -> str:
+    """An obs key as a torch module or buffer name, which may not contain '.': LeRobot's features
+    (``observation.state``) do. '%' and '.' are percent-escaped, so distinct keys stay distinct and a key
+    without either keeps its name (and existing checkpoints their state-dict names)."""
+    return key.replace("%", "%25").replace(".", "%2E")
+
+
 @spec
 class PolicyConfig:
     """Network shape. `head="mlp"` is the paper's three-layer tanh MLP; `"lstm"` (robomimic's choice for its
@@ -96,7 +103,7 @@ class MaskedPolicy(nn.Module):
         # ContinuousMask: sigmoid(logit) in [0, 1], learned with the policy; starts near 1 (all on).
         self.mask_logits = nn.Parameter(torch.full((len(mask),), 2.0)) if continuous else None
         encoders = {k: build_encoder(self.features[k], self.config.encoders) for m in self.modalities for k in m.keys}
-        self.encoders = nn.ModuleDict(encoders)
+        self.encoders = nn.ModuleDict({module_name(k): e for k, e in encoders.items()})
         self.dims = [sum(encoders[k].out_dim for k in m.keys) for m in self.modalities]
         width = sum(self.dims)
         h = self.config.hidden
@@ -116,8 +123,8 @@ class MaskedPolicy(nn.Module):
             if f.kind is Kind.LOW_DIM:
                 m = norm.obs_mean[k] if norm else np.zeros(f.shape, np.float32)
                 s = norm.obs_std[k] if norm else np.ones(f.shape, np.float32)
-                self.register_buffer(f"mean_{k}", torch.as_tensor(m))
-                self.register_buffer(f"std_{k}", torch.as_tensor(s))
+                self.register_buffer(f"mean_{module_name(k)}", torch.as_tensor(m))
+                self.register_buffer(f"std_{module_name(k)}", torch.as_tensor(s))
         self.register_buffer("act_mean", torch.as_tensor(norm.act_mean if norm else np.zeros(action_dim, np.float32)))
         self.register_buffer("act_std", torch.as_tensor(norm.act_std if norm else np.ones(action_dim, np.float32)))
 
@@ -146,8 +153,8 @@ class MaskedPolicy(nn.Module):
             for k in m.keys:
                 x = obs[k]
                 if self.features[k].kind is Kind.LOW_DIM:
-                    x = (x.float() - getattr(self, f"mean_{k}")) / getattr(self, f"std_{k}")
-                feats.append(self.encoders[k](x))
+                    x = (x.float() - getattr(self, f"mean_{module_name(k)}")) / getattr(self, f"std_{module_name(k)}")
+                feats.append(self.encoders[module_name(k)](x))
             f = torch.cat(feats, -1)
             parts.append(f * (mask[:, i:i + 1] if mask is not None else bits[i]))
         return torch.cat(parts, -1)

@@ -31,6 +31,7 @@ from pydantic import TypeAdapter, ValidationError
 
 from mil_tune.data import DataConfig, Demo, write_split
 from mil_tune.errors import ConfigError
+from mil_tune.tasks.simulators import Simulator, require
 
 T = TypeVar("T")
 
@@ -124,6 +125,7 @@ class Task(abc.ABC):
     cache_neutral: ClassVar[tuple[str, ...]] = ("workers",)  # options that do not change the data
     pool_start: ClassVar[Literal["fork", "spawn"]] = "fork"  # "spawn" where this process may have rendered
     pool_chunksize: ClassVar[int] = 1  # demo jobs per worker hand-out: more where a demo is quick
+    simulators: ClassVar[tuple[Simulator, ...]] = ()  # what it imports; checked when the task is built
 
     def __init__(self, **options: Any) -> None:
         fields = {f.name for f in dataclasses.fields(self.Options)}
@@ -137,6 +139,7 @@ class Task(abc.ABC):
             err = e.errors()[0]
             key = ".".join(str(k) for k in err["loc"])
             raise ConfigError(f"task {self.name!r} option {key}: {err['msg']} (got {err.get('input')!r})") from None
+        require(self.name, self.simulators)  # a missing one: one line naming its install, not an ImportError later
 
     @abc.abstractmethod
     def data_config(self, root: Path) -> DataConfig:

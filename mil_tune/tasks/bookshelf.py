@@ -45,6 +45,7 @@ import numpy as np
 from mil_tune.data import DataConfig, Demo, Modality
 from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
 from mil_tune.tasks.base import Controller, DemoJob, EvalResult, Task
+from mil_tune.tasks.simulators import PYBULLET
 
 SECTIONS = ("left", "center", "right")
 SECTION_Y = (0.3, 0.0, -0.3)                  # left is +y seen from the robot (which faces +x)
@@ -283,6 +284,7 @@ class BookshelfReach(Task):
     """Reach the shelf section named by the standing book's cover; the lying book's cover is a shortcut."""
 
     name = "bookshelf"
+    simulators = (PYBULLET,)
     Options = BookshelfOptions
     options: BookshelfOptions
     state_keys = ("eef_pos", "joint_pos")

@@ -38,6 +38,7 @@ from mil_tune.data import DataConfig, Demo, Modality
 from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
 from mil_tune.tasks import robosuite_common as rc
 from mil_tune.tasks.base import Controller, DemoJob, EvalResult, Task
+from mil_tune.tasks.simulators import MUJOCO, ROBOSUITE
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 COLOURS = {"red": (0.85, 0.08, 0.08, 1.0), "blue": (0.08, 0.15, 0.85, 1.0)}
@@ -264,6 +265,7 @@ class Can(Task):
     """Pick and place a red or blue can; the colour says which demonstrator showed it."""
 
     name = "can"
+    simulators = (MUJOCO, ROBOSUITE)
     Options = CanOptions
     options: CanOptions
     data_version = 4

@@ -42,6 +42,7 @@ from mil_tune.data import DataConfig, Demo, Modality
 from mil_tune.errors import ConfigError
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
 from mil_tune.tasks.base import Controller, DemoJob, EvalResult, Metric, Task
+from mil_tune.tasks.simulators import GYMNASIUM, MUJOCO
 
 L1, L2 = 0.1, 0.11                 # link lengths (m), from reacher.xml
 TOP_HALF = {"train": True, "val": False, "test": False}   # setting 1: where each environment's targets lie
@@ -185,6 +186,7 @@ class ReacherTask(Task):
     """Reach a target with a two-link arm; setting 1 masks the shifting Cartesian target, setting 2 the image."""
 
     name = "reacher"
+    simulators = (GYMNASIUM, MUJOCO)
     Options = ReacherOptions
     options: ReacherOptions
     data_version = 1

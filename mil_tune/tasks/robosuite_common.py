@@ -4,8 +4,10 @@ the grip site's velocity, rendering settings and a process pool for synthesis.
 robosuite and mujoco are imported inside the functions only, so that importing mil_tune.tasks needs
 neither. Install (numpy 2 kept; robosuite's own pin of mink==0.0.5 would force numpy < 2)::
 
-    pip install robosuite==1.5.2 --no-deps      # what `make setup` does; its real dependencies are in
+    pip install --no-deps robosuite==1.5.2      # what `make setup` does; its real dependencies are in
                                                 # pyproject (mujoco, numba, termcolor, opencv-python-headless)
+
+`mil_tune.tasks.simulators.ROBOSUITE` holds that command: a task built without robosuite names it in one line.
 
 Headless rendering (Can's cameras) uses EGL (Debian: libegl1 libgl1); ``MUJOCO_GL`` defaults to ``egl``
 here unless it is already set (``osmesa`` works too, with libosmesa6, and is slower).

@@ -39,6 +39,7 @@ from mil_tune.data import DataConfig, Demo, Modality
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
 from mil_tune.tasks import robosuite_common as rc
 from mil_tune.tasks.base import Controller, DemoJob, EvalResult, Task
+from mil_tune.tasks.simulators import MUJOCO, ROBOSUITE
 
 PEG_XY = np.array([0.23, 0.10])               # peg1 of robosuite's PegsArena (the square peg)
 GRASP_LOCAL = np.array([0.062, 0.0, 0.0])    # grasp point in the nut frame: 8 mm outside the handle site
@@ -226,6 +227,7 @@ class Square(Task):
     """Pick the square nut up and drop it over the peg; wrist tilt and arm speed differ by environment."""
 
     name = "square"
+    simulators = (MUJOCO, ROBOSUITE)
     Options = SquareOptions
     options: SquareOptions
     data_version = 4

@@ -13,7 +13,7 @@ A new loss is one module here (a `ValidationLoss` subclass) registered in `regis
 """
 
 from mil_tune.validation.action import ActionLoss, action_loss
-from mil_tune.validation.augmented import EXP_CAP, AugmentedLoss, augmented_loss
+from mil_tune.validation.augmented import AugmentedLoss, augmented_loss
 from mil_tune.validation.base import Scorer, ScoringInputs, ValidationLoss
 from mil_tune.validation.dynamics import DynamicsLoss, dynamics_loss
 from mil_tune.validation.online import OnlineLoss, online_loss
@@ -21,6 +21,6 @@ from mil_tune.validation.registry import LOSS_NAMES, LOSSES
 from mil_tune.validation.rollouts import predict_actions, rollout
 from mil_tune.validation.spec import ValidationSpec
 
-__all__ = ["EXP_CAP", "LOSSES", "LOSS_NAMES", "ActionLoss", "AugmentedLoss", "DynamicsLoss", "OnlineLoss", "Scorer",
+__all__ = ["LOSSES", "LOSS_NAMES", "ActionLoss", "AugmentedLoss", "DynamicsLoss", "OnlineLoss", "Scorer",
            "ScoringInputs", "ValidationLoss", "ValidationSpec", "action_loss", "augmented_loss", "dynamics_loss",
            "online_loss", "predict_actions", "rollout"]

@@ -1,11 +1,18 @@
 """MIL-aug (S/F): the dynamics rollouts scored against the closest successful and the closest failed
 validation trajectory from the same start, exp(L_s / t1) - exp(L_f / t2) (the paper's appendix).
 
-Distances are in the state's own units by default, as Eq. 6's are: the temperatures (t1 = 0.2, t2 = 1)
-are set for such distances (positions in metres: small against both, so the difference of exponentials
-is close to L_s / t1 - L_f / t2 + const, a ranking). For a state that mixes units, `aug_distance: spread`
-measures each key in units of its spread (`ForwardModel.key_scale`), the mean over dimensions; there the
-distances are of order 1 and more, and the exponentials saturate (measured on Square).
+Distances are in the state's own units by default, as Eq. 6's are (t1 = 0.2, t2 = 1 are set for such
+distances); `aug_distance: spread` measures each key in units of its spread (`ForwardModel.key_scale`).
+
+Kept well conditioned where the paper's numbers are not:
+- Each start's term is the paper's, computed in log space, so it never overflows and is never capped. (A
+  cap made a rollout far from every reference score exp(cap) - exp(cap) = 0, better than any normal one.)
+- The terms are averaged through asinh, the identity to within x^3/6 on small terms and logarithmic on
+  large ones. One start far from its references thus cannot swamp the differences on the others, and the
+  order of two masks on one start is unchanged.
+- Only starts with both a successful and a failed reference have a term. A start with only one kind
+  would add exp(L_s / t1) >= 1 and swamp the differences between masks.
+- A rollout that diverges (a non-finite state) scores inf, the worst loss there is.
 """
 
 from __future__ import annotations
@@ -25,7 +32,6 @@ from mil_tune.validation.base import ScoringInputs
 from mil_tune.validation.dynamics import DynamicsLoss, forward_model_of
 from mil_tune.validation.rollouts import rollout, scored, step_distances
 
-EXP_CAP = 50.0  # exp(50) ~ 5e21: the exponentials stay finite (exp overflows a double past ~709)
 Distance = Literal["state", "spread"]
 
 
@@ -37,16 +43,24 @@ def start_groups(states: torch.Tensor, scale: torch.Tensor) -> list[list[int]]:
     return list(groups.values())
 
 
-def _group_loss(per: dict[int, float], success: np.ndarray, t1: float, t2: float) -> float | None:
-    """One start's exp(L_s / t1) - exp(L_f / t2); None where the start has no successful trajectory."""
+def asinh_of_exp_difference(a: float, b: float) -> float:
+    """asinh(exp(a) - exp(b)) without forming either exponential: exact for any finite a, b."""
+    if a == b:
+        return 0.0
+    sign, hi, gap = (1.0, a, a - b) if a > b else (-1.0, b, b - a)
+    log_magnitude = hi + math.log(-math.expm1(-gap))  # log|exp(a) - exp(b)|
+    if log_magnitude < 20.0:  # asinh is exact here, and exp of it cannot overflow
+        return sign * math.asinh(math.exp(log_magnitude))
+    return sign * (math.log(2.0) + log_magnitude)  # asinh(x) = log(2x) + O(1/x^2), beyond double precision
+
+
+def _group_term(per: dict[int, float], success: np.ndarray, t1: float, t2: float) -> float | None:
+    """One start's asinh(exp(L_s / t1) - exp(L_f / t2)); None where it lacks either reference."""
     succ = [x for d, x in per.items() if success[d]]
-    if not succ:
-        return None
     fail = [x for d, x in per.items() if not success[d]]
-    loss = math.exp(min(min(succ) / t1, EXP_CAP))
-    if fail:
-        loss -= math.exp(min(min(fail) / t2, EXP_CAP))
-    return loss
+    if not succ or not fail:
+        return None
+    return asinh_of_exp_difference(min(succ) / t1, min(fail) / t2)
 
 
 def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: float = 0.2, t2: float = 1.0,
@@ -58,8 +72,7 @@ def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: 
     From each start the policy is rolled out through the forward model; L_s (L_f) is its mean squared
     state distance to the closest successful (failed) trajectory from that start. `distance`: "state"
     (Eq. 6's) or "spread" (per-key normalised), over the dimensions of `score_keys` (default: all).
-    A start with no successful trajectory has no L_s and is left out; a diverged rollout is infinitely far;
-    the exponents are capped at EXP_CAP so the loss stays finite.
+    A start that lacks a successful or a failed trajectory is left out; a diverged rollout scores inf.
     """
     if split.success is None or not split.success.any():
         raise ValueError("the augmented loss needs validation demos labelled success=1 (and failures)")
@@ -71,15 +84,19 @@ def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: 
     s_bar, states = scored(s_bar, states, model, score_keys)
     unit = None if distance == "state" else scale[model.dims(score_keys)] if score_keys else scale
     v = torch.as_tensor(valid, dtype=torch.float64)
-    losses = []
+    terms = []
     for members in groups:
         ref = members[0]  # the members share their start state: one rollout serves them all
         per = {d: float((step_distances(s_bar[ref], states[d], unit) * v[d] * v[ref]).nansum()
                         / (v[d] * v[ref]).sum()) for d in members}
-        loss = _group_loss(per, split.success, t1, t2)
-        if loss is not None:
-            losses.append(loss)
-    return float(np.mean(losses))
+        if not all(math.isfinite(x) for x in per.values()):
+            return math.inf  # diverged: never better than a finite rollout
+        term = _group_term(per, split.success, t1, t2)
+        if term is not None:
+            terms.append(term)
+    if not terms:
+        raise ValueError("the augmented loss needs starts with both a successful and a failed val trajectory")
+    return float(np.mean(terms))
 
 
 @dataclass(frozen=True)
@@ -111,4 +128,4 @@ class AugmentedLoss(DynamicsLoss):
         return AugmentedScorer(inputs.val, forward_model_of(inputs), self)
 
 
-__all__ = ["EXP_CAP", "AugmentedLoss", "AugmentedScorer", "augmented_loss", "start_groups"]
+__all__ = ["AugmentedLoss", "AugmentedScorer", "asinh_of_exp_difference", "augmented_loss", "start_groups"]

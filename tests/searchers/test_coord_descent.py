@@ -41,7 +41,7 @@ def test_cyclic_follows_algorithm_1():
     # Pass 1 visits bits 0..3 in order, comparing Psi^0 against Psi^1 and keeping the lower.
     assert [h["bits"] for h in hist[:4]] == [["p"], ["g"], ["c"], ["d"]]
     assert [h["kept"] for h in hist[:4]] == ["1111", "1111", "1101", "1100"]
-    assert hist[0]["tried"] == [{"mask": "0111", "loss": 0.8}, {"mask": "1111", "loss": 0.5}]
+    assert hist[0]["tried"] == [{"mask": "0111", "loss": 0.8, "seeds": 1}, {"mask": "1111", "loss": 0.5, "seeds": 1}]
     # Pass 2 changes nothing, so |L_current - L_last| = 0 <= eps and the search stops after it.
     assert cd.pass_index == 2 and len(hist) == 8
     assert len(set(trained)) == len(trained), "with reuse no mask is trained twice"

@@ -85,32 +85,49 @@ class Scripted(torch.nn.Module):
         return self.path(s, self.t)
 
 
-def test_augmented_loss_is_finite_and_defined_for_any_input(augmented):
+def test_a_rollout_far_from_every_reference_or_diverged_is_never_better(augmented):
     ds, model = augmented
     policy = trained(ds, (1, 1, 0, 0))
-    far = Scripted(model, lambda s, t: s + 1e6)  # L/t1 far beyond exp's range (709)
-    assert math.isfinite(augmented_loss(policy, far, ds.val))
-    nan = Scripted(model, lambda s, t: s * float("nan"))  # a diverged rollout: infinitely far, capped
-    assert math.isfinite(augmented_loss(policy, nan, ds.val))
-    # Starts without a successful trajectory are left out; with none at all the loss is refused.
+    good = augmented_loss(policy, model, ds.val)
+    far = Scripted(model, lambda s, t: s + 1e6)  # L/t1 far beyond exp's range (709): no cap, no overflow
+    assert good < augmented_loss(policy, far, ds.val) < math.inf
+    nan = Scripted(model, lambda s, t: s * float("nan"))  # diverged: the worst loss there is
+    assert augmented_loss(policy, nan, ds.val) == math.inf
+    # Starts without both kinds of trajectory are left out; with none at all the loss is refused.
     no_success = dataclasses.replace(ds.val, success=np.zeros_like(ds.val.success))
     with pytest.raises(ValueError, match="success=1"):
         augmented_loss(policy, model, no_success)
     only_first = ds.val.success.copy()
     first_group = np.flatnonzero(np.isclose(ds.val.obs["pos"][ds.val.starts], ds.val.obs["pos"][0]).all(1))
-    keep = np.zeros_like(only_first)
+    keep = np.ones_like(only_first)  # every other start: successes only, so no term
     keep[first_group] = only_first[first_group]
-    part = augmented_loss(policy, model, dataclasses.replace(ds.val, success=keep))
-    assert math.isfinite(part)
+    assert math.isfinite(augmented_loss(policy, model, dataclasses.replace(ds.val, success=keep)))
+    with pytest.raises(ValueError, match="both a successful and a failed"):
+        augmented_loss(policy, model, dataclasses.replace(ds.val, success=np.ones_like(only_first)))
     with pytest.raises(ValueError, match="distance must be"):
         augmented_loss(policy, model, ds.val, distance="metres")
+
+
+@pytest.mark.parametrize("a,b", [(0.1, 0.3), (3.0, 1.0), (-2.0, -2.5), (5.0, 5.0)])
+def test_each_start_term_is_asinh_of_the_papers_difference(a, b):
+    from mil_tune.validation.augmented import asinh_of_exp_difference
+
+    assert asinh_of_exp_difference(a, b) == pytest.approx(math.asinh(math.exp(a) - math.exp(b)), rel=1e-12, abs=1e-15)
+
+
+def test_huge_terms_keep_their_order_without_overflow():
+    from mil_tune.validation.augmented import asinh_of_exp_difference
+
+    values = [asinh_of_exp_difference(a, 1.0) for a in (710.0, 800.0, 5e5)]
+    assert all(math.isfinite(v) for v in values) and values == sorted(values) and values[0] > 700
+    assert asinh_of_exp_difference(1.0, 900.0) == pytest.approx(-(math.log(2) + 900.0))
 
 
 @pytest.mark.parametrize("score_keys", [None, ("pos",)])
 def test_augmented_loss_in_state_units_is_the_papers_formula(augmented, score_keys):
     """Recomputed by hand from the rollout: per start state, L_s and L_f are the mean squared distances (summed
     over the scored state dimensions, no rescaling) to the closest successful and failed paths, and the loss is
-    the mean of exp(L_s/t1) - exp(L_f/t2)."""
+    the mean over starts with both kinds of asinh(exp(L_s/t1) - exp(L_f/t2))."""
     from mil_tune.validation.augmented import start_groups
 
     ds, model = augmented
@@ -127,8 +144,8 @@ def test_augmented_loss_in_state_units_is_the_papers_formula(augmented, score_ke
             per[d] = float(((s_bar[members[0]] - states[d]) ** 2).sum(-1).double()[both].mean())
         succ = [x for d, x in per.items() if ds.val.success[d]]
         fail = [x for d, x in per.items() if not ds.val.success[d]]
-        if succ:
-            expected.append(math.exp(min(succ) / 0.2) - (math.exp(min(fail)) if fail else 0.0))
+        if succ and fail:
+            expected.append(math.asinh(math.exp(min(succ) / 0.2) - math.exp(min(fail))))
     assert augmented_loss(policy, model, ds.val, score_keys=score_keys) == pytest.approx(float(np.mean(expected)),
                                                                                          rel=1e-6)
 

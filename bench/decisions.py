@@ -1,0 +1,211 @@
+"""How should a coordinate-descent step decide? One draw per mask (the paper), a fixed 3 seeds per mask, or
+sequential paired tests (a grid of min/max repeats, confidence and tie rule), on design seeds only.
+
+Every variant runs the same algorithm (`searchers.CoordinateDescent`, the one the Tune searcher runs, with
+each task's own rule) on the same table of losses: a mask's loss depends on (experiment, seed, mask, repeat)
+only, so each (mask, repeat) any variant asks for is trained once, without Ray, and kept in a JSON table per
+(experiment, seed) under --output; an interrupted bench resumes from those tables. The reference is the
+5-seed mean: every candidate of every step any variant takes also trains seeds 0-4, and
+
+- "oracle": how often a variant ends at the task's oracle mask;
+- "best5": how often it ends at the mask with the lowest 5-seed mean among all masks trained;
+- "agree": the share of its steps whose kept mask is the one the 5-seed means would keep (same rule);
+- trainings and training seconds (one thread each, summed): the compute it spends.
+
+The default is the sequential variant that finds the oracle at least as often as fixed-3 with the fewest
+trainings relative to fixed-3 (and at most 0.6x of them); ties go to the higher agreement.
+
+    .venv/bin/python bench/decisions.py [--configs toy,trap,...] [--seeds 0,1,2,3,4] [--workers 2]
+                                        [--output runs/bench/decisions]
+
+Seeds must be design seeds (< 100): this bench chooses defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import itertools
+import json
+import math
+import multiprocessing as mp
+import statistics
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+CONFIGS = ("toy", "trap", "reacher_setting1", "reacher_setting2", "bookshelf", "square")
+REFERENCE_SEEDS = 5
+TARGET_RATIO = 0.6
+
+
+def variants() -> dict[str, Any]:
+    from searchers.plan import Evidence
+
+    out = {"single": Evidence(), "fixed3": Evidence(min_repeats=3, max_repeats=3)}
+    for lo, hi, conf, tie in itertools.product((2, 3), (4, 6), (0.8, 0.9), ("fewer", "current")):
+        out[f"seq{lo}-{hi}@{conf:g}/{tie}"] = Evidence(sequential=True, min_repeats=lo, max_repeats=hi,
+                                                       confidence=conf, tie=tie)
+    return out
+
+
+class LossTable:
+    """(mask, repeat) -> (loss, seconds), trained on demand and written after every training."""
+
+    def __init__(self, path: Path, train: Any) -> None:
+        self.path, self.train = path, train
+        self.rows: dict[str, list[float]] = json.loads(path.read_text()) if path.exists() else {}
+
+    def __call__(self, mask: tuple[int, ...], repeat: int) -> float:
+        key = f"{''.join(map(str, mask))}/{repeat}"
+        if key not in self.rows:
+            t = self.train(mask, repeat)
+            self.rows[key] = [t.val_loss, t.seconds]
+            tmp = self.path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(self.rows))
+            tmp.replace(self.path)
+        return self.rows[key][0]
+
+    def seconds(self, mask: tuple[int, ...], repeat: int) -> float:
+        return self.rows[f"{''.join(map(str, mask))}/{repeat}"][1]
+
+    def mean5(self, mask: tuple[int, ...]) -> float:
+        values = [self(mask, r) for r in range(REFERENCE_SEEDS)]
+        return math.inf if any(not math.isfinite(v) for v in values) else statistics.fmean(values)
+
+
+def reference_kept(step: Any, current: tuple[int, ...], rule: str, eps: float, table: LossTable) -> tuple:
+    """The mask the 5-seed means keep among the step's candidates, by the same rule."""
+    means = {m: table.mean5(m) for m in step.candidates}
+    if rule == "gauss_southwell":
+        best = min(step.candidates[1:], key=lambda m: means[m])
+        return best if means[best] < means[current] - eps else current
+    psi0, psi1 = step.candidates
+    return psi0 if means[psi0] < means[psi1] else psi1
+
+
+def run_variant(name: str, evidence: Any, exp: Any, names: list[str], table: LossTable) -> dict[str, Any]:
+    from searchers.coord_descent import CoordinateDescent
+
+    s = exp.search
+    order = None if s.order is None else [names.index(n) for n in s.order]
+    algo = CoordinateDescent(len(names), rule=s.rule, eps=s.eps, reuse=True, max_passes=s.max_passes,
+                             seed=exp.seed, order=order, evidence=evidence)
+    asked: set[tuple[tuple[int, ...], int]] = set()
+    while not algo.finished:
+        for mask, repeat in algo.ask():
+            asked.add((mask, repeat))
+            algo.tell(mask, repeat, table(mask, repeat))
+    agree, current = [], (1,) * len(names)
+    for step in algo.steps:
+        agree.append(step.kept == reference_kept(step, current, s.rule, s.eps, table))
+        current = step.kept
+    return {"variant": name, "mask": "".join(map(str, algo.mask)), "trainings": algo.trainings,
+            "train_s": sum(table.seconds(m, r) for m, r in asked), "steps": len(algo.steps),
+            "agree": sum(agree), "decided": sum(st.evidence == "decided" for st in algo.steps)}
+
+
+def run_seed(config: str, seed: int, cache: str, output: str) -> list[dict[str, Any]]:
+    """Every variant on one (experiment, seed), on one resumable table of losses."""
+    import torch
+
+    from mil_tune.config import builtin_config, load_experiment
+    from mil_tune.pipeline.prepare import prepare
+    from trainables import train_one
+
+    torch.set_num_threads(1)
+    with contextlib.redirect_stdout(sys.stderr):
+        exp = load_experiment(builtin_config(config), [("seed", seed)])
+        prepared = prepare(exp, Path(cache), progress=False)
+    table = LossTable(Path(output) / f"{config}-seed{seed}.json",
+                      lambda m, r: train_one(prepared.context, m, r))
+    rows = []
+    for name, evidence in variants().items():
+        row = {"config": config, "seed": seed, **run_variant(name, evidence, prepared.experiment,
+                                                               prepared.names, table)}
+        row["found_oracle"] = prepared.oracle is not None and row["mask"] == "".join(map(str, prepared.oracle))
+        rows.append(row)
+    trained = {tuple(int(c) for c in k.split("/")[0]) for k in table.rows}
+    full = [m for m in trained if all(f"{''.join(map(str, m))}/{r}" in table.rows for r in range(REFERENCE_SEEDS))]
+    best5 = "".join(map(str, min(full, key=table.mean5)))
+    for row in rows:
+        row["best5"], row["found_best5"] = best5, row["mask"] == best5
+    print(f"  {config} seed {seed}: {len(table.rows)} trainings in the table; best 5-seed mean {best5}", flush=True)
+    return rows
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per variant, over every (task, seed): oracle and best5 counts, step agreement, and trainings relative
+    to fixed-3 on the same (task, seed), averaged."""
+    out: dict[str, dict[str, Any]] = {}
+    fixed = {(r["config"], r["seed"]): r for r in rows if r["variant"] == "fixed3"}
+    for name in dict.fromkeys(r["variant"] for r in rows):
+        mine = [r for r in rows if r["variant"] == name]
+        out[name] = {"runs": len(mine), "oracle": sum(r["found_oracle"] for r in mine),
+                     "best5": sum(r["found_best5"] for r in mine),
+                     "agree": sum(r["agree"] for r in mine) / max(1, sum(r["steps"] for r in mine)),
+                     "decided": sum(r["decided"] for r in mine) / max(1, sum(r["steps"] for r in mine)),
+                     "trainings": statistics.fmean(r["trainings"] for r in mine),
+                     "vs_fixed3": statistics.fmean(r["trainings"] / fixed[r["config"], r["seed"]]["trainings"]
+                                                   for r in mine),
+                     "train_s": statistics.fmean(r["train_s"] for r in mine)}
+    return out
+
+
+def choose(summary: dict[str, dict[str, Any]]) -> str | None:
+    bar = summary["fixed3"]["oracle"]
+    ok = [n for n, v in summary.items() if n.startswith("seq") and v["oracle"] >= bar
+          and v["vs_fixed3"] <= TARGET_RATIO]
+    return min(ok, key=lambda n: (summary[n]["vs_fixed3"], -summary[n]["agree"])) if ok else None
+
+
+def report(rows: list[dict[str, Any]], configs: list[str]) -> dict[str, Any]:
+    result: dict[str, Any] = {"all": summarise(rows)}
+    for config in configs:
+        mine = [r for r in rows if r["config"] == config]
+        if mine:
+            result[config] = summarise(mine)
+    for scope, summary in result.items():
+        print(f"\n{scope}: {summary['single']['runs']} (task, seed) runs")
+        print(f"{'variant':26s} {'oracle':>7s} {'best5':>6s} {'agree':>6s} {'decided':>8s} {'trainings':>10s} "
+              f"{'vs fixed3':>10s} {'train s':>8s}")
+        for name, v in summary.items():
+            print(f"{name:26s} {v['oracle']:>3d}/{v['runs']:<3d} {v['best5']:>6d} {100 * v['agree']:>5.0f}% "
+                  f"{100 * v['decided']:>7.0f}% {v['trainings']:>10.1f} {v['vs_fixed3']:>9.2f}x {v['train_s']:>8.0f}")
+    result["default"] = choose(result["all"])
+    print(f"\ndefault by evidence (oracle >= fixed3's, fewest trainings vs fixed3, <= {TARGET_RATIO}x): "
+          f"{result['default']}")
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--configs", default=",".join(CONFIGS))
+    ap.add_argument("--seeds", default="0,1,2,3,4")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--output", type=Path, default=Path("runs/bench/decisions"))
+    ap.add_argument("--cache", type=Path, default=Path("runs/cache"))
+    args = ap.parse_args(argv)
+    configs = [c.strip() for c in args.configs.split(",") if c.strip()]
+    seeds = [int(s) for s in args.seeds.split(",")]
+    if any(s >= 100 for s in seeds):
+        print("bench/decisions.py: error: design seeds only (< 100); report seeds are for the tables", file=sys.stderr)
+        return 2
+    args.output.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    jobs = [(c, s) for c in configs for s in seeds]
+    with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
+        rows = [r for rs in pool.map(run_seed, *zip(*jobs), [str(args.cache)] * len(jobs),
+                                     [str(args.output)] * len(jobs)) for r in rs]
+    result = report(rows, configs)
+    path = args.output / "decisions.json"
+    path.write_text(json.dumps({"seeds": seeds, "configs": configs, **result, "runs": rows,
+                                "wall_s": time.perf_counter() - t0}, indent=1))
+    print(f"written: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,340 @@
+"""LeRobot datasets (codebase v3.0) as split sources, read with pyarrow and PyAV.
+
+A LeRobot dataset is a folder: ``meta/info.json`` (fps, the features with their dtype, shape and `names`,
+the path templates), ``meta/episodes/*/*.parquet`` (one row per episode: its length, the data file holding
+its frames, the video files and time spans of its camera streams), ``data/*/*.parquet`` (one row per frame)
+and ``videos/<feature>/*/*.mp4``. An experiment names a split as ``{lerobot: ROOT, episodes: ...}`` and the
+modalities name features::
+
+    data:
+      train: {lerobot: datasets/pick_cube, episodes: "0:40"}
+      val:   {lerobot: datasets/pick_cube_other_table}
+    modalities:
+      arm: ["observation.state[shoulder,elbow,wrist]"]   # named components of a vector feature
+      gripper: ["observation.state[gripper]"]
+      wrist_cam: [observation.images.wrist]               # image or video features are rgb
+
+The actions are the ``action`` feature. Why not the `lerobot-dataset` package: its pins (opencv < 4.13,
+hence numpy < 2.3; packaging < 26; setuptools < 81; cmake) would downgrade this project's environment, and
+it imports torchvision, which has no CPU build here for the pinned torch. pyarrow (already a dependency)
+reads the parquet files and PyAV decodes the videos (see docs/own_data.md).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mil_tune.data.spec import LeRobotSource
+from mil_tune.data.split import Split
+from mil_tune.errors import DataError
+
+ACTION = "action"
+VISUAL = ("image", "video")  # feature dtypes read as uint8 HxWx3 frames (rgb)
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"  # v3.0's defaults
+VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+KEY = re.compile(r"^(?P<feature>[^\[\]]+?)(?:\[(?P<names>[^\[\]]*)\])?$")
+
+
+@dataclass(frozen=True)
+class ObsKey:
+    """A modality's obs key in a LeRobot dataset: a whole feature (``observation.images.top``) or named
+    components of a vector feature (``observation.state[x,y]``, in the order written)."""
+
+    key: str
+    feature: str
+    names: tuple[str, ...] | None = None
+
+
+def parse_obs_key(key: str) -> ObsKey:
+    """``feature`` or ``feature[name, name, ...]`` as an ObsKey; anything else is a DataError."""
+    m = KEY.match(key.strip())
+    if m is None:
+        raise DataError(f"obs key {key!r}: expected a LeRobot feature, or a feature's named components as "
+                        "feature[name,name,...]")
+    raw = m.group("names")
+    names = None if raw is None else tuple(n.strip() for n in raw.split(","))
+    if names is not None and (not all(names) or len(set(names)) != len(names)):
+        raise DataError(f"obs key {key!r}: list each component name once, separated by commas")
+    return ObsKey(key, m.group("feature").strip(), names)
+
+
+@dataclass
+class _Meta:
+    """A dataset's info.json and its episodes' rows, by episode index."""
+
+    root: Path
+    info: dict[str, Any]
+    episodes: dict[int, dict[str, Any]]
+
+    @property
+    def features(self) -> dict[str, dict[str, Any]]:
+        return dict(self.info.get("features") or {})
+
+    @property
+    def fps(self) -> float:
+        return float(self.info.get("fps") or 0)
+
+    def data_file(self, row: dict[str, Any]) -> Path:
+        """The parquet file holding an episode's frames, from info.json's `data_path` template."""
+        template = str(self.info.get("data_path") or DATA_PATH)
+        return self.root / template.format(chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])
+
+    def video_file(self, feature: str, row: dict[str, Any]) -> Path:
+        """The mp4 file holding an episode's frames of a video feature, from info.json's `video_path`."""
+        template = str(self.info.get("video_path") or VIDEO_PATH)
+        return self.root / template.format(video_key=feature, chunk_index=row[f"videos/{feature}/chunk_index"],
+                                           file_index=row[f"videos/{feature}/file_index"])
+
+
+def _read_info(name: str, root: Path) -> dict[str, Any]:
+    """meta/info.json, checked to be a LeRobot v3 dataset's."""
+    path = root / "meta" / "info.json"
+    if not root.is_dir():
+        raise DataError(f"{name} split: LeRobot dataset not found: {root}")
+    try:
+        info = json.loads(path.read_text())
+    except OSError:
+        raise DataError(f"{name} split: {root} is not a LeRobot dataset (no meta/info.json)") from None
+    except ValueError as e:
+        raise DataError(f"{name} split: {path} is not valid JSON ({e})") from None
+    if not isinstance(info, dict) or not isinstance(info.get("features"), dict):
+        raise DataError(f"{name} split: {path} has no 'features' mapping")
+    version = str(info.get("codebase_version", "?"))
+    if not version.startswith("v3"):
+        raise DataError(f"{name} split: {root} is a LeRobot {version} dataset; mil_tune reads v3.0 (convert it "
+                        "with lerobot's convert_dataset_v21_to_v30)")
+    if not float(info.get("fps") or 0) > 0:
+        raise DataError(f"{name} split: {path} gives no positive 'fps'")
+    return info
+
+
+def _read_episodes(name: str, root: Path, features: Iterable[str]) -> dict[int, dict[str, Any]]:
+    """The rows of meta/episodes/*/*.parquet that locate each episode's frames, by episode index."""
+    import pyarrow.parquet as pq
+
+    files = sorted((root / "meta" / "episodes").glob("*/*.parquet"))
+    if not files:
+        raise DataError(f"{name} split: {root} has no episodes (meta/episodes/*/*.parquet)")
+    wanted = {"episode_index", "length", "data/chunk_index", "data/file_index"}
+    wanted |= {f"videos/{f}/{c}" for f in features for c in ("chunk_index", "file_index", "from_timestamp")}
+    rows: dict[int, dict[str, Any]] = {}
+    for f in files:
+        try:
+            schema = pq.read_schema(f)
+            table = pq.read_table(f, columns=[c for c in schema.names if c in wanted])
+        except (OSError, ValueError) as e:
+            raise DataError(f"{name} split: {f} is not a readable parquet file ({e})") from None
+        rows.update({int(r["episode_index"]): r for r in table.to_pylist()})
+    return rows
+
+
+def _meta(name: str, source: LeRobotSource) -> _Meta:
+    """The dataset's info.json and episode rows, each checked (one DataError naming the split)."""
+    info = _read_info(name, source.root)
+    return _Meta(source.root, info, _read_episodes(name, source.root, info["features"]))
+
+
+def _select(name: str, source: LeRobotSource, meta: _Meta) -> list[int]:
+    """The split's episode indices, sorted; each must be one of the dataset's."""
+    have = sorted(meta.episodes)
+    if source.episodes is not None:
+        chosen = sorted(set(source.episodes))
+    else:
+        chosen = [e for e in have if e >= source.first and (source.stop is None or e < source.stop)]
+    missing = [e for e in chosen if e not in meta.episodes]
+    if missing:
+        span = f"{have[0]}-{have[-1]}" if have == list(range(have[0], have[-1] + 1)) else ", ".join(map(str, have))
+        raise DataError(f"{name} split: {source.root} has no episode {missing[0]} (its episodes: {span})")
+    if not chosen:
+        raise DataError(f"{name} split: no episodes selected from {source.root} (empty split)")
+    return chosen
+
+
+def lerobot_episodes(name: str, source: LeRobotSource) -> list[int]:
+    """The episode indices a split takes, checked against the dataset's metadata (no frame is read)."""
+    return _select(name, source, _meta(name, source))
+
+
+def _component_names(feature: dict[str, Any]) -> list[str] | None:
+    """A vector feature's component names: a list, or a mapping with one list (e.g. {"motors": [...]})."""
+    names = feature.get("names")
+    if isinstance(names, dict) and len(names) == 1:
+        names = next(iter(names.values()))
+    return [str(n) for n in names] if isinstance(names, list) and all(isinstance(n, str) for n in names) else None
+
+
+def _resolve_keys(name: str, meta: _Meta, keys: Sequence[str]) -> list[tuple[ObsKey, list[int] | None]]:
+    """Each obs key with the component indices it takes (None: the whole feature), checked against
+    info.json's features and their names."""
+    features = meta.features
+    out: list[tuple[ObsKey, list[int] | None]] = []
+    for key in keys:
+        ok = parse_obs_key(key)
+        if ok.feature not in features:
+            raise DataError(f"{name} split: obs key {key!r}: {meta.root} has no feature {ok.feature!r} "
+                            f"(features: {', '.join(features)})")
+        if ok.names is None:
+            out.append((ok, None))
+            continue
+        feature = features[ok.feature]
+        components = _component_names(feature)
+        if feature.get("dtype") in VISUAL or components is None:
+            raise DataError(f"{name} split: obs key {key!r}: feature {ok.feature!r} has no component names; "
+                            f"name it whole ({ok.feature!r})")
+        unknown = [n for n in ok.names if n not in components]
+        if unknown:
+            raise DataError(f"{name} split: obs key {key!r}: {unknown[0]!r} is not a name of {ok.feature!r} "
+                            f"(its names: {', '.join(components)})")
+        out.append((ok, [components.index(n) for n in ok.names]))
+    return out
+
+
+def _frames_table(name: str, meta: _Meta, episodes: list[int], columns: list[str]) -> tuple[Any, list[Path]]:
+    """The frames of `episodes` from their data files, ordered by episode and frame index."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    files = sorted({meta.data_file(meta.episodes[e]) for e in episodes})
+    tables = []
+    for f in files:
+        try:
+            table = pq.read_table(f, columns=columns)
+        except (OSError, ValueError, KeyError) as e:
+            raise DataError(f"{name} split: {f} is not a readable LeRobot data file ({e})") from None
+        tables.append(table.filter(pc.is_in(table["episode_index"], value_set=pa.array(episodes, pa.int64()))))
+    table = pa.concat_tables(tables)
+    return table.sort_by([("episode_index", "ascending"), ("frame_index", "ascending")]), files
+
+
+def _numeric(name: str, column: Any, feature: str, rows: int) -> np.ndarray:
+    """A numeric feature's column as float32 (rows, D)."""
+    import pyarrow as pa
+
+    col = column.combine_chunks()
+    flat = col.flatten() if pa.types.is_list(col.type) or pa.types.is_fixed_size_list(col.type) else col
+    values = np.asarray(flat.to_numpy(zero_copy_only=False), dtype=np.float32)
+    if rows == 0 or values.size % rows:
+        raise DataError(f"{name} split: feature {feature!r} has rows of different lengths")
+    return values.reshape(rows, -1)
+
+
+def _images(name: str, root: Path, column: Any, feature: str) -> np.ndarray:
+    """An image feature's column (PNG/JPEG bytes, or a path under the root) as uint8 (rows, H, W, 3)."""
+    from PIL import Image, UnidentifiedImageError
+
+    frames = []
+    for cell in column.to_pylist():
+        blob = (cell or {}).get("bytes")
+        try:
+            source: Any = io.BytesIO(blob) if blob else root / str((cell or {}).get("path"))
+            with Image.open(source) as img:
+                frames.append(np.asarray(img.convert("RGB")))
+        except (OSError, UnidentifiedImageError) as e:
+            raise DataError(f"{name} split: feature {feature!r} holds an unreadable image ({e})") from None
+    if len({f.shape for f in frames}) > 1:
+        raise DataError(f"{name} split: feature {feature!r} has images of different sizes")
+    return np.stack(frames)
+
+
+def _decode(name: str, path: Path, wanted: set[int], fps: float) -> dict[int, np.ndarray]:
+    """The frames of a video whose numbers (time x fps, rounded) are in `wanted`, as uint8 HxWx3."""
+    import av
+
+    frames: dict[int, np.ndarray] = {}
+    last = max(wanted)
+    try:
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            for frame in container.decode(stream):
+                if frame.pts is None or stream.time_base is None:
+                    continue
+                number = round(float(frame.pts * stream.time_base) * fps)
+                if number in wanted:
+                    frames[number] = frame.to_ndarray(format="rgb24")
+                if number >= last:
+                    break
+    except (OSError, av.FFmpegError, IndexError) as e:
+        raise DataError(f"{name} split: video {path} is unreadable ({type(e).__name__}: {e})") from None
+    return frames
+
+
+def _videos(name: str, meta: _Meta, feature: str, episode_of: np.ndarray, timestamps: np.ndarray) -> tuple[
+        np.ndarray, list[Path]]:
+    """A video feature's frame for each row (its episode's span in a video file, plus the row's timestamp),
+    each video file decoded once; and the files read."""
+    fps = meta.fps
+    file_of_episode = {int(e): meta.video_file(feature, meta.episodes[int(e)]) for e in np.unique(episode_of)}
+    start_of_episode = {e: float(meta.episodes[e][f"videos/{feature}/from_timestamp"]) for e in file_of_episode}
+    numbers = np.rint((np.array([start_of_episode[int(e)] for e in episode_of]) + timestamps) * fps).astype(np.int64)
+    files = sorted(set(file_of_episode.values()))
+    out = np.empty(len(episode_of), dtype=object)
+    for path in files:
+        rows = [i for i, e in enumerate(episode_of) if file_of_episode[int(e)] == path]
+        decoded = _decode(name, path, {int(numbers[i]) for i in rows}, fps)
+        for i in rows:
+            if int(numbers[i]) not in decoded:
+                raise DataError(f"{name} split: video {path} lacks the frame at {numbers[i] / fps:.3f} s "
+                                f"(episode {int(episode_of[i])} of feature {feature!r})")
+            out[i] = decoded[int(numbers[i])]
+    if len({f.shape for f in out}) > 1:
+        raise DataError(f"{name} split: feature {feature!r} has frames of different sizes")
+    return np.stack(list(out)), files
+
+
+def _obs(name: str, meta: _Meta, keys: list[tuple[ObsKey, list[int] | None]], table: Any) -> tuple[
+        dict[str, np.ndarray], list[Path]]:
+    """Each obs key's array over the table's rows, and the video files read for them."""
+    episode_of = table["episode_index"].to_numpy()
+    timestamps = np.asarray(table["timestamp"].to_numpy(), dtype=np.float64)
+    obs: dict[str, np.ndarray] = {}
+    videos: list[Path] = []
+    for ok, index in keys:
+        dtype = meta.features[ok.feature].get("dtype")
+        if dtype == "video":
+            obs[ok.key], files = _videos(name, meta, ok.feature, episode_of, timestamps)
+            videos += files
+        elif dtype == "image":
+            obs[ok.key] = _images(name, meta.root, table[ok.feature], ok.feature)
+        else:
+            values = _numeric(name, table[ok.feature], ok.feature, len(table))
+            obs[ok.key] = values if index is None else values[:, index]
+    return obs, videos
+
+
+def read_lerobot_split(name: str, source: LeRobotSource, keys: Sequence[str]) -> Split:
+    """One split: the chosen episodes' frames, the obs keys (features or named components) and the
+    ``action`` feature, with the episode boundaries."""
+    meta = _meta(name, source)
+    episodes = _select(name, source, meta)
+    resolved = _resolve_keys(name, meta, keys)
+    features = meta.features
+    if ACTION not in features:
+        raise DataError(f"{name} split: {source.root} has no {ACTION!r} feature (features: {', '.join(features)})")
+    data_columns = {ok.feature for ok, _ in resolved if features[ok.feature].get("dtype") != "video"}
+    columns = sorted(data_columns | {ACTION, "episode_index", "frame_index", "timestamp"})
+    table, data_files = _frames_table(name, meta, episodes, columns)
+    lengths = np.asarray([int(np.sum(table["episode_index"].to_numpy() == e)) for e in episodes], np.int64)
+    for e, n in zip(episodes, lengths):
+        if n != int(meta.episodes[e]["length"]) or n == 0:
+            raise DataError(f"{name} split: episode {e} of {source.root} has {n} frames in its data file but "
+                            f"{meta.episodes[e]['length']} in meta/episodes")
+    obs, videos = _obs(name, meta, resolved, table)
+    rows = len(table)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    names = tuple(f"episode_{e}" for e in episodes)
+    attrs = {k: meta.info[k] for k in ("codebase_version", "fps", "robot_type") if meta.info.get(k) is not None}
+    return Split(name, source.root, obs, {}, _numeric(name, table[ACTION], ACTION, rows), starts, lengths, attrs,
+                 demos=names, source=source, files=(source.root / "meta" / "info.json", *data_files, *videos),
+                 selection=None if len(episodes) == len(meta.episodes) else names)
+
+
+__all__ = ["ObsKey", "lerobot_episodes", "parse_obs_key", "read_lerobot_split"]

@@ -1,0 +1,120 @@
+"""The statistics a decision or a table rests on: paired differences over shared seeds, means with their
+confidence intervals, Wilson intervals for success rates, and Holm's correction for several tests.
+
+Every method and every mask runs on the same seeds (training seed r, test episodes of seed s), so
+comparisons are paired: the paired t-test on per-seed differences. (Wilcoxon's signed-rank test cannot
+reach p < 0.0625 on five pairs, so it could never call a five-seed difference significant at 0.05.)
+
+    >>> d = paired_difference([0.31, 0.28, 0.30], [0.20, 0.22, 0.19], confidence=0.9)
+    >>> d.separated, round(d.mean, 3)
+    (True, 0.093)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import stats as sps
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """mean(a - b) over n shared seeds, its two-sided confidence interval and the paired t-test's p."""
+
+    n: int
+    mean: float
+    low: float
+    high: float
+    p: float
+
+    @property
+    def separated(self) -> bool:
+        """The interval excludes 0: a and b differ at the chosen confidence."""
+        return self.low > 0 or self.high < 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"seeds": self.n, "diff": _finite(self.mean), "ci": [_finite(self.low), _finite(self.high)],
+                "p": _finite(self.p)}
+
+
+def paired_difference(a: Sequence[float], b: Sequence[float], confidence: float = 0.95) -> PairedDifference:
+    """a and b measured on the same seeds, in the same order. A non-finite value (a failed training)
+    makes its side the worse one outright: infinitely far, p = 0."""
+    if len(a) != len(b) or not a:
+        raise ValueError(f"paired samples need the same, non-zero length (got {len(a)} and {len(b)})")
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    bad_x, bad_y = ~np.isfinite(x), ~np.isfinite(y)
+    if bad_x.any() or bad_y.any():
+        if bad_x.any() and bad_y.any():
+            return PairedDifference(len(x), math.nan, -math.inf, math.inf, 1.0)
+        sign = math.inf if bad_x.any() else -math.inf
+        return PairedDifference(len(x), sign, sign, sign, 0.0)
+    d = x - y
+    n, mean = len(d), float(d.mean())
+    if n < 2:
+        return PairedDifference(n, mean, -math.inf, math.inf, 1.0)
+    se = float(d.std(ddof=1)) / math.sqrt(n)
+    if se == 0.0:
+        return PairedDifference(n, mean, mean, mean, 1.0 if mean == 0.0 else 0.0)
+    half = float(sps.t.ppf(0.5 + confidence / 2, n - 1)) * se
+    p = float(2 * sps.t.sf(abs(mean) / se, n - 1))
+    return PairedDifference(n, mean, mean - half, mean + half, p)
+
+
+@dataclass(frozen=True)
+class MeanInterval:
+    """A mean over seeds with its sample std (ddof = 1) and a t confidence interval."""
+
+    n: int
+    mean: float
+    std: float
+    low: float
+    high: float
+
+
+def mean_interval(values: Sequence[float], confidence: float = 0.95) -> MeanInterval:
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        raise ValueError("a mean over no values")
+    mean = float(v.mean())
+    if v.size < 2:
+        return MeanInterval(1, mean, math.nan, math.nan, math.nan)
+    std = float(v.std(ddof=1))
+    half = float(sps.t.ppf(0.5 + confidence / 2, v.size - 1)) * std / math.sqrt(v.size)
+    return MeanInterval(int(v.size), mean, std, mean - half, mean + half)
+
+
+def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson's score interval of a success rate (sensible at 0 % and 100 %, unlike the normal one)."""
+    if trials <= 0:
+        raise ValueError("a success rate over no episodes")
+    z = float(sps.norm.ppf(0.5 + confidence / 2))
+    p = successes / trials
+    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / (1 + z * z / trials)
+    low = 0.0 if successes == 0 else max(0.0, centre - half)
+    high = 1.0 if successes == trials else min(1.0, centre + half)
+    return low, high
+
+
+def holm(pvalues: Sequence[float]) -> list[float]:
+    """Holm-Bonferroni adjusted p-values (step-down, monotone), in the input's order."""
+    m = len(pvalues)
+    order = sorted(range(m), key=lambda i: pvalues[i])
+    adjusted = [1.0] * m
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * pvalues[i]))
+        adjusted[i] = running
+    return adjusted
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+__all__ = ["MeanInterval", "PairedDifference", "holm", "mean_interval", "paired_difference", "wilson_interval"]

@@ -1,0 +1,152 @@
+"""The `mil-tune` dispatcher (mil_tune.cli): each subcommand reaches its module's main with the arguments after
+it, a missing or unknown command is one line, the usage and exit 2; and the GPU default that the spec, the
+CLI help, the YAML comments and the README state is the one the trials get."""
+
+from __future__ import annotations
+
+import importlib
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from mil_tune import cli
+from mil_tune.config import DEFAULT_GPUS_PER_TRIAL, ResourcesSpec
+from mil_tune.pipeline.tuner import trial_resources
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMANDS = ["run", "compare", "studies", "ui", "export", "sync"]
+
+
+def _python(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """`python ARGS` in a fresh interpreter (a clean sys.modules; signal handlers not the test's)."""
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=120)
+
+
+def test_every_cli_is_a_subcommand_in_order():
+    assert list(cli.COMMANDS) == COMMANDS
+    assert {c: m for c, (m, _) in cli.COMMANDS.items()} == {c: f"mil_tune.{c}" for c in COMMANDS}
+
+
+@pytest.mark.parametrize("argv, problem", [([], "no command given"),
+                                           (["frobnicate", "--x"], "unknown command 'frobnicate'"),
+                                           (["--task", "toy"], "unknown command '--task'")])
+def test_no_or_unknown_command_is_one_line_and_the_usage(argv, problem, capsys):
+    assert cli.main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    first, *rest = err.splitlines()
+    assert first == f"mil_tune: error: {problem}; choose one of run, compare, studies, ui, export, sync"
+    assert "\n".join(rest) == cli.usage()
+
+
+def test_help_lists_every_command_on_stdout(capsys):
+    assert cli.main(["--help"]) == 0
+    out, err = capsys.readouterr()
+    assert err == "" and out.splitlines()[0] == "usage: mil-tune {run,compare,studies,ui,export,sync} [ARGS ...]"
+    listed = [line.split()[0] for line in out.splitlines() if line.startswith("  ")]
+    assert listed == COMMANDS
+
+
+def test_version_is_the_installed_distributions(capsys):
+    from importlib.metadata import version
+
+    import mil_tune
+
+    assert cli.main(["--version"]) == 0
+    assert capsys.readouterr().out == f"mil-tune {mil_tune.__version__}\n"
+    assert mil_tune.__version__ == version("mil_tune")  # pyproject's version and the package's agree
+
+
+@pytest.mark.parametrize("command", ["run", "compare", "studies"])
+def test_a_subcommand_gets_the_arguments_after_it_and_returns_its_exit_code(command, tmp_path, capsys):
+    missing = tmp_path / "absent.yaml"
+    argv = [command, *(["fidelity"] if command == "studies" else []), "--config", str(missing)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("mil_tune: error: ") and str(missing) in err[0]
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("command", ["export", "sync"])
+def test_export_and_sync_are_reached_with_their_run_directory(command, tmp_path, capsys):
+    assert cli.main([command, str(tmp_path / "no-such-run")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("mil_tune: error: ") and "no-such-run" in err[0]
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("command", ["run", "compare", "studies"])
+def test_a_subcommands_help_is_its_own_modules_named_as_typed(command, capsys):
+    module = importlib.import_module(f"mil_tune.{command}")
+    with pytest.raises(SystemExit) as stop:
+        cli.main([command, "--help"])
+    assert stop.value.code == 0
+    through_cli = capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        module.main(["--help"])
+    direct = capsys.readouterr().out
+    assert through_cli.startswith(f"usage: mil-tune {command} ")
+    assert direct.startswith(f"usage: python -m {module.__name__} ")
+    assert through_cli.replace(f"mil-tune {command}", "PROG").split() == direct.replace(
+        f"python -m {module.__name__}", "PROG").split()  # the same options: the module's own parser
+    assert cli.invoked_as() is None  # the dispatcher leaves no trace behind
+
+
+def test_ui_through_python_dash_m_mil_tune(tmp_path):
+    """`ui` in its own process (it installs a SIGTERM handler); `python -m mil_tune` is the dispatcher too."""
+    proc = _python("-m", "mil_tune", "ui", str(tmp_path / "no-such-run"), cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stdout == ""
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mil_tune: error: ") and "no-such-run" in lines[0]
+    bare = _python("-m", "mil_tune", cwd=tmp_path)
+    assert bare.returncode == 2 and bare.stderr.startswith("mil_tune: error: no command given")
+
+
+def test_the_dispatcher_imports_no_command_until_one_runs(tmp_path):
+    proc = _python("-c", "import sys, mil_tune.cli; print(sorted(m for m in sys.modules if m.startswith("
+                   "('mil_tune', 'torch', 'ray', 'mlflow'))))", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "['mil_tune', 'mil_tune.cli', 'mil_tune.errors']"
+
+
+def test_python_dash_m_mil_tune_run_still_runs_the_search_cli(tmp_path):
+    proc = _python("-m", "mil_tune.run", "--config", str(tmp_path / "absent.yaml"), cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.startswith("mil_tune: error: ") and "absent.yaml" in proc.stderr
+
+
+# --- the GPU default, said the same everywhere ----------------------------------------------------------------
+def test_trials_get_the_default_gpu_share_only_where_the_cluster_has_gpus():
+    assert trial_resources(ResourcesSpec(), {"CPU": 4.0, "GPU": 1.0})[0]["gpu"] == DEFAULT_GPUS_PER_TRIAL == 0.5
+    assert trial_resources(ResourcesSpec(), {"CPU": 4.0})[0]["gpu"] == 0.0
+
+
+def test_the_run_help_states_the_gpu_default(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"GPUs per trial (default {DEFAULT_GPUS_PER_TRIAL:g} where the cluster has GPUs, else 0)" in text
+
+
+def test_every_yaml_comment_on_gpus_per_trial_states_the_default():
+    said = []
+    for path in sorted((ROOT / "configs").glob("*.yaml")):
+        yaml.safe_load(path.read_text())  # still valid YAML
+        for line in path.read_text().splitlines():
+            if "gpus_per_trial" in line and "#" in line:
+                said.append((path.name, re.findall(r"default:? ([0-9.]+)", line.split("#", 1)[1])))
+    assert said and all(found == [f"{DEFAULT_GPUS_PER_TRIAL:g}"] for _, found in said), said
+
+
+def test_the_spec_and_the_readme_state_the_gpu_default():
+    spec_line = next(line for line in (ROOT / "mil_tune" / "config.py").read_text().splitlines()
+                     if line.strip().startswith("gpus_per_trial:"))
+    assert "DEFAULT_GPUS_PER_TRIAL where the cluster has GPUs, else 0" in spec_line
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    words = {0.5: "half a GPU", 1.0: "one GPU"}[DEFAULT_GPUS_PER_TRIAL]
+    assert f"Each trial asks for {words} where the cluster has GPUs" in readme

@@ -1,0 +1,44 @@
+"""The statistics against scipy's own tests and textbook values."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from mil_tune.stats import holm, mean_interval, paired_difference, wilson_interval
+
+
+def test_paired_difference_is_scipys_paired_t_test():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(0.5, 0.1, 6), rng.normal(0.45, 0.1, 6)
+    d = paired_difference(list(a), list(b), confidence=0.95)
+    assert d.p == pytest.approx(sps.ttest_rel(a, b).pvalue)
+    ci = sps.ttest_rel(a, b).confidence_interval(0.95)
+    assert (d.low, d.high) == pytest.approx((ci.low, ci.high))
+    assert d.separated == (d.p < 0.05)
+
+
+def test_a_failed_side_is_worse_outright_and_one_seed_is_untestable():
+    assert paired_difference([math.inf, 1.0], [0.2, 0.3]).low == math.inf
+    assert paired_difference([0.1], [0.2]).separated is False
+
+
+def test_mean_interval_uses_the_sample_std():
+    m = mean_interval([0.2, 0.4, 0.6])
+    assert m.std == pytest.approx(0.2) and m.mean == pytest.approx(0.4)
+    assert m.high - m.mean == pytest.approx(sps.t.ppf(0.975, 2) * 0.2 / math.sqrt(3))
+
+
+def test_wilson_interval_textbook_values():
+    lo, hi = wilson_interval(0, 50)
+    assert lo == 0.0 and hi == pytest.approx(0.0714, abs=1e-3)
+    lo, hi = wilson_interval(25, 50)
+    assert (lo, hi) == pytest.approx((0.3664, 0.6336), abs=1e-3)
+
+
+def test_holm_adjusts_step_down_and_keeps_the_order():
+    assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+    assert holm([0.5]) == [0.5]

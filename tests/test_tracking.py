@@ -1,0 +1,77 @@
+"""MLflow's record of a search: the tags MLflow users expect, system metrics when asked for."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+from mil_tune.pipeline.tracking import SearchTracking, system_metrics
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_runs_name_their_program_and_its_git_commit():
+    """As `python -m mil_tune.run` sees it (its main file in this repository): MLflow's source tags."""
+    program = ROOT / "mil_tune" / "run.py"
+    code = (f"import sys, json; sys.argv[0] = {str(program)!r}; from mil_tune.tracking import source_tags; "
+            "print(json.dumps(source_tags()))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert out.returncode == 0, out.stderr[-2000:]
+    tags = json.loads(out.stdout.strip().splitlines()[-1])
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
+    assert tags["mlflow.source.name"] == str(program) and tags["mlflow.source.type"] == "LOCAL"
+    assert tags["mlflow.source.git.commit"] == head and tags["mlflow.user"]
+
+
+class FakeMonitor:
+    """Stands in for MLflow's SystemMetricsMonitor (which samples through psutil): records its calls."""
+
+    made: list[FakeMonitor] = []
+
+    def __init__(self, run_id: str, resume_logging: bool = False, tracking_uri: str | None = None) -> None:
+        self.run_id, self.uri, self.calls = run_id, tracking_uri, []
+        FakeMonitor.made.append(self)
+
+    def start(self) -> None:
+        self.calls.append("start")
+
+    def finish(self) -> None:
+        self.calls.append("finish")
+
+
+class Closed:
+    """What SearchTracking.close needs of its client and trial callback."""
+
+    def __init__(self) -> None:
+        self.calls: list[str] = []
+
+    def close_all(self, status: str) -> None:
+        self.calls.append(f"children {status}")
+
+    def set_terminated(self, run_id: str, status: str) -> None:
+        self.calls.append(f"{run_id} {status}")
+
+    def flush(self, timeout_s: float) -> list[str]:
+        return []
+
+
+def test_system_metrics_sample_the_parent_run_until_the_search_closes(monkeypatch):
+    # MLflow's monitor module imports psutil, an optional dependency: the fake takes the module's place
+    fake_module = types.ModuleType("mlflow.system_metrics.system_metrics_monitor")
+    fake_module.SystemMetricsMonitor = FakeMonitor  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "mlflow.system_metrics.system_metrics_monitor", fake_module)
+    FakeMonitor.made.clear()
+    assert system_metrics("http://127.0.0.1:5000", "pending-abc") is None  # no id on the server yet
+    monitor = system_metrics("http://127.0.0.1:5000", "run1")
+    assert [(m.run_id, m.uri, m.calls) for m in FakeMonitor.made] == [("run1", "http://127.0.0.1:5000", ["start"])]
+    fake = Closed()
+    tracking = SearchTracking(fake, "http://127.0.0.1:5000", "1", "run1", fake, status="FINISHED",  # type: ignore[arg-type]
+                              monitor=monitor)
+    tracking.close()
+    assert monitor.calls == ["start", "finish"] and tracking.monitor is None
+    assert fake.calls == ["children KILLED", "run1 FINISHED"]
