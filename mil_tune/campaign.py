@@ -146,7 +146,7 @@ def _open_parent(c: Campaign, params: dict[str, Any]) -> None:
 
     tracking = c.tracking
     assert tracking.uri is not None and tracking.experiment is not None  # a campaign's tracking names both
-    c.client = BufferedClient(tracking.uri)
+    c.client = BufferedClient(tracking.uri, templates=RunOptions(cache=c.plan.cache).cache_dir)
     state_path = c.out / f"{c.kind}.json"
     state = json.loads(state_path.read_text()) if state_path.exists() else {}
     exp_id = experiment_id(c.client, tracking.experiment, None if c.experiment.tracking.uri else c.out / "mlartifacts")

@@ -47,7 +47,9 @@ class BufferedClient:
 
     WRITES = ("log_batch", "log_inputs", "log_outputs", "set_tag", "set_terminated", "log_artifact", "update_run")
 
-    def __init__(self, uri: str, retry_every_s: float = 5.0) -> None:
+    def __init__(self, uri: str, retry_every_s: float = 5.0, templates: Path | None = None) -> None:
+        if templates is not None:
+            seed_sqlite_store(uri, templates)
         if uri.startswith(("http://", "https://")):
             os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "0")
             os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "5")
@@ -166,6 +168,31 @@ def source_tags() -> dict[str, str]:
     from mlflow.tracking.context.registry import resolve_tags
 
     return {k: str(v) for k, v in resolve_tags({}).items() if k.startswith(("mlflow.source.", "mlflow.user"))}
+
+
+def seed_sqlite_store(uri: str, templates: Path) -> None:
+    """A SQLite store that does not exist yet starts as a copy of an empty one that MLflow created once per
+    MLflow version under `templates`: creating and migrating its tables takes about 4 s, a copy milliseconds.
+    Both files are written whole and renamed into place, so concurrent searches never see half of one."""
+    import shutil
+
+    import mlflow
+
+    if not uri.startswith("sqlite:///"):
+        return
+    target = Path(uri.removeprefix("sqlite:///"))
+    if target.exists():
+        return
+    template = templates / f"mlflow-{mlflow.__version__}-empty.db"
+    if not template.exists():
+        templates.mkdir(parents=True, exist_ok=True)
+        scratch = template.with_name(f"{template.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}")
+        MlflowClient(f"sqlite:///{scratch}").search_experiments(max_results=1)  # MLflow creates the tables
+        os.replace(scratch, template)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    partial = target.with_name(f"{target.name}.{uuid.uuid4().hex[:8]}")
+    shutil.copyfile(template, partial)
+    os.replace(partial, target)
 
 
 def default_tracking_uri(output: Path) -> str:
@@ -380,5 +407,5 @@ def reopen_parent(client: MlflowClient | BufferedClient, run_id: str) -> None:
 
 __all__ = ["EPOCH_METRICS", "RUN_DIR_TAG", "BufferedClient", "MlflowTrialRuns", "as_metric", "close_parent",
            "close_stale_children", "dataset_inputs", "default_tracking_uri", "epoch_metrics", "experiment_id",
-           "file_digest", "log_flat", "log_search", "open_parent", "outcome_metrics", "reopen_parent", "source_tags",
-           "trial_identity"]
+           "file_digest", "log_flat", "log_search", "open_parent", "outcome_metrics", "reopen_parent",
+           "seed_sqlite_store", "source_tags", "trial_identity"]

@@ -47,7 +47,9 @@ def main(out: Path, cache: Path, lose_worker: bool) -> None:
     try:
         exp = load_experiment(builtin_config("toy"), [("resources.address", cluster.address),
                                                       ("resources.max_concurrent", 2),
-                                                      ("train.max_epochs", 80), ("train.patience", 80),
+                                                      ("train.max_epochs", 40), ("train.patience", 40),
+                                                      # one cyclic pass reaches toy's oracle in 5 trainings
+                                                      ("search.rule", "cyclic"), ("search.max_passes", 1),
                                                       ("store.enabled", False),  # train, so a node can be lost
                                                       ("search.decision", "mean")])
         s = run_search(exp, RunOptions(output=str(out), cache=str(cache), quiet=True),

@@ -29,7 +29,7 @@ def test_search_spans_both_nodes_and_survives_losing_one(ray_session, tmp_path, 
     # The retry trained the same policy a calm run trains: the mask's loss is the one a lone trial gets.
     retried = lost["retried"][0]
     alone = search("toy", tmp_path / "alone", cache_dir, search__searcher="fixed", search__mask=retried,
-                   train__max_epochs=80, train__patience=80)
+                   train__max_epochs=40, train__patience=40)
     assert lost["losses"][retried] == alone["trial_table"][0]["val_loss"]
 
 

@@ -11,7 +11,6 @@ import yaml
 
 from mil_tune.compare import main
 from mil_tune.methods import METHODS, baseline_trainings, check_methods, mask_average_masks
-from searchers.registry import COMPARE_SEARCHERS
 from tests.helpers import experiment
 
 DEFAULT_METHODS = ["BC-NoMask", "MaskDropout", "MaskAverage", "OracleMask", "ContinuousMask", "MIL-paper", "MIL",
@@ -54,30 +53,32 @@ def test_methods_that_cannot_run_are_refused():
 
 def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     out = tmp_path / "cmp"
-    # One seed per mask (decision mean): this tests the comparison, not the decisions (tests/searchers, test_run)
+    # One seed per mask (decision mean): this tests the comparison, not the decisions (tests/searchers, test_run).
+    # The mask-free baselines run in the own-data test below, Optuna in tests/searchers: one search each is enough.
+    methods = ["BC-NoMask", "OracleMask", "MIL-paper", "MIL", "MIL-online"]
     args = ["--task", "toy", "--seeds", "1", "--max-epochs", "25", "--output", str(out), "--cache", str(cache_dir),
             "--set", f"store.path={tmp_path / 'store'}", "--set", "search.decision=mean", "--test-episodes", "20",
-            "--quiet"]
+            "--set", "validation.episodes=5", "--methods", ",".join(methods), "--searchers", "random", "--quiet"]
     assert main(args) == 0
     result = json.loads((out / "comparison.json").read_text())
     assert result["task"] == "toy" and result["seeds"] == 1 and result["metric"]["key"] == "success_rate"
-    assert set(result["methods"]) == set(DEFAULT_METHODS)
+    assert set(result["methods"]) == set(methods)
     assert result["first_seed"] == 100  # report seeds by default
     for row in result["methods"].values():
         assert set(row) >= {"mean", "std", "ci", "per_seed", "per_seed_ci", "masks"} and len(row["per_seed"]) == 1
         assert 0.0 <= row["mean"] <= 1.0
-    assert set(result["searchers"]) == set(COMPARE_SEARCHERS)
+    assert set(result["searchers"]) == {"random"}
     for row in result["searchers"].values():
         assert row["trainings"] >= row["trainings_to_best"] >= 1 and row["wall_s"] >= row["wall_s_to_best"]
     assert result["methods"]["MIL"]["masks"] == ["1100"]
     assert result["methods"]["OracleMask"]["mean"] > result["methods"]["BC-NoMask"]["mean"]
     table = (out / "comparison.md").read_text()
-    for name in [*DEFAULT_METHODS, *COMPARE_SEARCHERS]:
+    for name in [*methods, "random"]:
         assert f"| {name} |" in table
     assert (out / "comparison_bars.png").exists() and (out / "mil_trajectory.png").exists()
     # Rerunning the same command reuses every finished run: nothing is trained again.
     before = sorted(p.stat().st_mtime for p in out.glob("seed100/*/summary.json"))
-    assert len(before) == 6  # baselines, MIL-paper, MIL (also the coord_descent searcher), MIL-online, random, optuna
+    assert len(before) == 5  # baselines, MIL-paper, MIL, MIL-online, random
     assert main(args) == 0
     assert sorted(p.stat().st_mtime for p in out.glob("seed100/*/summary.json")) == before
     # The same folder with another experiment would mix its runs into this one's: refused before Ray starts.
@@ -106,9 +107,9 @@ def test_compare_on_your_own_data_reports_the_offline_test_loss(ray_session, toy
         shutil.copy(toy_config.splits[split], data / f"{split}.hdf5")
     cfg = {"data": {"train": "demos/train.hdf5", "val": "demos/val.hdf5", "test": "demos/test.hdf5"},
            "modalities": {"proprio": ["pos", "vel"], "target": ["goal"], "marker": ["goal_marker"]},
-           "train": {"max_epochs": 25},
+           "train": {"max_epochs": 25}, "search": {"decision": "mean"},
            "compare": {"seeds": 1, "methods": ["BC-NoMask", "MaskDropout", "MaskAverage", "ContinuousMask", "MIL"],
-                       "searchers": ["coord_descent"]}}
+                       "searchers": []}}
     path = tmp_path / "mine" / "own.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     assert main(["--config", str(path), "--output", str(tmp_path / "cmp"), "--quiet"]) == 0

@@ -257,9 +257,11 @@ def _wait_for_decisions(state: Path, proc: subprocess.Popen, n: int) -> None:
 def test_interrupted_search_resumes_from_a_new_process(tmp_path, cache_dir):
     out = tmp_path / "run"
     proc = _cli("--task", "toy", "--cache", str(cache_dir), "--output", str(out), "--max-concurrent", "2",
-                "--no-store", "--max-epochs", "60", "--decision", "mean", start_new_session=True)
+                "--no-store", "--max-epochs", "60", "--decision", "mean", "--set", "search.rule=cyclic",
+                "--set", "search.max_passes=1", start_new_session=True)
+    # cyclic: after its first decision, three steps of one training each remain to be interrupted
     state = out / "search_state.json"
-    _wait_for_decisions(state, proc, 2)
+    _wait_for_decisions(state, proc, 1)
     os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 or "interrupted" in err, err[-2000:]
@@ -336,8 +338,9 @@ def test_ui_serves_the_search_on_loopback(toy_search):
 def test_sequential_decisions_reach_the_console_the_summary_and_mlflow(ray_session, cache_dir, tmp_path, capsys):
     """The default decision rule end to end: each step trains paired seeds until it is separated, and says so."""
     out = tmp_path / "run"
+    # one flip per step, one pass: the cheapest search that decides
     assert main(["--task", "toy", "--output", str(out), "--cache", str(cache_dir), "--no-store", "--max-epochs",
-                 "40"]) == 0
+                 "40", "--set", "search.rule=cyclic", "--set", "search.max_passes=1"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["decision"] == {"decision": "sequential", "min_repeats": 2, "max_repeats": 4, "confidence": 0.8,
                              "tie": "fewer"}

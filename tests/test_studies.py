@@ -38,7 +38,8 @@ def test_fidelity_on_toy(ray_session, cache_dir, tmp_path, capsys):
 def test_ordering_and_redundant_on_toy(ray_session, cache_dir, tmp_path):
     common = ["--task", "toy", "--seeds", "1", "--set", "train.max_epochs=15", "--set", "evaluation.episodes=20",
               "--cache", str(cache_dir), "--set", f"store.path={tmp_path / 'store'}", "--quiet",
-              "--set", "search.decision=mean"]  # the studies' plumbing, not the decisions: one seed per mask
+              "--set", "search.decision=mean", "--set", "search.max_passes=1"]  # the studies' plumbing, not the
+    # searches: one seed per mask, one pass (cyclic) or one step (Gauss-Southwell)
     assert main(["ordering", *common, "--orders", "2", "--output", str(tmp_path / "ord")]) == 0
     r = json.loads((tmp_path / "ord" / "ordering.json").read_text())
     assert len(r["rows"]) == 2 and all(sorted(row["order"]) == sorted(["proprio", "goal", "goal_copy",

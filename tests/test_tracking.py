@@ -75,3 +75,29 @@ def test_system_metrics_sample_the_parent_run_until_the_search_closes(monkeypatc
     tracking.close()
     assert monitor.calls == ["start", "finish"] and tracking.monitor is None
     assert fake.calls == ["children KILLED", "run1 FINISHED"]
+
+
+def test_a_new_sqlite_store_is_a_copy_of_one_template_per_mlflow_version(tmp_path):
+    """The tables MLflow creates and migrates (seconds) are made once; each new store is a working copy."""
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    from mil_tune.tracking import seed_sqlite_store
+
+    templates = tmp_path / "cache"
+    first, second = tmp_path / "a" / "mlflow.db", tmp_path / "b" / "mlflow.db"
+    seed_sqlite_store(f"sqlite:///{first}", templates)
+    template = templates / f"mlflow-{mlflow.__version__}-empty.db"
+    made = template.stat().st_mtime_ns
+    seed_sqlite_store(f"sqlite:///{second}", templates)
+    assert template.stat().st_mtime_ns == made and sorted(p.name for p in templates.iterdir()) == [template.name]
+    client = MlflowClient(f"sqlite:///{second}")
+    run = client.create_run(client.create_experiment("x"))
+    client.log_metric(run.info.run_id, "m", 1.0)
+    assert MlflowClient(f"sqlite:///{second}").get_run(run.info.run_id).data.metrics == {"m": 1.0}
+    assert MlflowClient(f"sqlite:///{first}").get_experiment_by_name("x") is None  # copies, not one file
+    before = second.read_bytes()
+    seed_sqlite_store(f"sqlite:///{second}", templates)  # an existing store is left as it is
+    assert second.read_bytes() == before
+    seed_sqlite_store("http://127.0.0.1:5000", tmp_path / "unused")  # a server's store is the server's business
+    assert not (tmp_path / "unused").exists()

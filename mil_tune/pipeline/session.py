@@ -142,7 +142,7 @@ def open_session(exp: Experiment, opts: RunOptions, nested_in: str | None = None
     tuner.connect_ray(prepared.experiment.resources, run.path)
     timings["ray_start_s"] = lap()
     run.create(prepared.experiment)
-    tracking = open_tracking(prepared, run, nested_in)
+    tracking = open_tracking(prepared, run, opts.cache_dir, nested_in)
     run.mark("running", mlflow=tracking.info)
     timings["mlflow_open_s"] = lap()
     session = SearchSession(prepared, run, tracking, opts, started, timings)

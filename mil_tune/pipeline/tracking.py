@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from mil_tune.config import to_plain
@@ -90,11 +91,12 @@ def _new_parent(client: BufferedClient, prepared: Prepared, exp_id: str, nested_
     return parent
 
 
-def open_tracking(prepared: Prepared, run: RunDir, nested_in: str | None = None) -> SearchTracking:
-    """The parent run of this search: created (with the experiment and the datasets), or reopened."""
+def open_tracking(prepared: Prepared, run: RunDir, cache: Path, nested_in: str | None = None) -> SearchTracking:
+    """The parent run of this search: created (with the experiment and the datasets), or reopened. A new
+    SQLite store starts from the empty one kept under the dataset `cache`."""
     exp = prepared.experiment
     uri = exp.tracking.uri or default_tracking_uri(run.path)
-    client = BufferedClient(uri)
+    client = BufferedClient(uri, templates=cache)
     tags = {**source_tags(), RUN_DIR_TAG: str(run.path)}
     saved = run.state.get("mlflow")
     if run.resume and saved:
