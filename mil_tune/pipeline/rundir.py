@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from mil_tune.config import Experiment, dump_experiment, load_experiment
 from mil_tune.errors import ConfigError
 from mil_tune.report import write_json
@@ -126,9 +128,17 @@ def read_state(path: Path) -> dict[str, Any]:
 
 
 def resume_experiment(path: Path) -> Experiment:
-    """The experiment an interrupted search in `path` was started with."""
+    """The experiment an interrupted search in `path` was started with. A run written before `search.decision`
+    existed decided each step on one seed per mask, and resumes that way, not under today's default."""
     read_state(path)
-    return load_experiment(path / EXPERIMENT_FILE)
+    file = path / EXPERIMENT_FILE
+    try:
+        saved = yaml.safe_load(file.read_text())
+    except (OSError, yaml.YAMLError):
+        saved = None  # load_experiment names the problem
+    search = saved.get("search") if isinstance(saved, dict) else None
+    legacy = isinstance(search, dict) and "decision" not in search
+    return load_experiment(file, [("search.decision", "mean")] if legacy else [])
 
 
 __all__ = ["EXPERIMENT_FILE", "RUN_STATE", "TRIALS_FILE", "RunDir", "RunOptions", "default_output", "locate_run",
