@@ -356,7 +356,7 @@ def _overrides(args: Any) -> list[tuple[str, Any]]:
         if getattr(args, flag) is not None:
             out.append((f"compare.{flag}", [x.strip() for x in getattr(args, flag).split(",") if x.strip()]))
     out += [(f"task.options.{k}", parse_value(v)) for k, v in pairs(args.task_option, "--task-option")]
-    return out + [(k, parse_value(v)) for k, v in pairs(args.sets, "--set")]
+    return out + [(k, parse_value(v, k)) for k, v in pairs(args.sets, "--set")]
 
 
 def main(argv: list[str] | None = None) -> int:

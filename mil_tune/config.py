@@ -302,8 +302,14 @@ def set_key(raw: dict[str, Any], dotted: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
-def parse_value(text: str) -> Any:
-    """A command-line value as YAML reads it: 3 -> int, 0.5 -> float, false -> bool, [1, 2] -> list."""
+MASK_KEYS = ("search.mask", "oracle_mask")  # bit strings: YAML would read 0110 as the octal number 72
+
+
+def parse_value(text: str, key: str = "") -> Any:
+    """A command-line value as YAML reads it: 3 -> int, 0.5 -> float, false -> bool, [1, 2] -> list; the value
+    of a mask key stays text, so `--set search.mask=0110` is the mask 0110."""
+    if key in MASK_KEYS:
+        return text
     try:
         return yaml.safe_load(text) if text.strip() else ""
     except yaml.YAMLError:
@@ -441,7 +447,7 @@ def dump_experiment(exp: Experiment, path: Path) -> Path:
     return path
 
 
-__all__ = ["CONFIGS", "DEFAULT_GPUS_PER_TRIAL", "CompareSpec", "EvaluationSpec",
+__all__ = ["CONFIGS", "DEFAULT_GPUS_PER_TRIAL", "MASK_KEYS", "CompareSpec", "EvaluationSpec",
            "Experiment", "ResourcesSpec", "SearchSpec", "SplitSpec", "TaskSpec", "TrackingSpec", "ValidationSpec",
            "builtin_config", "builtin_experiments", "dump_experiment", "explain", "load_experiment", "parse_value",
            "read_yaml", "set_key", "split_sources", "to_plain"]

@@ -130,7 +130,7 @@ def overrides(args: argparse.Namespace) -> list[tuple[str, Any]]:
     out: list[tuple[str, Any]] = [(key, getattr(args, flag)) for flag, key in FLAG_KEYS.items()
                                   if getattr(args, flag) is not None]
     out += [(f"task.options.{k}", parse_value(v)) for k, v in pairs(args.task_option, "--task-option")]
-    out += [(k, parse_value(v)) for k, v in pairs(args.sets, "--set")]
+    out += [(k, parse_value(v, k)) for k, v in pairs(args.sets, "--set")]
     return out
 
 

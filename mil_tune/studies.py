@@ -352,7 +352,7 @@ def _run(args: Any) -> int:
     for flag in ("seeds", "repeats", "orders"):
         if getattr(args, flag) < 1:
             raise ConfigError(f"--{flag} must be at least 1")
-    sets = [(k, parse_value(v)) for k, v in pairs(args.sets, "--set")]
+    sets = [(k, parse_value(v, k)) for k, v in pairs(args.sets, "--set")]
     exp = load_experiment(args.config or builtin_config(args.task or "toy"), sets)
     ray_environment(exp.resources.address)  # before ray is imported
     if args.study == "fidelity":
@@ -360,7 +360,7 @@ def _run(args: Any) -> int:
     elif args.study == "ordering":
         ordering(exp, args.output, args.cache, args.seeds, args.orders, args.quiet)
     else:
-        changes = [(k, parse_value(v)) for k, v in pairs(args.changes, "--with")]
+        changes = [(k, parse_value(v, k)) for k, v in pairs(args.changes, "--with")]
         redundant(exp, changes, args.output, args.cache, args.seeds, args.quiet)
     return 0
 

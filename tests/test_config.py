@@ -343,3 +343,14 @@ def test_builtin_experiments_reads_only_a_top_level_task_key(tmp_path, monkeypat
 def test_no_configs_folder_means_no_builtin_experiments(tmp_path, monkeypatch):
     monkeypatch.setattr(config, "CONFIGS", tmp_path / "absent")
     assert builtin_experiments() == []
+
+
+@pytest.mark.parametrize("bits", ["0110", "1100", "0011"])
+def test_a_mask_set_on_the_command_line_stays_a_bit_string(bits):
+    """YAML reads 0110 as the octal number 72 and 1100 as an int: a mask key's value is kept as text."""
+    from mil_tune.run import experiment_from_args, parser
+
+    args = parser().parse_args(["--task", "toy", "--set", "search.searcher=fixed", "--set", f"search.mask={bits}"])
+    exp, _ = experiment_from_args(args)
+    assert exp.search.mask == bits
+    assert parse_value("0110") == 72 and parse_value("0110", "search.mask") == "0110"  # other keys: YAML's reading
