@@ -24,7 +24,8 @@ ORACLE = {"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0}
 
 @pytest.fixture(scope="module")
 def toy_search(ray_session, cache_dir, tmp_path_factory):
-    return search("toy", tmp_path_factory.mktemp("search") / "run", cache_dir)
+    # 40 epochs, not toy's 200: 25 already find its oracle, at 100 % test success
+    return search("toy", tmp_path_factory.mktemp("search") / "run", cache_dir, train__max_epochs=40)
 
 
 def test_coord_descent_finds_the_toy_oracle_within_m_plus_1_per_pass(toy_search):
@@ -150,7 +151,7 @@ def test_bring_your_own_data_yaml(ray_session, toy_config, tmp_path):
            "oracle_mask": {"proprio": 1, "target": 1, "marker": 0}}
     path = tmp_path / "mine" / "config.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
-    s = search(path, tmp_path / "out", None, train__max_epochs=40)
+    s = search(path, tmp_path / "out", None, train__max_epochs=40, search__rule="cyclic", search__max_passes=1)
     assert s["modalities"] == ["proprio", "target", "marker"]
     assert s["validation_loss"] == "dynamics"
     assert s["mask"] == {"proprio": 1, "target": 1, "marker": 0}
