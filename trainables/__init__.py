@@ -1,16 +1,43 @@
-"""The inner loop as a Tune trainable: one mask -> BC on D_train -> validation loss on D_val."""
+"""The inner loop as a Tune trainable: one mask -> BC on D_train -> validation loss on D_val.
 
-from trainables.masked_bc import (
-                                  METRIC,
-                                  VARIANTS,
-                                  SearchContext,
-                                  Trained,
-                                  build_policy,
-                                  load_policy,
-                                  save_policy,
-                                  train_mask,
-                                  train_one,
-)
+The package imports `trainables.masked_bc` (torch, the policy, the losses) on first use, not on import:
+Tune unpickles `train_mask` in every actor it starts, and it starts actors it then stops unused (it keeps
+an idle actor only while a trial is pending for it). Such an actor costs a process start, not torch's
+import: about 3 s of a core per actor on a laptop.
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from trainables.masked_bc import (
+                                      METRIC,
+                                      VARIANTS,
+                                      SearchContext,
+                                      Trained,
+                                      build_policy,
+                                      load_policy,
+                                      save_policy,
+                                      train_one,
+    )
+
+_LAZY = ("METRIC", "VARIANTS", "SearchContext", "Trained", "build_policy", "load_policy", "save_policy", "train_one")
+
+
+def train_mask(config: dict[str, Any], context: SearchContext) -> None:
+    """Tune function trainable (`trainables.masked_bc.train_mask`), imported when a trial starts."""
+    from trainables.masked_bc import train_mask as run
+
+    run(config, context)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(import_module("trainables.masked_bc"), name)
+    raise AttributeError(f"module 'trainables' has no attribute {name!r}")
+
 
 __all__ = ["METRIC", "VARIANTS", "SearchContext", "Trained", "build_policy", "load_policy", "save_policy",
            "train_mask", "train_one"]
