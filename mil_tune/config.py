@@ -265,7 +265,25 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
         raw = {}
     if not isinstance(raw, dict):
         raise ConfigError(f"config {path} must be a mapping of sections, not {type(raw).__name__}")
+    for key, written in _mask_texts(yaml.compose(text)).items():
+        set_key(raw, key, written)
     return raw
+
+
+def _mask_texts(root: yaml.Node | None) -> dict[str, str]:
+    """Each mask key's value as written, where it is a plain (unquoted) scalar: YAML reads `mask: 0110` as
+    the octal number 72 and `mask: 1100` as an int, but a mask is bits."""
+    found: dict[str, str] = {}
+    for key in MASK_KEYS:
+        node = root
+        for part in key.split("."):
+            if not isinstance(node, yaml.MappingNode):
+                node = None
+                break
+            node = next((v for k, v in node.value if isinstance(k, yaml.ScalarNode) and k.value == part), None)
+        if isinstance(node, yaml.ScalarNode) and node.style is None and node.tag.endswith(":int"):
+            found[key] = node.value
+    return found
 
 
 def builtin_experiments() -> list[str]:

@@ -354,3 +354,14 @@ def test_a_mask_set_on_the_command_line_stays_a_bit_string(bits):
     exp, _ = experiment_from_args(args)
     assert exp.search.mask == bits
     assert parse_value("0110") == 72 and parse_value("0110", "search.mask") == "0110"  # other keys: YAML's reading
+
+
+@pytest.mark.parametrize("bits", ["0110", "1100", "0011"])
+def test_an_unquoted_mask_in_a_file_stays_a_bit_string(tmp_path, bits):
+    path = tmp_path / "x.yaml"
+    path.write_text(f"task: {{name: toy}}\nsearch: {{searcher: fixed, mask: {bits}}}\noracle_mask: {bits}\n"
+                    "train: {max_epochs: 010}\n")
+    raw = read_yaml(path)
+    assert raw["search"]["mask"] == bits and raw["oracle_mask"] == bits
+    assert raw["train"]["max_epochs"] == 8  # other keys: YAML's reading (octal)
+    assert load_experiment(path).search.mask == bits
