@@ -15,9 +15,11 @@ command. `python -m mil_tune` is `mil-tune`.
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any, NoReturn
 
 from mil_tune.errors import MilTuneError
 
@@ -53,6 +55,19 @@ _running: list[str] = []  # the subcommand running now (`mil-tune run`), for its
 def invoked_as() -> str | None:
     """`mil-tune COMMAND` while the dispatcher runs COMMAND, else None (`python -m mil_tune.COMMAND`)."""
     return f"mil-tune {_running[-1]}" if _running else None
+
+
+class Parser(argparse.ArgumentParser):
+    """The CLIs' parser: errors are one line and exit 2; its usage names the command as it was typed
+    (`mil-tune run` through the dispatcher, else the `prog` given, `python -m mil_tune.run`)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.prog = invoked_as() or self.prog
+
+    def error(self, message: str) -> NoReturn:  # one line, exit 2 (argparse prints usage too)
+        print(f"mil_tune: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
 
 
 def usage() -> str:

@@ -318,9 +318,9 @@ def run_compare(exp: Experiment, output: str | None = None, cache: str | None = 
 
 
 def parser() -> Any:
+    from mil_tune.cli import Parser
     from mil_tune.config import builtin_experiments
     from mil_tune.methods import METHOD_NAMES as METHODS
-    from mil_tune.run import Parser
     from searchers.registry import COMPARE_SEARCHERS
 
     p = Parser(prog="python -m mil_tune.compare", description="MIL against the paper's baselines and against "

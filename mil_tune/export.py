@@ -19,7 +19,6 @@ nothing is written.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import re
@@ -30,7 +29,7 @@ from typing import Any
 
 import yaml
 
-from mil_tune.cli import guarded
+from mil_tune.cli import Parser, guarded
 from mil_tune.data.spec import Kind
 from mil_tune.errors import ConfigError
 
@@ -182,7 +181,7 @@ def write_documents(docs: dict[str, Any], out: Path) -> list[Path]:
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m mil_tune.export RUN_DIR [--output DIR]`: the files, and the keys kept, on the console."""
-    parser = argparse.ArgumentParser(prog="python -m mil_tune.export", description=__doc__.split("\n\n")[0])
+    parser = Parser(prog="python -m mil_tune.export", description=__doc__.split("\n\n")[0])
     parser.add_argument("run_dir", type=Path, help="a finished search's output directory (it holds summary.json)")
     parser.add_argument("--output", type=Path, help=f"where the files go (default RUN_DIR/{EXPORT_DIR})")
     args = parser.parse_args(argv)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import TYPE_CHECKING, Any, NoReturn
+from typing import TYPE_CHECKING, Any
 
 # Quieter, leaner Tune: no TensorBoard/CSV loggers, no per-trial stdout fan-in.
 os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
@@ -23,6 +23,7 @@ os.environ.setdefault("TUNE_MAX_PENDING_TRIALS_PG", "64")
 os.environ.setdefault("RAY_DEDUP_LOGS", "0")
 os.environ.setdefault("PYTHONWARNINGS", "ignore::DeprecationWarning")
 
+from mil_tune.cli import Parser  # noqa: E402
 from mil_tune.errors import ConfigError  # noqa: E402
 
 if TYPE_CHECKING:
@@ -39,21 +40,6 @@ FLAG_KEYS = {"searcher": "search.searcher", "rule": "search.rule", "reuse": "sea
              "gpus_per_trial": "resources.gpus_per_trial", "tracking_uri": "tracking.uri",
              "experiment": "tracking.experiment", "test_episodes": "evaluation.episodes",
              "max_epochs": "train.max_epochs", "store": "store.enabled"}
-
-
-class Parser(argparse.ArgumentParser):
-    """The CLIs' parser: errors are one line and exit 2; its usage names the command as it was typed
-    (`mil-tune run` through the dispatcher, else the `prog` given, `python -m mil_tune.run`)."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        from mil_tune import cli
-
-        super().__init__(*args, **kwargs)
-        self.prog = cli.invoked_as() or self.prog
-
-    def error(self, message: str) -> NoReturn:  # one line, exit 2 (argparse prints usage too)
-        print(f"mil_tune: error: {message}", file=sys.stderr)
-        raise SystemExit(2)
 
 
 def _experiment_flags(p: argparse.ArgumentParser) -> None:

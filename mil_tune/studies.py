@@ -316,8 +316,8 @@ def render_redundant(r: dict[str, Any], c: Campaign) -> str:
 
 # --- CLI ----------------------------------------------------------------------------------------------
 def parser() -> Any:
+    from mil_tune.cli import Parser
     from mil_tune.config import builtin_experiments
-    from mil_tune.run import Parser
 
     p = Parser(prog="python -m mil_tune.studies", description="When MIL can be trusted: validation fidelity, "
                "modality order, redundant modalities.")

@@ -17,7 +17,6 @@ nothing. A server that does not answer is one line and exit 2, within seconds, a
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import time
@@ -26,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mil_tune.cli import guarded
+from mil_tune.cli import Parser, guarded
 from mil_tune.errors import ConfigError
 
 FINAL_STATUSES = ("FINISHED", "FAILED")
@@ -294,7 +293,7 @@ def _no_retries(uri: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m mil_tune.sync RUN_DIR [--tracking-uri URI]`: one line saying what was logged."""
-    parser = argparse.ArgumentParser(prog="python -m mil_tune.sync", description=__doc__.split("\n\n")[0])
+    parser = Parser(prog="python -m mil_tune.sync", description=__doc__.split("\n\n")[0])
     parser.add_argument("run_dir", type=Path, help="a search's output directory (it holds run.json, trials.jsonl)")
     parser.add_argument("--tracking-uri", help="log there instead of the search's own tracking URI")
     args = parser.parse_args(argv)

@@ -114,8 +114,7 @@ def _interrupt(signum: int, frame: object) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mil_tune.cli import guarded
-    from mil_tune.run import Parser
+    from mil_tune.cli import Parser, guarded
 
     signal.signal(signal.SIGTERM, _interrupt)
     p = Parser(prog="python -m mil_tune.ui", description=(__doc__ or "").splitlines()[0])

@@ -81,7 +81,7 @@ def test_export_and_sync_are_reached_with_their_run_directory(command, tmp_path,
     assert not any(tmp_path.iterdir())
 
 
-@pytest.mark.parametrize("command", ["run", "compare", "studies"])
+@pytest.mark.parametrize("command", ["run", "compare", "studies", "ui", "export", "sync"])
 def test_a_subcommands_help_is_its_own_modules_named_as_typed(command, capsys):
     module = importlib.import_module(f"mil_tune.{command}")
     with pytest.raises(SystemExit) as stop:
@@ -93,8 +93,8 @@ def test_a_subcommands_help_is_its_own_modules_named_as_typed(command, capsys):
     direct = capsys.readouterr().out
     assert through_cli.startswith(f"usage: mil-tune {command} ")
     assert direct.startswith(f"usage: python -m {module.__name__} ")
-    assert through_cli.replace(f"mil-tune {command}", "PROG").split() == direct.replace(
-        f"python -m {module.__name__}", "PROG").split()  # the same options: the module's own parser
+    assert through_cli.replace(f"mil-tune {command}", "PROG", 1).split() == direct.replace(
+        f"python -m {module.__name__}", "PROG", 1).split()  # the same options: the module's own parser
     assert cli.invoked_as() is None  # the dispatcher leaves no trace behind
 
 
