@@ -57,11 +57,13 @@ def search(source: str | Path, output: Path, cache: Path | None = None, *overrid
     """run_search on an experiment, quietly, into `output`. The training store is off unless `sets` turn it
     on: a test's trainings must not depend on which tests ran before it on the same cache. Steps decide on one
     seed per mask (`search.decision` mean) unless `sets` say otherwise: a test of the pipeline needs a search,
-    not the 2-4x trainings of sequential decisions, which tests/searchers and test_run's CLI searches cover."""
+    not the 2-4x trainings of sequential decisions, which tests/searchers and test_run's CLI searches cover.
+    The closed-loop test runs 20 episodes per policy unless `sets` say otherwise (toy's 100 take ~10 s)."""
     from mil_tune.pipeline import RunOptions, run_search
 
     sets.setdefault("store__enabled", False)
     sets.setdefault("search__decision", "mean")
+    sets.setdefault("evaluation__episodes", 20)
     return run_search(experiment(source, *overrides, **sets),
                       RunOptions(output=str(output), cache=None if cache is None else str(cache), quiet=True))
 

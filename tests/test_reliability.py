@@ -197,7 +197,8 @@ def test_kill_9_leaves_no_process_and_resume_closes_the_runs_it_left_running(tmp
     out = tmp_path / "run"
     proc = _cli("--task", "toy", "--output", str(out), "--cache", str(cache_dir), "--max-concurrent", "2",
                 "--no-store", "--set", "train.max_epochs=60", "--set", "train.patience=60",
-                "--decision", "mean", "--set", "search.rule=cyclic", "--set", "search.max_passes=1")
+                "--decision", "mean", "--set", "search.rule=cyclic", "--set", "search.max_passes=1",
+                "--test-episodes", "20")
     # One seed per mask and one cyclic pass (toy's oracle in 5 trainings): the processes are tested here, and
     # test_run resumes decisions.
     _wait_for_trials(out, proc, 1)

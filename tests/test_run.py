@@ -259,7 +259,7 @@ def test_interrupted_search_resumes_from_a_new_process(tmp_path, cache_dir):
     out = tmp_path / "run"
     proc = _cli("--task", "toy", "--cache", str(cache_dir), "--output", str(out), "--max-concurrent", "2",
                 "--no-store", "--max-epochs", "60", "--decision", "mean", "--set", "search.rule=cyclic",
-                "--set", "search.max_passes=1", start_new_session=True)
+                "--set", "search.max_passes=1", "--test-episodes", "20", start_new_session=True)
     # cyclic: after its first decision, three steps of one training each remain to be interrupted
     state = out / "search_state.json"
     _wait_for_decisions(state, proc, 1)
@@ -341,7 +341,7 @@ def test_sequential_decisions_reach_the_console_the_summary_and_mlflow(ray_sessi
     out = tmp_path / "run"
     # one flip per step, one pass: the cheapest search that decides
     assert main(["--task", "toy", "--output", str(out), "--cache", str(cache_dir), "--no-store", "--max-epochs",
-                 "40", "--set", "search.rule=cyclic", "--set", "search.max_passes=1"]) == 0
+                 "40", "--set", "search.rule=cyclic", "--set", "search.max_passes=1", "--test-episodes", "20"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["decision"] == {"decision": "sequential", "min_repeats": 2, "max_repeats": 4, "confidence": 0.8,
                              "tie": "fewer"}

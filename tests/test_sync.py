@@ -108,7 +108,8 @@ def test_a_search_whose_server_went_away_says_so_and_sync_logs_the_rest_once(ray
     out, outages = tmp_path / "run", Outages(server)
     try:
         exp = experiment("toy", tracking__uri=server.uri, tracking__wait_for_server_s=2.0, store__enabled=False,
-                         train__max_epochs=20, train__patience=20, search__decision="mean")
+                         train__max_epochs=20, train__patience=20, search__decision="mean",
+                         evaluation__episodes=20)
         summary = run_search(exp, RunOptions(output=str(out), cache=str(cache_dir)), callbacks=[outages])
         console = capsys.readouterr().out
         assert summary is not None and summary["trials"] >= 6
