@@ -96,7 +96,10 @@ def trial_resources(resources: ResourcesSpec, cluster: dict[str, float]) -> tupl
     gpus = resources.gpus_per_trial if resources.gpus_per_trial is not None else (
         DEFAULT_GPUS_PER_TRIAL if cluster.get("GPU", 0) else 0.0)
     cpus = resources.cpus_per_trial
-    concurrent = resources.max_concurrent or max(1, int(cluster.get("CPU", 1) // cpus))
+    fits = int(cluster.get("CPU", 1) / cpus + 1e-9)  # whole trials in the CPUs (1e-9: 1.0 / 0.1 is 9.999...)
+    if gpus:  # and in the GPUs: 16 CPUs and one GPU hold two half-GPU trials, not 16
+        fits = min(fits, int(cluster.get("GPU", 0) / gpus + 1e-9))
+    concurrent = resources.max_concurrent or max(1, fits)
     return {"cpu": cpus, "gpu": gpus}, concurrent
 
 

@@ -23,15 +23,20 @@ from searchers import CoordinateDescentSearcher, build_searcher
 @pytest.mark.parametrize("spec, cluster, wanted", [
     # defaults: one CPU each, half a GPU where the cluster has GPUs, as many at once as the CPUs allow
     (ResourcesSpec(), {"CPU": 8.0}, ({"cpu": 1.0, "gpu": 0.0}, 8)),
-    (ResourcesSpec(), {"CPU": 8.0, "GPU": 2.0}, ({"cpu": 1.0, "gpu": 0.5}, 8)),
+    (ResourcesSpec(), {"CPU": 8.0, "GPU": 2.0}, ({"cpu": 1.0, "gpu": 0.5}, 4)),  # as many as the GPUs hold
     (ResourcesSpec(), {"CPU": 8.0, "GPU": 0.0}, ({"cpu": 1.0, "gpu": 0.0}, 8)),
     # a GPU count set in the spec wins over the default, 0 included
     (ResourcesSpec(gpus_per_trial=0), {"CPU": 4.0, "GPU": 1.0}, ({"cpu": 1.0, "gpu": 0.0}, 4)),
     (ResourcesSpec(gpus_per_trial=0.25), {"CPU": 4.0, "GPU": 1.0}, ({"cpu": 1.0, "gpu": 0.25}, 4)),
-    (ResourcesSpec(gpus_per_trial=1), {"CPU": 4.0}, ({"cpu": 1.0, "gpu": 1.0}, 4)),
+    (ResourcesSpec(gpus_per_trial=1), {"CPU": 4.0}, ({"cpu": 1.0, "gpu": 1.0}, 1)),  # refused by check_gpus
+    # concurrency: whole trials that fit in the GPUs too
+    (ResourcesSpec(), {"CPU": 16.0, "GPU": 1.0}, ({"cpu": 1.0, "gpu": 0.5}, 2)),
+    (ResourcesSpec(gpus_per_trial=0.1), {"CPU": 16.0, "GPU": 1.0}, ({"cpu": 1.0, "gpu": 0.1}, 10)),
+    (ResourcesSpec(gpus_per_trial=1, cpus_per_trial=4), {"CPU": 16.0, "GPU": 8.0}, ({"cpu": 4.0, "gpu": 1.0}, 4)),
     # concurrency: whole trials that fit in the CPUs, at least one
     (ResourcesSpec(cpus_per_trial=2), {"CPU": 7.0}, ({"cpu": 2.0, "gpu": 0.0}, 3)),
     (ResourcesSpec(cpus_per_trial=0.5), {"CPU": 3.0}, ({"cpu": 0.5, "gpu": 0.0}, 6)),
+    (ResourcesSpec(cpus_per_trial=0.1), {"CPU": 1.0}, ({"cpu": 0.1, "gpu": 0.0}, 10)),
     (ResourcesSpec(cpus_per_trial=4), {"CPU": 2.0}, ({"cpu": 4.0, "gpu": 0.0}, 1)),
     (ResourcesSpec(), {}, ({"cpu": 1.0, "gpu": 0.0}, 1)),  # a cluster that reports no CPUs
     # max_concurrent is taken as given
