@@ -53,7 +53,7 @@ def _check_epoch_order(client: MlflowClient, run_id: str, key: str) -> list:
     return hist
 
 
-def test_mlflow_run_structure(toy_search):
+def test_mlflow_run_structure(toy_search, tmp_path):
     info = toy_search["mlflow"]
     client = MlflowClient(info["tracking_uri"])
     runs = client.search_runs([info["experiment_id"]], max_results=100)
@@ -68,6 +68,9 @@ def test_mlflow_run_structure(toy_search):
     assert last.value == 0
     arts = {a.path for a in client.list_artifacts(parent.info.run_id)}
     assert {"summary.json", "mask_history.png", "experiment.yaml", "export"} <= arts
+    logged = Path(client.download_artifacts(parent.info.run_id, "summary.json", str(tmp_path)))
+    assert logged.read_bytes() == (Path(toy_search["output"]) / "summary.json").read_bytes()  # one file, timings in
+    assert set(json.loads(logged.read_text())["timings"]) >= {"tune_s", "test_s", "report_s"}
     exported = {a.path for a in client.list_artifacts(parent.info.run_id, "export")}
     assert exported == {f"export/{n}" for n in ("obs_keys.yaml", "obs_keys.json", "robomimic.json", "lerobot.json")}
     assert parent.data.tags["mlflow.source.name"] and parent.data.tags["mil_tune.run_dir"] == toy_search["output"]

@@ -94,11 +94,10 @@ def evidence_counts(history: Sequence[dict[str, Any]]) -> dict[str, int]:
     return counts
 
 
-def report(session: SearchSession, summary: dict[str, Any]) -> None:
-    """summary.json, the plots and the export (`mil_tune.export`); the outcome, the plots, the export and
-    the chosen policy in MLflow. Writes the tracking server could not take are waited for a while
-    (`tracking.wait_for_server_s`); what is still not logged then is counted in the summary
-    (`mlflow.unlogged`, `mlflow.unlogged_counts`) for the console and `mil_tune.sync`."""
+def report(session: SearchSession, summary: dict[str, Any]) -> bool:
+    """The plots and the export (`mil_tune.export`); the outcome, the plots, the export and the chosen
+    policy in MLflow. summary.json follows (`publish`), once the report's own time is known. True if the
+    chosen mask has a policy to log as a model."""
     from mil_tune.pipeline.evaluate import policies_of
     from mil_tune.tracking import log_search
 
@@ -113,12 +112,22 @@ def report(session: SearchSession, summary: dict[str, Any]) -> None:
     ckpts = policies_of(summary["trial_table"], "".join(str(summary["mask"][n]) for n in names))
     if ckpts and not t.flush():  # the model is written directly: only once the server has taken the rest
         _log_model(session, summary, ckpts[0])
-    write_json(out / "summary.json", summary)
-    log_search(t.client, t.parent_id, summary, [out / "summary.json", *[m for m in made if m is not None]])
+    log_search(t.client, t.parent_id, summary, [m for m in made if m is not None])
     for path in exported:
         t.client.log_artifact(t.parent_id, str(path), EXPORT_DIR)
+    return bool(ckpts)
+
+
+def publish(session: SearchSession, summary: dict[str, Any], has_policy: bool) -> None:
+    """summary.json, written once with every phase's time and logged as the parent run's file. Writes the
+    tracking server could not take are waited for a while (`tracking.wait_for_server_s`); what is still not
+    logged then is counted in the summary (`mlflow.unlogged`, `mlflow.unlogged_counts`), which is written
+    again, for the console and `mil_tune.sync`."""
+    out, t = session.run.path, session.tracking
+    write_json(out / "summary.json", summary)
+    t.client.log_artifact(t.parent_id, str(out / "summary.json"))
     unlogged = t.flush()
-    model_missing = bool(ckpts) and "model_id" not in summary["mlflow"]
+    model_missing = has_policy and "model_id" not in summary["mlflow"]
     if model_missing:
         unlogged.append("the chosen policy's MLflow model")
     if unlogged:
@@ -177,9 +186,9 @@ def run_search(exp: Any, opts: RunOptions, nested_in: str | None = None,
             test = test_mask(session.prepared, trials, outcome.mask)
         summary = build_summary(session, outcome, test, trials)
         with session.phase("report"):
-            report(session, summary)
+            has_policy = report(session, summary)
         summary["timings"] = dict(session.timings)
-        write_json(session.run.path / "summary.json", summary)
+        publish(session, summary, has_policy)
         session.finish()
     if not opts.quiet:
         print_summary(summary)
