@@ -95,14 +95,16 @@ class Campaign:
         if not self.quiet:
             print(f"[{time.time() - self.started:7.1f}s] {what}", flush=True)
 
-    def reuse_or_run(self, out: Path, run: Callable[[], dict[str, Any] | None]) -> dict[str, Any]:
-        """A finished run directory is read back, an interrupted one resumed, a missing one run."""
+    def reuse_or_run(self, out: Path, run: Callable[[], dict[str, Any] | None],
+                     resume: Callable[[], dict[str, Any] | None] | None = None) -> dict[str, Any]:
+        """A finished run directory is read back, an interrupted one resumed (by `resume` where the run is not
+        a search, such as a seed's baselines), a missing one run."""
         from mil_tune.pipeline import run_search
 
         if (out / "summary.json").exists():
             return json.loads((out / "summary.json").read_text())
         if (out / "run.json").exists() and (out / "experiment.yaml").exists():
-            summary = run_search(resume_experiment(out), self.options(out, resume=True))
+            summary = resume() if resume else run_search(resume_experiment(out), self.options(out, resume=True))
         else:
             summary = run()
         if summary is None:

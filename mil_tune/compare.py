@@ -51,11 +51,12 @@ def test_each(prepared: Any, trials: Sequence[dict[str, Any]], metric: Metric) -
     return [by_index.get(t["index"]) for t in trials]
 
 
-def run_baselines(exp: Experiment, out: Path, trainings: list, c: Campaign) -> dict[str, Any]:
-    """The fixed-mask baselines of one seed: one session of concurrent trials, then every policy tested."""
+def run_baselines(exp: Experiment, out: Path, trainings: list, c: Campaign, resume: bool = False) -> dict[str, Any]:
+    """The fixed-mask baselines of one seed: one session of concurrent trials, then every policy tested.
+    `resume`: an interrupted baselines run goes on with the trainings it lacks."""
     from mil_tune.pipeline import open_session
 
-    with open_session(exp, c.options(out), c.parent) as s:
+    with open_session(exp, c.options(out, resume=resume), c.parent) as s:
         if not s.fit(s.plan([(mask, 0, variant) for mask, variant in trainings])):
             raise KeyboardInterrupt
         trials = s.trials()
@@ -122,7 +123,8 @@ def _baselines(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> N
         return
     c.say(f"seed {seed}: baselines ({len(trainings)} trainings: {', '.join(uses)})")
     base, out = c.search_experiment(seed), c.out / f"seed{seed}" / "baselines"
-    s = c.reuse_or_run(out, lambda: run_baselines(base, out, trainings, c))
+    s = c.reuse_or_run(out, lambda: run_baselines(base, out, trainings, c),
+                       resume=lambda: run_baselines(base, out, trainings, c, resume=True))
     rows = {(t["mask"], t["variant"]): t for t in s["trial_table"]}
     for name, idx in uses.items():
         picked = [rows.get(("".join(map(str, trainings[i][0])), trainings[i][1])) for i in idx]

@@ -99,12 +99,14 @@ def _losses_of(session: Any, trials: list[dict[str, Any]], metric_key: str) -> l
     return names
 
 
-def _train_every_mask(c: Campaign, repeats: int, out: Path) -> dict[str, Any]:
+def _train_every_mask(c: Campaign, repeats: int, out: Path, resume: bool = False) -> dict[str, Any]:
+    """Every non-empty mask on `repeats` seeds, each policy scored by every loss (`resume`: an interrupted
+    run goes on with the trainings it lacks)."""
     from mil_tune.pipeline import open_session
 
     masks = [m for m in itertools.product((0, 1), repeat=len(c.names)) if any(m)]
     exp = c.search_experiment(c.experiment.seed, searcher="exhaustive", repeats=repeats)
-    with open_session(exp, c.options(out), c.parent) as s:
+    with open_session(exp, c.options(out, resume=resume), c.parent) as s:
         if not s.fit(s.plan([(m, r, "none") for m in masks for r in range(repeats)])):
             raise KeyboardInterrupt
         trials = s.trials()
@@ -190,7 +192,9 @@ def _plot_fidelity(r: dict[str, Any], c: Campaign) -> Path:
 def fidelity(exp: Experiment, output: str | None, cache: str | None, repeats: int, quiet: bool) -> dict[str, Any]:
     plan = plan_campaign(exp, cache)
     with open_campaign("fidelity", plan, output, quiet, {"repeats": repeats}) as c:
-        s = c.reuse_or_run(c.out / "masks", lambda: _train_every_mask(c, repeats, c.out / "masks"))
+        masks = c.out / "masks"
+        s = c.reuse_or_run(masks, lambda: _train_every_mask(c, repeats, masks),
+                           resume=lambda: _train_every_mask(c, repeats, masks, resume=True))
         result = fidelity_table(s["trial_table"], c.metric.higher_is_better, s.get("losses"))
         c.publish("fidelity", result, render_fidelity(result, c),
                   {f"{k}.spearman": v["spearman"] for k, v in result["losses"].items()}, [_plot_fidelity(result, c)])

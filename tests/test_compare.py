@@ -160,3 +160,27 @@ def test_method_rows_pair_by_seed_and_correct_for_the_methods():
     low, high = rows["MIL"]["per_seed_ci"][0]
     assert low < 0.8 < high and high - low > 0.2  # 50 episodes: about +-11 points at 80 %
     assert "vs_MIL" not in rows["MIL"] and rows["OracleMask"]["per_seed_ci"][3] is None
+
+
+def test_an_interrupted_baselines_run_goes_on_as_baselines(ray_session, cache_dir, tmp_path):
+    """A seed's baselines stopped part-way resume with the trainings they lack, not as a mask search."""
+    out = tmp_path / "cmp"
+    args = ["--task", "toy", "--seeds", "1", "--methods", "BC-NoMask,OracleMask", "--searchers", "", "--max-epochs",
+            "5", "--test-episodes", "5", "--output", str(out), "--cache", str(cache_dir), "--set",
+            f"store.path={tmp_path / 'store'}", "--quiet"]
+    assert main(args) == 0
+    base = out / "seed100" / "baselines"
+    first = json.loads((base / "summary.json").read_text())
+    # As a kill leaves it: no summary, the run marked interrupted, the last trial's record not written.
+    (base / "summary.json").unlink()
+    (out / "comparison.json").unlink()
+    run = json.loads((base / "run.json").read_text())
+    (base / "run.json").write_text(json.dumps({**run, "status": "interrupted"}))
+    lines = (base / "trials.jsonl").read_text().splitlines()
+    (base / "trials.jsonl").write_text("\n".join(lines[:1]) + "\n")
+    assert main(args) == 0
+    again = json.loads((base / "summary.json").read_text())
+    key = lambda t: (t["mask"], t["repeat"], t["variant"])  # noqa: E731
+    assert sorted(map(key, again["trial_table"])) == sorted(map(key, first["trial_table"]))
+    assert all(t["test"] is not None for t in again["trial_table"])
+    assert len(json.loads((out / "comparison.json").read_text())["methods"]["BC-NoMask"]["per_seed"]) == 1

@@ -33,6 +33,17 @@ def test_fidelity_on_toy(ray_session, cache_dir, tmp_path, capsys):
     assert r["best_test_mask"] == "1100"
     assert all(row["agrees"] and row["spearman"] < 0 for row in r["losses"].values())
     assert (out / "fidelity.png").exists() and "| action |" in (out / "fidelity.md").read_text()
+    # Stopped part-way (no summary, run.json interrupted, trials missing), the rerun goes on training masks
+    # (the store has them), not as an exhaustive search whose summary lacks the losses.
+    masks = out / "masks"
+    (masks / "summary.json").unlink()
+    (out / "fidelity.json").unlink()
+    run = json.loads((masks / "run.json").read_text())
+    (masks / "run.json").write_text(json.dumps({**run, "status": "interrupted"}))
+    (masks / "trials.jsonl").write_text("\n".join((masks / "trials.jsonl").read_text().splitlines()[:3]) + "\n")
+    assert main(args) == 0
+    again = json.loads((out / "fidelity.json").read_text())
+    assert again["masks"] == r["masks"] and set(again["losses"]) == set(r["losses"])
 
 
 def test_ordering_and_redundant_on_toy(ray_session, cache_dir, tmp_path):
