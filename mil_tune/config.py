@@ -257,15 +257,19 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"cannot read config {path}: {e.strerror}") from None
     except UnicodeDecodeError:
         raise ConfigError(f"config {path} is not a text (UTF-8) YAML file") from None
-    try:
-        raw = yaml.safe_load(text)
+    loader = yaml.SafeLoader(text)
+    try:  # parsed once: the node tree gives the values and how each mask was written
+        root = loader.get_single_node()
+        raw = loader.construct_document(root) if root is not None else None
     except yaml.YAMLError as e:
         raise ConfigError(f"config {path} is not valid YAML: {' '.join(str(e).split())}") from None
+    finally:
+        loader.dispose()
     if raw is None:
         raw = {}
     if not isinstance(raw, dict):
         raise ConfigError(f"config {path} must be a mapping of sections, not {type(raw).__name__}")
-    for key, written in _mask_texts(yaml.compose(text)).items():
+    for key, written in _mask_texts(root).items():
         set_key(raw, key, written)
     return raw
 

@@ -23,9 +23,6 @@ if TYPE_CHECKING:
                                       train_one,
     )
 
-_LAZY = ("METRIC", "VARIANTS", "SearchContext", "Trained", "build_policy", "load_policy", "save_policy", "train_one")
-
-
 def train_mask(config: dict[str, Any], context: SearchContext) -> None:
     """Tune function trainable (`trainables.masked_bc.train_mask`), imported when a trial starts."""
     from trainables.masked_bc import train_mask as run
@@ -34,7 +31,7 @@ def train_mask(config: dict[str, Any], context: SearchContext) -> None:
 
 
 def __getattr__(name: str) -> Any:
-    if name in _LAZY:
+    if name in __all__:  # train_mask is defined here; the rest come from masked_bc
         return getattr(import_module("trainables.masked_bc"), name)
     raise AttributeError(f"module 'trainables' has no attribute {name!r}")
 

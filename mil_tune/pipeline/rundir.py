@@ -18,9 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from mil_tune.config import Experiment, dump_experiment, load_experiment
+from mil_tune.config import Experiment, dump_experiment, load_experiment, read_yaml
 from mil_tune.errors import ConfigError
 from mil_tune.report import write_json
 
@@ -132,11 +130,7 @@ def resume_experiment(path: Path) -> Experiment:
     existed decided each step on one seed per mask, and resumes that way, not under today's default."""
     read_state(path)
     file = path / EXPERIMENT_FILE
-    try:
-        saved = yaml.safe_load(file.read_text())
-    except (OSError, yaml.YAMLError):
-        saved = None  # load_experiment names the problem
-    search = saved.get("search") if isinstance(saved, dict) else None
+    search = read_yaml(file).get("search")
     legacy = isinstance(search, dict) and "decision" not in search
     return load_experiment(file, [("search.decision", "mean")] if legacy else [])
 
