@@ -1,5 +1,6 @@
-"""How should a coordinate-descent step decide? One draw per mask (the paper), a fixed 3 seeds per mask, or
-sequential paired tests (a grid of min/max repeats, confidence and tie rule), on design seeds only.
+"""How should a coordinate-descent step decide? One draw per mask (the paper), a fixed 3 seeds per mask,
+sequential paired tests (a grid of min/max repeats, confidence and tie rule), or sequential tests against the
+noise pooled over the search's earlier steps (`pool*`), on design seeds only.
 
 Every variant runs the same algorithm (`searchers.CoordinateDescent`, the one the Tune searcher runs, with
 each task's own rule) on the same table of losses: a mask's loss depends on (experiment, seed, mask, repeat)
@@ -48,6 +49,9 @@ def variants() -> dict[str, Any]:
     for lo, hi, conf, tie in itertools.product((2, 3), (4, 6), (0.8, 0.9), ("fewer", "current")):
         out[f"seq{lo}-{hi}@{conf:g}/{tie}"] = Evidence(sequential=True, min_repeats=lo, max_repeats=hi,
                                                        confidence=conf, tie=tie)
+    for lo, conf, tie in itertools.product((1, 2), (0.8, 0.9, 0.95), ("fewer", "current")):
+        out[f"pool{lo}-4@{conf:g}/{tie}"] = Evidence(sequential=True, pooled=True, min_repeats=lo, max_repeats=4,
+                                                     confidence=conf, tie=tie)
     return out
 
 
@@ -156,7 +160,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 def choose(summary: dict[str, dict[str, Any]]) -> str | None:
     bar = summary["fixed3"]["oracle"]
-    ok = [n for n, v in summary.items() if n.startswith("seq") and v["oracle"] >= bar
+    ok = [n for n, v in summary.items() if n.startswith(("seq", "pool")) and v["oracle"] >= bar
           and v["vs_fixed3"] <= TARGET_RATIO]
     return min(ok, key=lambda n: (summary[n]["vs_fixed3"], -summary[n]["agree"])) if ok else None
 

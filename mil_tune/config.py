@@ -90,9 +90,9 @@ class SearchSpec:
 
     def evidence(self) -> Evidence:
         """How coord_descent's steps decide: sequential paired tests, or the mean of `repeats` seeds."""
-        if self.decision == "sequential":
+        if self.decision in ("sequential", "pooled"):
             return Evidence(sequential=True, min_repeats=self.min_repeats, max_repeats=self.max_repeats,
-                            confidence=self.confidence, tie=self.tie)
+                            confidence=self.confidence, tie=self.tie, pooled=self.decision == "pooled")
         return Evidence(min_repeats=self.repeats, max_repeats=self.repeats)
 
 
@@ -237,12 +237,15 @@ def _check_search(s: SearchSpec) -> None:
         raise ValueError("search.mask is only for search.searcher 'fixed'")
     if s.repeats > 1 and s.searcher in ("random", "optuna"):
         raise ValueError("search.repeats applies to coord_descent, exhaustive and fixed")
-    if s.decision == "sequential" and s.searcher == "coord_descent":
-        if not 2 <= s.min_repeats <= s.max_repeats:
-            raise ValueError("sequential decisions need 2 <= search.min_repeats <= search.max_repeats (one seed per "
-                             "mask cannot be tested; search.decision: mean trains search.repeats seeds each)")
-        if not 0.5 <= s.confidence < 1:
-            raise ValueError(f"search.confidence {s.confidence} must lie in [0.5, 1)")
+    if s.decision == "sequential" and s.searcher == "coord_descent" and not 2 <= s.min_repeats <= s.max_repeats:
+        raise ValueError("sequential decisions need 2 <= search.min_repeats <= search.max_repeats (one seed per "
+                         "mask cannot be tested; search.decision: mean trains search.repeats seeds each)")
+    if s.decision == "pooled" and s.searcher == "coord_descent" and not (
+            s.min_repeats <= s.max_repeats and s.max_repeats >= 2):
+        raise ValueError("pooled decisions need search.min_repeats <= search.max_repeats and search.max_repeats >= 2 "
+                         "(the first step has no pooled noise yet: it tests two seeds of its own)")
+    if s.decision != "mean" and s.searcher == "coord_descent" and not 0.5 <= s.confidence < 1:
+        raise ValueError(f"search.confidence {s.confidence} must lie in [0.5, 1)")
     if s.order is not None and (s.searcher != "coord_descent" or s.rule != "cyclic"):
         raise ValueError("search.order is the visiting order of cyclic coord_descent: set search.rule to cyclic too")
 

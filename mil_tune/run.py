@@ -55,8 +55,9 @@ def _experiment_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-store", dest="store", action="store_const", const=False,
                    help="train every policy anew (default: reuse trainings from the training store)")
     p.add_argument("--decision", choices=DECISIONS,
-                   help="coord_descent: sequential paired tests over training seeds (default) or the mean of "
-                        "--repeats seeds (mean, with --repeats 1: the paper's one draw per mask)")
+                   help="coord_descent: sequential paired tests over training seeds (default); pooled: the same "
+                        "on log losses, against the noise pooled over the search's earlier steps; or the mean "
+                        "of --repeats seeds (mean, with --repeats 1: the paper's one draw per mask)")
     p.add_argument("--min-repeats", type=int, help="sequential: seeds every candidate starts with")
     p.add_argument("--max-repeats", type=int, help="sequential: the most seeds a step trains before a tie")
     p.add_argument("--confidence", type=float, help="sequential: level of the paired t-interval")

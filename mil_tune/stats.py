@@ -5,6 +5,11 @@ Every method and every mask runs on the same seeds (training seed r, test episod
 comparisons are paired: the paired t-test on per-seed differences. (Wilcoxon's signed-rank test cannot
 reach p < 0.0625 on five pairs, so it could never call a five-seed difference significant at 0.05.)
 
+A search makes many such comparisons on the same task, and a training seed's noise is much alike from one
+to the next on the log scale (it is multiplicative: a loss twice as large wobbles twice as much).
+`pooled_difference` tests log a - log b against the variance pooled over earlier comparisons (`NoisePool`),
+so a comparison can be decided on fewer seeds of its own, even one, where the pooled noise allows it.
+
     >>> d = paired_difference([0.31, 0.28, 0.30], [0.20, 0.22, 0.19], confidence=0.9)
     >>> d.separated, round(d.mean, 3)
     (True, 0.093)
@@ -30,6 +35,7 @@ class PairedDifference:
     low: float
     high: float
     p: float
+    scale: str = "loss"  # "log": the difference of log losses (`pooled_difference`)
 
     @property
     def separated(self) -> bool:
@@ -38,7 +44,7 @@ class PairedDifference:
 
     def to_dict(self) -> dict[str, Any]:
         return {"seeds": self.n, "diff": _finite(self.mean), "ci": [_finite(self.low), _finite(self.high)],
-                "p": _finite(self.p)}
+                "p": _finite(self.p), "scale": self.scale}
 
 
 def paired_difference(a: Sequence[float], b: Sequence[float], confidence: float = 0.95) -> PairedDifference:
@@ -63,6 +69,57 @@ def paired_difference(a: Sequence[float], b: Sequence[float], confidence: float 
     half = float(sps.t.ppf(0.5 + confidence / 2, n - 1)) * se
     p = float(2 * sps.t.sf(abs(mean) / se, n - 1))
     return PairedDifference(n, mean, mean - half, mean + half, p)
+
+
+@dataclass(frozen=True)
+class NoisePool:
+    """Squared deviations of paired log-loss differences from their means, summed over comparisons, and
+    their degrees of freedom (n - 1 per comparison): the pooled variance is `ss / df`."""
+
+    ss: float = 0.0
+    df: int = 0
+
+    def add(self, a: Sequence[float], b: Sequence[float]) -> NoisePool:
+        """This pool and the comparison of a with b (shared seeds); one that cannot be logged adds nothing."""
+        d = _log_ratio(a, b)
+        if d is None or len(d) < 2:
+            return self
+        return NoisePool(self.ss + float(((d - d.mean()) ** 2).sum()), self.df + len(d) - 1)
+
+
+def pooled_difference(a: Sequence[float], b: Sequence[float], pool: NoisePool,
+                      confidence: float = 0.95) -> PairedDifference:
+    """mean(log a - log b) over shared seeds, with a t-interval from the pooled variance of `pool`, which
+    holds this comparison's own deviations where the caller counts them (`pool.add(a, b)`). Losses that
+    cannot be logged (<= 0) are compared by `paired_difference`; a non-finite one loses outright, as there.
+
+    >>> pool = NoisePool().add([0.30, 0.33, 0.29], [0.20, 0.21, 0.20])
+    >>> pooled_difference([0.31], [0.20], pool, 0.9).separated
+    True
+    """
+    d = _log_ratio(a, b)
+    if d is None:
+        return paired_difference(a, b, confidence)
+    total = pool
+    n, mean = len(d), float(d.mean())
+    if total.df == 0:
+        return PairedDifference(n, mean, -math.inf, math.inf, 1.0, "log")
+    se = math.sqrt(total.ss / total.df / n)
+    if se == 0.0:
+        return PairedDifference(n, mean, mean, mean, 1.0 if mean == 0.0 else 0.0, "log")
+    half = float(sps.t.ppf(0.5 + confidence / 2, total.df)) * se
+    p = float(2 * sps.t.sf(abs(mean) / se, total.df))
+    return PairedDifference(n, mean, mean - half, mean + half, p, "log")
+
+
+def _log_ratio(a: Sequence[float], b: Sequence[float]) -> np.ndarray | None:
+    """log a - log b per seed, or None where a value is <= 0 or not finite (the plain test handles those)."""
+    if len(a) != len(b) or not a:
+        raise ValueError(f"paired samples need the same, non-zero length (got {len(a)} and {len(b)})")
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if not (np.isfinite(x).all() and np.isfinite(y).all() and (x > 0).all() and (y > 0).all()):
+        return None
+    return np.log(x) - np.log(y)
 
 
 @dataclass(frozen=True)
@@ -117,4 +174,5 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-__all__ = ["MeanInterval", "PairedDifference", "holm", "mean_interval", "paired_difference", "wilson_interval"]
+__all__ = ["MeanInterval", "NoisePool", "PairedDifference", "holm", "mean_interval", "paired_difference",
+           "pooled_difference", "wilson_interval"]

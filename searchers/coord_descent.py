@@ -16,7 +16,9 @@ Options beyond the paper:
   the comparison is paired), and while the best mean is not separated from a rival by a paired
   t-interval, the masks still in contention train one more seed, up to a cap; at the cap it is a tie,
   broken towards the mask that reads fewer modalities. Each step records its seeds, the paired
-  difference to every rival, the interval, p, and whether it was decided.
+  difference to every rival, the interval, p, and whether it was decided. With ``pooled`` evidence the
+  test is on log losses and its variance pools every earlier comparison of the search, so a step whose
+  masks differ by far more than the pooled noise is decided on one seed each.
 
 The decision logic (`CoordinateDescent`) knows nothing of Ray; `CoordinateDescentSearcher` feeds it
 Tune's trials. The searcher's whole state is the list of losses it was told, in order: replaying them
@@ -41,7 +43,7 @@ from ray.tune.search import Searcher
 
 from mil_tune.masks import Mask, flip, mask_str
 from mil_tune.scores import as_loss, finite_or_none
-from mil_tune.stats import PairedDifference, paired_difference
+from mil_tune.stats import NoisePool, PairedDifference, paired_difference, pooled_difference
 from searchers.plan import Evidence, SearchPlan, SearchSettings
 from searchers.registry import RULES
 
@@ -115,6 +117,7 @@ class CoordinateDescent:
         self.step_results: dict[tuple[Mask, int], float] = {}
         self.contenders: list[Mask] = []
         self.seeds = self.repeats
+        self.pool = NoisePool()  # pooled evidence: the paired log-loss noise of the steps decided so far
         self._queue: list[tuple[Mask, int]] = []
         self.finished = False
         self.trainings = 0
@@ -183,7 +186,8 @@ class CoordinateDescent:
                                 if (m, r) in self.step_results] for m in step.candidates}
         best = min(self.contenders, key=lambda m: (_mean(step.seed_losses[m]), step.candidates.index(m)))
         if ev.sequential:
-            versus = {m: paired_difference(step.seed_losses[m], step.seed_losses[best], ev.confidence)
+            pool = self._step_pool(step, best)
+            versus = {m: self._difference(step.seed_losses[m], step.seed_losses[best], pool)
                       for m in self.contenders if m != best}
             self.contenders = [best] + [m for m, d in versus.items() if not (d.separated and d.mean > 0)]
             if len(self.contenders) > 1 and self.seeds < ev.max_repeats:
@@ -191,6 +195,21 @@ class CoordinateDescent:
                 return False
         self._decide(best)
         return True
+
+    def _step_pool(self, step: Step, ref: Mask) -> NoisePool:
+        """The earlier steps' pooled noise and this step's own: every candidate against `ref`, on shared seeds."""
+        pool = self.pool
+        if self.evidence.pooled:
+            for m, v in step.seed_losses.items():
+                n = min(len(v), len(step.seed_losses[ref]))
+                if m != ref and n >= 2:
+                    pool = pool.add(v[:n], step.seed_losses[ref][:n])
+        return pool
+
+    def _difference(self, a: Sequence[float], b: Sequence[float], pool: NoisePool) -> PairedDifference:
+        if self.evidence.pooled:
+            return pooled_difference(a, b, pool, self.evidence.confidence)
+        return paired_difference(a, b, self.evidence.confidence)
 
     def _tie_break(self, best: Mask) -> Mask:
         if self.evidence.tie == "fewer":
@@ -222,13 +241,15 @@ class CoordinateDescent:
     def _record(self, step: Step, kept: Mask, tied: bool) -> None:
         step.kept, step.loss = kept, step.losses[kept]
         ref = step.seed_losses[kept]
+        pool = self._step_pool(step, kept)
         for m, v in step.seed_losses.items():
             n = min(len(v), len(ref))  # a rival that dropped out early is compared on the seeds it trained
-            if m != kept and n >= 2:
-                step.versus[m] = paired_difference(v[:n], ref[:n], self.evidence.confidence)
+            if m != kept and n >= (1 if pool.df else 2):
+                step.versus[m] = self._difference(v[:n], ref[:n], pool)
+        self.pool = pool
         if tied:
             step.evidence = "tie"
-        elif len(ref) < 2:
+        elif not step.versus:
             step.evidence = "untested"
         else:
             step.evidence = "decided" if all(d.separated for d in step.versus.values()) else "tie"

@@ -25,20 +25,26 @@ class Evidence:
     """How a step decides. `sequential` (mil_tune's default): every candidate trains `min_repeats` seeds;
     while the best mean is not separated from a rival by a paired t-interval at `confidence`, the masks
     still in contention train one more seed, up to `max_repeats`; a rival separated as worse drops out.
-    Not separated at the cap is a tie, broken by `tie`. Otherwise (`sequential` False) each mask trains
-    `min_repeats` seeds and the lower mean wins, as Algorithm 1 (one seed) does."""
+    Not separated at the cap is a tie, broken by `tie`. `pooled` tests the log losses against the noise
+    pooled over the search's earlier comparisons as well (`mil_tune.stats.pooled_difference`), so a step
+    may start on one seed (`min_repeats` 1) and be decided on it. Otherwise (`sequential` False) each mask
+    trains `min_repeats` seeds and the lower mean wins, as Algorithm 1 (one seed) does."""
 
     sequential: bool = False
     min_repeats: int = 1
     max_repeats: int = 1
     confidence: float = 0.9
     tie: str = "fewer"  # fewer: the contender that reads fewer modalities; current: stay where the search is
+    pooled: bool = False
 
     def __post_init__(self) -> None:
         if self.min_repeats < 1 or self.max_repeats < self.min_repeats:
             raise ValueError("repeats: need 1 <= min_repeats <= max_repeats")
-        if self.sequential and self.min_repeats < 2:
-            raise ValueError("sequential decisions need min_repeats >= 2: one seed per mask cannot be tested")
+        if self.pooled and not self.sequential:
+            raise ValueError("pooled noise is a form of sequential decisions: set sequential too")
+        if self.sequential and self.min_repeats < 2 and not (self.pooled and self.max_repeats >= 2):
+            raise ValueError("sequential decisions need min_repeats >= 2 (one seed per mask cannot be tested), "
+                             "or pooled noise and max_repeats >= 2")
         if not 0 < self.confidence < 1:
             raise ValueError("confidence must lie in (0, 1)")
         if self.tie not in TIES:

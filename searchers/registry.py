@@ -24,7 +24,7 @@ SEARCHERS: dict[str, str] = {
 SEARCHER_NAMES: tuple[str, ...] = tuple(SEARCHERS)
 COMPARE_SEARCHERS: tuple[str, ...] = ("coord_descent", "random", "optuna")  # the mask searches `compare` runs
 RULES: tuple[str, ...] = ("cyclic", "random", "gauss_southwell")  # coordinate descent's rules (Wright 2015)
-DECISIONS: tuple[str, ...] = ("sequential", "mean")  # how a coord_descent step decides (plan.Evidence)
+DECISIONS: tuple[str, ...] = ("sequential", "pooled", "mean")  # how a coord_descent step decides (plan.Evidence)
 TIES: tuple[str, ...] = ("fewer", "current")  # a sequential step that is not separated at the cap
 
 

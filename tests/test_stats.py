@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from mil_tune.stats import holm, mean_interval, paired_difference, wilson_interval
+from mil_tune.stats import NoisePool, holm, mean_interval, paired_difference, pooled_difference, wilson_interval
 
 
 def test_paired_difference_is_scipys_paired_t_test():
@@ -24,6 +24,26 @@ def test_paired_difference_is_scipys_paired_t_test():
 def test_a_failed_side_is_worse_outright_and_one_seed_is_untestable():
     assert paired_difference([math.inf, 1.0], [0.2, 0.3]).low == math.inf
     assert paired_difference([0.1], [0.2]).separated is False
+
+
+def test_pooled_difference_on_one_comparison_is_the_paired_t_test_of_the_logs():
+    rng = np.random.default_rng(1)
+    a, b = rng.uniform(0.4, 0.6, 5), rng.uniform(0.3, 0.5, 5)
+    d = pooled_difference(list(a), list(b), NoisePool().add(list(a), list(b)), confidence=0.9)
+    ref = sps.ttest_rel(np.log(a), np.log(b))
+    assert d.scale == "log" and d.p == pytest.approx(ref.pvalue)
+    assert (d.low, d.high) == pytest.approx(tuple(ref.confidence_interval(0.9)))
+
+
+def test_pooled_noise_decides_one_seed_and_its_degrees_of_freedom_add_up():
+    pool = NoisePool().add([0.30, 0.33, 0.29], [0.20, 0.21, 0.20]).add([0.5, 0.52], [0.4, 0.43])
+    assert pool.df == 3 and NoisePool().add([0.3], [0.2]) == NoisePool()  # one seed: no deviations
+    far, near = pooled_difference([0.40], [0.20], pool, 0.9), pooled_difference([0.205], [0.20], pool, 0.9)
+    assert far.separated and far.mean == pytest.approx(math.log(2)) and far.n == 1
+    assert not near.separated
+    assert not pooled_difference([0.40], [0.20], NoisePool(), 0.9).separated  # nothing pooled: untestable
+    plain = pooled_difference([0.1, -0.2], [0.3, 0.1], pool, 0.9)  # a loss <= 0 cannot be logged: the plain test
+    assert plain.scale == "loss" and plain == paired_difference([0.1, -0.2], [0.3, 0.1], 0.9)
 
 
 def test_mean_interval_uses_the_sample_std():

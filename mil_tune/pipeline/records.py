@@ -130,7 +130,8 @@ def evidence_text(step: dict[str, Any]) -> str:
     lo, hi = c["ci"]
     ci = f"[{_signed(lo)}, {_signed(hi)}]"
     p = "n/a" if c["p"] is None else f"{c['p']:.2g}"
-    return (f": {evidence} over {step['seeds']} seeds (vs {c['mask']}: diff {_signed(c['diff'])}, CI {ci}, "
+    diff = "log-ratio" if c.get("scale") == "log" else "diff"
+    return (f": {evidence} over {step['seeds']} seeds (vs {c['mask']}: {diff} {_signed(c['diff'])}, CI {ci}, "
             f"p {p})")
 
 

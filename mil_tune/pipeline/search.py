@@ -80,8 +80,8 @@ def build_summary(session: SearchSession, outcome: Outcome, test: dict[str, Any]
 
 def decision_settings(exp: Experiment) -> dict[str, Any]:
     s = exp.search
-    if s.decision == "sequential":
-        return {"decision": "sequential", "min_repeats": s.min_repeats, "max_repeats": s.max_repeats,
+    if s.decision != "mean":
+        return {"decision": s.decision, "min_repeats": s.min_repeats, "max_repeats": s.max_repeats,
                 "confidence": s.confidence, "tie": s.tie}
     return {"decision": "mean", "repeats": s.repeats}
 
@@ -228,9 +228,9 @@ def decisions_line(s: dict[str, Any]) -> str:
     e, d = s["evidence"], s["decision"]
     if d["decision"] == "mean" and d["repeats"] == 1:
         return f"decisions: {e['steps']} steps, one training seed per mask (untested, as in Algorithm 1)"
-    level = f" at {100 * d['confidence']:.0f}% confidence" if d["decision"] == "sequential" else ""
+    level = f" at {100 * d['confidence']:.0f}% confidence" if d["decision"] != "mean" else ""
     tie = f"; ties keep the mask reading {'fewer modalities' if d.get('tie') == 'fewer' else 'the current mask'}" \
-        if e["tie"] and d["decision"] == "sequential" else ""
+        if e["tie"] and d["decision"] != "mean" else ""
     return f"decisions: {e['decided']} of {e['steps']} significant{level} ({e['tie']} not separated){tie}"
 
 

@@ -13,6 +13,7 @@ from searchers.plan import Evidence
 from tests.searchers.test_coord_descent import run
 
 SEQ = Evidence(sequential=True, min_repeats=2, max_repeats=5, confidence=0.9)
+POOLED = Evidence(sequential=True, pooled=True, min_repeats=1, max_repeats=4, confidence=0.9)
 SEED_EFFECT = [0.0, 0.3, -0.2, 0.5, 0.1, -0.4]  # what one training seed does to every mask alike
 
 
@@ -87,8 +88,50 @@ def test_single_draw_is_untested_and_decides_as_algorithm_1():
     assert cd.history("a")[0]["evidence"] == "untested" and cd.history("a")[0]["kept"] == "1"
 
 
+def relative(means: dict, sd: float, seed: int = 0):
+    """loss(mask, r) = mean(mask) * exp(shared seed effect + independent noise of sd): multiplicative noise."""
+    rng = np.random.default_rng(seed)
+    table: dict = {}
+
+    def loss(mask, r):
+        if (mask, r) not in table:
+            table[(mask, r)] = means.get(mask, 1.0) * math.exp(0.5 * SEED_EFFECT[r] + sd * float(rng.normal()))
+        return table[(mask, r)]
+    return loss
+
+
+def test_pooled_noise_lets_a_clear_later_step_decide_on_one_seed():
+    # cyclic over 2 bits: step 0 (bit a) has no pooled noise yet and tests 2 seeds of its own; step 1 (bit b)
+    # differs by 3x against a noise of 2 %, and is decided on seed 0 alone
+    means = {(1, 1): 0.30, (0, 1): 0.60, (1, 0): 0.10, (0, 0): 0.9}
+    cd = CoordinateDescent(2, rule="cyclic", max_passes=1, evidence=POOLED)
+    trained = run(cd, relative(means, sd=0.02))
+    first, second = cd.history("ab")
+    assert first["seeds"] == 2 and first["evidence"] == "decided" and first["kept"] == "11"
+    assert second["seeds"] == 1 and second["evidence"] == "decided" and second["kept"] == "10"
+    assert second["closest"]["scale"] == "log" and second["closest"]["diff"] == pytest.approx(math.log(3), abs=0.1)
+    assert sorted(set(trained)) == [((0, 1), 0), ((0, 1), 1), ((1, 0), 0), ((1, 1), 0), ((1, 1), 1)]
+
+
+def test_pooled_noise_still_trains_more_seeds_for_a_gap_within_it():
+    # step 1's gap (2 %) is within the noise (5 %) that step 0 measured: it trains seeds until the cap
+    means = {(1, 1): 0.30, (0, 1): 0.90, (1, 0): 0.306, (0, 0): 0.9}
+    cd = CoordinateDescent(2, rule="cyclic", max_passes=1, evidence=POOLED)
+    run(cd, relative(means, sd=0.05, seed=2))
+    second = cd.history("ab")[1]
+    assert second["seeds"] > 1 and second["evidence"] in ("tie", "decided")
+    assert second["seeds"] == POOLED.max_repeats or second["evidence"] == "decided"
+
+
+def test_losses_that_cannot_be_logged_are_decided_by_the_plain_paired_test():
+    cd = CoordinateDescent(1, rule="cyclic", evidence=POOLED)
+    run(cd, lambda m, r: (-0.5 if m == (0,) else 0.5) + 0.01 * SEED_EFFECT[r])
+    step = cd.history("a")[0]
+    assert step["kept"] == "0" and step["seeds"] == 2 and step["closest"]["scale"] == "loss"
+
+
 @pytest.mark.parametrize("bad", [dict(min_repeats=1), dict(min_repeats=3, max_repeats=2), dict(confidence=1.0),
-                                 dict(tie="coin")])
+                                 dict(tie="coin"), dict(pooled=True, min_repeats=1, max_repeats=1)])
 def test_bad_evidence_settings_are_refused(bad):
     with pytest.raises(ValueError):
         Evidence(**{"sequential": True, "min_repeats": 2, "max_repeats": 4, **bad})
@@ -114,3 +157,23 @@ def test_searcher_restores_a_sequential_search_from_its_told_losses(tmp_path):
         i += 1
     assert back.summary()["mask_history"] == whole.history(["a", "b"])
     assert back.summary()["evidence"]["sequential"] is True
+
+
+def test_searcher_restores_a_pooled_search_with_its_pool():
+    """The pool is rebuilt from the told losses, so a restored search makes the same one-seed decisions."""
+    means = {(1, 1, 1): 0.30, (0, 1, 1): 0.60, (1, 0, 1): 0.10, (1, 0, 0): 0.05}
+    loss = relative(means, sd=0.02, seed=4)
+    whole = CoordinateDescent(3, rule="cyclic", max_passes=1, evidence=POOLED)
+    run(whole, loss)
+    s = CoordinateDescentSearcher(["a", "b", "c"], rule="cyclic", max_passes=1, evidence=POOLED)
+    for i in range(4):
+        cfg = s.suggest(f"t{i}")
+        s.on_trial_complete(f"t{i}", {"val_loss": loss(tuple(cfg["mask"].values()), cfg["repeat"])})
+    back = CoordinateDescentSearcher(["a", "b", "c"])
+    back.set_state(json.loads(json.dumps(s.get_state())))
+    i = 4
+    while (cfg := back.suggest(f"t{i}")) not in (None, "FINISHED"):
+        back.on_trial_complete(f"t{i}", {"val_loss": loss(tuple(cfg["mask"].values()), cfg["repeat"])})
+        i += 1
+    assert back.summary()["mask_history"] == whole.history(["a", "b", "c"])
+    assert [h["seeds"] for h in whole.history("abc")][1:] == [1, 1]
