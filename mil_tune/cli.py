@@ -70,6 +70,21 @@ class Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def key_values(items: Sequence[str], flag: str, prefix: str = "") -> list[tuple[str, Any]]:
+    """A repeatable `KEY=VALUE` flag's items as experiment overrides: (`prefix` + KEY, the value read as YAML,
+    a mask key's value kept as text: `mil_tune.config.parse_value`)."""
+    from mil_tune.config import parse_value
+    from mil_tune.errors import ConfigError
+
+    out = []
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"{flag} {item!r} is not KEY=VALUE")
+        out.append((prefix + key.strip(), parse_value(value.strip(), prefix + key.strip())))
+    return out
+
+
 def usage() -> str:
     """The dispatcher's help: its synopsis and one line per command."""
     width = max(len(name) for name in COMMANDS)

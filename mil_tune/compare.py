@@ -346,8 +346,7 @@ def parser() -> Any:
 
 
 def _overrides(args: Any) -> list[tuple[str, Any]]:
-    from mil_tune.config import parse_value
-    from mil_tune.run import pairs
+    from mil_tune.cli import key_values
 
     out: list[tuple[str, Any]] = []
     for flag, key in (("seeds", "compare.seeds"), ("first_seed", "compare.first_seed"),
@@ -357,8 +356,7 @@ def _overrides(args: Any) -> list[tuple[str, Any]]:
     for flag in ("methods", "searchers"):
         if getattr(args, flag) is not None:
             out.append((f"compare.{flag}", [x.strip() for x in getattr(args, flag).split(",") if x.strip()]))
-    out += [(f"task.options.{k}", parse_value(v)) for k, v in pairs(args.task_option, "--task-option")]
-    return out + [(k, parse_value(v, k)) for k, v in pairs(args.sets, "--set")]
+    return out + key_values(args.task_option, "--task-option", "task.options.") + key_values(args.sets, "--set")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -99,26 +99,13 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def pairs(items: list[str], flag: str) -> list[tuple[str, str]]:
-    """`KEY=VALUE` items (repeatable flags), keys and values stripped."""
-    out = []
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"{flag} {item!r} is not KEY=VALUE")
-        out.append((key.strip(), value.strip()))
-    return out
-
-
 def overrides(args: argparse.Namespace) -> list[tuple[str, Any]]:
     """The experiment keys the flags set, in order: flags, --task-option, then --set."""
-    from mil_tune.config import parse_value
+    from mil_tune.cli import key_values
 
     out: list[tuple[str, Any]] = [(key, getattr(args, flag)) for flag, key in FLAG_KEYS.items()
                                   if getattr(args, flag) is not None]
-    out += [(f"task.options.{k}", parse_value(v)) for k, v in pairs(args.task_option, "--task-option")]
-    out += [(k, parse_value(v, k)) for k, v in pairs(args.sets, "--set")]
-    return out
+    return out + key_values(args.task_option, "--task-option", "task.options.") + key_values(args.sets, "--set")
 
 
 def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptions]:

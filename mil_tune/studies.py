@@ -350,13 +350,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: Any) -> int:
     from mil_tune.checks import ray_environment
-    from mil_tune.config import builtin_config, load_experiment, parse_value
-    from mil_tune.run import pairs
+    from mil_tune.cli import key_values
+    from mil_tune.config import builtin_config, load_experiment
 
     for flag in ("seeds", "repeats", "orders"):
         if getattr(args, flag) < 1:
             raise ConfigError(f"--{flag} must be at least 1")
-    sets = [(k, parse_value(v, k)) for k, v in pairs(args.sets, "--set")]
+    sets = key_values(args.sets, "--set")
     exp = load_experiment(args.config or builtin_config(args.task or "toy"), sets)
     ray_environment(exp.resources.address)  # before ray is imported
     if args.study == "fidelity":
@@ -364,7 +364,7 @@ def _run(args: Any) -> int:
     elif args.study == "ordering":
         ordering(exp, args.output, args.cache, args.seeds, args.orders, args.quiet)
     else:
-        changes = [(k, parse_value(v, k)) for k, v in pairs(args.changes, "--with")]
+        changes = key_values(args.changes, "--with")
         redundant(exp, changes, args.output, args.cache, args.seeds, args.quiet)
     return 0
 

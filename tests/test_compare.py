@@ -51,11 +51,20 @@ def test_methods_that_cannot_run_are_refused():
     assert set(METHODS) >= set(DEFAULT_METHODS) | {"MIL-aug"}
 
 
+def test_search_methods_differ_in_their_loss_and_rule():
+    toy = experiment("toy", ("task.options.val_augment", 2))
+    assert {n: METHODS[n].validation(toy) for n in ("MIL", "MIL-paper", "MIL-aug", "MIL-online")} == {
+        "MIL": "action", "MIL-paper": "action", "MIL-aug": "dynamics_aug", "MIL-online": "online"}
+    assert dict(METHODS["MIL-paper"].search) == {"rule": "cyclic", "decision": "mean", "repeats": 1}
+    assert METHODS["MIL"].search == () and METHODS["MIL-online"].needs_env
+
+
 def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     out = tmp_path / "cmp"
     # One seed per mask (decision mean): this tests the comparison, not the decisions (tests/searchers, test_run).
-    # The mask-free baselines run in the own-data test below, Optuna in tests/searchers: one search each is enough.
-    methods = ["BC-NoMask", "OracleMask", "MIL-paper", "MIL", "MIL-online"]
+    # The mask-free baselines run in the own-data test below, Optuna in tests/searchers, the online loss in
+    # test_studies (MIL-online is a search like MIL under it: test_search_methods_differ_in_their_loss_and_rule).
+    methods = ["BC-NoMask", "OracleMask", "MIL-paper", "MIL"]
     args = ["--task", "toy", "--seeds", "1", "--max-epochs", "25", "--output", str(out), "--cache", str(cache_dir),
             "--set", f"store.path={tmp_path / 'store'}", "--set", "search.decision=mean", "--test-episodes", "20",
             "--set", "validation.episodes=5", "--methods", ",".join(methods), "--searchers", "random", "--quiet"]
@@ -78,7 +87,7 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     assert (out / "comparison_bars.png").exists() and (out / "mil_trajectory.png").exists()
     # Rerunning the same command reuses every finished run: nothing is trained again.
     before = sorted(p.stat().st_mtime for p in out.glob("seed100/*/summary.json"))
-    assert len(before) == 5  # baselines, MIL-paper, MIL, MIL-online, random
+    assert len(before) == 4  # baselines, MIL-paper, MIL, random
     assert main(args) == 0
     assert sorted(p.stat().st_mtime for p in out.glob("seed100/*/summary.json")) == before
     # The same folder with another experiment would mix its runs into this one's: refused before Ray starts.
