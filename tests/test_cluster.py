@@ -37,7 +37,8 @@ def test_checkpoints_go_to_the_storage_uri_and_are_read_back_through_it(ray_sess
     from tests.helpers import search
 
     store = tmp_path / "shared-store"
-    s = search("toy", tmp_path / "run", cache_dir, resources__storage=store.as_uri(), train__max_epochs=30)
+    s = search("toy", tmp_path / "run", cache_dir, resources__storage=store.as_uri(), train__max_epochs=30,
+               search__rule="cyclic", search__max_passes=1)  # toy's oracle in 5 trainings
     ckpts = [t["checkpoint"] for t in s["trial_table"] if t["checkpoint"]]
     assert ckpts and all(Path(c).is_relative_to(store) for c in ckpts)
     assert not (tmp_path / "run" / "tune").exists()

@@ -24,8 +24,11 @@ ORACLE = {"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0}
 
 @pytest.fixture(scope="module")
 def toy_search(ray_session, cache_dir, tmp_path_factory):
-    # 40 epochs, not toy's 200: 25 already find its oracle, at 100 % test success
-    return search("toy", tmp_path_factory.mktemp("search") / "run", cache_dir, train__max_epochs=40)
+    # 40 epochs, not toy's 200: 25 already find its oracle, at 100 % test success. A store of its own: the search
+    # trains all its policies, and the replay and the resume below, which must decide as it did, read them back.
+    root = tmp_path_factory.mktemp("search")
+    return search("toy", root / "run", cache_dir, train__max_epochs=40, store__enabled=True,
+                  store__path=str(root / "store"))
 
 
 def test_coord_descent_finds_the_toy_oracle_within_m_plus_1_per_pass(toy_search):
@@ -124,9 +127,12 @@ def test_chosen_policy_is_an_mlflow_model_loaded_in_a_fresh_process(toy_search, 
 
 
 def test_the_resolved_experiment_reproduces_the_search(toy_search, cache_dir, tmp_path, ray_session):
-    """Same seed, same search: the experiment.yaml a run wrote, run again, makes the same decisions."""
-    replay = search(Path(toy_search["experiment"]), tmp_path / "replay", cache_dir)
+    """Same seed, same search: the experiment.yaml a run wrote, run again, makes the same decisions. It names the
+    search's store, and every policy's store key holds everything its training read, so a replay whose
+    experiment lost a setting would train anew (and decide otherwise); training's own determinism: test_bc."""
+    replay = search(Path(toy_search["experiment"]), tmp_path / "replay", cache_dir, store__enabled=True)
     assert replay["mask_history"] == toy_search["mask_history"] and replay["val_loss"] == toy_search["val_loss"]
+    assert replay["from_store"] == toy_search["trainings"] and replay["trainings"] == 0
 
 
 def test_comparison_searchers_share_the_accounting(ray_session, cache_dir, tmp_path):

@@ -188,10 +188,10 @@ def test_short_end_to_end_search(ray_session, tmp_path):
     opts = dict(SMALL, n_train=80, n_val=10, workers=2)
     s = search("bookshelf", tmp_path / "run", tmp_path / "cache", *[(f"task.options.{k}", v) for k, v in opts.items()],
                train__max_epochs=30, evaluation__episodes=12,
-               search__rule="cyclic")  # the cheapest rule (4 trainings here); the default is tested on toy
+               search__rule="cyclic", search__max_passes=1)  # the cheapest search: 4 trainings (the default: toy)
     assert s["modalities"] == ["rgb_top", "rgb_side", "proprio"]
     assert s["mask"]["rgb_top"] == 0
-    assert s["trainings"] <= 2 * (3 + 1)
+    assert s["trainings"] == 3 + 1
     assert s["test"]["episodes"] == 12 and set(s["test"]["per_section"]) == {"left", "center", "right"}
     assert s["test"]["success_rate"] >= 0.5
     assert (tmp_path / "run" / "plots" / "mask_history.png").exists()
