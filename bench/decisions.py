@@ -13,8 +13,10 @@ only, so each (mask, repeat) any variant asks for is trained once, without Ray, 
 - "agree": the share of its steps whose kept mask is the one the 5-seed means would keep (same rule);
 - trainings and training seconds (one thread each, summed): the compute it spends.
 
-The default is the sequential variant that finds the oracle at least as often as fixed-3 with the fewest
-trainings relative to fixed-3 (and at most 0.6x of them); ties go to the higher agreement.
+The pick is the sequential or pooled variant that finds the oracle at least as often as fixed-3 with the
+fewest trainings relative to fixed-3 (and at most 0.6x of them); ties go to the higher agreement. It is a
+default's evidence only when the tasks in the table include noisy ones (Bookshelf, Square): on toy and trap
+every variant finds the oracle, so the pick rests on trainings alone.
 
     .venv/bin/python bench/decisions.py [--configs toy,trap,...] [--seeds 0,1,2,3,4] [--workers 2]
                                         [--output runs/bench/decisions]
@@ -179,8 +181,7 @@ def report(rows: list[dict[str, Any]], configs: list[str]) -> dict[str, Any]:
             print(f"{name:26s} {v['oracle']:>3d}/{v['runs']:<3d} {v['best5']:>6d} {100 * v['agree']:>5.0f}% "
                   f"{100 * v['decided']:>7.0f}% {v['trainings']:>10.1f} {v['vs_fixed3']:>9.2f}x {v['train_s']:>8.0f}")
     result["default"] = choose(result["all"])
-    print(f"\ndefault by evidence (oracle >= fixed3's, fewest trainings vs fixed3, <= {TARGET_RATIO}x): "
-          f"{result['default']}")
+    print(f"\npick (oracle >= fixed3's, fewest trainings vs fixed3, <= {TARGET_RATIO}x): {result['default']}")
     return result
 
 
