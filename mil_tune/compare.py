@@ -83,13 +83,19 @@ def _test_episodes(summary: dict[str, Any]) -> int:
     return int(t.get("episodes", 0)) * max(1, len(t.get("per_repeat", [])))
 
 
-def _to_best(summary: dict[str, Any]) -> tuple[int, float]:
-    """Trainings and wall time until the trial that first trained the final mask finished."""
+def _to_best(summary: dict[str, Any]) -> tuple[int, float | None]:
+    """Trainings and the search's wall time until the trial that first trained the final mask finished. The
+    time is the row's `search_s` (all attempts, less the pauses between them); a row written before
+    `search_s` was recorded has only its own attempt's clock, which gives the time only for a search that
+    ran in one attempt (else None: not known)."""
     final = _mask(summary)
     rows = sorted((t for t in summary["trial_table"] if t.get("ended")), key=lambda t: t["ended"])
     for i, t in enumerate(rows):
         if t["mask"] == final:
-            return i + 1, float(t["ended"] - summary["started_at"])
+            at = t.get("search_s")
+            if at is None and all(r.get("attempt", 1) == 1 for r in summary["trial_table"]):
+                at = t["ended"] - summary["started_at"]
+            return i + 1, None if at is None else float(at)
     return summary["trainings"] + summary.get("from_store", 0), float(summary["wall_s"])
 
 
@@ -190,8 +196,10 @@ def method_rows(tally: Tally, metric: Metric) -> dict[str, dict[str, Any]]:
 def aggregate(exp: Experiment, names: Sequence[str], tally: Tally, metric: Metric) -> dict[str, Any]:
     searchers: dict[str, dict[str, Any]] = {}
     for s, r in tally.searchers.items():
-        searchers[s] = {k: float(np.mean(r[k])) for k in ("trainings", "wall_s", "trainings_to_best",
-                                                          "wall_s_to_best")}
+        searchers[s] = {k: float(np.mean(r[k])) for k in ("trainings", "wall_s", "trainings_to_best")}
+        known = [w for w in r["wall_s_to_best"] if w is not None]  # a resumed old search's is not known
+        searchers[s]["wall_s_to_best"] = float(np.mean(known)) if known else None
+        searchers[s]["wall_s_to_best_seeds"] = len(known)
         searchers[s].update(test_mean=spread(r["test"])["mean"], masks=r["masks"],
                             found_oracle=int(sum(bool(x) for x in r["found_oracle"])),
                             per_seed={k: r[k] for k in ("trainings", "wall_s", "test")})
@@ -227,6 +235,15 @@ def _method_line(m: str, row: dict[str, Any], metric: Metric) -> str:
     return f"| {m} | {metric.show(row['mean'])}{std} | {ci} | {seeds} | {_masks_str(row['masks'])} | {test} |"
 
 
+def _to_best_cell(row: dict[str, Any], seeds: int) -> str:
+    """The mean wall time to the best mask, over the seeds where it is known (a search resumed before
+    mil_tune recorded `search_s` has none)."""
+    known = row.get("wall_s_to_best_seeds", seeds)
+    if row["wall_s_to_best"] is None:
+        return "n/a"
+    return f"{row['wall_s_to_best']:.0f}" + (f" ({known} of {seeds} seeds)" if known < seeds else "")
+
+
 def render_markdown(r: dict[str, Any]) -> str:
     metric = Metric(**r["metric"])
     first, last = r.get("first_seed", 0), r.get("first_seed", 0) + r["seeds"] - 1
@@ -247,7 +264,7 @@ def render_markdown(r: dict[str, Any]) -> str:
                   f"{metric.label} | masks |", "|---|---|---|---|---|---|---|---|"]
         for s, row in r["searchers"].items():
             lines.append(f"| {s} | {row['found_oracle']}/{r['seeds']} | {row['trainings']:.1f} | "
-                         f"{row['trainings_to_best']:.1f} | {row['wall_s']:.0f} | {row['wall_s_to_best']:.0f} | "
+                         f"{row['trainings_to_best']:.1f} | {row['wall_s']:.0f} | {_to_best_cell(row, r['seeds'])} | "
                          f"{metric.show(row['test_mean'])} | {_masks_str(row['masks'])} |")
     return "\n".join(lines) + "\n"
 

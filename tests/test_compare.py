@@ -59,6 +59,21 @@ def test_search_methods_differ_in_their_loss_and_rule():
     assert METHODS["MIL"].search == () and METHODS["MIL-online"].needs_env
 
 
+def test_time_to_best_of_a_resumed_search_counts_its_attempts_without_the_pause():
+    from mil_tune.compare import _to_best
+
+    rows = [{"mask": "11", "attempt": 1, "ended": 1000.0, "search_s": 40.0},
+            {"mask": "01", "attempt": 2, "ended": 9000.0, "search_s": 75.0},  # resumed after a long pause
+            {"mask": "10", "attempt": 2, "ended": 9010.0, "search_s": 85.0}]
+    summary = {"trial_table": rows, "mask": {"a": 0, "b": 1}, "modalities": ["a", "b"], "started_at": 8950.0,
+               "wall_s": 90.0, "trainings": 3}
+    assert _to_best(summary) == (2, 75.0)
+    old = [{k: v for k, v in r.items() if k != "search_s"} for r in rows]  # rows written before search_s
+    assert _to_best({**summary, "trial_table": old}) == (2, None)  # the earlier attempt's clock is not known
+    one = [{**r, "attempt": 1} for r in old]
+    assert _to_best({**summary, "trial_table": one}) == (2, 50.0)  # one attempt: its own clock is the search's
+
+
 def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     out = tmp_path / "cmp"
     # One seed per mask (decision mean): this tests the comparison, not the decisions (tests/searchers, test_run).

@@ -39,6 +39,8 @@ def test_coord_descent_finds_the_toy_oracle_within_m_plus_1_per_pass(toy_search)
     assert s["trainings"] <= passes * (m + 1)
     assert s["trainings"] == s["trials"] == len({t["mask"] for t in s["trial_table"]})  # reuse: none twice
     assert [t["index"] for t in s["trial_table"]] == list(range(1, s["trials"] + 1))
+    ends = sorted(s["trial_table"], key=lambda t: t["ended"])
+    assert all(0 < a["search_s"] <= b["search_s"] <= s["wall_s"] for a, b in zip(ends, ends[1:]))
     assert s["test"]["success_rate"] >= 0.9
     for key in ("task", "searcher", "seed", "modalities", "mask", "oracle_mask", "val_loss", "trials",
                 "trainings", "wall_s", "mask_history", "test", "mlflow", "experiment"):
@@ -291,6 +293,9 @@ def test_interrupted_search_resumes_from_a_new_process(tmp_path, cache_dir):
     trained = [(t["mask"], t["repeat"]) for t in summary["trial_table"]]
     assert trained[:len(before)] == [(t["mask"], t["repeat"]) for t in before] and len(set(trained)) == len(trained)
     assert [t["index"] for t in summary["trial_table"]] == list(range(1, len(trained) + 1))  # one numbering
+    # the search's clock runs on over both attempts, without the pause between them
+    first, later = [t["search_s"] for t in before], [t["search_s"] for t in summary["trial_table"][len(before):]]
+    assert later and max(first) < min(later) and max(later) <= summary["wall_s"]
     runs = client.search_runs([info["experiment_id"]])
     assert all(r.info.status in ("FINISHED", "KILLED") for r in runs)
     assert len([r for r in runs if r.info.status == "FINISHED" and "mlflow.parentRunId" in r.data.tags]) == \

@@ -51,7 +51,7 @@ def _timings(worker: dict[str, float] | None, started: float) -> dict[str, float
 
 
 def _record(trial: Any, index: int, attempt: int, names: Sequence[str], started: float,
-            storage: str | None) -> dict[str, Any]:
+            storage: str | None, clock_origin: float) -> dict[str, Any]:
     r = trial.last_result or {}
     mask = trial.config.get("mask", {})
     ckpt = trial.checkpoint
@@ -62,6 +62,7 @@ def _record(trial: Any, index: int, attempt: int, names: Sequence[str], started:
             "val_loss": finite_or_none(r.get("val_loss")) if r.get("done") and not error else None,
             "trained": bool(r.get("done")) and not error, "error": error, "epochs": int(r.get("epoch", -1)) + 1,
             "best_epoch": r.get("best_epoch"), "started": started, "ended": time.time(),
+            "search_s": round(time.time() - clock_origin, 2),
             "checkpoint": checkpoint_uri(ckpt, storage) if ckpt is not None and r.get("done") and not error else None,
             "node": r.get("node"), "device": r.get("device"), "retries": int(trial.num_failures),
             "train_samples_per_s": r.get("train_samples_per_s"), "continuous_mask": r.get("continuous_mask"),
@@ -71,13 +72,16 @@ def _record(trial: Any, index: int, attempt: int, names: Sequence[str], started:
 
 class TrialRecords(Callback):
     """Appends each finished trial to `path` and prints a progress line; `decisions` gives the searcher's
-    outer steps so far (printed as they happen)."""
+    outer steps so far (printed as they happen). Each row's `search_s` is the search's wall time when the
+    trial ended, over all its attempts: `time.time() - clock_origin` (the attempt's start less the attempts
+    before it), so a resumed search's times add up without the pause between attempts."""
 
     def __init__(self, path: Path, names: Sequence[str], attempt: int, first_index: int, quiet: bool = False,
                  decisions: Callable[[], list[dict[str, Any]]] | None = None, steps_shown: int = 0,
-                 storage: str | None = None) -> None:
+                 storage: str | None = None, clock_origin: float | None = None) -> None:
         self.path, self.names, self.attempt, self.quiet = Path(path), list(names), attempt, quiet
         self.storage = storage
+        self.clock_origin = time.time() if clock_origin is None else clock_origin
         self.next_index, self.decisions, self.steps_shown = first_index, decisions, steps_shown
         self.index: dict[str, tuple[int, float]] = {}
         self.start = time.time()
@@ -89,7 +93,7 @@ class TrialRecords(Callback):
 
     def _finish(self, trial: Any, error: str | None = None) -> None:
         index, started = self.index.pop(trial.trial_id, (self.next_index, time.time()))
-        row = _record(trial, index, self.attempt, self.names, started, self.storage)
+        row = _record(trial, index, self.attempt, self.names, started, self.storage, self.clock_origin)
         if error is not None:
             row.update(error=error, trained=False, val_loss=None, checkpoint=None)
         with open(self.path, "a") as f:

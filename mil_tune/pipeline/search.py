@@ -28,7 +28,7 @@ if TYPE_CHECKING:
     from mil_tune.config import Experiment
 
 TRIAL_COLUMNS = ("index", "trial_id", "attempt", "mask", "repeat", "variant", "val_loss", "epochs", "error",
-                 "started", "ended", "checkpoint", "node", "device", "retries", "test", "continuous_mask",
+                 "started", "ended", "search_s", "checkpoint", "node", "device", "retries", "test", "continuous_mask",
                  "from_store")
 
 

@@ -90,7 +90,8 @@ class SearchSession:
         records = TrialRecords(self.run.trials_file, self.names, self.run.attempt,
                                1 + max((t["index"] for t in recorded), default=0), self.opts.quiet, decisions,
                                steps_shown=len(shown) if shown is not None else 0,
-                               storage=self.experiment.resources.storage)
+                               storage=self.experiment.resources.storage,
+                               clock_origin=time.time() - self.wall_s)
         mlflow_before = self.tracking.client.write_s
         with self.phase("tune"):
             finished = tuner.fit(self.prepared, self.run, plan, [self.tracking.trial_runs, records, *callbacks])
