@@ -100,15 +100,14 @@ def pooled_difference(a: Sequence[float], b: Sequence[float], pool: NoisePool,
     d = _log_ratio(a, b)
     if d is None:
         return paired_difference(a, b, confidence)
-    total = pool
     n, mean = len(d), float(d.mean())
-    if total.df == 0:
+    if pool.df == 0:
         return PairedDifference(n, mean, -math.inf, math.inf, 1.0, "log")
-    se = math.sqrt(total.ss / total.df / n)
+    se = math.sqrt(pool.ss / pool.df / n)
     if se == 0.0:
         return PairedDifference(n, mean, mean, mean, 1.0 if mean == 0.0 else 0.0, "log")
-    half = float(sps.t.ppf(0.5 + confidence / 2, total.df)) * se
-    p = float(2 * sps.t.sf(abs(mean) / se, total.df))
+    half = float(sps.t.ppf(0.5 + confidence / 2, pool.df)) * se
+    p = float(2 * sps.t.sf(abs(mean) / se, pool.df))
     return PairedDifference(n, mean, mean - half, mean + half, p, "log")
 
 
