@@ -41,7 +41,7 @@ from mil_tune.policy import PolicyConfig
 from mil_tune.store import StoreSpec
 from mil_tune.validation import ValidationSpec
 from searchers.plan import Evidence
-from searchers.registry import DECISIONS, RULES, SEARCHER_NAMES, TIES
+from searchers.registry import DECISIONS, RULES, SEARCHER_NAMES, TESTED_DECISIONS, TIES
 
 
 def _configs_dir() -> Path | None:
@@ -88,9 +88,14 @@ class SearchSpec:
     mask: MaskField | None = None  # the fixed searcher's mask
     order: tuple[str, ...] | None = None  # cyclic coord_descent: the modalities' visiting order
 
+    @property
+    def tested(self) -> bool:
+        """coord_descent's steps test paired differences (sequential, pooled) rather than compare means."""
+        return self.decision in TESTED_DECISIONS
+
     def evidence(self) -> Evidence:
         """How coord_descent's steps decide: sequential paired tests, or the mean of `repeats` seeds."""
-        if self.decision in ("sequential", "pooled"):
+        if self.tested:
             return Evidence(sequential=True, min_repeats=self.min_repeats, max_repeats=self.max_repeats,
                             confidence=self.confidence, tie=self.tie, pooled=self.decision == "pooled")
         return Evidence(min_repeats=self.repeats, max_repeats=self.repeats)
@@ -244,7 +249,7 @@ def _check_search(s: SearchSpec) -> None:
             s.min_repeats <= s.max_repeats and s.max_repeats >= 2):
         raise ValueError("pooled decisions need search.min_repeats <= search.max_repeats and search.max_repeats >= 2 "
                          "(the first step has no pooled noise yet: it tests two seeds of its own)")
-    if s.decision != "mean" and s.searcher == "coord_descent" and not 0.5 <= s.confidence < 1:
+    if s.tested and s.searcher == "coord_descent" and not 0.5 <= s.confidence < 1:
         raise ValueError(f"search.confidence {s.confidence} must lie in [0.5, 1)")
     if s.order is not None and (s.searcher != "coord_descent" or s.rule != "cyclic"):
         raise ValueError("search.order is the visiting order of cyclic coord_descent: set search.rule to cyclic too")

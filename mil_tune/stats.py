@@ -50,9 +50,7 @@ class PairedDifference:
 def paired_difference(a: Sequence[float], b: Sequence[float], confidence: float = 0.95) -> PairedDifference:
     """a and b measured on the same seeds, in the same order. A non-finite value (a failed training)
     makes its side the worse one outright: infinitely far, p = 0."""
-    if len(a) != len(b) or not a:
-        raise ValueError(f"paired samples need the same, non-zero length (got {len(a)} and {len(b)})")
-    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    x, y = _paired(a, b)
     bad_x, bad_y = ~np.isfinite(x), ~np.isfinite(y)
     if bad_x.any() or bad_y.any():
         if bad_x.any() and bad_y.any():
@@ -63,12 +61,7 @@ def paired_difference(a: Sequence[float], b: Sequence[float], confidence: float 
     n, mean = len(d), float(d.mean())
     if n < 2:
         return PairedDifference(n, mean, -math.inf, math.inf, 1.0)
-    se = float(d.std(ddof=1)) / math.sqrt(n)
-    if se == 0.0:
-        return PairedDifference(n, mean, mean, mean, 1.0 if mean == 0.0 else 0.0)
-    half = float(sps.t.ppf(0.5 + confidence / 2, n - 1)) * se
-    p = float(2 * sps.t.sf(abs(mean) / se, n - 1))
-    return PairedDifference(n, mean, mean - half, mean + half, p)
+    return _t_difference(n, mean, float(d.std(ddof=1)) / math.sqrt(n), n - 1, confidence, "loss")
 
 
 @dataclass(frozen=True)
@@ -103,19 +96,28 @@ def pooled_difference(a: Sequence[float], b: Sequence[float], pool: NoisePool,
     n, mean = len(d), float(d.mean())
     if pool.df == 0:
         return PairedDifference(n, mean, -math.inf, math.inf, 1.0, "log")
-    se = math.sqrt(pool.ss / pool.df / n)
+    return _t_difference(n, mean, math.sqrt(pool.ss / pool.df / n), pool.df, confidence, "log")
+
+
+def _t_difference(n: int, mean: float, se: float, df: int, confidence: float, scale: str) -> PairedDifference:
+    """The t-interval and two-sided p of a mean difference with standard error `se` on `df` degrees."""
     if se == 0.0:
-        return PairedDifference(n, mean, mean, mean, 1.0 if mean == 0.0 else 0.0, "log")
-    half = float(sps.t.ppf(0.5 + confidence / 2, pool.df)) * se
-    p = float(2 * sps.t.sf(abs(mean) / se, pool.df))
-    return PairedDifference(n, mean, mean - half, mean + half, p, "log")
+        return PairedDifference(n, mean, mean, mean, 1.0 if mean == 0.0 else 0.0, scale)
+    half = float(sps.t.ppf(0.5 + confidence / 2, df)) * se
+    p = float(2 * sps.t.sf(abs(mean) / se, df))
+    return PairedDifference(n, mean, mean - half, mean + half, p, scale)
+
+
+def _paired(a: Sequence[float], b: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """a and b as float arrays, refused unless they have the same, non-zero length."""
+    if len(a) != len(b) or not a:
+        raise ValueError(f"paired samples need the same, non-zero length (got {len(a)} and {len(b)})")
+    return np.asarray(a, dtype=float), np.asarray(b, dtype=float)
 
 
 def _log_ratio(a: Sequence[float], b: Sequence[float]) -> np.ndarray | None:
     """log a - log b per seed, or None where a value is <= 0 or not finite (the plain test handles those)."""
-    if len(a) != len(b) or not a:
-        raise ValueError(f"paired samples need the same, non-zero length (got {len(a)} and {len(b)})")
-    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    x, y = _paired(a, b)
     if not (np.isfinite(x).all() and np.isfinite(y).all() and (x > 0).all() and (y > 0).all()):
         return None
     return np.log(x) - np.log(y)

@@ -25,6 +25,7 @@ SEARCHER_NAMES: tuple[str, ...] = tuple(SEARCHERS)
 COMPARE_SEARCHERS: tuple[str, ...] = ("coord_descent", "random", "optuna")  # the mask searches `compare` runs
 RULES: tuple[str, ...] = ("cyclic", "random", "gauss_southwell")  # coordinate descent's rules (Wright 2015)
 DECISIONS: tuple[str, ...] = ("sequential", "pooled", "mean")  # how a coord_descent step decides (plan.Evidence)
+TESTED_DECISIONS: tuple[str, ...] = ("sequential", "pooled")  # those that test paired differences, seed by seed
 TIES: tuple[str, ...] = ("fewer", "current")  # a sequential step that is not separated at the cap
 
 
@@ -49,5 +50,5 @@ def build_searcher(name: str, modalities: Sequence[str], **settings: Any) -> Sea
     return searcher_builder(name)(list(modalities), SearchSettings(**settings))
 
 
-__all__ = ["COMPARE_SEARCHERS", "DECISIONS", "RULES", "SEARCHERS", "SEARCHER_NAMES", "TIES", "build_searcher",
-           "searcher_builder"]
+__all__ = ["COMPARE_SEARCHERS", "DECISIONS", "RULES", "SEARCHERS", "SEARCHER_NAMES", "TESTED_DECISIONS", "TIES",
+           "build_searcher", "searcher_builder"]

@@ -23,6 +23,7 @@ from mil_tune.pipeline.session import SearchSession, open_session
 from mil_tune.report import plot_mask_history, plot_trial_losses, write_json
 from mil_tune.scores import fmt_loss
 from searchers import SearchPlan
+from searchers.registry import TESTED_DECISIONS
 
 if TYPE_CHECKING:
     from mil_tune.config import Experiment
@@ -80,7 +81,7 @@ def build_summary(session: SearchSession, outcome: Outcome, test: dict[str, Any]
 
 def decision_settings(exp: Experiment) -> dict[str, Any]:
     s = exp.search
-    if s.decision != "mean":
+    if s.tested:
         return {"decision": s.decision, "min_repeats": s.min_repeats, "max_repeats": s.max_repeats,
                 "confidence": s.confidence, "tie": s.tie}
     return {"decision": "mean", "repeats": s.repeats}
@@ -226,11 +227,12 @@ def print_summary(s: dict[str, Any]) -> None:
 
 def decisions_line(s: dict[str, Any]) -> str:
     e, d = s["evidence"], s["decision"]
-    if d["decision"] == "mean" and d["repeats"] == 1:
+    tested = d["decision"] in TESTED_DECISIONS
+    if not tested and d["repeats"] == 1:
         return f"decisions: {e['steps']} steps, one training seed per mask (untested, as in Algorithm 1)"
-    level = f" at {100 * d['confidence']:.0f}% confidence" if d["decision"] != "mean" else ""
+    level = f" at {100 * d['confidence']:.0f}% confidence" if tested else ""
     tie = f"; ties keep the mask reading {'fewer modalities' if d.get('tie') == 'fewer' else 'the current mask'}" \
-        if e["tie"] and d["decision"] != "mean" else ""
+        if e["tie"] and tested else ""
     return f"decisions: {e['decided']} of {e['steps']} significant{level} ({e['tie']} not separated){tie}"
 
 
