@@ -21,8 +21,10 @@ def ray_session():
     import ray
 
     if not ray.is_initialized():
-        # address "local": a Ray already running on the machine (another job's) is not joined
-        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+        # address "local": a Ray already running on the machine (another job's) is not joined. One CPU: a
+        # search runs one trial at a time, so Tune keeps its one actor from step to step instead of starting
+        # new ones (each imports torch and Tune, ~5 s of CPU); the two xdist processes fill the two cores.
+        ray.init(address="local", num_cpus=1, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
     yield ray
     ray.shutdown()
 

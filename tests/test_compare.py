@@ -78,8 +78,9 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     out = tmp_path / "cmp"
     # One seed per mask (decision mean): this tests the comparison, not the decisions (tests/searchers, test_run).
     # The mask-free baselines run in the own-data test below, Optuna in tests/searchers, the online loss in
-    # test_studies (MIL-online is a search like MIL under it: test_search_methods_differ_in_their_loss_and_rule).
-    methods = ["BC-NoMask", "OracleMask", "MIL-paper", "MIL"]
+    # test_studies, and MIL-paper's cyclic single draws in test_run (MIL-online and MIL-paper are searches like
+    # MIL under another loss or rule: test_search_methods_differ_in_their_loss_and_rule).
+    methods = ["BC-NoMask", "OracleMask", "MIL"]
     args = ["--task", "toy", "--seeds", "1", "--max-epochs", "25", "--output", str(out), "--cache", str(cache_dir),
             "--set", f"store.path={tmp_path / 'store'}", "--set", "search.decision=mean", "--test-episodes", "20",
             "--set", "validation.episodes=5", "--methods", ",".join(methods), "--searchers", "random", "--quiet"]
@@ -102,7 +103,7 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     assert (out / "comparison_bars.png").exists() and (out / "mil_trajectory.png").exists()
     # Rerunning the same command reuses every finished run: nothing is trained again.
     before = sorted(p.stat().st_mtime for p in out.glob("seed100/*/summary.json"))
-    assert len(before) == 4  # baselines, MIL-paper, MIL, random
+    assert len(before) == 3  # baselines, MIL, random
     assert main(args) == 0
     assert sorted(p.stat().st_mtime for p in out.glob("seed100/*/summary.json")) == before
     # The same folder with another experiment would mix its runs into this one's: refused before Ray starts.

@@ -32,8 +32,8 @@ def test_coord_descent_in_tuner_with_a_failing_trial(ray_session, tmp_path):
     searcher = CoordinateDescentSearcher(list("abc"), metric="val_loss", mode="min")
     barrier = tmp_path / "started"
     barrier.mkdir()
-    tuner = tune.Tuner(
-        tune.with_resources(tune.with_parameters(scripted, barrier=str(barrier)), {"cpu": 1}),
+    tuner = tune.Tuner(  # half a CPU each: the suite's Ray has one (conftest), and these trials only wait
+        tune.with_resources(tune.with_parameters(scripted, barrier=str(barrier)), {"cpu": 0.5}),
         tune_config=tune.TuneConfig(search_alg=searcher, num_samples=-1, max_concurrent_trials=2, reuse_actors=True),
         run_config=tune.RunConfig(storage_path=str(tmp_path), name="t", verbose=0),
     )
