@@ -13,10 +13,15 @@ nothing. A server that does not answer is one line and exit 2, within seconds, a
 
     python -m mil_tune.sync runs/toy-coord_descent-seed0                  # to the run's own tracking URI
     python -m mil_tune.sync RUN_DIR --tracking-uri http://host:5000       # or another server
+
+A server that lacks the search's parent run (another server, or one that lost its store) gets a parent rebuilt
+from the run directory, tagged `mil_tune.source_run_id` with the search's own parent id, so that a second sync
+finds it; the run directory keeps naming the search's own server and runs.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import time
@@ -232,15 +237,51 @@ def sync_parent(client: Any, parent: str, run_dir: Path, summary: dict[str, Any]
         tally.closed += 1
 
 
-def find_parent(client: Any, ids: dict[str, str]) -> Any:
-    """The search's parent run on the server (a ConfigError where it has none: the server lost its store)."""
+SOURCE_RUN_TAG = "mil_tune.source_run_id"  # a parent that sync rebuilt on another server: the search's own id
+
+
+def find_parent(client: Any, ids: dict[str, str], run_dir: Path, summary: dict[str, Any] | None,
+                tally: Tally) -> Any:
+    """The search's parent run on the server; on a server that never had it (another server, or one that lost
+    its store), the one an earlier sync rebuilt there, or a new one rebuilt from the run directory."""
     from mlflow.exceptions import MlflowException
 
     try:
         return client.get_run(ids["parent_run_id"])
     except MlflowException:
-        raise ConfigError(f"{ids['tracking_uri']} has no run {ids['parent_run_id']}, the search's parent run: is "
-                          "it the server (and store) the search logged to? (--tracking-uri)") from None
+        pass
+    rebuilt = client.search_runs([e.experiment_id for e in client.search_experiments()],
+                                 f"tags.`{SOURCE_RUN_TAG}` = '{ids['parent_run_id']}'", max_results=1)
+    if rebuilt:
+        return rebuilt[0]
+    if summary is None:
+        raise ConfigError(f"{ids['tracking_uri']} has no run {ids['parent_run_id']}, the search's parent run, and "
+                          f"{run_dir} has no summary.json to rebuild it from: sync to the server the search "
+                          "logged to (--tracking-uri), or finish the search first (--resume)")
+    tally.created += 1
+    return client.get_run(rebuild_parent(client, ids, run_dir, summary))
+
+
+def rebuild_parent(client: Any, ids: dict[str, str], run_dir: Path, summary: dict[str, Any]) -> str:
+    """A parent run for the search on a server that lacks it: in the experiment a search would log to, with
+    the experiment's params and file, tagged with the search's own parent id so a second sync finds it."""
+    from mil_tune.config import load_experiment, to_plain
+    from mil_tune.pipeline.rundir import EXPERIMENT_FILE
+    from mil_tune.pipeline.tracking import flat_params
+    from mil_tune.tracking import RUN_DIR_TAG, experiment_id, log_flat, open_parent, source_tags
+
+    exp = load_experiment(run_dir / EXPERIMENT_FILE)
+    uri = ids["tracking_uri"]
+    artifacts = Path(uri.removeprefix("sqlite:///")).parent / "mlartifacts" if uri.startswith("sqlite:///") else None
+    exp_id = experiment_id(client, exp.tracking.experiment or f"mil_tune-{summary['task']}", artifacts)
+    tags = {**source_tags(), RUN_DIR_TAG: str(run_dir), SOURCE_RUN_TAG: ids["parent_run_id"],
+            "searcher": str(summary["searcher"]), "task": str(summary["task"]), "output": str(run_dir),
+            "mlflow.note.content": f"mil_tune search, rebuilt by mil_tune.sync from {run_dir}"}
+    parent = open_parent(client, exp_id, f"{summary['searcher']}-{summary['task']}-seed{summary['seed']}", None,
+                         tags=tags, params={})
+    log_flat(client, parent, params={**flat_params(to_plain(exp)), "modalities": ",".join(summary["modalities"])})
+    client.log_artifact(parent, str(run_dir / EXPERIMENT_FILE))
+    return parent
 
 
 def sync_run_dir(run_dir: Path, uri: str | None = None) -> Tally:
@@ -260,16 +301,20 @@ def sync_run_dir(run_dir: Path, uri: str | None = None) -> Tally:
     check_tracking(ids["tracking_uri"])
     _no_retries(ids["tracking_uri"])
     client = MlflowClient(ids["tracking_uri"])
-    parent, tally = find_parent(client, ids), Tally()
+    tally = Tally()
+    parent = find_parent(client, ids, run_dir, summary, tally)
+    exp_id = parent.info.experiment_id  # on another server, not the one run.json names
     names = list(summary["modalities"]) if summary else parent.data.params.get("modalities", "").split(",")
     tags = {k: v for k, v in parent.data.tags.items() if k.startswith(("mlflow.source.", "mlflow.user"))}
-    sync_children(client, ids["experiment_id"], parent.info.run_id, trials, names,
-                  {**tags, RUN_DIR_TAG: str(run_dir)}, tally)
+    sync_children(client, exp_id, parent.info.run_id, trials, names, {**tags, RUN_DIR_TAG: str(run_dir)}, tally)
     if summary is not None:
-        sync_model(client, ids["tracking_uri"], ids["experiment_id"], parent.info.run_id, summary, tally)
+        own_server = ids["tracking_uri"] == state["mlflow"]["tracking_uri"]
+        # The summary names the search's own server's runs and model: another server's are not written into it.
+        sync_model(client, ids["tracking_uri"], exp_id, parent.info.run_id,
+                   summary if own_server else copy.deepcopy(summary), tally)
         stale = {k: summary["mlflow"].pop(k) for k in ("unlogged", "unlogged_counts", "model_error")
-                 if k in summary["mlflow"]}
-        if stale or tally.model:
+                 if k in summary["mlflow"] and own_server}
+        if own_server and (stale or tally.model):
             write_json(run_dir / "summary.json", summary)
             tally.files += _replace_summary(client, parent.info.run_id, run_dir)
         sync_parent(client, parent.info.run_id, run_dir, summary, tally)

@@ -160,6 +160,28 @@ def test_a_search_whose_server_went_away_says_so_and_sync_logs_the_rest_once(ray
         assert len(client.search_logged_models([summary["mlflow"]["experiment_id"]])) == 1
     finally:
         server.stop()
+    _sync_to_another_store(out, summary, tmp_path / "other.db", capsys)
+
+
+def _sync_to_another_store(out: Path, summary: dict, db: Path, capsys) -> None:
+    """A store that never saw the search: sync rebuilds its parent there, then everything under it, once."""
+    uri, summary_mlflow = f"sqlite:///{db}", json.loads((out / "summary.json").read_text())["mlflow"]
+    assert sync([str(out), "--tracking-uri", uri]) == 0
+    logged = capsys.readouterr().out
+    assert f"{summary['trials'] + 1} runs created" in logged and "the chosen policy's model" in logged, logged
+    client = MlflowClient(uri)
+    [parent] = client.search_runs([e.experiment_id for e in client.search_experiments()],
+                                  "tags.`mil_tune.source_run_id` != ''")
+    assert parent.data.tags["mil_tune.source_run_id"] == summary["mlflow"]["parent_run_id"]
+    assert parent.info.status == "FINISHED" and parent.data.params["final_mask"] == "".join(
+        str(b) for b in summary["mask"].values())
+    children = client.search_runs([parent.info.experiment_id], f"tags.mlflow.parentRunId = '{parent.info.run_id}'")
+    assert sorted(r.data.tags["trial_id"] for r in children) == sorted(t["trial_id"] for t in summary["trial_table"])
+    assert (db.parent / "mlartifacts").is_dir()  # the files beside the store, not in the working directory
+    assert json.loads((out / "summary.json").read_text())["mlflow"] == summary_mlflow  # still the search's own
+    assert sync([str(out), "--tracking-uri", uri]) == 0  # again: the rebuilt parent is found, nothing is new
+    assert capsys.readouterr().out.startswith("mlflow: nothing to log")
+    assert len(client.search_runs([parent.info.experiment_id], "")) == len(children) + 1
 
 
 SYNC_BAD = [("missing", "is not a directory"), ("empty", "holds no run.json"), ("corrupt", "is not valid JSON"),
