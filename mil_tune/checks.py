@@ -18,6 +18,11 @@ from urllib.parse import urlparse
 
 from mil_tune.errors import ConfigError
 
+
+def sqlite_file(uri: str) -> Path | None:
+    """The database file of a `sqlite:///<file>` tracking URI; None for any other URI."""
+    return Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
+
 CONNECT_TIMEOUT_S = 5.0
 # Ray's own connection settings, read when ray is imported: a reachable port that is not a Ray head then
 # fails in seconds, not after 20 attempts of ~40 s.
@@ -61,7 +66,7 @@ def check_tracking(uri: str | None) -> None:
         _http_health(uri)
         return
     if scheme == "sqlite":
-        folder = Path(uri.removeprefix("sqlite:///")).parent
+        folder = (sqlite_file(uri) or Path(uri)).parent
         if not folder.is_dir():  # MLflow would create it, so a typo makes folders
             raise ConfigError(f"tracking.uri {uri}: the folder {folder} does not exist")
         return

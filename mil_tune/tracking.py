@@ -27,6 +27,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from ray.tune import Callback
 
+from mil_tune.checks import sqlite_file
 from mil_tune.store import file_digest
 
 EPOCH_METRICS = ("train_loss", "holdout_loss", "best_holdout", "val_loss")
@@ -178,10 +179,8 @@ def seed_sqlite_store(uri: str, templates: Path) -> None:
 
     import mlflow
 
-    if not uri.startswith("sqlite:///"):
-        return
-    target = Path(uri.removeprefix("sqlite:///"))
-    if target.exists():
+    target = sqlite_file(uri)
+    if target is None or target.exists():
         return
     template = templates / f"mlflow-{mlflow.__version__}-empty.db"
     if not template.exists():
@@ -342,6 +341,11 @@ class MlflowTrialRuns(Callback):
         self.close_all()
 
 
+def parent_run_name(searcher: str, source: str, seed: int) -> str:
+    """A search's parent run's name: what the UI lists, for a search and for one `mil_tune.sync` rebuilt."""
+    return f"{searcher}-{source}-seed{seed}"
+
+
 def open_parent(client: MlflowClient | BufferedClient, experiment: str, name: str, nested_in: str | None,
                 tags: dict[str, str], params: dict[str, Any]) -> str:
     """A search's parent run (itself a child of `nested_in`, a comparison's run, where given)."""
@@ -407,5 +411,5 @@ def reopen_parent(client: MlflowClient | BufferedClient, run_id: str) -> None:
 
 __all__ = ["EPOCH_METRICS", "RUN_DIR_TAG", "BufferedClient", "MlflowTrialRuns", "as_metric", "close_parent",
            "close_stale_children", "dataset_inputs", "default_tracking_uri", "epoch_metrics", "experiment_id",
-           "file_digest", "log_flat", "log_search", "open_parent", "outcome_metrics", "reopen_parent",
-           "seed_sqlite_store", "source_tags", "trial_identity"]
+           "file_digest", "log_flat", "log_search", "open_parent", "outcome_metrics", "parent_run_name",
+           "reopen_parent", "seed_sqlite_store", "source_tags", "trial_identity"]

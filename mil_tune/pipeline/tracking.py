@@ -21,8 +21,8 @@ from mil_tune.tracking import (
     dataset_inputs,
     default_tracking_uri,
     experiment_id,
-    log_flat,
     open_parent,
+    parent_run_name,
     reopen_parent,
     source_tags,
 )
@@ -82,11 +82,10 @@ def _new_parent(client: BufferedClient, prepared: Prepared, exp_id: str, nested_
     exp, ds = prepared.experiment, prepared.dataset
     params = {**flat_params(to_plain(exp)), "modalities": ",".join(prepared.names),
               "train_demos": ds.train.num_demos, "val_demos": ds.val.num_demos}
-    parent = open_parent(client, exp_id, f"{exp.search.searcher}-{exp.source}-seed{exp.seed}", nested_in,
+    parent = open_parent(client, exp_id, parent_run_name(exp.search.searcher, exp.source, exp.seed), nested_in,
                          tags={**tags, "searcher": exp.search.searcher, "task": exp.source, "output": str(run.path),
                                "mlflow.note.content": f"mil_tune search; experiment file {run.path / EXPERIMENT_FILE}"},
-                         params={})
-    log_flat(client, parent, params=params)
+                         params=params)
     client.log_artifact(parent, str(run.path / EXPERIMENT_FILE))
     return parent
 
