@@ -174,6 +174,18 @@ def _addr(hexaddr: str) -> str:
 LOOPBACK = ("127.", "0000:0000:0000:0000:0000:ffff:7f00:", "0000:0000:0000:0000:0000:0000:0000:0001")
 
 
+def _wait_for_steps(state: Path, proc: subprocess.Popen, n: int) -> None:
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        if state.exists() and len(json.loads(state.read_text())["mask_history"]) >= n:
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"the search ended early: {proc.stderr.read()[-2000:]}")
+        time.sleep(0.3)
+    proc.kill()
+    pytest.fail("the search made no progress")
+
+
 def _wait_for_trials(out: Path, proc: subprocess.Popen, n: int, timeout: float = 240) -> None:
     deadline = time.time() + timeout
     while time.time() < deadline:
@@ -187,21 +199,39 @@ def _wait_for_trials(out: Path, proc: subprocess.Popen, n: int, timeout: float =
     pytest.fail("the search made no progress")
 
 
-def test_kill_9_leaves_no_process_and_resume_closes_the_runs_it_left_running(tmp_path, cache_dir):
-    """The driver is killed mid-search: its local Ray goes with it (the watchdog), every listener it had was
-    on loopback, and --resume ends the child run that was in flight (KILLED) and finishes the search."""
+def _trials(out: Path) -> list[dict]:
+    rows = (json.loads(x) for x in (out / "trials.jsonl").read_text().splitlines())
+    return sorted(rows, key=lambda t: t["index"])
+
+
+def _interrupt(out: Path, cache_dir: Path) -> list[dict]:
+    """A toy search stopped by Ctrl-C after its first decision; the trials it recorded."""
     from mlflow.tracking import MlflowClient
 
-    from mil_tune.reaper import processes_using, ray_dir
-
-    out = tmp_path / "run"
     proc = _cli("--task", "toy", "--output", str(out), "--cache", str(cache_dir), "--max-concurrent", "2",
                 "--no-store", "--set", "train.max_epochs=60", "--set", "train.patience=60",
                 "--decision", "mean", "--set", "search.rule=cyclic", "--set", "search.max_passes=1",
                 "--test-episodes", "20")
-    # One seed per mask and one cyclic pass (toy's oracle in 5 trainings): the processes are tested here, and
-    # test_run resumes decisions.
-    _wait_for_trials(out, proc, 1)
+    # One seed per mask and one cyclic pass (the oracle in 5 trainings of 60 epochs): after the first
+    # decision, three steps of one training each remain. test_run resumes decisions in process.
+    _wait_for_steps(out / "search_state.json", proc, 1)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 or "interrupted" in err, err[-2000:]
+    assert json.loads((out / "run.json").read_text())["status"] == "interrupted"
+    info = json.loads((out / "run.json").read_text())["mlflow"]
+    runs = MlflowClient(info["tracking_uri"]).search_runs([info["experiment_id"]])
+    assert runs and all(r.info.status != "RUNNING" for r in runs)
+    return _trials(out)
+
+
+def _kill_9(out: Path, after_trials: int) -> None:
+    """Resume the search, and kill -9 its driver once it has recorded another trial: its local Ray goes
+    with it (the watchdog), and every listener it had was on loopback."""
+    from mil_tune.reaper import processes_using, ray_dir
+
+    proc = _cli("--resume", "--output", str(out))
+    _wait_for_trials(out, proc, after_trials + 1)
     ray_pids = set(processes_using(ray_dir(out))) | {proc.pid}
     listening = _listeners(ray_pids)
     assert listening and all(a.startswith(LOOPBACK) for a in listening), listening
@@ -212,16 +242,43 @@ def test_kill_9_leaves_no_process_and_resume_closes_the_runs_it_left_running(tmp
         time.sleep(0.5)
     assert processes_using(ray_dir(out)) == [], "Ray processes outlived their driver"
 
+
+def test_ctrl_c_then_kill_9_then_resume_keeps_every_finished_trial_and_closes_every_run(tmp_path, cache_dir):
+    """Stopped by Ctrl-C, resumed, killed -9, resumed again: the search ends at the oracle with each
+    (mask, seed) trained once, one trial numbering, one clock over the attempts, no RUNNING run left (the
+    parent and any trial the kill left open are ended, KILLED) and no process of its Ray left."""
+    from mlflow.tracking import MlflowClient
+
+    from mil_tune.reaper import processes_using, ray_dir
+
+    out = tmp_path / "run"
+    interrupted = _interrupt(out, cache_dir)
+    decided = json.loads((out / "search_state.json").read_text())["mask_history"]
+    _kill_9(out, len(interrupted))
     info = json.loads((out / "run.json").read_text())["mlflow"]
     client = MlflowClient(info["tracking_uri"])
     assert any(r.info.status == "RUNNING" for r in client.search_runs([info["experiment_id"]]))  # the kill's mark
+    killed = _trials(out)
+
     resumed = _cli("--resume", "--output", str(out))
     _, err = resumed.communicate(timeout=400)
     assert resumed.returncode == 0, err[-3000:]
-    runs = client.search_runs([info["experiment_id"]])
-    assert runs and all(r.info.status in ("FINISHED", "KILLED") for r in runs)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mask"] == {"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0}
+    assert summary["mask_history"][:len(decided)] == decided  # finished work was kept, not redone
+    trained = [(t["mask"], t["repeat"]) for t in summary["trial_table"]]
+    assert trained[:len(killed)] == [(t["mask"], t["repeat"]) for t in killed] and len(set(trained)) == len(trained)
+    assert [t["index"] for t in summary["trial_table"]] == list(range(1, len(trained) + 1))  # one numbering
+    # the search's clock runs on over the attempts, without the pauses between them; after the kill, from
+    # the last trial it recorded
+    clock = [t["search_s"] for t in summary["trial_table"]]
+    first, later = clock[:len(interrupted)], clock[len(interrupted):]
+    assert later and max(first) < min(later) and max(clock[len(killed):]) > max(clock[:len(killed)])
+    assert max(clock) <= summary["wall_s"]
+    runs = client.search_runs([info["experiment_id"]])
+    assert runs and all(r.info.status in ("FINISHED", "KILLED") for r in runs)
+    assert len([r for r in runs if r.info.status == "FINISHED" and "mlflow.parentRunId" in r.data.tags]) == \
+        summary["trials"]
     assert processes_using(ray_dir(out)) == []
 
 

@@ -256,52 +256,6 @@ def test_corrupt_data_through_the_cli(tmp_path):
                                         "HDF5 file"]
 
 
-def _wait_for_decisions(state: Path, proc: subprocess.Popen, n: int) -> None:
-    deadline = time.time() + 240
-    while time.time() < deadline:
-        if state.exists() and len(json.loads(state.read_text())["mask_history"]) >= n:
-            return
-        time.sleep(0.5)
-    proc.kill()
-    pytest.fail("the search made no progress")
-
-
-def test_interrupted_search_resumes_from_a_new_process(tmp_path, cache_dir):
-    out = tmp_path / "run"
-    proc = _cli("--task", "toy", "--cache", str(cache_dir), "--output", str(out), "--max-concurrent", "2",
-                "--no-store", "--max-epochs", "60", "--decision", "mean", "--set", "search.rule=cyclic",
-                "--set", "search.max_passes=1", "--test-episodes", "20", start_new_session=True)
-    # cyclic: after its first decision, three steps of one training each remain to be interrupted
-    state = out / "search_state.json"
-    _wait_for_decisions(state, proc, 1)
-    os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130 or "interrupted" in err, err[-2000:]
-    assert json.loads((out / "run.json").read_text())["status"] == "interrupted"
-    decided = json.loads(state.read_text())["mask_history"]
-    before = sorted((json.loads(x) for x in (out / "trials.jsonl").read_text().splitlines()), key=lambda t: t["index"])
-    info = json.loads((out / "run.json").read_text())["mlflow"]
-    client = MlflowClient(info["tracking_uri"])
-    assert all(r.info.status != "RUNNING" for r in client.search_runs([info["experiment_id"]]))
-
-    proc = _cli("--resume", "--output", str(out))
-    stdout, err = proc.communicate(timeout=300)
-    assert proc.returncode == 0, err[-3000:]
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["mask_history"][:len(decided)] == decided  # finished work was kept, not redone
-    assert summary["mask"] == ORACLE
-    trained = [(t["mask"], t["repeat"]) for t in summary["trial_table"]]
-    assert trained[:len(before)] == [(t["mask"], t["repeat"]) for t in before] and len(set(trained)) == len(trained)
-    assert [t["index"] for t in summary["trial_table"]] == list(range(1, len(trained) + 1))  # one numbering
-    # the search's clock runs on over both attempts, without the pause between them
-    first, later = [t["search_s"] for t in before], [t["search_s"] for t in summary["trial_table"][len(before):]]
-    assert later and max(first) < min(later) and max(later) <= summary["wall_s"]
-    runs = client.search_runs([info["experiment_id"]])
-    assert all(r.info.status in ("FINISHED", "KILLED") for r in runs)
-    assert len([r for r in runs if r.info.status == "FINISHED" and "mlflow.parentRunId" in r.data.tags]) == \
-        summary["trials"]
-
-
 def test_resume_in_process_keeps_decisions(ray_session, cache_dir, tmp_path, toy_search):
     """A search stopped after some trials (here: its trial records cut short) resumes in this process."""
     from mil_tune.pipeline import RunOptions, resume_experiment, run_search

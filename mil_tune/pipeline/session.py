@@ -40,6 +40,7 @@ class SearchSession:
     opts: RunOptions
     started: float
     timings: dict[str, float] = dataclasses.field(default_factory=dict)  # seconds per phase, in order
+    clock_before: float = 0.0  # the search's wall time in earlier attempts (see `earlier_wall_s`)
 
     @contextlib.contextmanager
     def phase(self, name: str) -> Iterator[None]:
@@ -60,7 +61,7 @@ class SearchSession:
 
     @property
     def wall_s(self) -> float:
-        return float(self.run.state.get("wall_before_s", 0.0)) + time.time() - self.started
+        return self.clock_before + time.time() - self.started
 
     def say(self, message: str) -> None:
         if not self.opts.quiet:
@@ -111,6 +112,13 @@ class SearchSession:
         self.tracking.status = "FINISHED"
 
 
+def earlier_wall_s(run: RunDir) -> float:
+    """The search's wall time before this attempt: what an interrupted attempt marked, or, after one that
+    was killed before it could mark anything, the clock of the last trial it recorded."""
+    recorded = [float(t["search_s"]) for t in run.trials() if "search_s" in t]
+    return max([float(run.state.get("wall_before_s", 0.0)), *recorded])
+
+
 def _announce(session: SearchSession) -> None:
     p, exp = session.prepared, session.experiment
     v = exp.validation
@@ -146,7 +154,7 @@ def open_session(exp: Experiment, opts: RunOptions, nested_in: str | None = None
     tracking = open_tracking(prepared, run, opts.cache_dir, nested_in)
     run.mark("running", mlflow=tracking.info)
     timings["mlflow_open_s"] = lap()
-    session = SearchSession(prepared, run, tracking, opts, started, timings)
+    session = SearchSession(prepared, run, tracking, opts, started, timings, earlier_wall_s(run))
     _announce(session)
     try:
         yield session
