@@ -112,19 +112,6 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
         in capsys.readouterr().err
 
 
-def test_compare_runs_the_seeds_from_first_seed(ray_session, cache_dir, tmp_path):
-    """A setting chosen on seeds 0..N-1 is checked on a fresh range: --first-seed 2 --seeds 1 runs seed 2."""
-    out = tmp_path / "cmp"
-    assert main(["--task", "toy", "--seeds", "1", "--first-seed", "2", "--methods", "BC-NoMask", "--searchers", "",
-                 "--max-epochs", "5", "--output", str(out), "--cache", str(cache_dir), "--set",
-                 f"store.path={tmp_path / 'store'}", "--quiet"]) == 0
-    assert [p.name for p in out.glob("seed*")] == ["seed2"]
-    assert json.loads((out / "seed2/baselines/summary.json").read_text())["seed"] == 2
-    result = json.loads((out / "comparison.json").read_text())
-    assert result["first_seed"] == 2 and len(result["methods"]["BC-NoMask"]["per_seed"]) == 1
-    assert (out / "comparison.md").read_text().startswith("# Masked Imitation Learning on `toy`: 1 seed(s) (seed 2)")
-
-
 def test_compare_on_your_own_data_reports_the_offline_test_loss(ray_session, toy_config, tmp_path):
     data = tmp_path / "mine" / "demos"
     data.mkdir(parents=True)
@@ -188,14 +175,20 @@ def test_method_rows_pair_by_seed_and_correct_for_the_methods():
 
 
 def test_an_interrupted_baselines_run_goes_on_as_baselines(ray_session, cache_dir, tmp_path):
-    """A seed's baselines stopped part-way resume with the trainings they lack, not as a mask search."""
+    """A seed's baselines stopped part-way resume with the trainings they lack, not as a mask search. The
+    seeds are a fresh range (a setting chosen on seeds 0..N-1 is checked on others): --first-seed 2."""
     out = tmp_path / "cmp"
-    args = ["--task", "toy", "--seeds", "1", "--methods", "BC-NoMask,OracleMask", "--searchers", "", "--max-epochs",
-            "5", "--test-episodes", "5", "--output", str(out), "--cache", str(cache_dir), "--set",
-            f"store.path={tmp_path / 'store'}", "--quiet"]
+    args = ["--task", "toy", "--seeds", "1", "--first-seed", "2", "--methods", "BC-NoMask,OracleMask", "--searchers",
+            "", "--max-epochs", "5", "--test-episodes", "5", "--output", str(out), "--cache", str(cache_dir),
+            "--set", f"store.path={tmp_path / 'store'}", "--quiet"]
     assert main(args) == 0
-    base = out / "seed100" / "baselines"
+    assert [p.name for p in out.glob("seed*")] == ["seed2"]
+    base = out / "seed2" / "baselines"
     first = json.loads((base / "summary.json").read_text())
+    assert first["seed"] == 2
+    result = json.loads((out / "comparison.json").read_text())
+    assert result["first_seed"] == 2 and len(result["methods"]["BC-NoMask"]["per_seed"]) == 1
+    assert (out / "comparison.md").read_text().startswith("# Masked Imitation Learning on `toy`: 1 seed(s) (seed 2)")
     # As a kill leaves it: no summary, the run marked interrupted, the last trial's record not written.
     (base / "summary.json").unlink()
     (out / "comparison.json").unlink()
