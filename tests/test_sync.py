@@ -3,12 +3,14 @@ what was not logged, and `python -m mil_tune.sync` logs it once the server is ba
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -26,38 +28,91 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 
 
 class Server:
-    """`mlflow server` on 127.0.0.1 over one SQLite store, stopped and started again at will."""
+    """`mlflow server` on 127.0.0.1 over one SQLite store, reached through a loopback relay that is cut and
+    restored at will: to the client the server goes away (connections refused, those open reset) and comes
+    back at the same address, and the server itself starts once (a start takes 10-20 s here)."""
 
     def __init__(self, root: Path) -> None:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            self.port = s.getsockname()[1]
         self.db, self.root = root / "mlflow.db", root
+        self.backend_port, self.port = _free_port(), _free_port()
         self.proc: subprocess.Popen | None = None
+        self.listener: socket.socket | None = None
+        self.open: list[socket.socket] = []
+        self.lock = threading.Lock()
 
     @property
     def uri(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
     def start(self, timeout: float = 120) -> None:
+        """Serve at `uri`: the first call starts the server, later ones restore the relay."""
+        if self.proc is None:
+            self._start_backend(timeout)
+        listener = socket.socket()
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind(("127.0.0.1", self.port))
+        listener.listen(16)
+        self.listener = listener
+        threading.Thread(target=self._accept, args=(listener,), daemon=True).start()
+
+    def stop(self) -> None:
+        """Cut the relay: new connections are refused and open ones reset."""
+        with self.lock:
+            listener, self.listener, conns, self.open = self.listener, None, self.open, []
+        for sock in ([listener] if listener else []) + conns:
+            with contextlib.suppress(OSError):
+                sock.shutdown(socket.SHUT_RDWR)
+            sock.close()
+
+    def close(self) -> None:
+        self.stop()
+        if self.proc is not None and self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
+
+    def _start_backend(self, timeout: float) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{self.db}",
              "--default-artifact-root", (self.root / "artifacts").as_uri(), "--host", "127.0.0.1", "--port",
-             str(self.port), "--workers", "1"], env={**ENV, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"},
+             str(self.backend_port), "--workers", "1"], env={**ENV, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"},
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         deadline = time.time() + timeout
         while time.time() < deadline:
             try:
-                with urllib.request.urlopen(f"{self.uri}/health", timeout=2):
+                with urllib.request.urlopen(f"http://127.0.0.1:{self.backend_port}/health", timeout=2):
                     return
             except OSError:
                 time.sleep(0.5)
         pytest.fail("the MLflow server did not start")
 
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
+    def _accept(self, listener: socket.socket) -> None:
+        while True:
+            try:
+                client, _ = listener.accept()
+            except OSError:  # the relay was cut
+                return
+            backend = socket.create_connection(("127.0.0.1", self.backend_port))
+            with self.lock:
+                if self.listener is not listener:
+                    client.close(), backend.close()
+                    return
+                self.open += [client, backend]
+            for src, dst in ((client, backend), (backend, client)):
+                threading.Thread(target=_pump, args=(src, dst), daemon=True).start()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _pump(src: socket.socket, dst: socket.socket) -> None:
+    with contextlib.suppress(OSError):
+        while data := src.recv(65536):
+            dst.sendall(data)
+    with contextlib.suppress(OSError):
+        dst.shutdown(socket.SHUT_WR)
 
 
 class Outages(Callback):
@@ -159,7 +214,7 @@ def test_a_search_whose_server_went_away_says_so_and_sync_logs_the_rest_once(ray
         assert len(again) == len(children) and _histories(client, again) == histories
         assert len(client.search_logged_models([summary["mlflow"]["experiment_id"]])) == 1
     finally:
-        server.stop()
+        server.close()
     _sync_to_another_store(out, summary, tmp_path / "other.db", capsys)
 
 
