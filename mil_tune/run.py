@@ -12,19 +12,11 @@ Flags override the file; `--set section.key=value` overrides any key (applied af
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from typing import TYPE_CHECKING, Any
 
-# Quieter, leaner Tune: no TensorBoard/CSV loggers, no per-trial stdout fan-in.
-os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
-os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
-os.environ.setdefault("TUNE_MAX_PENDING_TRIALS_PG", "64")
-os.environ.setdefault("RAY_DEDUP_LOGS", "0")
-os.environ.setdefault("PYTHONWARNINGS", "ignore::DeprecationWarning")
-
-from mil_tune.cli import Parser  # noqa: E402
-from mil_tune.errors import ConfigError  # noqa: E402
+from mil_tune.cli import Parser
+from mil_tune.errors import ConfigError
 
 if TYPE_CHECKING:
     from mil_tune.config import Experiment
