@@ -1,10 +1,13 @@
-"""LeRobot datasets (codebase v3.0) as split sources, read with pyarrow and PyAV.
+"""LeRobot datasets (codebase v3.0, and v2.0/v2.1) as split sources, read with pyarrow and PyAV.
 
-A LeRobot dataset is a folder: ``meta/info.json`` (fps, the features with their dtype, shape and `names`,
-the path templates), ``meta/episodes/*/*.parquet`` (one row per episode: its length, the data file holding
-its frames, the video files and time spans of its camera streams), ``data/*/*.parquet`` (one row per frame)
-and ``videos/<feature>/*/*.mp4``. An experiment names a split as ``{lerobot: ROOT, episodes: ...}`` and the
-modalities name features::
+A LeRobot v3.0 dataset is a folder: ``meta/info.json`` (fps, the features with their dtype, shape and
+`names`, the path templates), ``meta/episodes/*/*.parquet`` (one row per episode: its length, the data file
+holding its frames, the video files and time spans of its camera streams), ``data/*/*.parquet`` (one row per
+frame) and ``videos/<feature>/*/*.mp4``. A v2.x dataset, as most of the Hub's older ones are, has the same
+info.json and frames, but one row per episode in ``meta/episodes.jsonl`` and one data file and one video per
+episode (``data/chunk-000/episode_000000.parquet``, ``videos/chunk-000/<feature>/episode_000000.mp4``), named
+by info.json's templates from the episode's index and chunk. An experiment names a split as
+``{lerobot: ROOT, episodes: ...}`` and the modalities name features::
 
     data:
       train: {lerobot: datasets/pick_cube, episodes: "0:40"}
@@ -40,6 +43,9 @@ ACTION = "action"
 VISUAL = ("image", "video")  # feature dtypes read as uint8 HxWx3 frames (rgb)
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"  # v3.0's defaults
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+V2_DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"  # v2.x's defaults
+V2_VIDEO_PATH = "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
+V2_CHUNK = 1000  # episodes per chunk folder, where info.json gives no chunks_size
 KEY = re.compile(r"^(?P<feature>[^\[\]]+?)(?:\[(?P<names>[^\[\]]*)\])?$")
 
 
@@ -82,20 +88,49 @@ class _Meta:
     def fps(self) -> float:
         return float(self.info.get("fps") or 0)
 
+    @property
+    def per_episode_files(self) -> bool:
+        """v2.x: one data file and one video per episode (v3.0 packs many episodes into each)."""
+        return _is_v2(self.info)
+
     def data_file(self, row: dict[str, Any]) -> Path:
         """The parquet file holding an episode's frames, from info.json's `data_path` template."""
-        template = str(self.info.get("data_path") or DATA_PATH)
-        return self.root / template.format(chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])
+        if self.per_episode_files:
+            return self._path(self.info.get("data_path") or V2_DATA_PATH, **self._episode_place(row))
+        return self._path(self.info.get("data_path") or DATA_PATH, chunk_index=row["data/chunk_index"],
+                          file_index=row["data/file_index"])
 
     def video_file(self, feature: str, row: dict[str, Any]) -> Path:
         """The mp4 file holding an episode's frames of a video feature, from info.json's `video_path`."""
-        template = str(self.info.get("video_path") or VIDEO_PATH)
-        return self.root / template.format(video_key=feature, chunk_index=row[f"videos/{feature}/chunk_index"],
-                                           file_index=row[f"videos/{feature}/file_index"])
+        if self.per_episode_files:
+            return self._path(self.info.get("video_path") or V2_VIDEO_PATH, video_key=feature,
+                              **self._episode_place(row))
+        return self._path(self.info.get("video_path") or VIDEO_PATH, video_key=feature,
+                          chunk_index=row[f"videos/{feature}/chunk_index"],
+                          file_index=row[f"videos/{feature}/file_index"])
+
+    def video_start(self, feature: str, row: dict[str, Any]) -> float:
+        """Where an episode's frames begin in its video file, in seconds (v2.x: each video is one episode)."""
+        return 0.0 if self.per_episode_files else float(row[f"videos/{feature}/from_timestamp"])
+
+    def _path(self, template: Any, **fields: Any) -> Path:
+        try:
+            return self.root / str(template).format(**fields)
+        except (KeyError, IndexError, ValueError) as e:
+            raise DataError(f"{self.root / 'meta' / 'info.json'}: path template {template!r} does not fill from "
+                            f"{', '.join(fields)} ({type(e).__name__}: {e})") from None
+
+    def _episode_place(self, row: dict[str, Any]) -> dict[str, int]:
+        index = int(row["episode_index"])
+        return {"episode_index": index, "episode_chunk": index // int(self.info.get("chunks_size") or V2_CHUNK)}
+
+
+def _is_v2(info: dict[str, Any]) -> bool:
+    return str(info.get("codebase_version", "")).startswith("v2")
 
 
 def _read_info(name: str, root: Path) -> dict[str, Any]:
-    """meta/info.json, checked to be a LeRobot v3 dataset's."""
+    """meta/info.json, checked to be a LeRobot v3.0 or v2.x dataset's."""
     path = root / "meta" / "info.json"
     if not root.is_dir():
         raise DataError(f"{name} split: LeRobot dataset not found: {root}")
@@ -108,16 +143,38 @@ def _read_info(name: str, root: Path) -> dict[str, Any]:
     if not isinstance(info, dict) or not isinstance(info.get("features"), dict):
         raise DataError(f"{name} split: {path} has no 'features' mapping")
     version = str(info.get("codebase_version", "?"))
-    if not version.startswith("v3"):
-        raise DataError(f"{name} split: {root} is a LeRobot {version} dataset; mil_tune reads v3.0 (convert it "
-                        "with lerobot's convert_dataset_v21_to_v30)")
+    if not version.startswith(("v3", "v2")):
+        raise DataError(f"{name} split: {root} is a LeRobot {version} dataset; mil_tune reads v3.0 and v2.x "
+                        "(convert it with lerobot's conversion scripts)")
     if not float(info.get("fps") or 0) > 0:
         raise DataError(f"{name} split: {path} gives no positive 'fps'")
     return info
 
 
+def _read_episodes_jsonl(name: str, root: Path) -> dict[int, dict[str, Any]]:
+    """v2.x: the rows of meta/episodes.jsonl (each episode's index and length), by episode index."""
+    path = root / "meta" / "episodes.jsonl"
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        raise DataError(f"{name} split: {root} has no episodes (meta/episodes.jsonl)") from None
+    rows: dict[int, dict[str, Any]] = {}
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+            rows[int(row["episode_index"])] = {"episode_index": int(row["episode_index"]), "length": int(row["length"])}
+        except (ValueError, TypeError, KeyError) as e:
+            raise DataError(f"{name} split: {path} line {number} is not an episode's row "
+                            f"({type(e).__name__}: {e})") from None
+    if not rows:
+        raise DataError(f"{name} split: {path} lists no episodes")
+    return rows
+
+
 def _read_episodes(name: str, root: Path, features: Iterable[str]) -> dict[int, dict[str, Any]]:
-    """The rows of meta/episodes/*/*.parquet that locate each episode's frames, by episode index."""
+    """v3.0: the rows of meta/episodes/*/*.parquet that locate each episode's frames, by episode index."""
     import pyarrow.parquet as pq
 
     files = sorted((root / "meta" / "episodes").glob("*/*.parquet"))
@@ -139,6 +196,8 @@ def _read_episodes(name: str, root: Path, features: Iterable[str]) -> dict[int, 
 def _meta(name: str, source: LeRobotSource) -> _Meta:
     """The dataset's info.json and episode rows, each checked (one DataError naming the split)."""
     info = _read_info(name, source.root)
+    if _is_v2(info):
+        return _Meta(source.root, info, _read_episodes_jsonl(name, source.root))
     return _Meta(source.root, info, _read_episodes(name, source.root, info["features"]))
 
 
@@ -273,7 +332,7 @@ def _videos(name: str, meta: _Meta, feature: str, episode_of: np.ndarray, timest
     each video file decoded once; and the files read."""
     fps = meta.fps
     file_of_episode = {int(e): meta.video_file(feature, meta.episodes[int(e)]) for e in np.unique(episode_of)}
-    start_of_episode = {e: float(meta.episodes[e][f"videos/{feature}/from_timestamp"]) for e in file_of_episode}
+    start_of_episode = {e: meta.video_start(feature, meta.episodes[e]) for e in file_of_episode}
     numbers = np.rint((np.array([start_of_episode[int(e)] for e in episode_of]) + timestamps) * fps).astype(np.int64)
     files = sorted(set(file_of_episode.values()))
     out = np.empty(len(episode_of), dtype=object)

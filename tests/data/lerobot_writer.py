@@ -98,3 +98,70 @@ def write_reach(root: Path, episodes: int = 9, steps: int = 8, seed: int = 0) ->
 
 if __name__ == "__main__":
     _write(Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]))
+
+
+def as_v21(v30: Path, dest: Path) -> Path:
+    """The same dataset in LeRobot's v2.1 layout, as lerobot's `convert_dataset_v21_to_v30` reads it: one data
+    file and one video per episode (`data/chunk-000/episode_000000.parquet`,
+    `videos/chunk-000/<feature>/episode_000000.mp4`), the episodes in `meta/episodes.jsonl`, info.json's v2.1
+    path templates. Frames are copied row for row; each episode's video frames are decoded from the v3.0 file
+    and encoded again (MPEG-4 part 2), from time 0."""
+    import json
+
+    import av
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    info = json.loads((v30 / "meta" / "info.json").read_text())
+    videos = [k for k, f in info["features"].items() if f["dtype"] == "video"]
+    episodes = [row for f in sorted((v30 / "meta" / "episodes").glob("*/*.parquet"))
+                for row in pq.read_table(f).to_pylist()]
+    frames = pa.concat_tables([pq.read_table(f) for f in sorted((v30 / "data").glob("*/*.parquet"))])
+    (dest / "meta").mkdir(parents=True)
+    for key in ("data_files_size_in_mb", "video_files_size_in_mb"):
+        info.pop(key, None)
+    info.update(codebase_version="v2.1", chunks_size=1000, total_chunks=1,
+                data_path="data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
+                video_path="videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4")
+    (dest / "meta" / "info.json").write_text(json.dumps(info, indent=2))
+    rows = [{"episode_index": e["episode_index"], "tasks": list(e.get("tasks") or []), "length": e["length"]}
+            for e in episodes]
+    (dest / "meta" / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    for e in episodes:
+        index = e["episode_index"]
+        data = dest / "data" / "chunk-000" / f"episode_{index:06d}.parquet"
+        data.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(frames.filter(pc.equal(frames["episode_index"], index)), data)
+        for key in videos:
+            source = v30 / _v30_video(key, e)
+            target = dest / "videos" / "chunk-000" / key / f"episode_{index:06d}.mp4"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            start = e[f"videos/{key}/from_timestamp"]
+            with av.open(str(source)) as src:
+                stream = src.streams.video[0]
+                picked = [f.to_ndarray(format="rgb24") for f in src.decode(stream)
+                          if start - 0.5 / FPS <= float(f.pts * stream.time_base) < start + (e["length"] - 0.5) / FPS]
+            _encode(target, picked)
+    return dest
+
+
+def _v30_video(key: str, episode: dict) -> str:
+    return (f"videos/{key}/chunk-{episode[f'videos/{key}/chunk_index']:03d}/"
+            f"file-{episode[f'videos/{key}/file_index']:03d}.mp4")
+
+
+def _encode(path: Path, frames: list[np.ndarray]) -> None:
+    from fractions import Fraction
+
+    import av
+
+    with av.open(str(path), "w") as out:
+        stream = out.add_stream("mpeg4", rate=FPS)
+        stream.width, stream.height, stream.pix_fmt = frames[0].shape[1], frames[0].shape[0], "yuv420p"
+        stream.time_base = Fraction(1, FPS)
+        for i, image in enumerate(frames):
+            frame = av.VideoFrame.from_ndarray(image, format="rgb24")
+            frame.pts = i
+            out.mux(stream.encode(frame))
+        out.mux(stream.encode(None))

@@ -1,6 +1,6 @@
 """LeRobot datasets as split sources: a dataset written by LeRobot's own writer (lerobot-dataset), read back
-frame for frame, selected by episodes, its state split by names; the README's example searched end to end;
-every bad input one line and exit 2 with nothing written."""
+frame for frame, selected by episodes, its state split by names, and the same in the v2.1 layout; the
+README's example searched end to end; every bad input one line and exit 2 with nothing written."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from mil_tune.data import LeRobotSource
 from mil_tune.data.lerobot import lerobot_episodes, parse_obs_key, read_lerobot_split
 from mil_tune.errors import ConfigError, DataError
 from mil_tune.run import main
-from tests.data.lerobot_writer import SHIFT_FROM, reach_episode, write_reach
+from tests.data.lerobot_writer import SHIFT_FROM, as_v21, reach_episode, write_reach
 from tests.data.readme import LEROBOT, readme_yaml
 from tests.helpers import dataset_of, search
 
@@ -27,6 +27,12 @@ KEYS = ["observation.state[goal_y,x]", "observation.images.top", "observation.im
 def reach(tmp_path_factory) -> Path:
     """9 episodes of 8 frames, written once by LeRobot's writer."""
     return write_reach(tmp_path_factory.mktemp("lerobot") / "reach")
+
+
+@pytest.fixture(scope="module")
+def reach_v21(reach, tmp_path_factory) -> Path:
+    """The same dataset in LeRobot's v2.1 layout (one data file and one video per episode)."""
+    return as_v21(reach, tmp_path_factory.mktemp("lerobot_v21") / "reach")
 
 
 @pytest.fixture
@@ -55,6 +61,37 @@ def test_reads_back_what_lerobots_writer_wrote(reach):
     distance = np.abs(decoded[:, None] - top[None]).mean(axis=(2, 3, 4))
     assert np.array_equal(distance.argmin(axis=1) // 8, np.arange(72) // 8)  # each frame from its own episode
     assert split.demos[0] == "episode_0" and split.attrs["fps"] == 10 and split.selection is None
+
+
+def test_reads_a_v21_dataset_as_the_v30_one_it_converts_to(reach, reach_v21):
+    new, old = (read_lerobot_split("train", LeRobotSource(root), KEYS) for root in (reach, reach_v21))
+    assert old.lengths.tolist() == new.lengths.tolist() and old.starts.tolist() == new.starts.tolist()
+    assert old.demos == new.demos and np.array_equal(old.actions, new.actions)
+    for key in (KEYS[0], KEYS[2]):  # the state and the PNG frames, bit for bit
+        assert np.array_equal(old.obs[key], new.obs[key]), key
+    top = old.obs["observation.images.top"].astype(float)  # encoded twice: close, each frame its own episode's
+    assert np.abs(top - new.obs["observation.images.top"].astype(float)).mean() < 4
+    distance = np.abs(top[:, None] - new.obs["observation.images.top"][None].astype(float)).mean(axis=(2, 3, 4))
+    assert np.array_equal(distance.argmin(axis=1) // 8, np.arange(72) // 8)
+    part = read_lerobot_split("val", LeRobotSource(reach_v21, None, SHIFT_FROM), ["observation.state[x,y]"])
+    assert part.demos == ("episode_6", "episode_7", "episode_8")
+    assert np.array_equal(part.obs["observation.state[x,y]"][:8], reach_episode(6)["observation.state"][:, :2])
+    assert {f.name for f in part.files} >= {"episode_000006.parquet", "episode_000008.parquet"}  # what it read
+
+
+def test_a_v21_dataset_with_a_broken_episode_list_or_file_says_which(reach_v21, tmp_path):
+    root = tmp_path / "reach"
+    shutil.copytree(reach_v21, root)
+    episodes = root / "meta" / "episodes.jsonl"
+    lines = episodes.read_text().splitlines()
+    episodes.write_text("\n".join([*lines[:2], '{"episode_index": 2}', *lines[3:]]) + "\n")
+    with pytest.raises(DataError, match="episodes.jsonl line 3 is not an episode's row"):
+        read_lerobot_split("train", LeRobotSource(root), KEYS)
+    episodes.write_text("\n".join(lines) + "\n")
+    (root / "data" / "chunk-000" / "episode_000004.parquet").unlink()
+    with pytest.raises(DataError, match="episode_000004.parquet is not a readable LeRobot data file"):
+        read_lerobot_split("train", LeRobotSource(root), KEYS)
+    assert read_lerobot_split("train", LeRobotSource(root, (0, 1)), KEYS).num_demos == 2  # the others still read
 
 
 def test_episodes_by_list_or_range(reach):
@@ -118,7 +155,7 @@ BAD = [  # (what is wrong, what the one line says)
     ("names_of_a_camera", "feature 'observation.images.top' has no component names"),
     ("val_overlaps_train", "the val split shares 1 of its 4 demos with the train split (e.g. 'episode_5'"),
     ("test_overlaps_val", "the test split shares 3 of its 3 demos with the val split"),
-    ("v21_dataset", "is a LeRobot v2.1 dataset; mil_tune reads v3.0"),
+    ("v16_dataset", "is a LeRobot v1.6 dataset; mil_tune reads v3.0 and v2.x"),
     ("no_action", "has no 'action' feature"),
     ("bad_range", "data.val: episodes '6:2': expected a list of indices or 'start:stop'"),
     ("filter_key_on_lerobot", "data.val: filter_key names demos of a robomimic HDF5 file"),
@@ -140,10 +177,10 @@ def _bad_case(case: str, copy_of, root: Path) -> Path:
         data["val"]["episodes"] = "5:"
     elif case == "test_overlaps_val":
         data["test"] = {"lerobot": "datasets/reach", "episodes": [6, 7, 8]}
-    elif case in ("v21_dataset", "no_action"):
+    elif case in ("v16_dataset", "no_action"):
         assert dataset is not None
-        if case == "v21_dataset":
-            _edit_info(dataset, codebase_version="v2.1")
+        if case == "v16_dataset":
+            _edit_info(dataset, codebase_version="v1.6")
         else:
             info = json.loads((dataset / "meta" / "info.json").read_text())
             _edit_info(dataset, features={k: v for k, v in info["features"].items() if k != "action"})
