@@ -185,37 +185,41 @@ def test_a_search_whose_server_went_away_says_so_and_sync_logs_the_rest_once(ray
         assert (out / "summary.json").read_bytes() == before
 
         server.start()
-        assert sync([str(out)]) == 0
-        logged = capsys.readouterr().out
-        assert f"{counts['new_runs']} runs created" in logged and "the chosen policy's model" in logged, logged
-        client = MlflowClient(server.uri)
-        children = _children(client, summary)
-        want = sorted(t["trial_id"] for t in summary["trial_table"])
-        assert sorted(r.data.tags["trial_id"] for r in children) == want
-        records = {t["trial_id"]: t for t in map(json.loads, (out / "trials.jsonl").read_text().splitlines())}
-        for r in children:
-            assert r.info.status == "FINISHED" and r.data.tags["mlflow.source.name"] and r.data.params["repeat"] == "0"
-            assert len(client.get_metric_history(r.info.run_id, "train_loss")) == records[r.data.tags["trial_id"]][
-                "epochs"]
-        parent = client.get_run(summary["mlflow"]["parent_run_id"])
-        assert parent.info.status == "FINISHED" and parent.data.params["final_mask"] == "".join(
-            str(b) for b in summary["mask"].values())
-        assert len(client.get_metric_history(parent.info.run_id, "step_val_loss")) == len(summary["mask_history"])
-        assert {"export/obs_keys.yaml", "export/robomimic.json", "export/lerobot.json"} <= {
-            a.path for a in client.list_artifacts(parent.info.run_id, "export")}
-        synced = json.loads((out / "summary.json").read_text())
-        assert "unlogged" not in synced["mlflow"] and "unlogged_counts" not in synced["mlflow"]
-        assert str(client.get_logged_model(synced["mlflow"]["model_id"]).status) == "READY"
-
-        histories = _histories(client, children)
-        assert sync([str(out)]) == 0  # again: nothing new
-        assert capsys.readouterr().out.startswith("mlflow: nothing to log")
-        again = _children(client, summary)
-        assert len(again) == len(children) and _histories(client, again) == histories
-        assert len(client.search_logged_models([summary["mlflow"]["experiment_id"]])) == 1
+        _sync_logs_the_rest_once(out, summary, counts, MlflowClient(server.uri), capsys)
     finally:
         server.close()
     _sync_to_another_store(out, summary, tmp_path / "other.db", capsys)
+
+
+def _sync_logs_the_rest_once(out: Path, summary: dict, counts: dict, client: MlflowClient, capsys) -> None:
+    """The server is back: sync logs every run, metric, file and the model it lacked, and a second sync nothing."""
+    assert sync([str(out)]) == 0
+    logged = capsys.readouterr().out
+    assert f"{counts['new_runs']} runs created" in logged and "the chosen policy's model" in logged, logged
+    children = _children(client, summary)
+    want = sorted(t["trial_id"] for t in summary["trial_table"])
+    assert sorted(r.data.tags["trial_id"] for r in children) == want
+    records = {t["trial_id"]: t for t in map(json.loads, (out / "trials.jsonl").read_text().splitlines())}
+    for r in children:
+        assert r.info.status == "FINISHED" and r.data.tags["mlflow.source.name"] and r.data.params["repeat"] == "0"
+        assert len(client.get_metric_history(r.info.run_id, "train_loss")) == records[r.data.tags["trial_id"]][
+            "epochs"]
+    parent = client.get_run(summary["mlflow"]["parent_run_id"])
+    assert parent.info.status == "FINISHED" and parent.data.params["final_mask"] == "".join(
+        str(b) for b in summary["mask"].values())
+    assert len(client.get_metric_history(parent.info.run_id, "step_val_loss")) == len(summary["mask_history"])
+    assert {"export/obs_keys.yaml", "export/robomimic.json", "export/lerobot.json"} <= {
+        a.path for a in client.list_artifacts(parent.info.run_id, "export")}
+    synced = json.loads((out / "summary.json").read_text())
+    assert "unlogged" not in synced["mlflow"] and "unlogged_counts" not in synced["mlflow"]
+    assert str(client.get_logged_model(synced["mlflow"]["model_id"]).status) == "READY"
+
+    histories = _histories(client, children)
+    assert sync([str(out)]) == 0  # again: nothing new
+    assert capsys.readouterr().out.startswith("mlflow: nothing to log")
+    again = _children(client, summary)
+    assert len(again) == len(children) and _histories(client, again) == histories
+    assert len(client.search_logged_models([summary["mlflow"]["experiment_id"]])) == 1
 
 
 def _sync_to_another_store(out: Path, summary: dict, db: Path, capsys) -> None:
