@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -174,29 +175,26 @@ def _addr(hexaddr: str) -> str:
 LOOPBACK = ("127.", "0000:0000:0000:0000:0000:ffff:7f00:", "0000:0000:0000:0000:0000:0000:0000:0001")
 
 
-def _wait_for_steps(state: Path, proc: subprocess.Popen, n: int) -> None:
-    deadline = time.time() + 240
+def _wait_until(done: Callable[[], bool], proc: subprocess.Popen, timeout: float = 240) -> None:
+    """Poll `done` while the search runs; fail if it ends first or makes no progress within `timeout`."""
+    deadline = time.time() + timeout
     while time.time() < deadline:
-        if state.exists() and len(json.loads(state.read_text())["mask_history"]) >= n:
+        if done():
             return
         if proc.poll() is not None:
             pytest.fail(f"the search ended early: {proc.stderr.read()[-2000:]}")
         time.sleep(0.3)
     proc.kill()
     pytest.fail("the search made no progress")
+
+
+def _wait_for_steps(state: Path, proc: subprocess.Popen, n: int) -> None:
+    _wait_until(lambda: state.exists() and len(json.loads(state.read_text())["mask_history"]) >= n, proc)
 
 
 def _wait_for_trials(out: Path, proc: subprocess.Popen, n: int, timeout: float = 240) -> None:
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        f = out / "trials.jsonl"
-        if f.exists() and len(f.read_text().splitlines()) >= n:
-            return
-        if proc.poll() is not None:
-            pytest.fail(f"the search ended early: {proc.stderr.read()[-2000:]}")
-        time.sleep(0.3)
-    proc.kill()
-    pytest.fail("the search made no progress")
+    f = out / "trials.jsonl"
+    _wait_until(lambda: f.exists() and len(f.read_text().splitlines()) >= n, proc, timeout)
 
 
 def _trials(out: Path) -> list[dict]:
