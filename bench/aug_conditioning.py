@@ -4,7 +4,9 @@ and by the current one (`mil_tune.validation.augmented`: per-start terms in log 
 asinh, only starts with both references), on design seeds only. No test episodes: the choice looks at the
 validation side (the forward model's fit, the losses' spread over training seeds), never at test success.
 
-For each mask and training seed it prints both losses. Per form, it reports the gap between the oracle and
+Policies come from the training store where another bench or search trained them (bench/decisions.py trains
+five seeds of every mask it compares); the rest are trained and stored. For each mask and training seed it
+prints both losses. Per form, it reports the gap between the oracle and
 the best other mask against the spread of the oracle's loss over training seeds (a signal-to-noise ratio:
 what a paired decision can separate), the oracle's rank, and how many starts saturate the old cap.
 
@@ -58,7 +60,9 @@ def probe(config: str, seed: int, masks: list[str], repeats: int, sets: list[str
     from trainables import train_one
 
     torch.set_num_threads(1)
-    changes = [("seed", seed), ("validation.loss", "dynamics_aug"), ("store.enabled", False)]
+    # Through the training store: the policies of a (mask, seed) that another bench or search trained on the
+    # same data (bench/decisions.py trains 5 seeds of every mask it compares) are re-scored, not retrained.
+    changes = [("seed", seed), ("validation.loss", "dynamics_aug")]
     changes += [(k, parse_value(v)) for k, v in (s.split("=", 1) for s in sets)]
     p = prepare(load_experiment(config, changes), Path("runs/cache"), progress=False)
     v, val = p.experiment.validation, p.dataset.val
