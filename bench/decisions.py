@@ -72,6 +72,8 @@ class LossTable:
             tmp = self.path.with_suffix(".tmp")
             tmp.write_text(json.dumps(self.rows))
             tmp.replace(self.path)
+            print(f"  {self.path.stem}: {key} loss {t.val_loss:.5g} ({t.seconds:.0f} s; {len(self.rows)} in the "
+                  "table)", file=sys.stderr, flush=True)  # a noisy task's table takes hours: show each training
         return self.rows[key][0]
 
     def seconds(self, mask: tuple[int, ...], repeat: int) -> float:
