@@ -198,8 +198,9 @@ def _wait_for_trials(out: Path, proc: subprocess.Popen, n: int, timeout: float =
 
 
 def _trials(out: Path) -> list[dict]:
-    rows = (json.loads(x) for x in (out / "trials.jsonl").read_text().splitlines())
-    return sorted(rows, key=lambda t: t["index"])
+    from mil_tune.pipeline.rundir import RunDir
+
+    return RunDir(out, resume=True).trials()  # what a resumed search reads
 
 
 def _interrupt(out: Path, cache_dir: Path) -> list[dict]:

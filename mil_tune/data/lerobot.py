@@ -164,7 +164,8 @@ def _read_episodes_jsonl(name: str, root: Path) -> dict[int, dict[str, Any]]:
             continue
         try:
             row = json.loads(line)
-            rows[int(row["episode_index"])] = {"episode_index": int(row["episode_index"]), "length": int(row["length"])}
+            index = int(row["episode_index"])
+            rows[index] = {"episode_index": index, "length": int(row["length"])}
         except (ValueError, TypeError, KeyError) as e:
             raise DataError(f"{name} split: {path} line {number} is not an episode's row "
                             f"({type(e).__name__}: {e})") from None

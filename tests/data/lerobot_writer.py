@@ -96,9 +96,6 @@ def write_reach(root: Path, episodes: int = 9, steps: int = 8, seed: int = 0) ->
     return root
 
 
-if __name__ == "__main__":
-    _write(Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]))
-
 
 def as_v21(v30: Path, dest: Path) -> Path:
     """The same dataset in LeRobot's v2.1 layout, as lerobot's `convert_dataset_v21_to_v30` reads it: one data
@@ -114,6 +111,7 @@ def as_v21(v30: Path, dest: Path) -> Path:
     import pyarrow.parquet as pq
 
     info = json.loads((v30 / "meta" / "info.json").read_text())
+    v30_video = info["video_path"]  # where LeRobot's writer put each episode's video
     videos = [k for k, f in info["features"].items() if f["dtype"] == "video"]
     episodes = [row for f in sorted((v30 / "meta" / "episodes").glob("*/*.parquet"))
                 for row in pq.read_table(f).to_pylist()]
@@ -134,7 +132,8 @@ def as_v21(v30: Path, dest: Path) -> Path:
         data.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(frames.filter(pc.equal(frames["episode_index"], index)), data)
         for key in videos:
-            source = v30 / _v30_video(key, e)
+            source = v30 / v30_video.format(video_key=key, chunk_index=e[f"videos/{key}/chunk_index"],
+                                            file_index=e[f"videos/{key}/file_index"])
             target = dest / "videos" / "chunk-000" / key / f"episode_{index:06d}.mp4"
             target.parent.mkdir(parents=True, exist_ok=True)
             start = e[f"videos/{key}/from_timestamp"]
@@ -144,11 +143,6 @@ def as_v21(v30: Path, dest: Path) -> Path:
                           if start - 0.5 / FPS <= float(f.pts * stream.time_base) < start + (e["length"] - 0.5) / FPS]
             _encode(target, picked)
     return dest
-
-
-def _v30_video(key: str, episode: dict) -> str:
-    return (f"videos/{key}/chunk-{episode[f'videos/{key}/chunk_index']:03d}/"
-            f"file-{episode[f'videos/{key}/file_index']:03d}.mp4")
 
 
 def _encode(path: Path, frames: list[np.ndarray]) -> None:
@@ -165,3 +159,7 @@ def _encode(path: Path, frames: list[np.ndarray]) -> None:
             frame.pts = i
             out.mux(stream.encode(frame))
         out.mux(stream.encode(None))
+
+
+if __name__ == "__main__":
+    _write(Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]))
