@@ -95,6 +95,7 @@ def reference_kept(step: Any, current: tuple[int, ...], rule: str, eps: float, t
 
 
 def run_variant(name: str, evidence: Any, exp: Any, names: list[str], table: LossTable) -> dict[str, Any]:
+    """One variant's search on the table; its steps are kept for the reference (`score_agreement`)."""
     from searchers.coord_descent import CoordinateDescent
 
     s = exp.search
@@ -106,17 +107,24 @@ def run_variant(name: str, evidence: Any, exp: Any, names: list[str], table: Los
         for mask, repeat in algo.ask():
             asked.add((mask, repeat))
             algo.tell(mask, repeat, table(mask, repeat))
-    agree, current = [], (1,) * len(names)
-    for step in algo.steps:
-        agree.append(step.kept == reference_kept(step, current, s.rule, s.eps, table))
-        current = step.kept
     return {"variant": name, "mask": "".join(map(str, algo.mask)), "trainings": algo.trainings,
-            "train_s": sum(table.seconds(m, r) for m, r in asked), "steps": len(algo.steps),
-            "agree": sum(agree), "decided": sum(st.evidence == "decided" for st in algo.steps)}
+            "train_s": sum(table.seconds(m, r) for m, r in asked), "steps": len(algo.steps), "agree": None,
+            "decided": sum(st.evidence == "decided" for st in algo.steps), "_steps": algo.steps}
 
 
-def run_seed(config: str, seed: int, cache: str, output: str) -> list[dict[str, Any]]:
-    """Every variant on one (experiment, seed), on one resumable table of losses."""
+def score_agreement(row: dict[str, Any], exp: Any, names: list[str], table: LossTable) -> None:
+    """How many of the variant's steps keep the mask the 5-seed means keep: trains the reference."""
+    agree, current = 0, (1,) * len(names)
+    for step in row["_steps"]:
+        agree += step.kept == reference_kept(step, current, exp.search.rule, exp.search.eps, table)
+        current = step.kept
+    row["agree"] = agree
+
+
+def run_seed(config: str, seed: int, cache: str, output: str, chosen: list[str],
+             reference: list[str]) -> list[dict[str, Any]]:
+    """The chosen variants on one (experiment, seed), on one resumable table of losses: every search first
+    (their masks and trainings), then the 5-seed reference of the steps of the `reference` variants."""
     import torch
 
     from mil_tune.config import builtin_config, load_experiment
@@ -129,19 +137,28 @@ def run_seed(config: str, seed: int, cache: str, output: str) -> list[dict[str, 
         prepared = prepare(exp, Path(cache), progress=False)
     table = LossTable(Path(output) / f"{config}-seed{seed}.json",
                       lambda m, r: train_one(prepared.context, m, r))
-    rows = []
-    for name, evidence in variants().items():
-        row = {"config": config, "seed": seed, **run_variant(name, evidence, prepared.experiment,
-                                                               prepared.names, table)}
-        row["found_oracle"] = prepared.oracle is not None and row["mask"] == "".join(map(str, prepared.oracle))
-        rows.append(row)
-    trained = {tuple(int(c) for c in k.split("/")[0]) for k in table.rows}
-    full = [m for m in trained if all(f"{''.join(map(str, m))}/{r}" in table.rows for r in range(REFERENCE_SEEDS))]
-    best5 = "".join(map(str, min(full, key=table.mean5)))
+    every = variants()
+    rows = [{"config": config, "seed": seed,
+             **run_variant(name, every[name], prepared.experiment, prepared.names, table)} for name in chosen]
     for row in rows:
+        row["found_oracle"] = prepared.oracle is not None and row["mask"] == "".join(map(str, prepared.oracle))
+    for row in (r for r in rows if r["variant"] in reference):
+        score_agreement(row, prepared.experiment, prepared.names, table)
+    trained: set[tuple[int, ...]] = {tuple(int(c) for c in k.split("/")[0]) for k in table.rows}
+    full = [m for m in trained if all(f"{''.join(map(str, m))}/{r}" in table.rows for r in range(REFERENCE_SEEDS))]
+    best = min(full, key=table.mean5) if full else None
+    best5 = None if best is None else "".join(map(str, best))
+    for row in rows:
+        del row["_steps"]
         row["best5"], row["found_best5"] = best5, row["mask"] == best5
     print(f"  {config} seed {seed}: {len(table.rows)} trainings in the table; best 5-seed mean {best5}", flush=True)
     return rows
+
+
+def agreement(rows: list[dict[str, Any]]) -> float | None:
+    """The share of steps that agree with the reference, over the runs that have one (None: no reference)."""
+    scored = [r for r in rows if r["agree"] is not None]
+    return sum(r["agree"] for r in scored) / max(1, sum(r["steps"] for r in scored)) if scored else None
 
 
 def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -153,7 +170,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
         mine = [r for r in rows if r["variant"] == name]
         out[name] = {"runs": len(mine), "oracle": sum(r["found_oracle"] for r in mine),
                      "best5": sum(r["found_best5"] for r in mine),
-                     "agree": sum(r["agree"] for r in mine) / max(1, sum(r["steps"] for r in mine)),
+                     "agree": agreement(mine),
                      "decided": sum(r["decided"] for r in mine) / max(1, sum(r["steps"] for r in mine)),
                      "trainings": statistics.fmean(r["trainings"] for r in mine),
                      "vs_fixed3": statistics.fmean(r["trainings"] / fixed[r["config"], r["seed"]]["trainings"]
@@ -166,7 +183,7 @@ def choose(summary: dict[str, dict[str, Any]]) -> str | None:
     bar = summary["fixed3"]["oracle"]
     ok = [n for n, v in summary.items() if n.startswith(("seq", "pool")) and v["oracle"] >= bar
           and v["vs_fixed3"] <= TARGET_RATIO]
-    return min(ok, key=lambda n: (summary[n]["vs_fixed3"], -summary[n]["agree"])) if ok else None
+    return min(ok, key=lambda n: (summary[n]["vs_fixed3"], -(summary[n]["agree"] or 0.0))) if ok else None
 
 
 def report(rows: list[dict[str, Any]], configs: list[str]) -> dict[str, Any]:
@@ -180,7 +197,8 @@ def report(rows: list[dict[str, Any]], configs: list[str]) -> dict[str, Any]:
         print(f"{'variant':26s} {'oracle':>7s} {'best5':>6s} {'agree':>6s} {'decided':>8s} {'trainings':>10s} "
               f"{'vs fixed3':>10s} {'train s':>8s}")
         for name, v in summary.items():
-            print(f"{name:26s} {v['oracle']:>3d}/{v['runs']:<3d} {v['best5']:>6d} {100 * v['agree']:>5.0f}% "
+            agree = "-" if v["agree"] is None else f"{100 * v['agree']:.0f}%"
+            print(f"{name:26s} {v['oracle']:>3d}/{v['runs']:<3d} {v['best5']:>6d} {agree:>6s} "
                   f"{100 * v['decided']:>7.0f}% {v['trainings']:>10.1f} {v['vs_fixed3']:>9.2f}x {v['train_s']:>8.0f}")
     result["default"] = choose(result["all"])
     print(f"\npick (oracle >= fixed3's, fewest trainings vs fixed3, <= {TARGET_RATIO}x): {result['default']}")
@@ -194,7 +212,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--output", type=Path, default=Path("runs/bench/decisions"))
     ap.add_argument("--cache", type=Path, default=Path("runs/cache"))
+    ap.add_argument("--variants", default="all", help="comma-separated variant names (default: every one)")
+    ap.add_argument("--reference", default="all",
+                    help="variants whose steps get the 5-seed reference, the costly part (default: every one)")
     args = ap.parse_args(argv)
+    every = list(variants())
+    chosen = every if args.variants == "all" else [v.strip() for v in args.variants.split(",") if v.strip()]
+    reference = chosen if args.reference == "all" else [v.strip() for v in args.reference.split(",") if v.strip()]
+    needed = {"single", "fixed3"}  # the paper's rule and the bar the others are measured against
+    unknown = sorted(set(chosen + reference) - set(every) | set(reference) - set(chosen) | needed - set(chosen))
+    if unknown:
+        print(f"bench/decisions.py: error: unknown, missing or unchosen variants {', '.join(unknown)} "
+              f"(single and fixed3 are always needed; choose from {', '.join(every)})", file=sys.stderr)
+        return 2
     configs = [c.strip() for c in args.configs.split(",") if c.strip()]
     seeds = [int(s) for s in args.seeds.split(",")]
     if any(s >= 100 for s in seeds):
@@ -204,8 +234,9 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     jobs = [(c, s) for c in configs for s in seeds]
     with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
-        rows = [r for rs in pool.map(run_seed, *zip(*jobs), [str(args.cache)] * len(jobs),
-                                     [str(args.output)] * len(jobs)) for r in rs]
+        n = len(jobs)
+        rows = [r for rs in pool.map(run_seed, *zip(*jobs), [str(args.cache)] * n, [str(args.output)] * n,
+                                     [chosen] * n, [reference] * n) for r in rs]
     result = report(rows, configs)
     path = args.output / "decisions.json"
     path.write_text(json.dumps({"seeds": seeds, "configs": configs, **result, "runs": rows,
