@@ -104,7 +104,8 @@ class AugmentedScorer:
     val: Split
     model: ForwardModel
     loss: AugmentedLoss
-    per_epoch: bool = True
+    per_epoch: bool = False  # forward-model rollouts, up to half a training's time if scored at every
+    # improvement (Square): measured once, on the early-stopped policy, the same number (tests/trainables)
 
     def __call__(self, policy: MaskedPolicy, seed: int, device: torch.device | str = "cpu") -> float:
         s = self.loss

@@ -33,7 +33,8 @@ class ScoringInputs:
 
 class Scorer(Protocol):
     """A built validation loss: `scorer(policy, seed, device)` is the policy's loss on D_val.
-    `per_epoch`: cheap enough to be logged every epoch (a rollout in a simulator is not)."""
+    `per_epoch`: cheap enough to be logged every epoch (the action loss; a rollout, in a simulator or through
+    the forward model, is not)."""
 
     @property
     def per_epoch(self) -> bool: ...  # read-only: a frozen dataclass's field satisfies it

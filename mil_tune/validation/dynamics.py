@@ -30,7 +30,8 @@ class DynamicsScorer:
     model: ForwardModel
     window: int
     score_keys: tuple[str, ...]
-    per_epoch: bool = True
+    per_epoch: bool = False  # forward-model rollouts, up to half a training's time if scored at every
+    # improvement (Square): measured once, on the early-stopped policy, the same number (tests/trainables)
 
     def __call__(self, policy: MaskedPolicy, seed: int, device: torch.device | str = "cpu") -> float:
         return dynamics_loss(policy, self.model, self.val, device, self.window, self.score_keys)

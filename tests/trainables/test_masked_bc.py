@@ -138,3 +138,20 @@ def test_train_one_continuous_learns_the_bits(context, all_on):
     assert trained.policy.mask_logits is not None and math.isfinite(trained.val_loss)
     start = torch.full((len(all_on),), 2.0)
     assert not torch.equal(trained.policy.mask_logits.detach(), start)  # the bits moved with the policy
+
+
+def test_a_rollout_loss_scored_once_equals_the_loss_scored_at_every_improvement(cache_dir):
+    """The forward-model losses are measured once, on the early-stopped policy, not at every improvement
+    (up to half of a Square training): the number a search compares must be the same either way."""
+    ctx = prepare(experiment("toy", train__max_epochs=8, store__enabled=False, validation__loss="dynamics"),
+                  cache_dir, progress=False).context
+    assert not ctx.scorer.per_epoch
+    mask = (1,) * len(ctx.names)
+    logs: list = []
+    once = train_one(ctx, mask, repeat=0, on_epoch=logs.append)
+    every = train_one(dataclasses.replace(ctx, scorer=dataclasses.replace(ctx.scorer, per_epoch=True)), mask, 0)
+    assert math.isfinite(once.val_loss) and once.val_loss == every.val_loss
+    assert once.fit.best_epoch == every.fit.best_epoch and once.fit.best_epoch > 0  # it improved more than once
+    assert all(log.val_loss is None for log in logs)
+    sa, sb = once.policy.state_dict(), every.policy.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
