@@ -5,8 +5,9 @@ noise pooled over the search's earlier steps (`pool*`), on design seeds only.
 Every variant runs the same algorithm (`searchers.CoordinateDescent`, the one the Tune searcher runs, with
 each task's own rule) on the same table of losses: a mask's loss depends on (experiment, seed, mask, repeat)
 only, so each (mask, repeat) any variant asks for is trained once, without Ray, and kept in a JSON table per
-(experiment, seed) under --output; an interrupted bench resumes from those tables. The reference is the
-5-seed mean: every candidate of every step any variant takes also trains seeds 0-4, and
+(experiment, seed) under --output; an interrupted bench resumes from those tables, and `--tables-only` reports
+what they hold without training (a long bench's finished part). The reference is the 5-seed mean: every
+candidate of every step of the `--reference` variants also trains seeds 0-4, and
 
 - "oracle": how often a variant ends at the task's oracle mask;
 - "best5": how often it ends at the mask with the lowest 5-seed mean among all masks trained;
@@ -57,8 +58,12 @@ def variants() -> dict[str, Any]:
     return out
 
 
+class NotInTable(Exception):
+    """--tables-only: the (mask, repeat) a variant needs next was never trained."""
+
+
 class LossTable:
-    """(mask, repeat) -> (loss, seconds), trained on demand and written after every training."""
+    """(mask, repeat) -> (loss, seconds), trained on demand (train None: never) and written after every training."""
 
     def __init__(self, path: Path, train: Any) -> None:
         self.path, self.train = path, train
@@ -67,6 +72,8 @@ class LossTable:
     def __call__(self, mask: tuple[int, ...], repeat: int) -> float:
         key = f"{''.join(map(str, mask))}/{repeat}"
         if key not in self.rows:
+            if self.train is None:
+                raise NotInTable(key)
             t = self.train(mask, repeat)
             self.rows[key] = [t.val_loss, t.seconds]
             tmp = self.path.with_suffix(".tmp")
@@ -121,10 +128,12 @@ def score_agreement(row: dict[str, Any], exp: Any, names: list[str], table: Loss
     row["agree"] = agree
 
 
-def run_seed(config: str, seed: int, cache: str, output: str, chosen: list[str],
-             reference: list[str]) -> list[dict[str, Any]]:
+def run_seed(config: str, seed: int, cache: str, output: str, chosen: list[str], reference: list[str],
+             tables_only: bool = False) -> list[dict[str, Any]]:
     """The chosen variants on one (experiment, seed), on one resumable table of losses: every search first
-    (their masks and trainings), then the 5-seed reference of the steps of the `reference` variants."""
+    (their masks and trainings), then the 5-seed reference of the steps of the `reference` variants.
+    `tables_only`: train nothing; a variant whose search needs a missing entry is left out, and so is
+    every variant where fixed3 is, and a reference that needs one is left unscored."""
     import torch
 
     from mil_tune.config import builtin_config, load_experiment
@@ -135,15 +144,20 @@ def run_seed(config: str, seed: int, cache: str, output: str, chosen: list[str],
     with contextlib.redirect_stdout(sys.stderr):
         exp = load_experiment(builtin_config(config), [("seed", seed)])
         prepared = prepare(exp, Path(cache), progress=False)
-    table = LossTable(Path(output) / f"{config}-seed{seed}.json",
-                      lambda m, r: train_one(prepared.context, m, r))
-    every = variants()
-    rows = [{"config": config, "seed": seed,
-             **run_variant(name, every[name], prepared.experiment, prepared.names, table)} for name in chosen]
+    train = None if tables_only else (lambda m, r: train_one(prepared.context, m, r))
+    table = LossTable(Path(output) / f"{config}-seed{seed}.json", train)
+    every, rows = variants(), []
+    for name in chosen:
+        with contextlib.suppress(NotInTable):
+            rows.append({"config": config, "seed": seed,
+                         **run_variant(name, every[name], prepared.experiment, prepared.names, table)})
+    if not any(r["variant"] == "fixed3" for r in rows):
+        return []  # only with --tables-only: nothing to measure the others against
     for row in rows:
         row["found_oracle"] = prepared.oracle is not None and row["mask"] == "".join(map(str, prepared.oracle))
     for row in (r for r in rows if r["variant"] in reference):
-        score_agreement(row, prepared.experiment, prepared.names, table)
+        with contextlib.suppress(NotInTable):
+            score_agreement(row, prepared.experiment, prepared.names, table)
     trained: set[tuple[int, ...]] = {tuple(int(c) for c in k.split("/")[0]) for k in table.rows}
     full = [m for m in trained if all(f"{''.join(map(str, m))}/{r}" in table.rows for r in range(REFERENCE_SEEDS))]
     best = min(full, key=table.mean5) if full else None
@@ -193,7 +207,7 @@ def report(rows: list[dict[str, Any]], configs: list[str]) -> dict[str, Any]:
         if mine:
             result[config] = summarise(mine)
     for scope, summary in result.items():
-        print(f"\n{scope}: {summary['single']['runs']} (task, seed) runs")
+        print(f"\n{scope}: {summary['fixed3']['runs']} (task, seed) runs")
         print(f"{'variant':26s} {'oracle':>7s} {'best5':>6s} {'agree':>6s} {'decided':>8s} {'trainings':>10s} "
               f"{'vs fixed3':>10s} {'train s':>8s}")
         for name, v in summary.items():
@@ -212,6 +226,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--output", type=Path, default=Path("runs/bench/decisions"))
     ap.add_argument("--cache", type=Path, default=Path("runs/cache"))
+    ap.add_argument("--tables-only", action="store_true",
+                    help="train nothing: report what the tables under --output already hold")
     ap.add_argument("--variants", default="all", help="comma-separated variant names (default: every one)")
     ap.add_argument("--reference", default="all",
                     help="variants whose steps get the 5-seed reference, the costly part (default: every one)")
@@ -236,9 +252,12 @@ def main(argv: list[str] | None = None) -> int:
     with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
         n = len(jobs)
         rows = [r for rs in pool.map(run_seed, *zip(*jobs), [str(args.cache)] * n, [str(args.output)] * n,
-                                     [chosen] * n, [reference] * n) for r in rs]
+                                     [chosen] * n, [reference] * n, [args.tables_only] * n) for r in rs]
+    if not rows:
+        print("bench/decisions.py: no (task, seed) has fixed3's search complete in its table yet", file=sys.stderr)
+        return 1
     result = report(rows, configs)
-    path = args.output / "decisions.json"
+    path = args.output / f"decisions-{'-'.join(configs)}{'-tables' if args.tables_only else ''}.json"
     path.write_text(json.dumps({"seeds": seeds, "configs": configs, **result, "runs": rows,
                                 "wall_s": time.perf_counter() - t0}, indent=1))
     print(f"written: {path}")
