@@ -8,9 +8,11 @@ binds loopback only.
 
 from __future__ import annotations
 
+import glob
 import ipaddress
 import os
 import socket
+import sys
 import urllib.error
 import urllib.request
 from pathlib import Path
@@ -31,17 +33,23 @@ RAY_CONNECT_ENV = {"RAY_py_gcs_connect_timeout_s": "5", "RAY_gcs_rpc_server_conn
                    "RAY_CLIENT_MAX_CONNECTION_TIMEOUT_S": "4"}
 
 
-def check_output(path: Path) -> None:
-    """The run directory can be created (or is a directory) and written."""
+def check_output(path: Path, what: str = "--output") -> None:
+    """The directory `what` names can be created (or is a directory) and written."""
     if path.exists() and not path.is_dir():
-        raise ConfigError(f"--output {path} is a file, not a directory")
+        raise ConfigError(f"{what} {path} is a file, not a directory")
     ancestor = path
     while not ancestor.exists():
         ancestor = ancestor.parent
     if not ancestor.is_dir():
-        raise ConfigError(f"--output {path}: {ancestor} is a file, so the directory cannot be created")
+        raise ConfigError(f"{what} {path}: {ancestor} is a file, so the directory cannot be created")
     if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise ConfigError(f"--output {path}: {ancestor} is not writable")
+        raise ConfigError(f"{what} {path}: {ancestor} is not writable")
+
+
+def check_store_path(path: str | None) -> None:
+    """A local `store.path` is a folder that can be written (a URI's filesystem is checked when it is used)."""
+    if path is not None and ("://" not in path or path.startswith("file://")):
+        check_output(Path(path.removeprefix("file://")).expanduser(), "store.path")
 
 
 def _http_health(uri: str) -> None:
@@ -133,9 +141,24 @@ def check_local_gpus(address: str | None, wanted: float | None) -> None:
     """Before anything starts: a local Ray sees this machine's CUDA devices, and no more."""
     if address or not wanted:
         return
+    if sys.platform == "linux" and not glob.glob("/dev/nvidia[0-9]*") and not os.path.exists("/dev/kfd"):
+        check_gpus(wanted, {"GPU": 0.0})  # no GPU device at all: said without importing torch (seconds)
     import torch
 
     check_gpus(wanted, {"GPU": float(torch.cuda.device_count())})
+
+
+def check_local_cpus(address: str | None, wanted: float) -> None:
+    """Before anything starts: a trial that asks for more CPUs than this machine has would wait for ever."""
+    if not address:
+        check_cpus(wanted, {"CPU": float(os.cpu_count() or 1)})
+
+
+def check_cpus(wanted: float, cluster: dict[str, float]) -> None:
+    have = float(cluster.get("CPU", 0.0))
+    if wanted > have + 1e-9:
+        raise ConfigError(f"resources.cpus_per_trial {wanted:g}: Ray sees {have:g} CPUs, so no trial could start "
+                          "(on an autoscaling cluster, start a node that large first)")
 
 
 def check_gpus(wanted: float, cluster: dict[str, float]) -> None:
@@ -145,5 +168,5 @@ def check_gpus(wanted: float, cluster: dict[str, float]) -> None:
                           "(on an autoscaling cluster, start a GPU node first)")
 
 
-__all__ = ["RAY_CONNECT_ENV", "check_address", "check_gpus", "check_local_gpus", "check_output", "check_tracking",
-           "is_loopback", "ray_environment"]
+__all__ = ["RAY_CONNECT_ENV", "check_address", "check_cpus", "check_gpus", "check_local_cpus", "check_local_gpus",
+           "check_output", "check_store_path", "check_tracking", "is_loopback", "ray_environment"]

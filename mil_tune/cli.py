@@ -16,9 +16,13 @@ command. `python -m mil_tune` is `mil-tune`.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
+import signal
 import sys
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any, NoReturn
 
 from mil_tune.errors import MilTuneError
@@ -36,8 +40,34 @@ COMMANDS: dict[str, tuple[str, str]] = {
 RERUN = "rerun the same command to continue"
 
 
+_terminated: list[int] = []  # the SIGTERM that interrupted the command, if one did
+
+
+def _sigterm_as_ctrl_c(signum: int, frame: Any) -> None:
+    # At once, not through Tune's graceful SIGINT: `timeout` and Slurm signal the whole process group, so
+    # Ray's own processes may be gone already and a graceful stop would wait for them.
+    _terminated.append(signum)
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def sigterm_kept() -> Iterator[None]:
+    """Around `ray.init`, which sets its own SIGTERM handler (exit at once): SIGTERM stays what it was."""
+    main = threading.current_thread() is threading.main_thread()
+    before = signal.getsignal(signal.SIGTERM) if main else None
+    try:
+        yield
+    finally:
+        if main and before is not None:
+            signal.signal(signal.SIGTERM, before)
+
+
 def guarded(body: Callable[[], int], on_interrupt: str = RERUN, interrupt_code: int = 130) -> int:
-    """Run `body`; a MilTuneError is one line on stderr and exit 2, Ctrl-C a hint and `interrupt_code`."""
+    """Run `body`; a MilTuneError is one line on stderr and exit 2, Ctrl-C a hint and `interrupt_code`.
+    SIGTERM (a scheduler's stop, `timeout`, `kill`) is Ctrl-C: the search stops recorded as interrupted and
+    resumable, with no MLflow run left RUNNING (left to Ray, the driver would die at once)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _sigterm_as_ctrl_c)
     try:
         return body()
     except MilTuneError as e:
@@ -46,6 +76,10 @@ def guarded(body: Callable[[], int], on_interrupt: str = RERUN, interrupt_code: 
     except KeyboardInterrupt:
         if on_interrupt:
             print(f"mil_tune: interrupted; {on_interrupt}", file=sys.stderr)
+        if _terminated:  # what had to be recorded is: skip Ray's exit hook, which waits a minute for a GCS that a
+            sys.stdout.flush()  # group SIGTERM took with it (the watchdog reaps what is left of a local Ray)
+            sys.stderr.flush()
+            os._exit(128 + signal.SIGTERM)
         return interrupt_code
 
 

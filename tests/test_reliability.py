@@ -48,6 +48,7 @@ BAD = [  # (argv or a data case, what the one line says)
     (["--task", "toy", "--max-epochs", "0"], "train.max_epochs: Input should be greater than 0"),
     (["--task", "toy", "--max-epochs", "-1"], "train.max_epochs: Input should be greater than 0"),
     (["--task", "toy", "--gpus-per-trial", "-1"], "resources.gpus_per_trial: Input should be greater than or equal"),
+    (["--task", "toy", "--set", "resources.cpus_per_trial=64"], "resources.cpus_per_trial 64: Ray sees"),
     (["--task", "toy", "--tracking-uri", "garbage"], "tracking.uri 'garbage': use sqlite:///"),
     (["--task", "toy", "--tracking-uri", "foo://bar/baz"], "tracking.uri 'foo://bar/baz': use sqlite:///"),
     (["--task", "toy", "--tracking-uri", "http://127.0.0.1:1"], "no MLflow server answers"),
@@ -61,6 +62,7 @@ BAD = [  # (argv or a data case, what the one line says)
     ("binary", "is not a text (UTF-8) YAML file"),
     ("output_file", "is a file, not a directory"),
     ("output_under_file", "cannot be created"),
+    ("store_file", "store.path"),
 ]
 
 
@@ -77,6 +79,9 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, message, tmp_path
         (tmp_path / "f").write_text("a file")
         out = tmp_path / "f" if case == "output_file" else tmp_path / "f" / "run"
         argv = ["--task", "toy", "--output", str(out), "--cache", str(tmp_path / "cache")]
+    elif case == "store_file":
+        (tmp_path / "f").write_text("a file")
+        argv = ["--task", "toy", "--set", f"store.path={tmp_path / 'f'}", *argv]
     else:
         argv = ["--config", str(_own_data(tmp_path, case)), *argv]
     start = time.time()
@@ -212,7 +217,8 @@ def _interrupt(out: Path, cache_dir: Path) -> list[dict]:
                 "--decision", "mean", "--set", "search.rule=cyclic", "--set", "search.max_passes=1",
                 "--test-episodes", "20")
     # One seed per mask and one cyclic pass (the oracle in 5 trainings of 60 epochs): after the first
-    # decision, three steps of one training each remain. test_run resumes decisions in process.
+    # decision, three steps of one training each remain, one for each later attempt. test_run resumes
+    # decisions in process.
     _wait_for_steps(out / "search_state.json", proc, 1)
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=120)
@@ -222,6 +228,28 @@ def _interrupt(out: Path, cache_dir: Path) -> list[dict]:
     runs = MlflowClient(info["tracking_uri"]).search_runs([info["experiment_id"]])
     assert runs and all(r.info.status != "RUNNING" for r in runs)
     return _trials(out)
+
+
+def _terminate(out: Path, after_trials: int) -> None:
+    """Resume the search, and SIGTERM its process group (as `timeout` and Slurm do: Ray's processes get it
+    too) once it has recorded another trial: it ends at once, as after Ctrl-C, with exit 143."""
+    from mlflow.tracking import MlflowClient
+
+    from mil_tune.reaper import processes_using, ray_dir
+
+    proc = _cli("--resume", "--output", str(out))
+    _wait_for_trials(out, proc, after_trials + 1)
+    os.killpg(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)  # not Ray's minute of waiting for its GCS
+    assert proc.returncode == 143 and "interrupted" in err, err[-2000:]
+    assert json.loads((out / "run.json").read_text())["status"] == "interrupted"
+    info = json.loads((out / "run.json").read_text())["mlflow"]
+    assert all(r.info.status != "RUNNING" for r in MlflowClient(info["tracking_uri"]).search_runs(
+        [info["experiment_id"]]))
+    deadline = time.time() + 20
+    while processes_using(ray_dir(out)) and time.time() < deadline:
+        time.sleep(0.5)
+    assert processes_using(ray_dir(out)) == [], "Ray processes outlived their driver"
 
 
 def _kill_9(out: Path, after_trials: int) -> None:
@@ -242,10 +270,10 @@ def _kill_9(out: Path, after_trials: int) -> None:
     assert processes_using(ray_dir(out)) == [], "Ray processes outlived their driver"
 
 
-def test_ctrl_c_then_kill_9_then_resume_keeps_every_finished_trial_and_closes_every_run(tmp_path, cache_dir):
-    """Stopped by Ctrl-C, resumed, killed -9, resumed again: the search ends at the oracle with each
-    (mask, seed) trained once, one trial numbering, one clock over the attempts, no RUNNING run left (the
-    parent and any trial the kill left open are ended, KILLED) and no process of its Ray left."""
+def test_ctrl_c_sigterm_kill_9_then_resume_keeps_every_finished_trial_and_closes_every_run(tmp_path, cache_dir):
+    """Stopped by Ctrl-C, resumed, SIGTERM, resumed, killed -9, resumed again: the search ends at the oracle
+    with each (mask, seed) trained once, one trial numbering, one clock over the attempts, no RUNNING run
+    left (the parent and any trial the kill left open are ended, KILLED) and no process of its Ray left."""
     from mlflow.tracking import MlflowClient
 
     from mil_tune.reaper import processes_using, ray_dir
@@ -253,7 +281,8 @@ def test_ctrl_c_then_kill_9_then_resume_keeps_every_finished_trial_and_closes_ev
     out = tmp_path / "run"
     interrupted = _interrupt(out, cache_dir)
     decided = json.loads((out / "search_state.json").read_text())["mask_history"]
-    _kill_9(out, len(interrupted))
+    _terminate(out, len(interrupted))
+    _kill_9(out, len(_trials(out)))
     info = json.loads((out / "run.json").read_text())["mlflow"]
     client = MlflowClient(info["tracking_uri"])
     assert any(r.info.status == "RUNNING" for r in client.search_runs([info["experiment_id"]]))  # the kill's mark

@@ -20,7 +20,14 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from mil_tune.checks import check_address, check_local_gpus, check_output, check_tracking
+from mil_tune.checks import (
+    check_address,
+    check_local_cpus,
+    check_local_gpus,
+    check_output,
+    check_store_path,
+    check_tracking,
+)
 from mil_tune.config import Experiment
 from mil_tune.masks import Mask
 from mil_tune.pipeline import tuner
@@ -139,7 +146,9 @@ def open_session(exp: Experiment, opts: RunOptions, nested_in: str | None = None
     check_output(run.path)
     check_tracking(exp.tracking.uri)
     check_address(exp.resources.address)
+    check_local_cpus(exp.resources.address, exp.resources.cpus_per_trial)
     check_local_gpus(exp.resources.address, exp.resources.gpus_per_trial)
+    check_store_path(exp.store.path if exp.store.enabled else None)
     marks = [time.perf_counter()]
 
     def lap() -> float:  # seconds since the last lap

@@ -63,17 +63,18 @@ def _native_stderr_held() -> Iterator[HeldStderr]:
 def connect_ray(resources: ResourcesSpec, key: Path) -> dict[str, float]:
     """Join `resources.address`, or start a local Ray (its own temp dir, a watchdog that reaps it when this
     driver dies, loopback only: `mil_tune.checks.ray_environment`), unless Ray runs already; then check
-    that the cluster has the GPUs the trials ask for. The cluster's resources."""
+    that the cluster has the CPUs and GPUs a trial asks for. The cluster's resources."""
     import ray
 
-    from mil_tune.checks import check_gpus
+    from mil_tune.checks import check_cpus, check_gpus
+    from mil_tune.cli import sigterm_kept
     from mil_tune.reaper import ray_dir, reap, start_watchdog
 
     if not ray.is_initialized():
         common: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.ERROR,
                   "configure_logging": True}
         if resources.address:
-            with _native_stderr_held() as held:
+            with _native_stderr_held() as held, sigterm_kept():
                 try:
                     ray.init(address=resources.address, runtime_env=_project_code(), **common)
                 except (ConnectionError, TimeoutError, ValueError) as e:
@@ -84,8 +85,10 @@ def connect_ray(resources: ResourcesSpec, key: Path) -> dict[str, float]:
             temp = ray_dir(key)
             reap(temp)  # what a driver killed before it left behind
             start_watchdog(temp)
-            ray.init(_temp_dir=str(temp), **common)
+            with sigterm_kept():
+                ray.init(_temp_dir=str(temp), **common)
     cluster = dict(ray.cluster_resources())
+    check_cpus(resources.cpus_per_trial, cluster)
     check_gpus(trial_resources(resources, cluster)[0]["gpu"], cluster)
     return cluster
 
