@@ -66,8 +66,8 @@ def guarded(body: Callable[[], int], on_interrupt: str = RERUN, interrupt_code: 
     """Run `body`; a MilTuneError is one line on stderr and exit 2, Ctrl-C a hint and `interrupt_code`.
     SIGTERM (a scheduler's stop, `timeout`, `kill`) is Ctrl-C: the search stops recorded as interrupted and
     resumable, with no MLflow run left RUNNING (left to Ray, the driver would die at once)."""
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _sigterm_as_ctrl_c)
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _sigterm_as_ctrl_c)  # not over a command's own (ui's)
     try:
         return body()
     except MilTuneError as e:

@@ -216,6 +216,7 @@ class Experiment:
     def _consistent(self) -> Experiment:
         _check_source(self)
         _check_search(self.search)
+        _check_compare(self.compare)
         if self.validation.kind.needs_env and self.task is None:
             raise ValueError(f"validation.loss {self.validation.loss!r} rolls policies out in a task's validation "
                              "environment; your own data has none")
@@ -226,6 +227,9 @@ class Experiment:
         return self.name or (self.task.name if self.task else "experiment")
 
 
+SPLIT_NAMES = ("train", "val", "test")  # what `data` may name: test is optional (no test, no closed-loop score)
+
+
 def _check_source(exp: Experiment) -> None:
     if (exp.task is None) == (exp.data is None):
         raise ValueError("an experiment needs either 'task' (a built-in task) or 'data' (your HDF5 splits)")
@@ -233,6 +237,21 @@ def _check_source(exp: Experiment) -> None:
         raise ValueError("'modalities' and 'kinds' describe your own data; a task defines its own")
     if exp.data is not None and not exp.modalities:
         raise ValueError("'data' needs 'modalities: {name: [obs keys]}'")
+    unknown = sorted(set(exp.data or {}) - set(SPLIT_NAMES))
+    if unknown:
+        raise ValueError(f"data: unknown split {', '.join(map(repr, unknown))}; a split is one of "
+                         f"{', '.join(SPLIT_NAMES)}")
+    if exp.train.min_epochs > exp.train.max_epochs:
+        raise ValueError(f"train.min_epochs {exp.train.min_epochs} is above train.max_epochs {exp.train.max_epochs}")
+
+
+def _check_compare(c: CompareSpec) -> None:
+    for what, names in (("methods", c.methods), ("searchers", c.searchers)):
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ValueError(f"compare.{what} lists {', '.join(twice)} more than once")
+    if not c.methods and not c.searchers:
+        raise ValueError("compare.methods and compare.searchers are both empty: nothing to compare")
 
 
 def _check_search(s: SearchSpec) -> None:
@@ -277,9 +296,28 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
         raw = {}
     if not isinstance(raw, dict):
         raise ConfigError(f"config {path} must be a mapping of sections, not {type(raw).__name__}")
+    if (twice := _repeated_key(root)) is not None:  # YAML keeps the last silently: a section would vanish
+        raise ConfigError(f"config {path}: key {twice!r} is given twice")
     for key, written in _mask_texts(root).items():
         set_key(raw, key, written)
     return raw
+
+
+def _repeated_key(node: yaml.Node | None, where: str = "") -> str | None:
+    """The dotted path of the first key a mapping gives twice, anywhere in the tree; None if none is."""
+    if isinstance(node, yaml.SequenceNode):
+        return next((k for i, v in enumerate(node.value) if (k := _repeated_key(v, f"{where}[{i}]"))), None)
+    if not isinstance(node, yaml.MappingNode):
+        return None
+    seen: set[object] = set()
+    for k, v in node.value:
+        name = f"{where}.{k.value}" if where else str(k.value)
+        if isinstance(k, yaml.ScalarNode) and k.value in seen:
+            return name
+        seen.add(k.value if isinstance(k, yaml.ScalarNode) else id(k))
+        if (deeper := _repeated_key(v, name)) is not None:
+            return deeper
+    return None
 
 
 def _mask_texts(root: yaml.Node | None) -> dict[str, str]:
@@ -385,6 +423,8 @@ def _check_data_paths(exp: Experiment, source: str) -> None:
         if isinstance(value, str) or value.file is not None:
             file = value if isinstance(value, str) else value.file
             where = f"data.{split}" if isinstance(value, str) else f"data.{split}.file"
+            if Path(str(file)).is_dir():
+                raise ConfigError(f"{source}: {where}: {file} is a folder, not an HDF5 file")
             if not Path(str(file)).is_file():
                 raise ConfigError(f"{source}: {where}: file not found: {file}")
         elif not (Path(str(value.lerobot)) / "meta" / "info.json").is_file():
@@ -460,10 +500,14 @@ def explain(err: ValidationError, source: str, overridden: set[str] = frozenset(
             f"; known keys: {', '.join(_fields_of(parent))}"
         return ConfigError(f"{source}: unknown key {dotted!r}{hint}")
     msg = e["msg"].removeprefix("Value error, ")
+    if e["type"] == "union_tag_not_found":  # pydantic's "Unable to extract tag using discriminator 'type'"
+        tag = e.get("ctx", {}).get("discriminator", "type").strip("'")
+        return ConfigError(f"{source}: {dotted}: needs a {tag!r} key naming its kind")
     if e["type"] == "missing":
         return ConfigError(f"{source}: {dotted}: missing")
-    if not dotted:
-        return ConfigError(f"{source}: {msg}")
+    if not dotted:  # a check across keys: the command line's where it names a key set there
+        named = any(re.search(rf"(?<![\w.]){re.escape(k)}(?![\w.])", msg) for k in overridden)
+        return ConfigError(f"{'command line' if named else source}: {msg}")
     got = e.get("input")
     shown_input = "" if isinstance(got, (dict, list)) else f" (got {got!r})"
     return ConfigError(f"{source}: {dotted}: {msg}{shown_input}")

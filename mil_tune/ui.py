@@ -10,6 +10,7 @@ no job execution): about 5 s and 0.5 GB, against 20+ s and ~3 GB for a plain `ml
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import signal
@@ -109,6 +110,17 @@ def stop(proc: subprocess.Popen) -> None:
             proc.wait()
 
 
+def port_number(text: str) -> int:
+    """--port: a TCP port, 1-65535."""
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{port} is not a port (1-65535)")
+    return port
+
+
 def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt  # SIGTERM too stops the server on the way out
 
@@ -119,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _interrupt)
     p = Parser(prog="python -m mil_tune.ui", description=(__doc__ or "").splitlines()[0])
     p.add_argument("run", nargs="?", help="a run (or comparison) directory; default: the newest under runs/")
-    p.add_argument("--port", type=int, default=5000, help="preferred port on 127.0.0.1 (default 5000)")
+    p.add_argument("--port", type=port_number, default=5000, help="preferred port on 127.0.0.1 (default 5000)")
     args = p.parse_args(argv)
     return guarded(lambda: serve(args.run, args.port), on_interrupt="", interrupt_code=0)
 

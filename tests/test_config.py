@@ -365,3 +365,30 @@ def test_an_unquoted_mask_in_a_file_stays_a_bit_string(tmp_path, bits):
     assert raw["search"]["mask"] == bits and raw["oracle_mask"] == bits
     assert raw["train"]["max_epochs"] == 8  # other keys: YAML's reading (octal)
     assert load_experiment(path).search.mask == bits
+
+
+def test_a_check_across_keys_blames_the_command_line_where_it_set_one_of_them(tmp_path):
+    assert _error(TOY, [("search.confidence", 1.0)]) == "command line: search.confidence 1.0 must lie in [0.5, 1)"
+    path = _write(tmp_path, "task: {name: toy}\ntrain: {max_epochs: 3, min_epochs: 5}\n")
+    assert _error(path) == f"{path}: train.min_epochs 5 is above train.max_epochs 3"
+    assert _error(TOY, [("train.max_epochs", 3), ("train.min_epochs", 50)]) == \
+        "command line: train.min_epochs 50 is above train.max_epochs 3"
+
+
+def test_a_key_given_twice_is_refused_not_the_last_one_kept(tmp_path):
+    path = _write(tmp_path, "task: {name: toy}\ntask: {name: trap}\n")
+    assert _error(path) == f"config {path}: key 'task' is given twice"
+    path = _write(tmp_path, "task: {name: toy}\nsearch:\n  eps: 1\n  rule: cyclic\n  eps: 2\n")
+    assert _error(path) == f"config {path}: key 'search.eps' is given twice"
+
+
+def test_an_unknown_split_and_a_repeated_method_are_refused():
+    assert "data: unknown split 'holdout'; a split is one of train, val, test" in _error(
+        TOY, [("task", None), ("data", {"train": "a.hdf5", "holdout": "b.hdf5"}), ("modalities", {"p": ["x"]})])
+    assert _error(TOY, [("compare.methods", ["MIL", "MIL"])]) == "command line: compare.methods lists MIL more than once"
+    assert _error(TOY, [("compare.methods", []), ("compare.searchers", [])]).endswith("nothing to compare")
+
+
+def test_a_union_member_without_its_tag_says_the_tag_is_missing():
+    assert _error(TOY, [("policy.encoders.rgb", {"channels": [8, 16]})]) == \
+        "command line: policy.encoders.rgb: needs a 'type' key naming its kind"

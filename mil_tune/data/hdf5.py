@@ -182,7 +182,10 @@ def _read_demo(where: str, g: h5py.Group, parts: _Parts) -> None:
         out.append(v)
     for k, out in parts.next_obs.items():
         if "next_obs" in g and k in g["next_obs"]:
-            out.append(np.asarray(g["next_obs"][k]))
+            nxt = np.asarray(g["next_obs"][k])
+            if len(nxt) != len(a):
+                raise DataError(f"{where}/next_obs/{k} has {len(nxt)} steps but actions has {len(a)}")
+            out.append(nxt)
         else:
             parts.has_next = False
     for k, out_extra in parts.extras.items():

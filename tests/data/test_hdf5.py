@@ -31,6 +31,16 @@ def test_an_episode_stacks_its_steps_and_ends_done():
     assert Demo.episode(rows, [np.ones(1)] * 3).next_obs is None
 
 
+def test_a_next_obs_of_another_length_than_its_demo_is_refused(tmp_path):
+    from mil_tune.data import load_dataset
+
+    path = write_config(tmp_path)
+    with h5py.File(tmp_path / "demos" / "val.hdf5", "a") as f:
+        f["data/demo_1/next_obs/eef_pos"] = np.zeros((3, 3), np.float32)  # the demo has 6 steps
+    with pytest.raises(MilTuneError, match=r"demo_1/next_obs/eef_pos has 3 steps but actions has 6"):
+        load_dataset(data_config_of(path), state_keys=["eef_pos"])
+
+
 def test_kinds_are_inferred_from_shape_and_dtype(tmp_path):
     cfg = data_config_of(write_config(tmp_path, train=demos(3, image=True), val=demos(2, image=True),
                                       modalities={"proprio": ["eef_pos"], "rgb": ["side_image"]}))
