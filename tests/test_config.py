@@ -385,7 +385,8 @@ def test_a_key_given_twice_is_refused_not_the_last_one_kept(tmp_path):
 def test_an_unknown_split_and_a_repeated_method_are_refused():
     assert "data: unknown split 'holdout'; a split is one of train, val, test" in _error(
         TOY, [("task", None), ("data", {"train": "a.hdf5", "holdout": "b.hdf5"}), ("modalities", {"p": ["x"]})])
-    assert _error(TOY, [("compare.methods", ["MIL", "MIL"])]) == "command line: compare.methods lists MIL more than once"
+    assert _error(TOY, [("compare.methods", ["MIL", "MIL"])]) == \
+        "command line: compare.methods lists MIL more than once"
     assert _error(TOY, [("compare.methods", []), ("compare.searchers", [])]).endswith("nothing to compare")
 
 

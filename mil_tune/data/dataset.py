@@ -77,9 +77,11 @@ def check_held_out(splits: Mapping[str, SplitSource]) -> None:
             shared = ids[later] & ids[other]
             if shared:
                 example = min(shared)[1]
+                elsewhere = ("other episodes (or another LeRobot dataset)" if isinstance(as_source(splits[later]),
+                             LeRobotSource) else "other demos (another file or filter key)")
                 raise DataError(f"the {later} split shares {len(shared)} of its {len(ids[later])} demos with the "
                                 f"{other} split (e.g. {example!r} of {describe_source(splits[later])}); it must be "
-                                f"held out: point it at other demos (another file or filter key)")
+                                f"held out: point it at {elsewhere}")
 
 
 def read_split(name: str, source: SplitSource, keys: tuple[str, ...], state_keys: tuple[str, ...],

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -142,13 +143,134 @@ def _read_info(name: str, root: Path) -> dict[str, Any]:
         raise DataError(f"{name} split: {path} is not valid JSON ({e})") from None
     if not isinstance(info, dict) or not isinstance(info.get("features"), dict):
         raise DataError(f"{name} split: {path} has no 'features' mapping")
-    version = str(info.get("codebase_version", "?"))
-    if not version.startswith(("v3", "v2")):
+    for feature, spec in info["features"].items():
+        if not isinstance(spec, dict):
+            raise DataError(f"{name} split: {path}: feature {feature!r} is {spec!r}, not a mapping (its dtype, "
+                            "shape and names)")
+    version = info.get("codebase_version")
+    if not version:
+        raise DataError(f"{name} split: {path} gives no 'codebase_version' (mil_tune reads LeRobot v3.0 and v2.x "
+                        'datasets, whose info.json names their version, e.g. "v3.0")')
+    if not str(version).startswith(("v3", "v2")):
         raise DataError(f"{name} split: {root} is a LeRobot {version} dataset; mil_tune reads v3.0 and v2.x "
                         "(convert it with lerobot's conversion scripts)")
-    if not float(info.get("fps") or 0) > 0:
-        raise DataError(f"{name} split: {path} gives no positive 'fps'")
+    _check_info_fields(name, path, info)
     return info
+
+
+def _is_number(value: Any) -> bool:
+    """A finite JSON number (not a boolean)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_info_fields(name: str, path: Path, info: dict[str, Any]) -> None:
+    """info.json's fps, chunk size and path templates, each what the reader takes it as."""
+    fps = info.get("fps")
+    if fps is None:
+        raise DataError(f"{name} split: {path} gives no positive 'fps'")
+    if not _is_number(fps) or fps <= 0:
+        raise DataError(f"{name} split: {path}: 'fps' must be a positive number (frames per second), not {fps!r}")
+    size = info.get("chunks_size")
+    if _is_v2(info) and size is not None and not (_is_number(size) and float(size).is_integer() and size > 0):
+        raise DataError(f"{name} split: {path}: 'chunks_size' must be a positive whole number (episodes per chunk "
+                        f"folder), not {size!r}")
+    for key in ("data_path", "video_path"):
+        template = info.get(key)
+        if template is not None and not isinstance(template, str):
+            raise DataError(f"{name} split: {path}: {key!r} must be a path template (a string), not {template!r}")
+
+
+INTEGER, NUMBER, NUMERIC = "integer", "number", "numeric"  # what a parquet column holds (see _parquet)
+MUST = {INTEGER: "must hold integers", NUMBER: "must hold numbers",
+        NUMERIC: "must be numeric (numbers, or lists of numbers)"}
+
+
+def _first_line(e: BaseException) -> str:
+    """An exception's message, cut to its first line (pyarrow's messages may paste a whole schema)."""
+    lines = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {lines[0]}" if lines else type(e).__name__
+
+
+def _present(what: str, path: Path) -> None:
+    """A file the dataset names must be there: one DataError naming it, otherwise."""
+    if not path.is_file():
+        raise DataError(f"{what} {path} is missing" + (" (a folder is there, not a file)" if path.is_dir() else ""))
+
+
+def _is_list(arrow_type: Any) -> bool:
+    import pyarrow as pa
+
+    return bool(pa.types.is_list(arrow_type) or pa.types.is_large_list(arrow_type)
+                or pa.types.is_fixed_size_list(arrow_type))
+
+
+def _leaf_type(arrow_type: Any) -> Any:
+    """The value type under any nesting of lists (a vector feature's, or a matrix's, numbers)."""
+    while _is_list(arrow_type):
+        arrow_type = arrow_type.value_type
+    return arrow_type
+
+
+def _holds(arrow_type: Any, kind: str | None) -> bool:
+    """Whether a column of `arrow_type` holds `kind` (INTEGER, NUMBER, NUMERIC; None: anything)."""
+    import pyarrow as pa
+
+    if kind is None:
+        return True
+    if kind == INTEGER:
+        return bool(pa.types.is_integer(arrow_type))
+    leaf = arrow_type if kind == NUMBER else _leaf_type(arrow_type)
+    return bool(pa.types.is_integer(leaf) or pa.types.is_floating(leaf) or pa.types.is_boolean(leaf))
+
+
+def _parquet(name: str, what: str, path: Path, columns: dict[str, str | None]) -> Any:
+    """The named columns of a parquet file of the dataset (`what` it is), each checked to be there, with no
+    nulls and holding its kind (see _holds). A missing or unreadable file, or a column that is missing or
+    wrong, is one DataError naming the file and the column."""
+    import pyarrow.parquet as pq
+
+    where = f"{name} split: {what} {path}"
+    _present(f"{name} split: {what}", path)
+    try:
+        names = pq.read_schema(path).names
+        table = pq.read_table(path, columns=[c for c in columns if c in names])
+    except (OSError, ValueError) as e:  # pyarrow's ArrowIOError is an OSError, its ArrowInvalid a ValueError
+        raise DataError(f"{where} is not a readable parquet file ({_first_line(e)})") from None
+    for column, kind in columns.items():
+        if column not in names:
+            raise DataError(f"{where} has no column {column!r}")
+        values = table[column]
+        if values.null_count:
+            raise DataError(f"{where}: column {column!r} is empty (null) in {values.null_count} of its "
+                            f"{len(values)} rows")
+        if not _holds(values.type, kind):
+            raise DataError(f"{where}: column {column!r} {MUST[str(kind)]}; it holds {values.type}")
+    return table
+
+
+def _by_index(name: str, rows: Iterable[tuple[str, dict[str, Any]]]) -> dict[int, dict[str, Any]]:
+    """Episode rows (each with where it was read) by their episode index, which each row has once, with a
+    length of 1 frame or more."""
+    out: dict[int, dict[str, Any]] = {}
+    for where, row in rows:
+        index, length = row["episode_index"], row["length"]
+        if index < 0 or length < 1:
+            raise DataError(f"{name} split: {where} gives episode {index} a length of {length}; an episode's index "
+                            "must be 0 or more and its length 1 or more")
+        if index in out:
+            raise DataError(f"{name} split: {where} lists episode {index} a second time")
+        out[index] = row
+    return out
+
+
+def _whole(name: str, where: str, row: dict[str, Any], key: str) -> int:
+    """An episode row's whole-number field (v2.x's episodes.jsonl)."""
+    if key not in row:
+        raise DataError(f"{name} split: {where} is not an episode's row (no {key!r})")
+    value = row[key]
+    if not (_is_number(value) and float(value).is_integer()):
+        raise DataError(f"{name} split: {where} is not an episode's row ({key!r} is {value!r}, not a whole number)")
+    return int(value)
 
 
 def _read_episodes_jsonl(name: str, root: Path) -> dict[int, dict[str, Any]]:
@@ -158,40 +280,40 @@ def _read_episodes_jsonl(name: str, root: Path) -> dict[int, dict[str, Any]]:
         lines = path.read_text().splitlines()
     except OSError:
         raise DataError(f"{name} split: {root} has no episodes (meta/episodes.jsonl)") from None
-    rows: dict[int, dict[str, Any]] = {}
+    except ValueError as e:  # not UTF-8 text
+        raise DataError(f"{name} split: {path} is not a text file of JSON lines ({e})") from None
+    rows: list[tuple[str, dict[str, Any]]] = []
     for number, line in enumerate(lines, 1):
         if not line.strip():
             continue
+        where = f"{path} line {number}"
         try:
             row = json.loads(line)
-            index = int(row["episode_index"])
-            rows[index] = {"episode_index": index, "length": int(row["length"])}
-        except (ValueError, TypeError, KeyError) as e:
-            raise DataError(f"{name} split: {path} line {number} is not an episode's row "
-                            f"({type(e).__name__}: {e})") from None
+        except ValueError as e:
+            raise DataError(f"{name} split: {where} is not an episode's row (not JSON: {e})") from None
+        if not isinstance(row, dict):
+            raise DataError(f"{name} split: {where} is not an episode's row (a JSON object with its episode_index "
+                            "and length)")
+        rows.append((where, {key: _whole(name, where, row, key) for key in ("episode_index", "length")}))
     if not rows:
         raise DataError(f"{name} split: {path} lists no episodes")
-    return rows
+    return _by_index(name, rows)
 
 
-def _read_episodes(name: str, root: Path, features: Iterable[str]) -> dict[int, dict[str, Any]]:
-    """v3.0: the rows of meta/episodes/*/*.parquet that locate each episode's frames, by episode index."""
-    import pyarrow.parquet as pq
-
+def _read_episodes(name: str, root: Path, features: dict[str, dict[str, Any]]) -> dict[int, dict[str, Any]]:
+    """v3.0: the rows of meta/episodes/*/*.parquet that locate each episode's frames (and each video
+    feature's), by episode index."""
     files = sorted((root / "meta" / "episodes").glob("*/*.parquet"))
     if not files:
         raise DataError(f"{name} split: {root} has no episodes (meta/episodes/*/*.parquet)")
-    wanted = {"episode_index", "length", "data/chunk_index", "data/file_index"}
-    wanted |= {f"videos/{f}/{c}" for f in features for c in ("chunk_index", "file_index", "from_timestamp")}
-    rows: dict[int, dict[str, Any]] = {}
-    for f in files:
-        try:
-            schema = pq.read_schema(f)
-            table = pq.read_table(f, columns=[c for c in schema.names if c in wanted])
-        except (OSError, ValueError) as e:
-            raise DataError(f"{name} split: {f} is not a readable parquet file ({e})") from None
-        rows.update({int(r["episode_index"]): r for r in table.to_pylist()})
-    return rows
+    columns: dict[str, str | None] = {c: INTEGER for c in ("episode_index", "length", "data/chunk_index",
+                                                           "data/file_index")}
+    for feature, spec in features.items():
+        if spec.get("dtype") == "video":
+            columns |= {f"videos/{feature}/chunk_index": INTEGER, f"videos/{feature}/file_index": INTEGER,
+                        f"videos/{feature}/from_timestamp": NUMBER}
+    return _by_index(name, ((str(f), row) for f in files
+                            for row in _parquet(name, "LeRobot episodes file", f, columns).to_pylist()))
 
 
 def _meta(name: str, source: LeRobotSource) -> _Meta:
@@ -257,34 +379,47 @@ def _resolve_keys(name: str, meta: _Meta, keys: Sequence[str]) -> list[tuple[Obs
     return out
 
 
-def _frames_table(name: str, meta: _Meta, episodes: list[int], columns: list[str]) -> tuple[Any, list[Path]]:
-    """The frames of `episodes` from their data files, ordered by episode and frame index."""
+def _frames_table(name: str, meta: _Meta, episodes: list[int], columns: dict[str, str | None]) -> tuple[
+        Any, list[Path]]:
+    """The frames of `episodes` from their data files (`columns` of them, each checked: see _parquet),
+    ordered by episode and frame index."""
     import pyarrow as pa
     import pyarrow.compute as pc
-    import pyarrow.parquet as pq
 
     files = sorted({meta.data_file(meta.episodes[e]) for e in episodes})
     tables = []
     for f in files:
-        try:
-            table = pq.read_table(f, columns=columns)
-        except (OSError, ValueError, KeyError) as e:
-            raise DataError(f"{name} split: {f} is not a readable LeRobot data file ({e})") from None
+        table = _parquet(name, "LeRobot data file", f, columns)
         tables.append(table.filter(pc.is_in(table["episode_index"], value_set=pa.array(episodes, pa.int64()))))
-    table = pa.concat_tables(tables)
+    try:
+        table = pa.concat_tables(tables, promote_options="permissive")
+    except pa.ArrowException as e:
+        raise DataError(f"{name} split: the LeRobot data files {files[0]} ... {files[-1]} disagree on their columns' "
+                        f"types ({_first_line(e)})") from None
     return table.sort_by([("episode_index", "ascending"), ("frame_index", "ascending")]), files
 
 
 def _numeric(name: str, column: Any, feature: str, rows: int) -> np.ndarray:
-    """A numeric feature's column as float32 (rows, D)."""
-    import pyarrow as pa
-
-    col = column.combine_chunks()
-    flat = col.flatten() if pa.types.is_list(col.type) or pa.types.is_fixed_size_list(col.type) else col
+    """A numeric feature's column (numbers, or lists of them, nested for a matrix) as float32 (rows, D)."""
+    flat = column.combine_chunks()
+    while _is_list(flat.type):
+        flat = flat.flatten()
     values = np.asarray(flat.to_numpy(zero_copy_only=False), dtype=np.float32)
     if rows == 0 or values.size % rows:
         raise DataError(f"{name} split: feature {feature!r} has rows of different lengths")
     return values.reshape(rows, -1)
+
+
+def _image_source(root: Path, cell: Any) -> Any:
+    """An image cell's PNG/JPEG bytes (as a file object) or the file it names under the root; None where it
+    holds neither."""
+    if isinstance(cell, bytes):
+        return io.BytesIO(cell)
+    if not isinstance(cell, dict):
+        return None
+    if isinstance(cell.get("bytes"), bytes) and cell["bytes"]:
+        return io.BytesIO(cell["bytes"])
+    return root / cell["path"] if isinstance(cell.get("path"), str) and cell["path"] else None
 
 
 def _images(name: str, root: Path, column: Any, feature: str) -> np.ndarray:
@@ -293,12 +428,14 @@ def _images(name: str, root: Path, column: Any, feature: str) -> np.ndarray:
 
     frames = []
     for cell in column.to_pylist():
-        blob = (cell or {}).get("bytes")
+        source = _image_source(root, cell)
+        if source is None:
+            raise DataError(f"{name} split: feature {feature!r} holds a value that is no image (expected PNG/JPEG "
+                            f"bytes or a path): {repr(cell)[:80]}")
         try:
-            source: Any = io.BytesIO(blob) if blob else root / str((cell or {}).get("path"))
             with Image.open(source) as img:
                 frames.append(np.asarray(img.convert("RGB")))
-        except (OSError, UnidentifiedImageError) as e:
+        except (OSError, UnidentifiedImageError, Image.DecompressionBombError) as e:
             raise DataError(f"{name} split: feature {feature!r} holds an unreadable image ({e})") from None
     if len({f.shape for f in frames}) > 1:
         raise DataError(f"{name} split: feature {feature!r} has images of different sizes")
@@ -309,6 +446,7 @@ def _decode(name: str, path: Path, wanted: set[int], fps: float) -> dict[int, np
     """The frames of a video whose numbers (time x fps, rounded) are in `wanted`, as uint8 HxWx3."""
     import av
 
+    _present(f"{name} split: video", path)
     frames: dict[int, np.ndarray] = {}
     last = max(wanted)
     try:
@@ -322,7 +460,7 @@ def _decode(name: str, path: Path, wanted: set[int], fps: float) -> dict[int, np
                     frames[number] = frame.to_ndarray(format="rgb24")
                 if number >= last:
                     break
-    except (OSError, av.FFmpegError, IndexError) as e:
+    except (OSError, av.FFmpegError, IndexError, ValueError) as e:
         raise DataError(f"{name} split: video {path} is unreadable ({type(e).__name__}: {e})") from None
     return frames
 
@@ -370,6 +508,15 @@ def _obs(name: str, meta: _Meta, keys: list[tuple[ObsKey, list[int] | None]], ta
     return obs, videos
 
 
+def _data_columns(features: dict[str, dict[str, Any]], keys: list[tuple[ObsKey, list[int] | None]]) -> dict[
+        str, str | None]:
+    """The data files' columns a split reads, with what each must hold: the obs keys' features (not the
+    videos, which are files of their own), the actions, and each frame's episode, number and time."""
+    columns: dict[str, str | None] = {ok.feature: None if features[ok.feature].get("dtype") == "image" else NUMERIC
+                                      for ok, _ in keys if features[ok.feature].get("dtype") != "video"}
+    return {**columns, ACTION: NUMERIC, "episode_index": INTEGER, "frame_index": INTEGER, "timestamp": NUMBER}
+
+
 def read_lerobot_split(name: str, source: LeRobotSource, keys: Sequence[str]) -> Split:
     """One split: the chosen episodes' frames, the obs keys (features or named components) and the
     ``action`` feature, with the episode boundaries."""
@@ -379,9 +526,7 @@ def read_lerobot_split(name: str, source: LeRobotSource, keys: Sequence[str]) ->
     features = meta.features
     if ACTION not in features:
         raise DataError(f"{name} split: {source.root} has no {ACTION!r} feature (features: {', '.join(features)})")
-    data_columns = {ok.feature for ok, _ in resolved if features[ok.feature].get("dtype") != "video"}
-    columns = sorted(data_columns | {ACTION, "episode_index", "frame_index", "timestamp"})
-    table, data_files = _frames_table(name, meta, episodes, columns)
+    table, data_files = _frames_table(name, meta, episodes, _data_columns(features, resolved))
     lengths = np.asarray([int(np.sum(table["episode_index"].to_numpy() == e)) for e in episodes], np.int64)
     for e, n in zip(episodes, lengths):
         if n != int(meta.episodes[e]["length"]) or n == 0:

@@ -6,9 +6,13 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 import yaml
 
@@ -89,7 +93,7 @@ def test_a_v21_dataset_with_a_broken_episode_list_or_file_says_which(reach_v21, 
         read_lerobot_split("train", LeRobotSource(root), KEYS)
     episodes.write_text("\n".join(lines) + "\n")
     (root / "data" / "chunk-000" / "episode_000004.parquet").unlink()
-    with pytest.raises(DataError, match="episode_000004.parquet is not a readable LeRobot data file"):
+    with pytest.raises(DataError, match="LeRobot data file .*episode_000004.parquet is missing"):
         read_lerobot_split("train", LeRobotSource(root), KEYS)
     assert read_lerobot_split("train", LeRobotSource(root, (0, 1)), KEYS).num_demos == 2  # the others still read
 
@@ -208,3 +212,141 @@ def test_errors_are_data_or_config_errors(copy_of, tmp_path):
     with pytest.raises(ConfigError, match="not a LeRobot dataset"):
         dataset_of(_bad_case("no_dataset", copy_of, tmp_path))
 
+
+
+def _edit_table(path: Path, edit: Callable[[pa.Table], pa.Table]) -> None:
+    """Rewrite a parquet file with `edit` (a pyarrow Table -> Table) applied."""
+    pq.write_table(edit(pq.read_table(path)), path)
+
+
+def _set_column(name: str, values: list[Any] | Callable[[list[Any]], list[Any]],
+                type_: pa.DataType | None = None) -> Callable[[pa.Table], pa.Table]:
+    """An edit replacing column `name` with `values` (a list, or a function of the old list)."""
+    def edit(table: pa.Table) -> pa.Table:
+        new = values(table[name].to_pylist()) if callable(values) else values
+        return table.set_column(table.schema.get_field_index(name), name, pa.array(new, type_))
+    return edit
+
+
+def _edit_jsonl_line(root: Path, number: int, line: str) -> None:
+    path = root / "meta" / "episodes.jsonl"
+    lines = path.read_text().splitlines()
+    lines[number - 1] = line
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _corrupt_v30(case: str, root: Path, files: dict[str, Path]) -> None:
+    """One thing wrong in a copy of the v3.0 dataset."""
+    info = json.loads(files["info"].read_text())
+    column = {"ep_no_episode_index": "episode_index", "ep_no_length": "length", "ep_no_chunk": "data/chunk_index",
+              "ep_no_video_start": "videos/observation.images.top/from_timestamp"}
+    edits = {
+        "info_fps_string": lambda: _edit_info(root, fps="fast"),
+        "info_fps_infinite": lambda: _edit_info(root, fps=float("inf")),
+        "info_feature_not_dict": lambda: _edit_info(root, features={**info["features"], "observation.state": 5}),
+        "no_version": lambda: _edit_info(root, codebase_version=None),
+        "info_template_not_text": lambda: _edit_info(root, data_path=5),
+        "ep_index_null": lambda: _edit_table(files["episodes"], _set_column("episode_index", lambda v: [None, *v[1:]],
+                                                                            pa.int64())),
+        "ep_index_float": lambda: _edit_table(files["episodes"], _set_column("episode_index",
+                                                                             lambda v: [float(i) for i in v])),
+        "ep_index_twice": lambda: _edit_table(files["episodes"], _set_column("episode_index",
+                                                                             lambda v: [v[0], v[0], *v[2:]])),
+        "ep_length_zero": lambda: _edit_table(files["episodes"], _set_column("length", lambda v: [v[0], 0, *v[2:]])),
+        "ep_not_parquet": lambda: files["episodes"].write_bytes(b"PAR1 not really"),
+        "data_action_strings": lambda: _edit_table(files["data"], _set_column("action", lambda v: [str(a) for a in v])),
+        "data_action_null": lambda: _edit_table(files["data"], _set_column("action", lambda v: [None, *v[1:]])),
+        "data_no_timestamp": lambda: _edit_table(files["data"], lambda t: t.drop_columns(["timestamp"])),
+        "data_no_action": lambda: _edit_table(files["data"], lambda t: t.drop_columns(["action"])),
+        "data_image_not_image": lambda: _edit_table(files["data"], _set_column("observation.images.side",
+                                                                               lambda v: ["a picture"] * len(v))),
+        "missing_data_file": lambda: files["data"].unlink(),
+        "missing_video": lambda: files["video"].unlink(),
+    }
+    if case in column:
+        _edit_table(files["episodes"], lambda t: t.drop_columns([column[case]]))
+    else:
+        edits[case]()
+
+
+def _corrupt_v21(case: str, root: Path, files: dict[str, Path]) -> None:
+    """One thing wrong in a copy of the v2.1 dataset (line 3 of episodes.jsonl is episode 2's)."""
+    if case == "v21_row_not_json":
+        _edit_jsonl_line(root, 3, "{episode_index: 2")
+    elif case == "v21_row_not_object":
+        _edit_jsonl_line(root, 3, "[2, 8]")
+    elif case in ("v21_length_null", "v21_length_text"):
+        length = None if case == "v21_length_null" else "8"
+        _edit_jsonl_line(root, 3, json.dumps({"episode_index": 2, "length": length}))
+    elif case == "v21_index_twice":
+        _edit_jsonl_line(root, 3, json.dumps({"episode_index": 1, "length": 8}))
+    elif case == "v21_not_text":
+        files["jsonl"].write_bytes(b"\x80\x81\x82\n")
+    elif case == "v21_chunks_size_text":
+        _edit_info(root, chunks_size="big")
+    elif case == "v21_missing_video":
+        files["video"].unlink()
+
+
+CORRUPT = [  # (what is wrong, what the one line says: {info}, {episodes}, {data}, {video}, {jsonl} name the files)
+    ("info_fps_string", "{info}: 'fps' must be a positive number (frames per second), not 'fast'"),
+    ("info_fps_infinite", "{info}: 'fps' must be a positive number (frames per second), not inf"),
+    ("info_feature_not_dict", "{info}: feature 'observation.state' is 5, not a mapping (its dtype, shape and names)"),
+    ("no_version", "{info} gives no 'codebase_version'"),
+    ("info_template_not_text", "{info}: 'data_path' must be a path template (a string), not 5"),
+    ("ep_no_episode_index", "LeRobot episodes file {episodes} has no column 'episode_index'"),
+    ("ep_no_length", "LeRobot episodes file {episodes} has no column 'length'"),
+    ("ep_no_chunk", "LeRobot episodes file {episodes} has no column 'data/chunk_index'"),
+    ("ep_no_video_start", "{episodes} has no column 'videos/observation.images.top/from_timestamp'"),
+    ("ep_index_null", "{episodes}: column 'episode_index' is empty (null) in 1 of its 9 rows"),
+    ("ep_index_float", "{episodes}: column 'episode_index' must hold integers; it holds double"),
+    ("ep_index_twice", "{episodes} lists episode 0 a second time"),
+    ("ep_length_zero", "{episodes} gives episode 1 a length of 0; an episode's index must be 0 or more and its "
+                       "length 1 or more"),
+    ("ep_not_parquet", "LeRobot episodes file {episodes} is not a readable parquet file ("),
+    ("data_action_strings", "LeRobot data file {data}: column 'action' must be numeric (numbers, or lists of "
+                            "numbers); it holds string"),
+    ("data_action_null", "{data}: column 'action' is empty (null) in 1 of its 72 rows"),
+    ("data_no_timestamp", "LeRobot data file {data} has no column 'timestamp'"),
+    ("data_no_action", "LeRobot data file {data} has no column 'action'"),
+    ("data_image_not_image", "feature 'observation.images.side' holds a value that is no image (expected PNG/JPEG "
+                             "bytes or a path): 'a picture'"),
+    ("missing_data_file", "LeRobot data file {data} is missing"),
+    ("missing_video", "video {video} is missing"),
+    ("v21_row_not_json", "{jsonl} line 3 is not an episode's row (not JSON: "),
+    ("v21_row_not_object", "{jsonl} line 3 is not an episode's row (a JSON object with its episode_index and length)"),
+    ("v21_length_null", "{jsonl} line 3 is not an episode's row ('length' is None, not a whole number)"),
+    ("v21_length_text", "{jsonl} line 3 is not an episode's row ('length' is '8', not a whole number)"),
+    ("v21_index_twice", "{jsonl} line 3 lists episode 1 a second time"),
+    ("v21_not_text", "{jsonl} is not a text file of JSON lines ("),
+    ("v21_chunks_size_text", "{info}: 'chunks_size' must be a positive whole number (episodes per chunk folder), "
+                             "not 'big'"),
+    ("v21_missing_video", "video {video} is missing"),
+]
+
+
+@pytest.mark.parametrize("case, message", CORRUPT, ids=[c[0] for c in CORRUPT])
+def test_a_malformed_dataset_is_one_data_error_naming_the_file_and_the_problem(
+        case: str, message: str, reach: Path, reach_v21: Path, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    root = tmp_path / "datasets" / "reach"
+    shutil.copytree(reach_v21 if case.startswith("v21_") else reach, root)
+    first = "chunk-000/episode_000000" if case.startswith("v21_") else "chunk-000/file-000"
+    files = {"info": root / "meta" / "info.json", "jsonl": root / "meta" / "episodes.jsonl",
+             "episodes": root / "meta" / "episodes" / f"{first}.parquet", "data": root / "data" / f"{first}.parquet",
+             "video": (root / "videos" / "chunk-000" / "observation.images.top" / "episode_000000.mp4"
+                       if case.startswith("v21_") else root / "videos" / "observation.images.top" / f"{first}.mp4")}
+    assert all(files[k].is_file() for k in (("info", "jsonl", "data", "video") if case.startswith("v21_")
+                                             else ("info", "episodes", "data", "video")))
+    (_corrupt_v21 if case.startswith("v21_") else _corrupt_v30)(case, root, files)
+    expected = message.format(**{k: str(v) for k, v in files.items()})
+    with pytest.raises(DataError) as caught:
+        read_lerobot_split("train", LeRobotSource(root), KEYS)
+    assert expected in str(caught.value) and len(str(caught.value).splitlines()) == 1, str(caught.value)
+    mods = {**yaml.safe_load(readme_yaml(LEROBOT))["modalities"], "side_camera": ["observation.images.side"]}
+    config = _readme_config(tmp_path, modalities=mods)
+    out = tmp_path / "out"
+    code = main(["--config", str(config), "--output", str(out), "--cache", str(tmp_path / "cache")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and expected in err, err
+    assert not out.exists() and not (tmp_path / "cache").exists()
