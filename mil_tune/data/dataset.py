@@ -98,6 +98,14 @@ def read_split(name: str, source: SplitSource, keys: tuple[str, ...], state_keys
 MAX_ABS = 1e18  # beyond this, squares overflow float32 (the policy's inputs and losses): a unit mistake
 
 
+def _first_bad_step(split: Split, values: np.ndarray) -> str:
+    """Where the first non-finite row is: its demo's name and the step in it."""
+    row = int(np.argmax(~np.isfinite(values.reshape(len(values), -1)).all(axis=1)))
+    demo = int(np.searchsorted(split.starts, row, side="right")) - 1
+    name = split.demos[demo] if demo < len(split.demos) else f"demo {demo}"
+    return f"first in {name}, step {row - int(split.starts[demo])}"
+
+
 def _check_values(split: Split) -> None:
     """Finite, and small enough that the normaliser's and the losses' squares stay finite."""
     groups = [("actions", {"": split.actions}), ("obs", split.obs), ("next_obs", split.next_obs)]
@@ -107,7 +115,8 @@ def _check_values(split: Split) -> None:
                 continue
             where = f"{group}/{k}" if k else group
             if not np.isfinite(v).all():
-                raise DataError(f"{split.name} split: {split.path}: {where} contains NaN or inf")
+                raise DataError(f"{split.name} split: {split.path}: {where} contains NaN or inf "
+                                f"({_first_bad_step(split, v)})")
             peak = float(np.abs(v).max())
             if peak > MAX_ABS:
                 raise DataError(f"{split.name} split: {split.path}: {where} has values up to {peak:.3g}; beyond "

@@ -55,7 +55,7 @@ def test_write_is_atomic_no_temp_left(tmp_path):
 @pytest.mark.parametrize("case, message", [
     ("missing_key", "lacks obs key 'gripper'"),
     ("shapes_disagree", "shapes/dtypes that disagree across demos"),
-    ("nan", "contains NaN or inf"),
+    ("nan", "obs/eef_pos contains NaN or inf (first in demo_0, step 2)"),
     ("empty", "holds no demonstrations"),
     ("corrupt", "is not a readable HDF5 file"),
     ("missing_file", "file not found"),
