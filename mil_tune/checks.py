@@ -16,9 +16,13 @@ import sys
 import urllib.error
 import urllib.request
 from pathlib import Path
+from typing import TYPE_CHECKING
 from urllib.parse import urlparse
 
 from mil_tune.errors import ConfigError
+
+if TYPE_CHECKING:
+    from mil_tune.config import Experiment
 
 
 def sqlite_file(uri: str) -> Path | None:
@@ -148,6 +152,17 @@ def check_local_gpus(address: str | None, wanted: float | None) -> None:
     check_gpus(wanted, {"GPU": float(torch.cuda.device_count())})
 
 
+def preflight(exp: Experiment, output: Path) -> None:
+    """Every check of the machine and the services a search in `output` needs, each one line: run before the
+    modules that start Ray and MLflow are imported (seconds), and again as the search opens."""
+    check_output(output)
+    check_tracking(exp.tracking.uri)
+    check_address(exp.resources.address)
+    check_local_cpus(exp.resources.address, exp.resources.cpus_per_trial)
+    check_local_gpus(exp.resources.address, exp.resources.gpus_per_trial)
+    check_store_path(exp.store.path if exp.store.enabled else None)
+
+
 def check_local_cpus(address: str | None, wanted: float) -> None:
     """Before anything starts: a trial that asks for more CPUs than this machine has would wait for ever."""
     if not address:
@@ -169,4 +184,4 @@ def check_gpus(wanted: float, cluster: dict[str, float]) -> None:
 
 
 __all__ = ["RAY_CONNECT_ENV", "check_address", "check_cpus", "check_gpus", "check_local_cpus", "check_local_gpus",
-           "check_output", "check_store_path", "check_tracking", "is_loopback", "ray_environment"]
+           "check_output", "check_store_path", "check_tracking", "is_loopback", "preflight", "ray_environment"]

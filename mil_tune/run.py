@@ -130,10 +130,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
 
     def body() -> int:
-        from mil_tune.checks import ray_environment
+        from mil_tune.checks import preflight, ray_environment
+        from mil_tune.pipeline.rundir import locate_run
 
         exp, opts = experiment_from_args(args)
         ray_environment(exp.resources.address)  # before ray is imported
+        preflight(exp, locate_run(exp, opts).path)  # before what imports Ray and MLflow: bad input in seconds
         from mil_tune.pipeline import run_search
 
         return 0 if run_search(exp, opts) is not None else 130  # interrupted: resumable

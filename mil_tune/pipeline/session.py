@@ -20,14 +20,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from mil_tune.checks import (
-    check_address,
-    check_local_cpus,
-    check_local_gpus,
-    check_output,
-    check_store_path,
-    check_tracking,
-)
+from mil_tune.checks import preflight
 from mil_tune.config import Experiment
 from mil_tune.masks import Mask
 from mil_tune.pipeline import tuner
@@ -143,12 +136,7 @@ def open_session(exp: Experiment, opts: RunOptions, nested_in: str | None = None
     """Open the phases that precede the Tuner, and close what they opened when the block ends."""
     started = time.time()  # the wall time counts the data (synthesis, forward model) too
     run = locate_run(exp, opts)
-    check_output(run.path)
-    check_tracking(exp.tracking.uri)
-    check_address(exp.resources.address)
-    check_local_cpus(exp.resources.address, exp.resources.cpus_per_trial)
-    check_local_gpus(exp.resources.address, exp.resources.gpus_per_trial)
-    check_store_path(exp.store.path if exp.store.enabled else None)
+    preflight(exp, run.path)
     marks = [time.perf_counter()]
 
     def lap() -> float:  # seconds since the last lap
