@@ -111,13 +111,13 @@ def stop(proc: subprocess.Popen) -> None:
 
 
 def port_number(text: str) -> int:
-    """--port: a TCP port, 1-65535."""
+    """--port: a TCP port, 0-65535 (0: any free one)."""
     try:
         port = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
-    if not 1 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"{port} is not a port (1-65535)")
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{port} is not a port (0-65535; 0: any free one)")
     return port
 
 

@@ -107,7 +107,8 @@ def test_ui_through_python_dash_m_mil_tune(tmp_path):
     bare = _python("-m", "mil_tune", cwd=tmp_path)
     assert bare.returncode == 2 and bare.stderr.startswith("mil_tune: error: no command given")
     port = _python("-m", "mil_tune", "ui", str(tmp_path), "--port", "99999", cwd=tmp_path)
-    assert port.returncode == 2 and port.stderr == "mil_tune: error: argument --port: 99999 is not a port (1-65535)\n"
+    assert port.returncode == 2
+    assert port.stderr == "mil_tune: error: argument --port: 99999 is not a port (0-65535; 0: any free one)\n"
 
 
 def test_the_dispatcher_imports_no_command_until_one_runs(tmp_path):
