@@ -170,17 +170,19 @@ def check_local_cpus(address: str | None, wanted: float) -> None:
 
 
 def check_cpus(wanted: float, cluster: dict[str, float]) -> None:
-    have = float(cluster.get("CPU", 0.0))
-    if wanted > have + 1e-9:
-        raise ConfigError(f"resources.cpus_per_trial {wanted:g}: Ray sees {have:g} CPUs, so no trial could start "
-                          "(on an autoscaling cluster, start a node that large first)")
+    _check_fits("CPU", "cpus_per_trial", wanted, cluster, "a node that large")
 
 
 def check_gpus(wanted: float, cluster: dict[str, float]) -> None:
-    have = float(cluster.get("GPU", 0.0))
-    if wanted > 0 and have < wanted:
-        raise ConfigError(f"resources.gpus_per_trial {wanted:g}: Ray sees {have:g} GPUs, so no trial could start "
-                          "(on an autoscaling cluster, start a GPU node first)")
+    _check_fits("GPU", "gpus_per_trial", wanted, cluster, "a GPU node")
+
+
+def _check_fits(kind: str, field: str, wanted: float, cluster: dict[str, float], node: str) -> None:
+    """A trial asking for more of `kind` than Ray sees would wait for ever: one line instead."""
+    have = float(cluster.get(kind, 0.0))
+    if wanted > 0 and wanted > have + 1e-9:
+        raise ConfigError(f"resources.{field} {wanted:g}: Ray sees {have:g} {kind}s, so no trial could start "
+                          f"(on an autoscaling cluster, start {node} first)")
 
 
 __all__ = ["RAY_CONNECT_ENV", "check_address", "check_cpus", "check_gpus", "check_local_cpus", "check_local_gpus",
