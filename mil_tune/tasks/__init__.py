@@ -10,7 +10,7 @@ import importlib
 from typing import Any
 
 from mil_tune.errors import ConfigError
-from mil_tune.tasks.base import SUCCESS, Controller, EvalResult, Metric, Task
+from mil_tune.tasks.base import SUCCESS, Controller, Episode, EvalResult, Metric, Task, episode_chunks
 
 TASKS: dict[str, str] = {
     "bookshelf": "mil_tune.tasks.bookshelf:BookshelfReach",
@@ -36,5 +36,5 @@ def get_task(name: str, **options: Any) -> Task:
     return task_class(name)(**options)
 
 
-__all__ = ["DEFAULT_TASK", "SUCCESS", "TASKS", "Controller", "EvalResult", "Metric", "Task", "get_task",
-           "task_class"]
+__all__ = ["DEFAULT_TASK", "SUCCESS", "TASKS", "Controller", "Episode", "EvalResult", "Metric", "Task",
+           "episode_chunks", "get_task", "task_class"]

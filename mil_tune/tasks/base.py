@@ -4,10 +4,10 @@ closed-loop in its test environment. Data are cached by (task, options, seed).
 A new task is one module plus one YAML file (see the README, "Adding a task"): a `Task` subclass with a
 `name`, an `Options` dataclass (decorated with `mil_tune.fields.spec`, so bad options are refused with
 their key), the proprioceptive `state_keys` of the dynamics loss, its test `metric`, `data_config`,
-`evaluate`, and the one demo a `DemoJob` names (`make_demo`). The template here does the rest: split seeds,
-split paths, and the synthesis loop (one job per demo, in worker processes, written split by split), so
-the same seed gives the same bytes whatever the worker count. Everything else about the experiment
-(policy, training, validation, search) lives in `configs/<name>.yaml`.
+`run_episodes` (or `evaluate`), and the one demo a `DemoJob` names (`make_demo`). The template here does
+the rest: split seeds, split paths, the test's summary, and the synthesis loop (one job per demo, in worker
+processes, written split by split), so the same seed gives the same bytes whatever the worker count.
+Everything else about the experiment (policy, training, validation, search) lives in `configs/<name>.yaml`.
 """
 
 from __future__ import annotations
@@ -111,6 +111,24 @@ class EvalResult:
         return out
 
 
+@dataclass(frozen=True)
+class Episode:
+    """One closed-loop episode's outcome. `group` names the count it adds to (Bookshelf's section, Can's
+    colour); each of `measures` is averaged over the episodes into the result's details under its key."""
+
+    success: bool
+    ret: float | None = None
+    group: str | None = None
+    measures: Mapping[str, float] = field(default_factory=dict)
+
+
+def episode_chunks(episodes: int, parts: int) -> list[range]:
+    """`range(episodes)` cut into at most `parts` contiguous, near-equal chunks, in order."""
+    parts = max(1, min(parts, episodes))
+    bounds = [round(k * episodes / parts) for k in range(parts + 1)]
+    return [range(a, b) for a, b in zip(bounds, bounds[1:]) if b > a]
+
+
 class Task(abc.ABC):
     """A synthetic task. Subclasses set `name`, an `Options` dataclass, `data_config`, `evaluate`, and
     `make_demo` (one demo per job), or `split_demos` where a split's demos share one generator."""
@@ -126,6 +144,10 @@ class Task(abc.ABC):
     pool_start: ClassVar[Literal["fork", "spawn"]] = "fork"  # "spawn" where this process may have rendered
     pool_chunksize: ClassVar[int] = 1  # demo jobs per worker hand-out: more where a demo is quick
     simulators: ClassVar[tuple[Simulator, ...]] = ()  # what it imports; checked when the task is built
+    # Set where episode i depends on i alone (its start from its own draws, a full reset): `run_episodes`
+    # then takes any chunk of a test, so chunks run on several workers and merge to the same result.
+    episodes_apart: ClassVar[bool] = False
+    episode_groups: ClassVar[tuple[str, tuple[str, ...]] | None] = None  # (details key, groups) of `Episode.group`
 
     def __init__(self, **options: Any) -> None:
         fields = {f.name for f in dataclasses.fields(self.Options)}
@@ -145,9 +167,30 @@ class Task(abc.ABC):
     def data_config(self, root: Path) -> DataConfig:
         """Modalities, validation loss and oracle mask, with split files under `root` (`split_paths`)."""
 
-    @abc.abstractmethod
     def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
-        """Roll the controller out closed-loop for `episodes` episodes in environment `env` ('test' or 'val')."""
+        """Roll the controller out closed-loop for `episodes` episodes in environment `env` ('test' or 'val').
+        A task implements `run_episodes` (its episodes apart), or overrides this where its episodes share a
+        random stream."""
+        return self.summarize(self.run_episodes(controller, seed, env, range(episodes)))
+
+    def run_episodes(self, controller: Controller, seed: int, env: str, indices: range) -> list[Episode]:
+        """Episodes `indices` of the test of `evaluate(controller, seed, len, env)`, the same whichever chunk
+        they are run in (see `episodes_apart`)."""
+        raise NotImplementedError(f"task {self.name!r} overrides evaluate: its episodes share a random stream")
+
+    def summarize(self, episodes: Sequence[Episode]) -> EvalResult:
+        """The result of these episodes: success rate, mean return, group counts and mean measures."""
+        n = len(episodes)
+        details: dict[str, Any] = {}
+        if self.episode_groups is not None:
+            key, groups = self.episode_groups
+            details[key] = {g: [sum(e.success for e in episodes if e.group == g),
+                                sum(e.group == g for e in episodes)] for g in groups}
+        for k in episodes[0].measures if episodes else ():
+            details[k] = float(np.mean([e.measures[k] for e in episodes]))
+        returns = [e.ret for e in episodes if e.ret is not None]
+        mean_return = float(np.mean(returns)) if returns and len(returns) == n else None
+        return EvalResult(sum(e.success for e in episodes) / n, n, details, mean_return=mean_return)
 
     # --- the template: seeds, paths, synthesis -------------------------------------------------------------
     def split_paths(self, root: Path) -> dict[str, Path]:

@@ -44,7 +44,7 @@ import numpy as np
 
 from mil_tune.data import DataConfig, Demo, Modality
 from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
-from mil_tune.tasks.base import Controller, DemoJob, EvalResult, Task
+from mil_tune.tasks.base import Controller, DemoJob, Episode, Task
 from mil_tune.tasks.simulators import PYBULLET
 
 SECTIONS = ("left", "center", "right")
@@ -272,9 +272,14 @@ def expert_action(eef: np.ndarray, section: int, o: BookshelfOptions) -> np.ndar
     return _clip(o.gain * (section_target(section) - eef), o.max_step)
 
 
-def _episode_start(scene: Scene, rng: np.random.Generator, env: str, o: BookshelfOptions) -> tuple[int, int]:
+def _draw_start(rng: np.random.Generator, env: str, o: BookshelfOptions) -> tuple[int, int, np.ndarray]:
+    """An episode's (standing, lying) covers and the arm's start, drawn from `rng` alone."""
     standing, lying = draw_covers(rng, env)
-    start = START_EEF + rng.uniform(-o.start_noise, o.start_noise, 3)
+    return standing, lying, START_EEF + rng.uniform(-o.start_noise, o.start_noise, 3)
+
+
+def _episode_start(scene: Scene, rng: np.random.Generator, env: str, o: BookshelfOptions) -> tuple[int, int]:
+    standing, lying, start = _draw_start(rng, env, o)
     scene.set_covers(standing, lying)
     scene.reset_arm(start)
     return standing, lying
@@ -289,6 +294,8 @@ class BookshelfReach(Task):
     options: BookshelfOptions
     state_keys = ("eef_pos", "joint_pos")
     pool_chunksize = 4  # a demo takes a fraction of a second: hand them out a few at a time
+    episodes_apart = True
+    episode_groups = ("per_section", SECTIONS)
 
     def data_config(self, root: Path) -> DataConfig:
         return DataConfig(
@@ -326,32 +333,29 @@ class BookshelfReach(Task):
                 "sections": ",".join(SECTIONS), "label_colours": np.array(LABEL_COLOURS),
                 "lying_colours": np.array(LYING_COLOURS)}
 
-    def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
+    def run_episodes(self, controller: Controller, seed: int, env: str, indices: range) -> list[Episode]:
+        o = self.options
+        rng = self.split_rng(seed, env, 7, 7)
+        # Every earlier episode's start is drawn too (numbers only), so episode i starts alike in any chunk.
+        starts = [_draw_start(rng, env, o) for _ in range(indices.stop)]
+        return [self._episode(controller, *starts[i]) for i in indices]
+
+    def _episode(self, controller: Controller, standing: int, lying: int, start: np.ndarray) -> Episode:
         o = self.options
         scene = _scene(o)
-        rng = self.split_rng(seed, env, 7, 7)
-        per = {s: [0, 0] for s in SECTIONS}
-        dists, returns = [], []
-        for _ in range(episodes):
-            standing, _ = _episode_start(scene, rng, env, o)
-            controller.reset()
-            ret = 0.0
-            target = section_target(standing)
-            for _ in range(o.horizon):
-                a = np.asarray(controller.act(_obs(scene)), np.float64).reshape(3)
-                if not np.isfinite(a).all():
-                    a = np.zeros(3)
-                scene.move_to(scene.eef() + _clip(a, o.max_step))
-                ret -= float(np.linalg.norm(target - scene.eef()))
-            d = float(np.linalg.norm(target - scene.eef()))
-            per[SECTIONS[standing]][0] += int(d < o.success_radius)
-            per[SECTIONS[standing]][1] += 1
-            dists.append(d)
-            returns.append(ret)
-        successes = sum(v[0] for v in per.values())
-        details = {"per_section": per, "final_distance": float(np.mean(dists))}
-        return EvalResult(successes / episodes, episodes, details,
-                          mean_return=float(np.mean(returns)))
+        scene.set_covers(standing, lying)
+        scene.reset_arm(start)
+        controller.reset()
+        ret = 0.0
+        target = section_target(standing)
+        for _ in range(o.horizon):
+            a = np.asarray(controller.act(_obs(scene)), np.float64).reshape(3)
+            if not np.isfinite(a).all():
+                a = np.zeros(3)
+            scene.move_to(scene.eef() + _clip(a, o.max_step))
+            ret -= float(np.linalg.norm(target - scene.eef()))
+        d = float(np.linalg.norm(target - scene.eef()))
+        return Episode(d < o.success_radius, ret, SECTIONS[standing], {"final_distance": d})
 
     def expert_controller(self) -> ExpertController:
         return ExpertController(self.options)

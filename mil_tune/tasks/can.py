@@ -37,7 +37,7 @@ import numpy as np
 from mil_tune.data import DataConfig, Demo, Modality
 from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
 from mil_tune.tasks import robosuite_common as rc
-from mil_tune.tasks.base import Controller, DemoJob, EvalResult, Task
+from mil_tune.tasks.base import Controller, DemoJob, Episode, Task
 from mil_tune.tasks.simulators import MUJOCO, ROBOSUITE
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
@@ -266,6 +266,8 @@ class Can(Task):
 
     name = "can"
     simulators = (MUJOCO, ROBOSUITE)
+    episodes_apart = True
+    episode_groups = ("per_colour", tuple(COLOURS))
     Options = CanOptions
     options: CanOptions
     data_version = 4
@@ -296,25 +298,20 @@ class Can(Task):
     def split_attrs(self, split: str) -> dict[str, Any]:
         return {"binding": str(BINDINGS[split]), "poor_speed": self.options.poor_speed}
 
-    def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
+    def run_episodes(self, controller: Controller, seed: int, env: str, indices: range) -> list[Episode]:
         o = self.options
         sim = _env(o)
-        per = {c: [0, 0] for c in COLOURS}
-        lengths = []
-        for ep in range(episodes):
-            rng = self.split_rng(seed, env, 7, ep)
+        out = []
+        for ep in indices:
             colour, _ = draw_episode(ep, env)
-            obs = reset(sim, rng, o, colour)
+            obs = reset(sim, self.split_rng(seed, env, 7, ep), o, colour)
             controller.reset()
             ok, t = False, 0
             while t < o.horizon and not ok:
                 t += 1
                 obs, ok = step(sim, controller.act(obs), o.image_size)
-            per[colour][0] += int(ok)
-            per[colour][1] += 1
-            lengths.append(t)
-        return EvalResult(sum(v[0] for v in per.values()) / episodes, episodes,
-                          {"per_colour": per, "mean_length": float(np.mean(lengths))})
+            out.append(Episode(ok, group=colour, measures={"mean_length": t}))
+        return out
 
     def expert_controller(self, demonstrator: str = "good") -> ExpertController:
         return ExpertController(demonstrator, self.options)

@@ -11,7 +11,7 @@ from collections.abc import Callable
 import numpy as np
 
 from mil_tune.data import Demo
-from mil_tune.tasks.base import Controller, EvalResult
+from mil_tune.tasks.base import Controller, Episode
 
 Observe = Callable[[np.ndarray, np.ndarray], dict[str, np.ndarray]]
 
@@ -43,26 +43,19 @@ def point_mass_episode(pos: np.ndarray, goal: np.ndarray, horizon: int, success_
     return Demo.episode(steps, actions, nexts, rewards, success=int(np.linalg.norm(goal - pos) < success_radius))
 
 
-def point_mass_rollouts(controller: Controller, episodes: int, horizon: int, success_radius: float,
-                        clip: Callable[[np.ndarray], np.ndarray], start: Callable[[], tuple],
-                        observe: Callable[[np.ndarray, np.ndarray, tuple], dict[str, np.ndarray]]) -> EvalResult:
-    """Closed-loop episodes: `start()` gives an episode's (position, goal, ...), `observe(pos, vel, episode)`
-    the policy's obs, and the mass moves by the policy's `clip`ped action. Success: within `success_radius`
-    of the goal at the end; the return is minus the summed distances."""
-    successes, returns, dists = 0, [], []
-    for _ in range(episodes):
-        episode = start()
-        pos, goal = episode[0], episode[1]
-        vel = np.zeros(2)
-        controller.reset()
-        ret = 0.0
-        for _ in range(horizon):
-            a = clip(np.asarray(controller.act(observe(pos, vel, episode)), np.float64).reshape(2))
-            pos, vel = pos + a, a
-            ret -= float(np.linalg.norm(goal - pos))
-        d = float(np.linalg.norm(goal - pos))
-        successes += d < success_radius
-        returns.append(ret)
-        dists.append(d)
-    return EvalResult(successes / episodes, episodes, {"final_distance": float(np.mean(dists))},
-                      mean_return=float(np.mean(returns)))
+def point_mass_rollout(controller: Controller, episode: tuple, horizon: int, success_radius: float,
+                       clip: Callable[[np.ndarray], np.ndarray],
+                       observe: Callable[[np.ndarray, np.ndarray, tuple], dict[str, np.ndarray]]) -> Episode:
+    """One closed-loop episode from `episode` = (position, goal, ...): `observe(pos, vel, episode)` gives the
+    policy's obs, and the mass moves by the policy's `clip`ped action. Success: within `success_radius` of the
+    goal at the end; the return is minus the summed distances."""
+    pos, goal = episode[0], episode[1]
+    vel = np.zeros(2)
+    controller.reset()
+    ret = 0.0
+    for _ in range(horizon):
+        a = clip(np.asarray(controller.act(observe(pos, vel, episode)), np.float64).reshape(2))
+        pos, vel = pos + a, a
+        ret -= float(np.linalg.norm(goal - pos))
+    d = float(np.linalg.norm(goal - pos))
+    return Episode(d < success_radius, ret, measures={"final_distance": d})

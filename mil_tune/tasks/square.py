@@ -38,7 +38,7 @@ import numpy as np
 from mil_tune.data import DataConfig, Demo, Modality
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
 from mil_tune.tasks import robosuite_common as rc
-from mil_tune.tasks.base import Controller, DemoJob, EvalResult, Task
+from mil_tune.tasks.base import Controller, DemoJob, Episode, Task
 from mil_tune.tasks.simulators import MUJOCO, ROBOSUITE
 
 PEG_XY = np.array([0.23, 0.10])               # peg1 of robosuite's PegsArena (the square peg)
@@ -228,6 +228,7 @@ class Square(Task):
 
     name = "square"
     simulators = (MUJOCO, ROBOSUITE)
+    episodes_apart = True
     Options = SquareOptions
     options: SquareOptions
     data_version = 4
@@ -277,11 +278,11 @@ class Square(Task):
         return {"speed": o.speeds[i], "tilt": np.array(o.tilts[i]),
                 "val_augment": o.val_augment if split == "val" else 0}
 
-    def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
+    def run_episodes(self, controller: Controller, seed: int, env: str, indices: range) -> list[Episode]:
         o = self.options
         sim = _env(o.speeds[env_index(env)], o.sim_timestep, o.peg_half_width)
-        successes, returns, lengths = 0, [], []
-        for ep in range(episodes):
+        out = []
+        for ep in indices:
             obs = reset(sim, self.split_rng(seed, env, 7, ep), o, env)
             controller.reset()
             ret, ok, steps = 0.0, False, 0
@@ -289,11 +290,8 @@ class Square(Task):
                 steps += 1
                 obs, ok = step(sim, controller.act(obs))
                 ret -= float(np.linalg.norm(np.r_[PEG_XY, 0.86] - obs["nut_pos"]))
-            successes += int(ok)
-            returns.append(ret)
-            lengths.append(steps)
-        return EvalResult(successes / episodes, episodes, {"mean_length": float(np.mean(lengths))},
-                          mean_return=float(np.mean(returns)))
+            out.append(Episode(ok, ret, measures={"mean_length": steps}))
+        return out
 
     def expert_controller(self) -> ExpertController:
         return ExpertController()

@@ -20,9 +20,9 @@ import numpy as np
 
 from mil_tune.data import DataConfig, Demo, Modality
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec
-from mil_tune.tasks.base import Controller, EvalResult, Task
+from mil_tune.tasks.base import Controller, Episode, Task
 from mil_tune.tasks.base import progress as progress_bar
-from mil_tune.tasks.point_mass import clip_norm, point_mass_episode, point_mass_rollouts
+from mil_tune.tasks.point_mass import clip_norm, point_mass_episode, point_mass_rollout
 
 # Per environment: where the goal marker sits relative to the goal, and the distractor's mean.
 ENVIRONMENTS: dict[str, dict[str, np.ndarray]] = {
@@ -49,6 +49,7 @@ class ToyReach(Task):
     """A point mass reaching a goal, with a spurious goal marker and a shifting distractor."""
 
     name = "toy"
+    episodes_apart = True
     Options = ToyOptions
     state_keys = ("pos", "vel")
     options: ToyOptions
@@ -119,9 +120,10 @@ class ToyReach(Task):
         env = ENVIRONMENTS[split]
         return {"marker_offset": env["marker_offset"], "distractor_mean": env["distractor_mean"]}
 
-    def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
+    def run_episodes(self, controller: Controller, seed: int, env: str, indices: range) -> list[Episode]:
+        o = self.options
         rng = self.split_rng(seed, env, 7)
-        return point_mass_rollouts(
-            controller, episodes, self.options.horizon, self.options.success_radius, self._clip,
-            start=lambda: self._reset(rng, env),
-            observe=lambda pos, vel, episode: self._obs(pos, vel, episode[1], episode[2], env))
+        starts = [self._reset(rng, env) for _ in range(indices.stop)]  # the earlier ones too: same in any chunk
+        return [point_mass_rollout(controller, starts[i], o.horizon, o.success_radius, self._clip,
+                                   lambda pos, vel, episode: self._obs(pos, vel, episode[1], episode[2], env))
+                for i in indices]

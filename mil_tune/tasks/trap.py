@@ -34,7 +34,7 @@ from mil_tune.data import DataConfig, Demo, Modality
 from mil_tune.fields import NonNegFloat, PosFloat, PosInt, spec
 from mil_tune.tasks.base import Controller, EvalResult, Task
 from mil_tune.tasks.base import progress as progress_bar
-from mil_tune.tasks.point_mass import clip_norm, point_mass_episode, point_mass_rollouts
+from mil_tune.tasks.point_mass import clip_norm, point_mass_episode, point_mass_rollout
 
 # The val and test rooms' shortcut offsets point in opposite directions: a policy cannot learn one from the other.
 OFFSET_DIRECTION = {"val": np.array([1.0, -1.0]) / np.sqrt(2), "test": np.array([-1.0, 1.0]) / np.sqrt(2)}
@@ -128,8 +128,10 @@ class TrapReach(Task):
         return {"shortcut_offset": offset, "shortcut_field_amp": self.options.bias_amp if split == "train" else 0.0}
 
     def evaluate(self, controller: Controller, seed: int, episodes: int, env: str = "test") -> EvalResult:
+        """Episodes in order: the sensor noise draws from the stream that draws the starts (not `episodes_apart`)."""
+        o = self.options
         rng = self.split_rng(seed, env, 7)
-        return point_mass_rollouts(
-            controller, episodes, self.options.horizon, self.options.success_radius, self._clip,
-            start=lambda: self._reset(rng, env),
-            observe=lambda pos, vel, episode: self._obs(rng, pos, vel, episode[1], env))
+        return self.summarize([point_mass_rollout(controller, self._reset(rng, env), o.horizon, o.success_radius,
+                                                  self._clip,
+                                                  lambda pos, vel, episode: self._obs(rng, pos, vel, episode[1], env))
+                               for _ in range(episodes)])

@@ -136,3 +136,65 @@ def test_template_writes_each_split_from_its_own_seed_whatever_the_workers(tmp_p
             assert (f["data"].attrs["env"], f["data"].attrs["task"], f["data"].attrs["seed"]) == (split, "draws", 7)
     DrawTask().synthesize(tmp_path / "other", seed=8, progress=False)
     assert split_digests(tmp_path / "other") != split_digests(tmp_path / "one")
+
+
+def test_episode_chunks_cover_the_test_in_order():
+    from mil_tune.tasks import episode_chunks
+
+    for episodes, parts in ((50, 4), (7, 7), (3, 8), (1, 1), (10, 3)):
+        chunks = episode_chunks(episodes, parts)
+        assert [i for c in chunks for i in c] == list(range(episodes))
+        assert len(chunks) == min(parts, episodes)
+        assert max(map(len, chunks)) - min(map(len, chunks)) <= 1
+
+
+def test_summary_counts_groups_and_averages_measures():
+    from mil_tune.tasks import Episode
+
+    class Grouped(FlagTask):
+        episode_groups = ("per_colour", ("red", "blue", "green"))
+
+    episodes = [Episode(True, -1.0, "red", {"mean_length": 10}), Episode(False, -3.0, "red", {"mean_length": 20}),
+                Episode(True, -2.0, "blue", {"mean_length": 30})]
+    result = Grouped().summarize(episodes)
+    assert result.success_rate == 2 / 3 and result.episodes == 3 and result.mean_return == -2.0
+    assert result.details == {"per_colour": {"red": [1, 2], "blue": [1, 1], "green": [0, 0]}, "mean_length": 20.0}
+    assert Grouped().summarize([Episode(True), Episode(False)]).mean_return is None
+
+
+class _Wander:
+    """A controller of small random actions, the same draws each episode."""
+
+    def __init__(self, dim: int) -> None:
+        self.dim = dim
+
+    def reset(self) -> None:
+        self.rng = np.random.default_rng(0)
+
+    def act(self, obs):
+        return self.rng.uniform(-0.05, 0.05, self.dim)
+
+
+# The expert where a task has one (it ends episodes early), with the episodes each test can afford.
+APART = {"toy": 9, "bookshelf": 4, "square": 2, "can": 2}
+
+
+@pytest.mark.parametrize("name", sorted(APART))
+def test_an_episode_is_the_same_in_any_chunk(name):
+    """Where a task says its episodes run apart, a chunk run first in a fresh simulator gives the very
+    episodes that the whole test gives after the earlier ones."""
+    from mil_tune.tasks import get_task
+
+    task = get_task(name)
+    assert task.episodes_apart
+    controller = task.expert_controller() if hasattr(task, "expert_controller") else _Wander(2)
+    n = APART[name]
+    late = task.run_episodes(controller, 3, "test", range(n // 2, n))
+    whole = task.run_episodes(controller, 3, "test", range(n))
+    assert len(whole) == n and whole[n // 2:] == late
+    assert len({(e.success, e.ret, e.group, tuple(e.measures.items())) for e in whole}) > 1  # not all alike
+
+
+def test_which_tasks_run_their_episodes_apart():
+    """A task whose test draws sensor noise from the stream of its starts cannot be cut into chunks."""
+    assert {name for name in TASKS if task_class(name).episodes_apart} == set(APART)
