@@ -11,37 +11,15 @@ from __future__ import annotations
 import copy
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field
-from typing import Annotated
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from pydantic import Field
 
 from mil_tune.data import Split
-from mil_tune.fields import Fraction, NonNegFloat, NonNegInt, PosFloat, PosInt, spec
 from mil_tune.policy import MaskedPolicy
+from mil_tune.train_config import TrainConfig
 from mil_tune.validation.action import action_loss
-
-
-@spec
-class TrainConfig:
-    """Inner-loop settings. `holdout`: the fraction of training demos held out for early stopping.
-    `frame_stride` > 1 trains on every k-th frame of each demo. `mask_dropout` > 0 is MaskDropout: each
-    modality is dropped with this probability per sample and update."""
-
-    lr: PosFloat = 1e-3
-    batch_size: PosInt = 256
-    max_epochs: PosInt = 200
-    patience: NonNegInt = 10
-    holdout: Annotated[float, Field(ge=0, le=0.5)] = 0.1
-    min_epochs: PosInt = 1
-    frame_stride: PosInt = 1
-    weight_decay: NonNegFloat = 0.0
-    mask_dropout: Fraction = 0.0
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 @dataclass

@@ -270,10 +270,9 @@ def render_markdown(r: dict[str, Any]) -> str:
 
 
 def _plots(result: dict[str, Any], mil: list[dict[str, Any]], c: Campaign, prepared_task: Any) -> list[Path]:
-    import matplotlib.pyplot as plt
+    from mil_tune.report import plot_mask_history, pyplot
 
-    from mil_tune.report import plot_mask_history
-
+    plt = pyplot()
     metric, made = c.metric, []
     rows = [(m, r) for m, r in result["methods"].items() if r["mean"] is not None]
     if rows:

@@ -4,9 +4,10 @@
 
 An experiment is a tree of frozen dataclasses validated by pydantic (already installed with MLflow, so it
 costs no new dependency; it validates stdlib-style dataclasses, so each section stays a plain typed
-dataclass next to the code that reads it: `TrainConfig` in `mil_tune.bc`, `PolicyConfig` in
-`mil_tune.policy`, `ValidationSpec` in `mil_tune.validation`, `CompareSpec` in `mil_tune.methods`). The
-names a section may hold (searchers, rules, losses, methods) come from those modules' registries.
+dataclass next to the code that reads it: `TrainConfig` in `mil_tune.train_config` (the loop is
+`mil_tune.bc`), `PolicyConfig` in `mil_tune.policy.config`, `ValidationSpec` in `mil_tune.validation`,
+`CompareSpec` in `mil_tune.methods`). The names a section may hold (searchers, rules, losses, methods) come
+from those modules' registries. None of it imports torch, so a bad experiment is refused in about a second.
 Unknown keys, wrong types and values out of range are refused with one line naming the file and the key
 (and, for a misspelt key, the nearest known one).
 
@@ -31,7 +32,6 @@ from typing import Annotated, Any, Literal, Union
 import yaml
 from pydantic import TypeAdapter, ValidationError, model_validator
 
-from mil_tune.bc import TrainConfig
 from mil_tune.data import Hdf5Source, Kind, LeRobotSource, SplitSource
 from mil_tune.errors import ConfigError
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec, to_plain
@@ -39,6 +39,7 @@ from mil_tune.masks import MaskField
 from mil_tune.methods import CompareSpec
 from mil_tune.policy import PolicyConfig
 from mil_tune.store import StoreSpec
+from mil_tune.train_config import TrainConfig
 from mil_tune.validation import ValidationSpec
 from searchers.plan import Evidence
 from searchers.registry import DECISIONS, RULES, SEARCHER_NAMES, TESTED_DECISIONS, TIES

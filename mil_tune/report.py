@@ -9,11 +9,18 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+
+def pyplot() -> Any:
+    """matplotlib's pyplot on the Agg backend (files, no display), imported where a plot is drawn: its import
+    takes about a second, which a search that stops on bad input should not wait for."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def write_json(path: Path, obj: Any) -> Path:
@@ -38,6 +45,7 @@ def _default(o: Any) -> Any:
 def plot_mask_history(history: Sequence[dict[str, Any]], names: Sequence[str], path: Path,
                       title: str = "", test_success: Sequence[float | None] | None = None) -> Path | None:
     """The mask kept after each outer step (cells) with its validation loss (line), like the paper's Fig. 5."""
+    plt = pyplot()
     if not history:
         return None
     kept = np.array([[int(c) for c in step["kept"]] for step in history])
@@ -80,6 +88,7 @@ def plot_mask_history(history: Sequence[dict[str, Any]], names: Sequence[str], p
 
 def plot_trial_losses(trials: Sequence[dict[str, Any]], path: Path) -> Path | None:
     """Validation loss of every trained mask, sorted, so the ranking is visible at a glance."""
+    plt = pyplot()
     done = [t for t in trials if t.get("val_loss") is not None]
     if not done:
         return None

@@ -167,7 +167,9 @@ def render_fidelity(r: dict[str, Any], c: Campaign) -> str:
 
 
 def _plot_fidelity(r: dict[str, Any], c: Campaign) -> Path:
-    import matplotlib.pyplot as plt
+    from mil_tune.report import pyplot
+
+    plt = pyplot()
 
     losses = list(r["losses"])
     fig, axes = plt.subplots(1, max(1, len(losses)), figsize=(4.2 * max(1, len(losses)), 3.6), squeeze=False)

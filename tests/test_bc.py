@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from mil_tune.bc import TrainConfig, fit, split_holdout
+from mil_tune.bc import fit, split_holdout
 from mil_tune.dynamics import fit_forward_model
 from mil_tune.policy import MaskedPolicy, Normalizer
+from mil_tune.train_config import TrainConfig
 from mil_tune.validation import action_loss, dynamics_loss
 
 FAST = TrainConfig(max_epochs=40, patience=5)

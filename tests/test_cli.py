@@ -153,3 +153,27 @@ def test_the_spec_and_the_readme_state_the_gpu_default():
     readme = " ".join((ROOT / "README.md").read_text().split())
     words = {0.5: "half a GPU", 1.0: "one GPU"}[DEFAULT_GPUS_PER_TRIAL]
     assert f"Each trial asks for {words} where the cluster has GPUs" in readme
+
+
+# Reading an experiment, and refusing a bad one, must not wait for torch's or matplotlib's import (seconds
+# on a laptop): the specs import without them, and the plots import pyplot where they draw.
+LIGHT = """
+import sys
+from mil_tune import cli
+try:
+    rc = cli.main({argv!r})
+except SystemExit as e:  # argparse's --help
+    rc = e.code
+heavy = sorted({{"torch", "matplotlib", "ray", "mlflow"}} & {{m.split(".")[0] for m in sys.modules}})
+print("RESULT", rc, ",".join(heavy) or "-")
+"""
+
+
+@pytest.mark.parametrize("argv", [["run", "--help"], ["run", "--task", "toy", "--set", "train.lr=-1"],
+                                  ["run", "--task", "toy", "--set", "policy.encoders.rgb.strides=[2]"],
+                                  ["compare", "--task", "square", "--methods", "NoSuchMethod"]])
+def test_help_and_a_bad_experiment_import_neither_torch_nor_plots(argv):
+    out = subprocess.run([sys.executable, "-c", LIGHT.format(argv=argv)], capture_output=True, text=True,
+                         timeout=120)
+    result = out.stdout[out.stdout.rindex("RESULT"):].split()
+    assert result == ["RESULT", "0" if "--help" in argv else "2", "-"], out.stdout + out.stderr

@@ -8,7 +8,6 @@ from pathlib import Path
 import pytest
 
 import mil_tune.config as config
-from mil_tune.bc import TrainConfig
 from mil_tune.config import (
     Experiment,
     builtin_config,
@@ -20,6 +19,7 @@ from mil_tune.config import (
     set_key,
 )
 from mil_tune.errors import ConfigError
+from mil_tune.train_config import TrainConfig
 
 TOY = builtin_config("toy")
 

@@ -20,7 +20,7 @@ import ray
 import torch
 from ray import tune
 
-from mil_tune.bc import EpochLog, FitResult, TrainConfig, fit
+from mil_tune.bc import EpochLog, FitResult, fit
 from mil_tune.data import Dataset
 from mil_tune.masks import Mask
 from mil_tune.policy import MaskedPolicy, Normalizer, PolicyConfig
@@ -28,6 +28,7 @@ from mil_tune.policy.checkpoint import load_policy as load_policy_dir
 from mil_tune.policy.checkpoint import save_policy
 from mil_tune.scores import as_loss
 from mil_tune.store import PolicyStore, fit_record, scratch_dir, store_key
+from mil_tune.train_config import TrainConfig
 from mil_tune.validation import Scorer
 
 METRIC = "val_loss"

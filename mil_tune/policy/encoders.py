@@ -1,10 +1,4 @@
-"""Encoders per kind of obs key (robomimic's idea): each kind names an encoder type and its sizes.
-
-    policy:
-      encoders:
-        low_dim: {type: identity}                 # the paper's choice for state vectors; or {type: mlp, hidden: 64}
-        rgb: {type: conv, channels: [16, 16, 32, 32, 64, 64], strides: [2, 1, 2, 1, 2, 1], feature: 64}
-        depth: {type: conv, channels: [16, 32, 32], strides: [2, 2, 1], feature: 32}
+"""The encoder modules per kind of obs key, built from the specs of `mil_tune.policy.config`.
 
 ``build_encoder(feature, spec)`` returns an ``nn.Module`` mapping a batch of that key to ``(B, out_dim)``;
 ``check_encoder`` says, before any training, whether a key's shape fits the encoder its kind names.
@@ -13,62 +7,13 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Annotated, Literal
 
 import torch
-from pydantic import Field, model_validator
 from torch import nn
 
 from mil_tune.data import Feature, Kind
 from mil_tune.errors import ConfigError
-from mil_tune.fields import PosInt, spec
-
-
-@spec
-class IdentityEncoder:
-    """The key's values as they are (flattened)."""
-
-    type: Literal["identity"] = "identity"
-
-
-@spec
-class MLPEncoder:
-    """Two LeakyReLU layers of `hidden` units."""
-
-    type: Literal["mlp"] = "mlp"
-    hidden: PosInt = 64
-
-
-@spec
-class ConvEncoder:
-    """The paper's image encoder: 3x3 convolutions with LeakyReLU (one per channel count), then a linear feature."""
-
-    type: Literal["conv"] = "conv"
-    channels: tuple[PosInt, ...] = (16, 16, 32, 32, 64, 64)
-    strides: tuple[PosInt, ...] = (2, 1, 2, 1, 2, 1)
-    feature: PosInt = 64
-
-    @model_validator(mode="after")
-    def _same_length(self) -> ConvEncoder:
-        if len(self.channels) != len(self.strides) or not self.channels:
-            raise ValueError(f"channels ({len(self.channels)}) and strides ({len(self.strides)}) need one entry "
-                             "per layer")
-        return self
-
-
-EncoderSpec = Annotated[IdentityEncoder | MLPEncoder | ConvEncoder, Field(discriminator="type")]
-
-
-@spec
-class EncoderConfig:
-    """The encoder each kind of key goes through."""
-
-    low_dim: EncoderSpec = IdentityEncoder()
-    rgb: EncoderSpec = ConvEncoder()
-    depth: EncoderSpec = ConvEncoder()
-
-    def for_kind(self, kind: Kind) -> IdentityEncoder | MLPEncoder | ConvEncoder:
-        return getattr(self, kind.value)
+from mil_tune.policy.config import EncoderConfig
 
 
 class Encoder(nn.Module):

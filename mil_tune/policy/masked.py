@@ -12,18 +12,16 @@ resets its RNN every horizon, so the policy is never run on longer histories tha
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
-from typing import Literal
+from dataclasses import dataclass
 
 import numpy as np
 import torch
-from pydantic import TypeAdapter
 from torch import nn
 
 from mil_tune.data import Dataset, Feature, Kind, Modality
-from mil_tune.fields import PosInt, spec
 from mil_tune.masks import Mask
-from mil_tune.policy.encoders import EncoderConfig, build_encoder
+from mil_tune.policy.config import PolicyConfig
+from mil_tune.policy.encoders import build_encoder
 
 
 def module_name(key: str) -> str:
@@ -32,23 +30,6 @@ def module_name(key: str) -> str:
     without either keeps its name (and existing checkpoints their state-dict names)."""
     return key.replace("%", "%25").replace(".", "%2E")
 
-
-@spec
-class PolicyConfig:
-    """Network shape. `head="mlp"` is the paper's three-layer tanh MLP; `"lstm"` (robomimic's choice for its
-    tasks) runs over `seq_len`-step windows."""
-
-    head: Literal["mlp", "lstm"] = "mlp"
-    hidden: PosInt = 128
-    seq_len: PosInt = 10
-    encoders: EncoderConfig = EncoderConfig()
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: Mapping) -> PolicyConfig:
-        return TypeAdapter(cls).validate_python(dict(d))
 
 
 @dataclass(frozen=True)

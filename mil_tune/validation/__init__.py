@@ -12,14 +12,27 @@
 A new loss is one module here (a `ValidationLoss` subclass) registered in `registry.py`.
 """
 
+from __future__ import annotations
+
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
 from mil_tune.validation.action import ActionLoss, action_loss
 from mil_tune.validation.augmented import AugmentedLoss, augmented_loss
 from mil_tune.validation.base import Scorer, ScoringInputs, ValidationLoss
 from mil_tune.validation.dynamics import DynamicsLoss, dynamics_loss
 from mil_tune.validation.online import OnlineLoss, online_loss
 from mil_tune.validation.registry import LOSS_NAMES, LOSSES
-from mil_tune.validation.rollouts import predict_actions, rollout
 from mil_tune.validation.spec import ValidationSpec
+
+if TYPE_CHECKING:
+    from mil_tune.validation.rollouts import predict_actions, rollout
+
+
+def __getattr__(name: str) -> Any:
+    if name in ("predict_actions", "rollout"):  # torch's modules: imported on first use (see `action`)
+        return getattr(import_module("mil_tune.validation.rollouts"), name)
+    raise AttributeError(f"module 'mil_tune.validation' has no attribute {name!r}")
 
 __all__ = ["LOSSES", "LOSS_NAMES", "ActionLoss", "AugmentedLoss", "DynamicsLoss", "OnlineLoss", "Scorer",
            "ScoringInputs", "ValidationLoss", "ValidationSpec", "action_loss", "augmented_loss", "dynamics_loss",

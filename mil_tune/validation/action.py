@@ -1,20 +1,28 @@
-"""The action loss (Eq. 3): the policy's per-step action error on D_val's recorded steps."""
+"""The action loss (Eq. 3): the policy's per-step action error on D_val's recorded steps.
+
+The loss modules import torch where they score, not on import: the registry's classes are read with the
+experiment, which torch need not slow down."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
-import torch
-
-from mil_tune.data import Split
-from mil_tune.policy import MaskedPolicy
 from mil_tune.validation.base import ScoringInputs, ValidationLoss
-from mil_tune.validation.rollouts import predict_actions
+
+if TYPE_CHECKING:
+    import torch
+
+    from mil_tune.data import Split
+    from mil_tune.policy import MaskedPolicy
 
 
 def action_loss(policy: MaskedPolicy, split: Split, device: torch.device | str = "cpu") -> float:
     """Eq. 3: mean over validation steps of ||pi(s; Psi, theta(Psi)) - a||^2."""
+    import torch
+
+    from mil_tune.validation.rollouts import predict_actions
+
     pred = predict_actions(policy, split, device)
     return float(((pred - torch.as_tensor(split.actions)) ** 2).sum(-1).mean())
 

@@ -20,17 +20,19 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import TYPE_CHECKING, ClassVar, Literal
 
 import numpy as np
-import torch
 
-from mil_tune.data import Split
-from mil_tune.dynamics import ForwardModel
-from mil_tune.policy import MaskedPolicy
 from mil_tune.validation.base import ScoringInputs
 from mil_tune.validation.dynamics import DynamicsLoss, forward_model_of
-from mil_tune.validation.rollouts import rollout, scored, step_distances
+
+if TYPE_CHECKING:
+    import torch
+
+    from mil_tune.data import Split
+    from mil_tune.dynamics import ForwardModel
+    from mil_tune.policy import MaskedPolicy
 
 Distance = Literal["state", "spread"]
 
@@ -78,6 +80,10 @@ def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: 
         raise ValueError("the augmented loss needs validation demos labelled success=1 (and failures)")
     if distance not in ("state", "spread"):
         raise ValueError(f"distance must be 'state' or 'spread', not {distance!r}")
+    import torch
+
+    from mil_tune.validation.rollouts import rollout, scored, step_distances
+
     s_bar, states, valid = rollout(policy, model, split, device, window)
     scale = model.key_scale.cpu()
     groups = start_groups(states, scale)  # on the whole start state, whichever keys are scored

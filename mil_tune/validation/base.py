@@ -11,13 +11,12 @@ import abc
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, ClassVar, Protocol
 
-import torch
-
-from mil_tune.data import Split
-from mil_tune.dynamics import ForwardModel
-from mil_tune.policy import MaskedPolicy
-
 if TYPE_CHECKING:
+    import torch
+
+    from mil_tune.data import Split
+    from mil_tune.dynamics import ForwardModel
+    from mil_tune.policy import MaskedPolicy
     from mil_tune.tasks.base import Task
 
 

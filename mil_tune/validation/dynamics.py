@@ -5,21 +5,26 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
-import torch
-
-from mil_tune.data import Split
-from mil_tune.dynamics import ForwardModel
-from mil_tune.policy import MaskedPolicy
 from mil_tune.validation.base import ScoringInputs, ValidationLoss
-from mil_tune.validation.rollouts import rollout, scored, step_distances
+
+if TYPE_CHECKING:
+    import torch
+
+    from mil_tune.data import Split
+    from mil_tune.dynamics import ForwardModel
+    from mil_tune.policy import MaskedPolicy
 
 
 def dynamics_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, device: torch.device | str = "cpu",
                   window: int = 0, score_keys: Sequence[str] | None = None) -> float:
     """Eq. 6: the mean over D_val's steps of ||s_bar_t - s_t||^2 (`window`: see `rollout`), over the
     dimensions of `score_keys` (default: the whole state; the rollout itself always predicts all of it)."""
+    import torch
+
+    from mil_tune.validation.rollouts import rollout, scored, step_distances
+
     s_bar, states, valid = rollout(policy, model, split, device, window)
     return float(step_distances(*scored(s_bar, states, model, score_keys))[torch.as_tensor(valid)].mean())
 

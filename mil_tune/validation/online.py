@@ -6,12 +6,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, ClassVar
 
-import torch
-
-from mil_tune.policy import MaskedPolicy
 from mil_tune.validation.base import ScoringInputs, ValidationLoss
 
 if TYPE_CHECKING:
+    import torch
+
+    from mil_tune.policy import MaskedPolicy
     from mil_tune.tasks.base import EvalResult, Task
 
 

@@ -4,8 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mil_tune.pipeline.evaluate import (MIN_CHUNK_EPISODES, _evaluate_one, chunks_per_policy, evaluate_policies,
-                                        policies_of)
+from mil_tune.pipeline.evaluate import (
+    MIN_CHUNK_EPISODES,
+    _evaluate_one,
+    chunks_per_policy,
+    evaluate_policies,
+    policies_of,
+)
 
 
 def test_one_policy_per_distinct_repeat_of_the_mask():

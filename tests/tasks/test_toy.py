@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from mil_tune.bc import TrainConfig, fit
+from mil_tune.bc import fit
 from mil_tune.policy import MaskedPolicy, Normalizer, PolicyController
 from mil_tune.tasks import get_task
+from mil_tune.train_config import TrainConfig
 
 
 def test_splits_shift_the_spurious_marker_and_distractor(toy_dataset):

@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 import torch
 
-from mil_tune.bc import TrainConfig, fit
+from mil_tune.bc import fit
 from mil_tune.data import load_dataset
 from mil_tune.dynamics import _demo_holdout, fit_forward_model, key_scales
 from mil_tune.errors import DataError
 from mil_tune.policy import MaskedPolicy, Normalizer
 from mil_tune.tasks import get_task
+from mil_tune.train_config import TrainConfig
 from mil_tune.validation import augmented_loss, dynamics_loss, rollout
 
 
