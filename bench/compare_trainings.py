@@ -66,11 +66,12 @@ def expected_runs(root: Path) -> set[str]:
     from mil_tune.methods import METHODS
 
     compare = load_experiment(root / "experiment.yaml").compare
-    searches = {m for m in compare.methods if METHODS[m].is_search}
+    methods = compare.methods or ()  # the campaign's experiment.yaml lists the methods it ran
+    searches = {m for m in methods if METHODS[m].is_search}
     if "coord_descent" in compare.searchers:  # its row is MIL's search
         searches.add("MIL")
     others = set(compare.searchers) - {"coord_descent"}
-    return searches | others | ({"baselines"} if set(compare.methods) - searches else set())
+    return searches | others | ({"baselines"} if set(methods) - searches else set())
 
 
 def seed_row(seed_dir: Path, searchers: set[str], shared_with: set[str], expected: set[str]) -> dict[str, Any]:

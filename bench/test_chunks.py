@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import statistics
 import sys
 import tempfile
@@ -65,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as d:
         task, paths, episodes = _policies(args.config, args.seed, args.policies, args.cache, Path(d))
         ray.init(address="local", num_cpus=args.cpus, include_dashboard=False, log_to_driver=False,
-                 logging_level="ERROR")
+                 logging_level=logging.ERROR)
         times: dict[str, list[float]] = {"per policy": [], "chunks": []}
         results: dict[str, list[dict]] = {}
         for _ in range(args.rounds):

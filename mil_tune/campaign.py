@@ -39,13 +39,18 @@ class CampaignPlan:
 
 
 def plan_campaign(exp: Experiment, cache: str | None = None) -> CampaignPlan:
+    """The experiment resolved against its data (the task's oracle, the methods the data can run, as the
+    campaign's experiment.yaml records them), its task, modalities and test metric."""
+    from mil_tune.methods import compare_methods
     from mil_tune.pipeline.prepare import data_config, make_task, resolve
 
     task = make_task(exp)
     cache_dir = RunOptions(cache=cache).cache_dir
     cfg = data_config(exp, task, cache_dir)
-    return CampaignPlan(resolve(exp, cfg, task), task, list(cfg.names),
-                        task.metric if task is not None else OFFLINE, cache)
+    exp = resolve(exp, cfg, task)
+    methods = compare_methods(exp, has_env=task is not None)
+    exp = dataclasses.replace(exp, compare=dataclasses.replace(exp.compare, methods=methods))
+    return CampaignPlan(exp, task, list(cfg.names), task.metric if task is not None else OFFLINE, cache)
 
 
 @dataclasses.dataclass
@@ -141,6 +146,19 @@ def spread(values: Sequence[float | None]) -> dict[str, Any]:
     return {"mean": m.mean, "std": std, "ci": [m.low, m.high] if m.n > 1 else None, "n": m.n}
 
 
+STATE_FILE = "campaign.json"  # the campaign's MLflow parent run: apart from the tables (<stem>.json) it publishes
+
+
+def _campaign_state(out: Path, kind: str) -> dict[str, Any]:
+    """The saved state of the campaign in `out`, if any; a comparison from before `STATE_FILE` kept it in
+    compare.json."""
+    for path in (out / STATE_FILE, out / f"{kind}.json"):
+        state = json.loads(path.read_text()) if path.exists() else {}
+        if "parent_run_id" in state:
+            return dict(state)
+    return {}
+
+
 def _open_parent(c: Campaign, params: dict[str, Any]) -> None:
     """The campaign's MLflow run, created or (rerun) reopened, through a client that queues what an
     unreachable server cannot take, as a search's does."""
@@ -149,8 +167,8 @@ def _open_parent(c: Campaign, params: dict[str, Any]) -> None:
     tracking = c.tracking
     assert tracking.uri is not None and tracking.experiment is not None  # a campaign's tracking names both
     c.client = BufferedClient(tracking.uri, templates=RunOptions(cache=c.plan.cache).cache_dir)
-    state_path = c.out / f"{c.kind}.json"
-    state = json.loads(state_path.read_text()) if state_path.exists() else {}
+    state_path = c.out / STATE_FILE
+    state = _campaign_state(c.out, c.kind)
     exp_id = experiment_id(c.client, tracking.experiment, None if c.experiment.tracking.uri else c.out / "mlartifacts")
     if "parent_run_id" in state:
         c.parent = state["parent_run_id"]

@@ -247,11 +247,11 @@ def _check_source(exp: Experiment) -> None:
 
 
 def _check_compare(c: CompareSpec) -> None:
-    for what, names in (("methods", c.methods), ("searchers", c.searchers)):
+    for what, names in (("methods", c.methods or ()), ("searchers", c.searchers)):
         twice = sorted({n for n in names if names.count(n) > 1})
         if twice:
             raise ValueError(f"compare.{what} lists {', '.join(twice)} more than once")
-    if not c.methods and not c.searchers:
+    if c.methods is not None and not c.methods and not c.searchers:
         raise ValueError("compare.methods and compare.searchers are both empty: nothing to compare")
 
 

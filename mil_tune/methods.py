@@ -51,7 +51,12 @@ class Method:
     trainings: Callable[[Sequence[str], Experiment, int], list[Training]] | None = None  # fixed methods
     validation: Callable[[Experiment], str] | None = None  # search methods: their outer loss
     needs_env: bool = False
+    needs_oracle: bool = False
     search: tuple[tuple[str, object], ...] = ()  # search methods: changes to the experiment's `search` section
+
+    def runs_on(self, exp: Experiment, has_env: bool) -> bool:
+        """Whether the experiment's data can run it: a simulator where it needs one, an oracle mask likewise."""
+        return (has_env or not self.needs_env) and (exp.oracle_mask is not None or not self.needs_oracle)
 
     @property
     def is_search(self) -> bool:
@@ -93,7 +98,7 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Method("BC-NoMask", trainings=lambda n, e, s: [(_ones(n), "none")]),
     Method("MaskDropout", trainings=lambda n, e, s: [(_ones(n), "dropout")]),
     Method("MaskAverage", trainings=lambda n, e, s: [(m, "none") for m in mask_average_masks(n, e, s)]),
-    Method("OracleMask", trainings=_oracle),
+    Method("OracleMask", trainings=_oracle, needs_oracle=True),
     Method("ContinuousMask", trainings=lambda n, e, s: [(_ones(n), "continuous")]),
     Method("MIL", validation=_offline_loss),
     Method("MIL-paper", validation=_offline_loss, search=(("rule", "cyclic"), ("decision", "mean"), ("repeats", 1))),
@@ -101,27 +106,36 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Method("MIL-online", validation=lambda e: "online", needs_env=True),
 )}
 METHOD_NAMES: tuple[str, ...] = tuple(METHODS)
+# What `compare` runs unless compare.methods says: less MIL-online on your own data (no simulator) and
+# OracleMask where the experiment declares no oracle mask. MIL-aug needs success-labelled val demos.
+DEFAULT_METHODS: tuple[str, ...] = ("BC-NoMask", "MaskDropout", "MaskAverage", "OracleMask", "ContinuousMask",
+                                    "MIL-paper", "MIL", "MIL-online")
 
 
 @spec
 class CompareSpec:
-    """`mil_tune.compare`: the methods, the mask searches, the seeds (`seeds` of them from `first_seed`), and
-    the masks MaskAverage averages (default: five seeded draws of non-zero masks, as the paper does where
-    there are many)."""
+    """`mil_tune.compare`: the methods (default: those of `DEFAULT_METHODS` the data can run), the mask
+    searches, the seeds (`seeds` of them from `first_seed`), and the masks MaskAverage averages (default: five
+    seeded draws of non-zero masks, as the paper does where there are many)."""
 
-    methods: tuple[Literal[METHOD_NAMES], ...] = ("BC-NoMask", "MaskDropout", "MaskAverage",  # type: ignore[valid-type]
-                                                  "OracleMask", "ContinuousMask", "MIL-paper", "MIL",
-                                                  "MIL-online")
+    methods: tuple[Literal[METHOD_NAMES], ...] | None = None  # type: ignore[valid-type]  # None: DEFAULT_METHODS
     searchers: tuple[Literal[COMPARE_SEARCHERS], ...] = COMPARE_SEARCHERS  # type: ignore[valid-type]
     seeds: PosInt = 5
     first_seed: NonNegInt = 100  # report seeds: every design choice looked at seeds below 100
     mask_average: tuple[MaskField, ...] | None = None
 
 
+def compare_methods(exp: Experiment, has_env: bool) -> tuple[str, ...]:
+    """The methods `compare` runs: compare.methods as listed, else the defaults that the data can run."""
+    if exp.compare.methods is not None:
+        return tuple(exp.compare.methods)
+    return tuple(n for n in DEFAULT_METHODS if METHODS[n].runs_on(exp, has_env))
+
+
 def check_methods(names: Sequence[str], exp: Experiment, has_env: bool) -> list[Method]:
-    """The experiment's methods, refusing the ones it cannot run."""
+    """The experiment's methods, refusing the listed ones it cannot run."""
     out = []
-    for name in exp.compare.methods:
+    for name in compare_methods(exp, has_env):
         m = METHODS[name]
         if m.needs_env and not has_env:
             raise ConfigError(f"{name} rolls policies out in a validation environment; your own data has none: "
@@ -147,5 +161,5 @@ def baseline_trainings(methods: Sequence[Method], names: Sequence[str], exp: Exp
     return trainings, uses
 
 
-__all__ = ["METHODS", "METHOD_NAMES", "CompareSpec", "Method", "baseline_trainings", "check_methods",
-           "mask_average_masks"]
+__all__ = ["DEFAULT_METHODS", "METHODS", "METHOD_NAMES", "CompareSpec", "Method", "baseline_trainings",
+           "check_methods", "compare_methods", "mask_average_masks"]

@@ -23,7 +23,8 @@ from pathlib import Path
 
 from mil_tune.errors import ConfigError, MilTuneError
 
-STATE_FILES = ("run.json", "summary.json", "compare.json")
+# A search's files; a campaign's (compare.json: a comparison's before campaign.json).
+STATE_FILES = ("run.json", "summary.json", "campaign.json", "compare.json")
 
 
 def find_run(path: str | None) -> Path:
@@ -31,9 +32,9 @@ def find_run(path: str | None) -> Path:
     if path:
         run = Path(path).resolve()
         if not any((run / f).exists() for f in STATE_FILES):
-            raise ConfigError(f"{run} is not a mil_tune run directory (no run.json, summary.json or compare.json)")
+            raise ConfigError(f"{run} is not a mil_tune run directory (no run.json, summary.json or campaign.json)")
         return run
-    runs = [p.parent for f in ("run.json", "compare.json") for p in Path("runs").glob(f"*/{f}")]
+    runs = [p.parent for f in ("run.json", "campaign.json", "compare.json") for p in Path("runs").glob(f"*/{f}")]
     if not runs:
         raise ConfigError("no run directory under runs/; pass one: python -m mil_tune.ui RUN_DIR")
     return max(runs, key=lambda p: p.stat().st_mtime).resolve()

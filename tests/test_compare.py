@@ -10,11 +10,8 @@ import pytest
 import yaml
 
 from mil_tune.compare import main
-from mil_tune.methods import METHODS, baseline_trainings, check_methods, mask_average_masks
+from mil_tune.methods import DEFAULT_METHODS, METHODS, baseline_trainings, check_methods, mask_average_masks
 from tests.helpers import experiment
-
-DEFAULT_METHODS = ["BC-NoMask", "MaskDropout", "MaskAverage", "OracleMask", "ContinuousMask", "MIL-paper", "MIL",
-                   "MIL-online"]
 
 
 def resolved(exp):
@@ -49,6 +46,21 @@ def test_methods_that_cannot_run_are_refused():
     with pytest.raises(ConfigError, match="OracleMask needs the experiment's oracle_mask"):
         check_methods(["a"], experiment("toy", ("compare.methods", ["OracleMask"])), has_env=True)
     assert set(METHODS) >= set(DEFAULT_METHODS) | {"MIL-aug"}
+
+
+def test_by_default_compare_runs_the_methods_the_data_can_run(tmp_path):
+    """Unless compare.methods lists them: your own data has no simulator (no MIL-online) and, without an
+    oracle_mask, no OracleMask; a built-in task runs all of the defaults."""
+    from mil_tune.campaign import plan_campaign
+    from mil_tune.config import load_experiment
+    from tests.helpers import write_config
+
+    own = load_experiment(write_config(tmp_path / "d"))
+    assert own.compare.methods is None and own.oracle_mask is None
+    assert plan_campaign(own, str(tmp_path / "cache")).experiment.compare.methods == tuple(
+        m for m in DEFAULT_METHODS if m not in ("MIL-online", "OracleMask"))
+    toy = plan_campaign(experiment("toy", ("compare.methods", None)), str(tmp_path / "cache")).experiment
+    assert toy.compare.methods == DEFAULT_METHODS
 
 
 def test_search_methods_differ_in_their_loss_and_rule():

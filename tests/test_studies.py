@@ -35,6 +35,7 @@ def test_fidelity_on_toy(ray_session, cache_dir, tmp_path, capsys):
     assert (out / "fidelity.png").exists() and "| action |" in (out / "fidelity.md").read_text()
     # Stopped part-way (no summary, run.json interrupted, trials missing), the rerun goes on training masks
     # (the store has them), not as an exhaustive search whose summary lacks the losses.
+    parent = json.loads((out / "campaign.json").read_text())["parent_run_id"]
     masks = out / "masks"
     (masks / "summary.json").unlink()
     (out / "fidelity.json").unlink()
@@ -44,6 +45,8 @@ def test_fidelity_on_toy(ray_session, cache_dir, tmp_path, capsys):
     assert main(args) == 0
     again = json.loads((out / "fidelity.json").read_text())
     assert again["masks"] == r["masks"] and set(again["losses"]) == set(r["losses"])
+    # The rerun reopens the study's MLflow run: its id is kept apart from the table the study publishes.
+    assert json.loads((out / "campaign.json").read_text())["parent_run_id"] == parent
 
 
 def test_ordering_and_redundant_on_toy(ray_session, cache_dir, tmp_path):

@@ -130,8 +130,8 @@ def episode_chunks(episodes: int, parts: int) -> list[range]:
 
 
 class Task(abc.ABC):
-    """A synthetic task. Subclasses set `name`, an `Options` dataclass, `data_config`, `evaluate`, and
-    `make_demo` (one demo per job), or `split_demos` where a split's demos share one generator."""
+    """A synthetic task. Subclasses set `name`, an `Options` dataclass, `data_config`, `run_episodes` (or
+    `evaluate`), and `make_demo` (one demo per job), or `split_demos` where a split's demos share one generator."""
 
     name: ClassVar[str]
     Options: ClassVar[type]
