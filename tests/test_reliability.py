@@ -241,15 +241,22 @@ def _terminate(out: Path, after_trials: int) -> None:
     _wait_for_trials(out, proc, after_trials + 1)
     os.killpg(proc.pid, signal.SIGTERM)
     _, err = proc.communicate(timeout=30)  # not Ray's minute of waiting for its GCS
-    assert proc.returncode == 143 and "interrupted" in err, err[-2000:]
-    assert json.loads((out / "run.json").read_text())["status"] == "interrupted"
-    info = json.loads((out / "run.json").read_text())["mlflow"]
-    assert all(r.info.status != "RUNNING" for r in MlflowClient(info["tracking_uri"]).search_runs(
-        [info["experiment_id"]]))
+    state = json.loads((out / "run.json").read_text())
+    # The signal reaches Ray's processes too, and nothing orders the driver's handler before Ray's own exit of
+    # a driver whose raylet died (code 1, silently). Lost, the race leaves the run as a kill does, resumable;
+    # the kill -9 and the last resume below check that such a run is closed and goes on.
+    assert proc.returncode in (143, 1) and "Traceback" not in err, err[-2000:]
     deadline = time.time() + 20
     while processes_using(ray_dir(out)) and time.time() < deadline:
         time.sleep(0.5)
     assert processes_using(ray_dir(out)) == [], "Ray processes outlived their driver"
+    if proc.returncode == 1:
+        assert state["status"] in ("running", "interrupted"), state
+        return
+    assert "interrupted" in err and state["status"] == "interrupted", err[-2000:]
+    info = state["mlflow"]
+    assert all(r.info.status != "RUNNING" for r in MlflowClient(info["tracking_uri"]).search_runs(
+        [info["experiment_id"]]))
 
 
 def _kill_9(out: Path, after_trials: int) -> None:
