@@ -109,3 +109,13 @@ def file_digest(path: Path) -> str:
 def split_digests(root: Path) -> dict[str, str]:
     """`file_digest` of each split file under `root`."""
     return {split: file_digest(Path(root) / f"{split}.hdf5") for split in ("train", "val", "test")}
+
+
+def assert_episodes_apart(task, controller, n: int) -> None:
+    """A task that says its episodes run apart: a late chunk run first, in this process's simulator as the
+    chunk found it, gives the very episodes that the whole test gives after the earlier ones."""
+    assert task.episodes_apart
+    late = task.run_episodes(controller, 3, "test", range(n // 2, n))
+    whole = task.run_episodes(controller, 3, "test", range(n))
+    assert len(whole) == n and whole[n // 2:] == late
+    assert len({(e.success, e.ret, e.group, tuple(e.measures.items())) for e in whole}) > 1  # not all alike

@@ -175,26 +175,16 @@ class _Wander:
         return self.rng.uniform(-0.05, 0.05, self.dim)
 
 
-# The expert where a task has one (it ends episodes early), with the episodes each test can afford.
-APART = {"toy": 9, "bookshelf": 4, "square": 2, "can": 2}
-
-
-@pytest.mark.parametrize("name", sorted(APART))
+@pytest.mark.parametrize("name", ["toy", "bookshelf"])  # Square's and Can's: in their own test files
 def test_an_episode_is_the_same_in_any_chunk(name):
-    """Where a task says its episodes run apart, a chunk run first in a fresh simulator gives the very
-    episodes that the whole test gives after the earlier ones."""
     from mil_tune.tasks import get_task
+    from tests.helpers import assert_episodes_apart
 
     task = get_task(name)
-    assert task.episodes_apart
     controller = task.expert_controller() if hasattr(task, "expert_controller") else _Wander(2)
-    n = APART[name]
-    late = task.run_episodes(controller, 3, "test", range(n // 2, n))
-    whole = task.run_episodes(controller, 3, "test", range(n))
-    assert len(whole) == n and whole[n // 2:] == late
-    assert len({(e.success, e.ret, e.group, tuple(e.measures.items())) for e in whole}) > 1  # not all alike
+    assert_episodes_apart(task, controller, {"toy": 9, "bookshelf": 4}[name])
 
 
 def test_which_tasks_run_their_episodes_apart():
     """A task whose test draws sensor noise from the stream of its starts cannot be cut into chunks."""
-    assert {name for name in TASKS if task_class(name).episodes_apart} == set(APART)
+    assert {name for name in TASKS if task_class(name).episodes_apart} == {"toy", "bookshelf", "square", "can"}

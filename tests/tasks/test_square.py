@@ -128,3 +128,10 @@ def test_short_search_with_mil_aug(ray_session, prepared, tmp_path):
     assert s["trainings"] == s["trials"] == 1 + 6  # all ones, then one new mask per bit
     assert all(np.isfinite(t["val_loss"]) for t in s["trial_table"])
     assert s["test"]["episodes"] == 2 and 0.0 <= s["test"]["success_rate"] <= 1.0
+
+
+def test_an_episode_is_the_same_in_any_chunk(task):
+    """The test may run in chunks over several workers (`episodes_apart`): each episode resets fully."""
+    from tests.helpers import assert_episodes_apart
+
+    assert_episodes_apart(task, task.expert_controller(), 2)
