@@ -1,10 +1,10 @@
 """How long the CLI takes to answer what needs no search: `run --help`, and a bad experiment refused with
 exit 2 (a value out of range, a resource the machine lacks). Each command runs `--rounds` times in a fresh
 interpreter, for this checkout and for `--baseline` (another checkout of the repository, e.g. a
-`git worktree add /tmp/base COMMIT`), alternately, so both see the same machine, after a round that is not
+`git worktree add ../base COMMIT`), alternately, so both see the same machine, after a round that is not
 counted (it writes both checkouts' bytecode).
 
-    .venv/bin/python bench/cli_latency.py --baseline /tmp/base [--rounds 5]
+    .venv/bin/python bench/cli_latency.py --baseline ../base [--rounds 5]
 
 It prints the median wall time of each command for both and their ratio (this / baseline).
 """
