@@ -153,9 +153,9 @@ def _campaign_state(out: Path, kind: str) -> dict[str, Any]:
     """The saved state of the campaign in `out`, if any; a comparison from before `STATE_FILE` kept it in
     compare.json."""
     for path in (out / STATE_FILE, out / f"{kind}.json"):
-        state = json.loads(path.read_text()) if path.exists() else {}
+        state: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
         if "parent_run_id" in state:
-            return dict(state)
+            return state
     return {}
 
 

@@ -8,8 +8,9 @@ import: about 3 s of a core per actor on a laptop.
 
 from __future__ import annotations
 
-from importlib import import_module
 from typing import TYPE_CHECKING, Any
+
+from mil_tune.lazy import lazy_exports
 
 if TYPE_CHECKING:
     from trainables.masked_bc import (
@@ -30,11 +31,7 @@ def train_mask(config: dict[str, Any], context: SearchContext) -> None:
     run(config, context)
 
 
-def __getattr__(name: str) -> Any:
-    if name in __all__:  # train_mask is defined here; the rest come from masked_bc
-        return getattr(import_module("trainables.masked_bc"), name)
-    raise AttributeError(f"module 'trainables' has no attribute {name!r}")
-
-
 __all__ = ["METRIC", "VARIANTS", "SearchContext", "Trained", "build_policy", "load_policy", "save_policy",
            "train_mask", "train_one"]
+# train_mask is defined here; the rest come from masked_bc
+__getattr__ = lazy_exports(__name__, dict.fromkeys(set(__all__) - {"train_mask"}, "trainables.masked_bc"))

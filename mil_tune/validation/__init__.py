@@ -14,9 +14,9 @@ A new loss is one module here (a `ValidationLoss` subclass) registered in `regis
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from mil_tune.lazy import lazy_exports
 from mil_tune.validation.action import ActionLoss, action_loss
 from mil_tune.validation.augmented import AugmentedLoss, augmented_loss
 from mil_tune.validation.base import Scorer, ScoringInputs, ValidationLoss
@@ -28,11 +28,7 @@ from mil_tune.validation.spec import ValidationSpec
 if TYPE_CHECKING:
     from mil_tune.validation.rollouts import predict_actions, rollout
 
-
-def __getattr__(name: str) -> Any:
-    if name in ("predict_actions", "rollout"):  # torch's modules: imported on first use (see `action`)
-        return getattr(import_module("mil_tune.validation.rollouts"), name)
-    raise AttributeError(f"module 'mil_tune.validation' has no attribute {name!r}")
+__getattr__ = lazy_exports(__name__, dict.fromkeys(("predict_actions", "rollout"), "mil_tune.validation.rollouts"))
 
 __all__ = ["LOSSES", "LOSS_NAMES", "ActionLoss", "AugmentedLoss", "DynamicsLoss", "OnlineLoss", "Scorer",
            "ScoringInputs", "ValidationLoss", "ValidationSpec", "action_loss", "augmented_loss", "dynamics_loss",
