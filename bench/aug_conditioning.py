@@ -8,7 +8,8 @@ Policies come from the training store where another bench or search trained them
 five seeds of every mask it compares); the rest are trained and stored. For each mask and training seed it
 prints both losses. Per form, it reports the gap between the oracle and
 the best other mask against the spread of the oracle's loss over training seeds (a signal-to-noise ratio:
-what a paired decision can separate), the oracle's rank, and how many starts saturate the old cap.
+what a paired decision can separate), the oracle's rank, the F ratio over all masks, and how many starts
+saturate the old cap. `--tables-only` recomputes the tables from an earlier run's rows.
 
     .venv/bin/python bench/aug_conditioning.py --config configs/toy.yaml --seeds 0,1 --repeats 3 \\
         --masks 1100,1111,0100,1000,1110,1101 --set task.options.val_augment=3
@@ -80,16 +81,20 @@ def probe(config: str, seed: int, masks: list[str], repeats: int, sets: list[str
 
 
 def conditioning(rows: list[dict[str, Any]], oracle: str, form: str) -> dict[str, Any]:
-    """Per seed: (best other mask's mean - oracle's mean) / oracle's std over training seeds, and the rank."""
+    """Per seed: (best other mask's mean - oracle's mean) / oracle's std over training seeds, the oracle's rank,
+    and the F ratio (variance of the masks' means times the repeats, over the mean variance within a mask:
+    how far the form separates masks against training-seed noise, over all of them, not only the oracle)."""
     out = []
     for seed in sorted({r["seed"] for r in rows}):
-        means = {m: statistics.fmean(r[form] for r in rows if r["seed"] == seed and r["mask"] == m)
-                 for m in {r["mask"] for r in rows}}
-        spread = statistics.stdev([r[form] for r in rows if r["seed"] == seed and r["mask"] == oracle])
+        losses = {m: [r[form] for r in rows if r["seed"] == seed and r["mask"] == m] for m in {r["mask"] for r in rows}}
+        means = {m: statistics.fmean(x) for m, x in losses.items()}
+        spread = statistics.stdev(losses[oracle])
         rival = min((x for m, x in means.items() if m != oracle), default=math.nan)
         rank = 1 + sum(x < means[oracle] for m, x in means.items() if m != oracle)
+        within = statistics.fmean(statistics.variance(x) for x in losses.values())
+        between = statistics.variance(means.values()) * statistics.fmean(len(x) for x in losses.values())
         out.append({"seed": seed, "gap_over_spread": (rival - means[oracle]) / spread if spread else math.inf,
-                    "oracle_rank": rank})
+                    "oracle_rank": rank, "f_ratio": between / within if within else math.inf})
     return {"per_seed": out}
 
 
@@ -102,20 +107,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--set", dest="sets", action="append", default=[])
     ap.add_argument("--output", type=Path, default=Path("runs/bench/aug_conditioning.json"))
+    ap.add_argument("--tables-only", action="store_true", help="recompute the tables from --output's rows")
     a = ap.parse_args(argv)
     seeds = [int(s) for s in a.seeds.split(",")]
     if any(s >= 100 for s in seeds):
         print("bench/aug_conditioning.py: error: design seeds only (< 100)", file=sys.stderr)
         return 2
     masks = a.masks.split(",")
-    rows = [r for s in seeds for r in probe(a.config, s, masks, a.repeats, a.sets)]
+    if a.tables_only and not a.output.is_file():
+        print(f"bench/aug_conditioning.py: error: --tables-only reads {a.output}, which does not exist", file=sys.stderr)
+        return 2
+    if a.tables_only:
+        rows = [r for r in json.loads(a.output.read_text())["rows"] if r["seed"] in seeds and r["mask"] in masks]
+    else:
+        rows = [r for s in seeds for r in probe(a.config, s, masks, a.repeats, a.sets)]
     oracle = a.oracle or masks[0]
     result = {form: conditioning(rows, oracle, form) for form in ("old", "new")}
     for form, res in result.items():
-        cells = ", ".join(f"seed {c['seed']}: gap/spread {c['gap_over_spread']:.2f}, oracle rank {c['oracle_rank']}"
-                          for c in res["per_seed"])
+        cells = ", ".join(f"seed {c['seed']}: gap/spread {c['gap_over_spread']:.2f}, oracle rank {c['oracle_rank']}, "
+                          f"F {c['f_ratio']:.1f}" for c in res["per_seed"])
         print(f"{form:4s} {cells}")
     print(f"starts at the old cap: {sum(r['saturated'] for r in rows)} over {len(rows)} policies")
+    if a.tables_only:  # the rows stay as they were written
+        return 0
     a.output.parent.mkdir(parents=True, exist_ok=True)
     a.output.write_text(json.dumps({"args": vars(a) | {"output": str(a.output)}, "rows": rows, **result}, indent=1))
     return 0
