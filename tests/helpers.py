@@ -37,6 +37,20 @@ def write_config(root: Path, train: list[Demo] | None = None, val: list[Demo] | 
     return path
 
 
+TOY_MODALITIES = {"proprio": ["pos", "vel"], "target": ["goal"], "marker": ["goal_marker"]}
+
+
+def toy_as_own_data(toy_config, root: Path) -> dict:
+    """The toy task's synthesized splits copied to `root/demos` as a user's files, and the `data` and
+    `modalities` sections of a config beside them (paths relative to it, other names than the task's)."""
+    import shutil
+
+    (root / "demos").mkdir(parents=True)
+    for split in ("train", "val", "test"):
+        shutil.copy(toy_config.splits[split], root / "demos" / f"{split}.hdf5")
+    return {"data": {s: f"demos/{s}.hdf5" for s in ("train", "val", "test")}, "modalities": TOY_MODALITIES}
+
+
 def empty_split(path: Path) -> None:
     with h5py.File(path, "w") as f:
         f.create_group("data")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import pytest
@@ -125,12 +124,9 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
 
 
 def test_compare_on_your_own_data_reports_the_offline_test_loss(ray_session, toy_config, tmp_path):
-    data = tmp_path / "mine" / "demos"
-    data.mkdir(parents=True)
-    for split in ("train", "val", "test"):
-        shutil.copy(toy_config.splits[split], data / f"{split}.hdf5")
-    cfg = {"data": {"train": "demos/train.hdf5", "val": "demos/val.hdf5", "test": "demos/test.hdf5"},
-           "modalities": {"proprio": ["pos", "vel"], "target": ["goal"], "marker": ["goal_marker"]},
+    from tests.helpers import toy_as_own_data
+
+    cfg = {**toy_as_own_data(toy_config, tmp_path / "mine"),
            "train": {"max_epochs": 25}, "search": {"decision": "mean"},
            "compare": {"seeds": 1, "methods": ["BC-NoMask", "MaskDropout", "MaskAverage", "ContinuousMask", "MIL"],
                        "searchers": []}}

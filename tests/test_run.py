@@ -152,12 +152,9 @@ def test_comparison_searchers_share_the_accounting(ray_session, cache_dir, tmp_p
 def test_bring_your_own_data_yaml(ray_session, toy_config, tmp_path):
     # A user's files: other key names, paths relative to the YAML file, a test split, the dynamics loss;
     # a data-only file (no other section) is a whole experiment.
-    data = tmp_path / "mine" / "demos"
-    data.mkdir(parents=True)
-    for split in ("train", "val", "test"):
-        shutil.copy(toy_config.splits[split], data / f"{split}.hdf5")
-    cfg = {"data": {"train": "demos/train.hdf5", "val": "demos/val.hdf5", "test": "demos/test.hdf5"},
-           "modalities": {"proprio": ["pos", "vel"], "target": ["goal"], "marker": ["goal_marker"]},
+    from tests.helpers import toy_as_own_data
+
+    cfg = {**toy_as_own_data(toy_config, tmp_path / "mine"),
            "validation": {"loss": "dynamics", "state_keys": ["pos"]},
            "oracle_mask": {"proprio": 1, "target": 1, "marker": 0}}
     path = tmp_path / "mine" / "config.yaml"
