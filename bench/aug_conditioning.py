@@ -115,7 +115,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     masks = a.masks.split(",")
     if a.tables_only and not a.output.is_file():
-        print(f"bench/aug_conditioning.py: error: --tables-only reads {a.output}, which does not exist", file=sys.stderr)
+        print(f"bench/aug_conditioning.py: error: --tables-only reads {a.output}, which does not exist",
+              file=sys.stderr)
         return 2
     if a.tables_only:
         rows = [r for r in json.loads(a.output.read_text())["rows"] if r["seed"] in seeds and r["mask"] in masks]
