@@ -12,16 +12,17 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import math
+import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 from mil_tune.config import Experiment, TrackingSpec, dump_experiment
-from mil_tune.pipeline.rundir import RunOptions, resume_experiment
-from mil_tune.report import write_json
+from mil_tune.errors import ConfigError
+from mil_tune.pipeline.rundir import CAMPAIGN_STATE, RUN_STATE, RunOptions, resume_experiment
+from mil_tune.report import read_json, write_json
 from mil_tune.tasks import Metric, Task
 
 OFFLINE = Metric("offline_action_loss", higher_is_better=False, label="offline test action loss", percent=False)
@@ -107,7 +108,7 @@ class Campaign:
         from mil_tune.pipeline import run_search
 
         if (out / "summary.json").exists():
-            return json.loads((out / "summary.json").read_text())
+            return read_json(out / "summary.json", "a search summary")
         if (out / "run.json").exists() and (out / "experiment.yaml").exists():
             summary = resume() if resume else run_search(resume_experiment(out), self.options(out, resume=True))
         else:
@@ -146,17 +147,29 @@ def spread(values: Sequence[float | None]) -> dict[str, Any]:
     return {"mean": m.mean, "std": std, "ci": [m.low, m.high] if m.n > 1 else None, "n": m.n}
 
 
-STATE_FILE = "campaign.json"  # the campaign's MLflow parent run: apart from the tables (<stem>.json) it publishes
+STATE_FILE = CAMPAIGN_STATE  # the campaign's MLflow parent run: apart from the tables (<stem>.json) it publishes
 
 
 def _campaign_state(out: Path, kind: str) -> dict[str, Any]:
     """The saved state of the campaign in `out`, if any; a comparison from before `STATE_FILE` kept it in
     compare.json."""
     for path in (out / STATE_FILE, out / f"{kind}.json"):
-        state: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
+        state = read_json(path, f"a mil_tune {kind}") if path.exists() else {}
         if "parent_run_id" in state:
+            if not isinstance(state["parent_run_id"], str):
+                raise ConfigError(f"{path} names no MLflow run (parent_run_id: {state['parent_run_id']!r})")
             return state
     return {}
+
+
+def check_campaign_dir(out: Path, kind: str) -> None:
+    """Before anything starts: `out` is not a single search's directory, and the campaign's state and each
+    finished search's summary in it read back (a damaged one is named, and nothing is changed)."""
+    if (out / RUN_STATE).exists():
+        raise ConfigError(f"{out} holds a single search ({RUN_STATE}), not a {kind}; choose another --output")
+    _campaign_state(out, kind)
+    for summary in sorted(out.glob("**/summary.json")):
+        read_json(summary, "a search summary")
 
 
 def _open_parent(c: Campaign, params: dict[str, Any]) -> None:
@@ -170,6 +183,10 @@ def _open_parent(c: Campaign, params: dict[str, Any]) -> None:
     state_path = c.out / STATE_FILE
     state = _campaign_state(c.out, c.kind)
     exp_id = experiment_id(c.client, tracking.experiment, None if c.experiment.tracking.uri else c.out / "mlartifacts")
+    if "parent_run_id" in state and not _run_exists(c.client, state["parent_run_id"]):
+        print(f"mil_tune: {tracking.uri} has no run {state['parent_run_id']}, the parent that {state_path} names "
+              f"(another store, or one deleted): the {c.kind} logs to a new parent run", file=sys.stderr, flush=True)
+        state = {}
     if "parent_run_id" in state:
         c.parent = state["parent_run_id"]
         c.client.update_run(c.parent, status="RUNNING")
@@ -179,6 +196,19 @@ def _open_parent(c: Campaign, params: dict[str, Any]) -> None:
         c.parent = c.client.create_run(exp_id, run_name=f"{c.kind}-{source}", tags=tags).info.run_id
         log_flat(c.client, c.parent, params={"task": source, "modalities": ",".join(c.names), **params})
     write_json(state_path, {"parent_run_id": c.parent, "task": c.experiment.source, "kind": c.kind})
+
+
+def _run_exists(client: Any, run_id: str) -> bool:
+    """False only where the store answers that it has no such run (an unreachable one is not a missing run)."""
+    from mlflow.exceptions import MlflowException
+
+    try:
+        client.get_run(run_id)
+    except MlflowException as e:
+        return e.error_code != "RESOURCE_DOES_NOT_EXIST"
+    except Exception:  # noqa: BLE001  # unreachable: the client queues the writes that follow
+        return True
+    return True
 
 
 def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
@@ -192,7 +222,6 @@ def check_same_experiment(exp: Experiment, out: Path) -> None:
     with another one (a changed rule, loss, option) is refused, naming the first key that differs. The
     `compare` section may change (more seeds or methods extend a campaign)."""
     from mil_tune.config import read_yaml, to_plain
-    from mil_tune.errors import ConfigError
 
     path = out / "experiment.yaml"
     if not path.exists():
@@ -220,6 +249,8 @@ def open_campaign(kind: str, plan: CampaignPlan, output: str | None = None, quie
 
     c = Campaign(kind, plan, Path(output or f"runs/{kind}-{plan.experiment.source}").resolve(), quiet)
     check_output(c.out)
+    check_output(RunOptions(cache=plan.cache).cache_dir, "--cache")
+    check_campaign_dir(c.out, kind)
     check_same_experiment(plan.experiment, c.out)
     check_tracking(plan.experiment.tracking.uri)
     check_address(plan.experiment.resources.address)
@@ -241,8 +272,6 @@ def open_campaign(kind: str, plan: CampaignPlan, output: str | None = None, quie
 def _close_parent(c: Campaign, status: str) -> None:
     """End the campaign's run; what the server did not take (it went away) is said on stderr. Each search
     of the campaign has said its own, and `python -m mil_tune.sync DIR` logs a search's directory."""
-    import sys
-
     from mil_tune.tracking import close_parent
 
     close_parent(c.client, c.parent, status)

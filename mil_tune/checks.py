@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import glob
 import ipaddress
+import json
 import os
 import socket
 import sys
+import tempfile
 import urllib.error
 import urllib.request
 from pathlib import Path
@@ -48,6 +50,11 @@ def check_output(path: Path, what: str = "--output") -> None:
         raise ConfigError(f"{what} {path}: {ancestor} is a file, so the directory cannot be created")
     if not os.access(ancestor, os.W_OK | os.X_OK):
         raise ConfigError(f"{what} {path}: {ancestor} is not writable")
+    try:  # root passes os.access everywhere, and /proc or a read-only mount refuse only a real write
+        with tempfile.TemporaryFile(dir=ancestor):  # unnamed: nothing is left behind
+            pass
+    except OSError as e:
+        raise ConfigError(f"{what} {path}: {ancestor} is not writable ({e.strerror})") from None
 
 
 def check_store_path(path: str | None) -> None:
@@ -56,17 +63,33 @@ def check_store_path(path: str | None) -> None:
         check_output(Path(path.removeprefix("file://")).expanduser(), "store.path")
 
 
-def _http_health(uri: str) -> None:
+MLFLOW_PROBE = "api/2.0/mlflow/experiments/search?max_results=1"  # a read every MLflow server answers
+
+
+def _http_get(uri: str, path: str) -> bytes:
     try:
-        with urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=CONNECT_TIMEOUT_S) as r:
-            if r.status == 200:
-                return
-            raise ConfigError(f"tracking.uri {uri}: the MLflow server answered /health with HTTP {r.status}")
+        with urllib.request.urlopen(f"{uri.rstrip('/')}/{path}", timeout=CONNECT_TIMEOUT_S) as r:
+            return bytes(r.read(1 << 16))
     except urllib.error.HTTPError as e:
-        raise ConfigError(f"tracking.uri {uri}: the MLflow server answered /health with HTTP {e.code}") from None
+        if e.code in (401, 403):  # a server behind authentication: MLflow's client brings the credentials
+            return b"{}"
+        raise ConfigError(f"tracking.uri {uri}: the server answered /{path.split('?')[0]} with HTTP {e.code}; "
+                          "is it an MLflow tracking server?") from None
     except (urllib.error.URLError, OSError) as e:
         reason = getattr(e, "reason", e)
         raise ConfigError(f"tracking.uri {uri}: no MLflow server answers ({reason})") from None
+
+
+def _http_health(uri: str) -> None:
+    """The server is up (/health) and speaks MLflow's REST API (another web server also answers /health)."""
+    _http_get(uri, "health")
+    try:
+        answer = json.loads(_http_get(uri, MLFLOW_PROBE))
+    except ValueError:
+        answer = None
+    if not isinstance(answer, dict):
+        raise ConfigError(f"tracking.uri {uri}: the server does not answer MLflow's REST API; is it an MLflow "
+                          "tracking server?")
 
 
 def check_tracking(uri: str | None) -> None:
@@ -152,10 +175,13 @@ def check_local_gpus(address: str | None, wanted: float | None) -> None:
     check_gpus(wanted, {"GPU": float(torch.cuda.device_count())})
 
 
-def preflight(exp: Experiment, output: Path) -> None:
-    """Every check of the machine and the services a search in `output` needs, each one line: run before the
-    modules that start Ray and MLflow are imported (seconds), and again as the search opens."""
+def preflight(exp: Experiment, output: Path, cache: Path | None = None) -> None:
+    """Every check of the machine and the services a search in `output` (its datasets in `cache`) needs,
+    each one line: run before the modules that start Ray and MLflow are imported (seconds), and again as
+    the search opens."""
     check_output(output)
+    if cache is not None:
+        check_output(cache, "--cache")
     check_tracking(exp.tracking.uri)
     check_address(exp.resources.address)
     check_local_cpus(exp.resources.address, exp.resources.cpus_per_trial)

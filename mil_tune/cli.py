@@ -104,6 +104,14 @@ class Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def a_path(text: str) -> str:
+    """A path flag's value: an empty one (`--output ""`, an unset shell variable) would silently mean the
+    default directory, so it is refused."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("is empty: give a directory")
+    return text
+
+
 def key_values(items: Sequence[str], flag: str, prefix: str = "") -> list[tuple[str, Any]]:
     """A repeatable `KEY=VALUE` flag's items as experiment overrides: (`prefix` + KEY, the value read as YAML,
     a mask key's value kept as text: `mil_tune.config.parse_value`)."""

@@ -336,7 +336,7 @@ def run_compare(exp: Experiment, output: str | None = None, cache: str | None = 
 
 
 def parser() -> Any:
-    from mil_tune.cli import Parser
+    from mil_tune.cli import Parser, a_path
     from mil_tune.config import builtin_experiments
     from mil_tune.methods import METHOD_NAMES as METHODS
     from searchers.registry import COMPARE_SEARCHERS
@@ -351,8 +351,8 @@ def parser() -> Any:
                    "seeds, which no design choice looked at; design probes use seeds below 100)")
     p.add_argument("--methods", help=f"comma list of {', '.join(METHODS)}")
     p.add_argument("--searchers", help=f"comma list of {', '.join(COMPARE_SEARCHERS)} (empty for none)")
-    p.add_argument("--output", help="default runs/compare-<name>")
-    p.add_argument("--cache", help="dataset cache (default runs/cache)")
+    p.add_argument("--output", type=a_path, help="default runs/compare-<name>")
+    p.add_argument("--cache", type=a_path, help="dataset cache (default runs/cache)")
     p.add_argument("--max-epochs", type=int)
     p.add_argument("--test-episodes", type=int)
     p.add_argument("--task-option", action="append", default=[], metavar="KEY=VALUE")

@@ -34,7 +34,7 @@ from pydantic import TypeAdapter, ValidationError, model_validator
 
 from mil_tune.data import Hdf5Source, Kind, LeRobotSource, SplitSource
 from mil_tune.errors import ConfigError
-from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, spec, to_plain
+from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, Seed, spec, to_plain
 from mil_tune.masks import MaskField
 from mil_tune.methods import CompareSpec
 from mil_tune.policy import PolicyConfig
@@ -132,6 +132,8 @@ class TrackingSpec:
 
     @model_validator(mode="after")
     def _monitor_installed(self) -> TrackingSpec:
+        if self.experiment and not self.experiment.strip():
+            raise ValueError("tracking.experiment is blank: name the MLflow experiment, or leave it unset")
         if self.system_metrics and importlib.util.find_spec("psutil") is None:
             raise ValueError("system_metrics needs psutil, which MLflow's monitor reads: pip install psutil")
         return self
@@ -197,7 +199,7 @@ class Experiment:
     """One experiment: what `python -m mil_tune.run --config FILE` runs and `experiment.yaml` records."""
 
     name: str | None = None
-    seed: NonNegInt = 0
+    seed: Seed = 0
     task: TaskSpec | None = None
     data: dict[str, SplitSpec | str] | None = None  # split -> HDF5 file, {file, filter_key}, {lerobot, episodes}
     modalities: dict[str, list[str] | str] | None = None
@@ -288,9 +290,12 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     loader = yaml.SafeLoader(text)
     try:  # parsed once: the node tree gives the values and how each mask was written
         root = loader.get_single_node()
+        _check_expansion(root, path)
         raw = loader.construct_document(root) if root is not None else None
     except yaml.YAMLError as e:
         raise ConfigError(f"config {path} is not valid YAML: {' '.join(str(e).split())}") from None
+    except RecursionError:
+        raise ConfigError(f"config {path} is nested too deeply to be an experiment") from None
     finally:
         loader.dispose()
     if raw is None:
@@ -302,6 +307,31 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     for key, written in _mask_texts(root).items():
         set_key(raw, key, written)
     return raw
+
+
+MAX_CONFIG_NODES = 100_000  # an experiment has hundreds; YAML's aliases can expand a short file exponentially
+
+
+def _check_expansion(root: yaml.Node | None, path: Path) -> None:
+    """The tree's size once its aliases are expanded, counted shared nodes once each (memoised): an alias
+    inside its own anchor, or an expansion past `MAX_CONFIG_NODES`, is refused before anything walks it."""
+    sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()
+
+    def size(node: yaml.Node) -> int:
+        if id(node) in sizes:
+            return sizes[id(node)]
+        if id(node) in open_nodes:
+            raise ConfigError(f"config {path}: a YAML alias refers to the value that contains it")
+        open_nodes.add(id(node))
+        children = (node.value if isinstance(node, yaml.SequenceNode) else
+                    [n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode) else [])
+        sizes[id(node)] = min(1 + sum(size(c) for c in children), MAX_CONFIG_NODES + 1)
+        open_nodes.discard(id(node))
+        return sizes[id(node)]
+
+    if root is not None and size(root) > MAX_CONFIG_NODES:
+        raise ConfigError(f"config {path} expands to more than {MAX_CONFIG_NODES} values through YAML aliases")
 
 
 def _repeated_key(node: yaml.Node | None, where: str = "") -> str | None:

@@ -32,6 +32,7 @@ import yaml
 from mil_tune.cli import Parser, guarded
 from mil_tune.data.spec import Kind
 from mil_tune.errors import ConfigError
+from mil_tune.report import read_json
 
 EXPORT_DIR = "export"
 SUMMARY_FILE = "summary.json"
@@ -64,11 +65,8 @@ def read_summary(run_dir: Path) -> dict[str, Any]:
         raise ConfigError(f"{run_dir} is not a directory (a search's output directory is)")
     if not path.is_file():
         raise ConfigError(f"{run_dir} holds no {SUMMARY_FILE}: it is not a finished search")
-    try:
-        summary = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise ConfigError(f"{path} is not valid JSON ({str(e)[:120]})") from None
-    if not isinstance(summary, dict) or not isinstance(summary.get("mask"), dict):
+    summary = read_json(path, "a mil_tune search summary")
+    if not isinstance(summary.get("mask"), dict):
         raise ConfigError(f"{path} names no mask: it is not a mil_tune search summary")
     return summary
 

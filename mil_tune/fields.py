@@ -27,6 +27,7 @@ NonNegInt = Annotated[int, Field(ge=0, strict=True)]
 PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Fraction = Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)]
+Seed = Annotated[int, Field(ge=0, lt=2**32, strict=True)]  # numpy's seeds, stored in HDF5 attributes as integers
 
 SPEC_CONFIG = ConfigDict(extra="forbid", arbitrary_types_allowed=False)
 

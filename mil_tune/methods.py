@@ -25,7 +25,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from mil_tune.errors import ConfigError
-from mil_tune.fields import NonNegInt, PosInt, spec
+from mil_tune.fields import PosInt, Seed, spec
 from mil_tune.masks import Mask, MaskField, parse_mask
 from mil_tune.validation import ValidationSpec
 from searchers.registry import COMPARE_SEARCHERS
@@ -121,7 +121,7 @@ class CompareSpec:
     methods: tuple[Literal[METHOD_NAMES], ...] | None = None  # type: ignore[valid-type]  # None: DEFAULT_METHODS
     searchers: tuple[Literal[COMPARE_SEARCHERS], ...] = COMPARE_SEARCHERS  # type: ignore[valid-type]
     seeds: PosInt = 5
-    first_seed: NonNegInt = 100  # report seeds: every design choice looked at seeds below 100
+    first_seed: Seed = 100  # report seeds: every design choice looked at seeds below 100
     mask_average: tuple[MaskField, ...] | None = None
 
 

@@ -23,6 +23,23 @@ def pyplot() -> Any:
     return plt
 
 
+def read_json(path: Path, what: str) -> dict[str, Any]:
+    """A JSON object that mil_tune wrote (`what` names it); a ConfigError, one line, where it is missing, not
+    JSON or not an object: a damaged file of a run directory stops a command before it changes anything."""
+    from mil_tune.errors import ConfigError
+
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path.parent} holds no {path.name}: it is not {what}'s directory") from None
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise ConfigError(f"{path} is not valid JSON ({' '.join(str(e).split())[:120]})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path} is not {what}")
+    return data
+
+
 def write_json(path: Path, obj: Any) -> Path:
     """Atomically: a crash leaves the old file or the new one, never half of one."""
     path = Path(path)

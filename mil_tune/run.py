@@ -15,7 +15,7 @@ import argparse
 import sys
 from typing import TYPE_CHECKING, Any
 
-from mil_tune.cli import Parser
+from mil_tune.cli import Parser, a_path
 from mil_tune.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -84,8 +84,8 @@ def parser() -> argparse.ArgumentParser:
     src.add_argument("--config", help="an experiment YAML file (default configs/bookshelf.yaml)")
     src.add_argument("--task", choices=builtin_experiments(), help="a built-in experiment: configs/<name>.yaml")
     _experiment_flags(p)
-    p.add_argument("--output", help="run directory (default runs/<name>-<searcher>-seed<seed>)")
-    p.add_argument("--cache", help="where synthesized datasets are cached (default runs/cache)")
+    p.add_argument("--output", type=a_path, help="run directory (default runs/<name>-<searcher>-seed<seed>)")
+    p.add_argument("--cache", type=a_path, help="where synthesized datasets are cached (default runs/cache)")
     p.add_argument("--resume", action="store_true", help="continue the interrupted search in --output")
     p.add_argument("--quiet", action="store_true", help="no per-trial progress lines")
     return p
@@ -135,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
 
         exp, opts = experiment_from_args(args)
         ray_environment(exp.resources.address)  # before ray is imported
-        preflight(exp, locate_run(exp, opts).path)  # before what imports Ray and MLflow: bad input in seconds
+        # before what imports Ray and MLflow: bad input in seconds
+        preflight(exp, locate_run(exp, opts).path, opts.cache_dir)
         from mil_tune.pipeline import run_search
 
         return 0 if run_search(exp, opts) is not None else 130  # interrupted: resumable

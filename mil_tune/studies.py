@@ -322,7 +322,7 @@ def render_redundant(r: dict[str, Any], c: Campaign) -> str:
 
 # --- CLI ----------------------------------------------------------------------------------------------
 def parser() -> Any:
-    from mil_tune.cli import Parser
+    from mil_tune.cli import Parser, a_path
     from mil_tune.config import builtin_experiments
 
     p = Parser(prog="python -m mil_tune.studies", description="When MIL can be trusted: validation fidelity, "
@@ -336,8 +336,8 @@ def parser() -> Any:
     p.add_argument("--orders", type=int, default=4, help="ordering: random bit orders per seed (default 4)")
     p.add_argument("--with", dest="changes", action="append", default=[], metavar="KEY=VALUE",
                    help="redundant: the variant's experiment changes")
-    p.add_argument("--output", help="default runs/<study>-<name>")
-    p.add_argument("--cache", help="dataset cache (default runs/cache)")
+    p.add_argument("--output", type=a_path, help="default runs/<study>-<name>")
+    p.add_argument("--cache", type=a_path, help="dataset cache (default runs/cache)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE")
     p.add_argument("--quiet", action="store_true")
     return p

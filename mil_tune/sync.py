@@ -32,6 +32,7 @@ from typing import Any
 
 from mil_tune.cli import Parser, guarded
 from mil_tune.errors import ConfigError
+from mil_tune.report import read_json
 
 FINAL_STATUSES = ("FINISHED", "FAILED")
 
@@ -60,36 +61,18 @@ class Tally:
         return f"mlflow: logged {', '.join(parts)} to {uri}"
 
 
-def _read_json(path: Path, what: str) -> dict[str, Any]:
-    """A JSON object of the run directory; a ConfigError (one line) where it is missing or not JSON."""
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path.parent} holds no {path.name}: it is not a mil_tune search's directory") from None
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise ConfigError(f"{path} is not valid JSON ({str(e)[:120]})") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path} is not {what}")
-    return data
-
-
 def read_run(run_dir: Path) -> tuple[dict[str, Any], dict[str, Any] | None, list[dict[str, Any]]]:
     """The run's state (run.json, with its MLflow ids), its summary (None while unfinished) and trials."""
-    from mil_tune.pipeline.rundir import RUN_STATE, TRIALS_FILE
+    from mil_tune.pipeline.rundir import RUN_STATE, TRIALS_FILE, read_trials
 
     if not run_dir.is_dir():
         raise ConfigError(f"{run_dir} is not a directory (a search's output directory is)")
-    state = _read_json(run_dir / RUN_STATE, "a mil_tune run state")
+    state = read_json(run_dir / RUN_STATE, "a mil_tune search")
     ids = state.get("mlflow")
     if not isinstance(ids, dict) or not {"tracking_uri", "experiment_id", "parent_run_id"} <= set(ids):
         raise ConfigError(f"{run_dir / RUN_STATE} records no MLflow run: the search never opened one")
-    summary = _read_json(run_dir / "summary.json", "a search summary") if (run_dir / "summary.json").exists() else None
-    try:
-        lines = (run_dir / TRIALS_FILE).read_text().splitlines() if (run_dir / TRIALS_FILE).exists() else []
-        trials = [json.loads(line) for line in lines if line.strip()]
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise ConfigError(f"{run_dir / TRIALS_FILE} is not JSON lines ({str(e)[:120]})") from None
-    return state, summary, trials
+    summary = read_json(run_dir / "summary.json", "a search summary") if (run_dir / "summary.json").exists() else None
+    return state, summary, read_trials(run_dir / TRIALS_FILE)
 
 
 def _missing_metrics(client: Any, run_id: str, metrics: Sequence[Any]) -> list[Any]:

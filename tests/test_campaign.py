@@ -38,3 +38,51 @@ def test_an_unreachable_tracking_server_stops_a_campaign_before_it_writes(module
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "tracking.uri http://127.0.0.1:1: no MLflow server answers" in err, err
     assert time.time() - start < 30 and not (tmp_path / "c").exists()
+
+
+DAMAGED = [  # (file in the campaign's folder, its text, what the one line says)
+    ("campaign.json", "{", "campaign.json is not valid JSON"),
+    ("campaign.json", '{"parent_run_id": 7}', "campaign.json names no MLflow run (parent_run_id: 7)"),
+    ("seed100/MIL/summary.json", '{"mask": ', "seed100/MIL/summary.json is not valid JSON"),
+    ("seed100/MIL/summary.json", "[]", "summary.json is not a search summary"),
+]
+
+
+@pytest.mark.parametrize("name, text, message", DAMAGED, ids=[f"{d[0]}-{i}" for i, d in enumerate(DAMAGED)])
+def test_a_damaged_campaign_folder_is_refused_before_anything_changes(name, text, message, tmp_path, capsys):
+    """A comparison rerun (to extend or resume it) over a folder whose state is damaged: one line, exit 2,
+    before Ray or MLflow start, every file as it was."""
+    import json
+
+    from mil_tune.compare import main
+
+    out = tmp_path / "c"
+    (out / name).parent.mkdir(parents=True)
+    (out / name).write_text(text)
+    if name != "campaign.json":
+        (out / "campaign.json").write_text(json.dumps({"parent_run_id": "p", "task": "toy", "kind": "compare"}))
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    start = time.time()
+    assert main(["--task", "toy", "--output", str(out), "--cache", str(tmp_path / "cache")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before and time.time() - start < 30
+
+
+def test_a_parent_run_the_store_lacks_is_said_and_replaced(tmp_path, capsys):
+    """campaign.json names a run that this MLflow store does not have (the mlflow.db deleted, or another
+    server): the campaign says so and logs to a new parent instead of to nothing."""
+    import json
+
+    from mil_tune.campaign import _open_parent
+
+    c = _campaign(tmp_path)
+    c.out.mkdir()
+    (c.out / "campaign.json").write_text(json.dumps({"parent_run_id": "f" * 32, "task": "toy", "kind": "compare"}))
+    _open_parent(c, {})
+    assert "has no run ffff" in capsys.readouterr().err and c.parent != "f" * 32
+    assert c.client.get_run(c.parent).info.run_name == "compare-toy"
+    assert json.loads((c.out / "campaign.json").read_text())["parent_run_id"] == c.parent
+    _open_parent(c, {})  # a rerun reopens it, quietly
+    assert capsys.readouterr().err == ""
+    assert json.loads((c.out / "campaign.json").read_text())["parent_run_id"] == c.parent

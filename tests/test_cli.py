@@ -73,6 +73,18 @@ def test_a_subcommand_gets_the_arguments_after_it_and_returns_its_exit_code(comm
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("command", ["run", "compare", "studies"])
+@pytest.mark.parametrize("flag", ["--output", "--cache"])
+def test_an_empty_path_is_refused_not_read_as_the_default(command, flag, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # where the default runs/ would go
+    argv = [command, *(["ordering"] if command == "studies" else []), "--task", "toy", flag, ""]
+    with pytest.raises(SystemExit) as e:
+        cli.main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and err == [f"mil_tune: error: argument {flag}: is empty: give a directory"]
+    assert not any(tmp_path.iterdir())
+
+
 @pytest.mark.parametrize("command", ["export", "sync"])
 def test_export_and_sync_are_reached_with_their_run_directory(command, tmp_path, capsys):
     assert cli.main([command, str(tmp_path / "no-such-run")]) == 2

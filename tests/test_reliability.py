@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from mil_tune.run import main
 from tests.helpers import demos, write_config
@@ -37,7 +38,21 @@ def _own_data(tmp_path: Path, case: str) -> Path:
         kinds = {"side_image": "depth"}
     elif case == "overflow":
         train[1].obs["eef_pos"][2, 0] = 3e38
-    return write_config(tmp_path / "data", train=train, val=val, modalities=mods, kinds=kinds)
+    path = write_config(tmp_path / "data", train=train, val=val, modalities=mods, kinds=kinds)
+    if case == "nan_test":  # found before the search trains, not after it
+        from mil_tune.data import write_split
+
+        test = demos(2, image=True, seed=3)
+        test[1].obs["eef_pos"][1, 2] = np.nan
+        write_split(path.parent / "demos" / "test.hdf5", test)
+        cfg = yaml.safe_load(path.read_text())
+        path.write_text(yaml.safe_dump({**cfg, "data": {**cfg["data"], "test": "demos/test.hdf5"}}, sort_keys=False))
+    return path
+
+
+ALIASES = {"yaml_cycle": "a: &a [*a]\n",
+           "yaml_laughs": "l0: &a0 [x]\n" + "".join(f"l{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]\n"
+                                                    for i in range(1, 10))}
 
 
 BAD = [  # (argv or a data case, what the one line says)
@@ -56,7 +71,13 @@ BAD = [  # (argv or a data case, what the one line says)
     (["--task", "toy", "--address", "not-an-address"], "is not HOST:PORT"),
     (["--task", "toy", "--address", "127.0.0.1:1"], "Connection refused; is a Ray head running there?"),
     (["--task", "toy", "--address", "no-such-host.invalid:6379"], "cannot resolve no-such-host.invalid"),
+    (["--task", "toy", "--seed", "4294967296"], "seed: Input should be less than 4294967296"),
+    (["--task", "toy", "--experiment", "  "], "tracking.experiment is blank"),
     ("float_rgb", "declared rgb but holds float64, not uint8"),
+    ("nan_test", "test split: "),
+    ("yaml_cycle", "a YAML alias refers to the value that contains it"),
+    ("yaml_laughs", "expands to more than 100000 values through YAML aliases"),
+    ("cache_file", "--cache "),
     ("no_encoder", "modality 'cam': obs key 'side_image' (depth): a conv encoder takes HxW or HxWxC"),
     ("overflow", "has values up to 3e+38"),
     ("binary", "is not a text (UTF-8) YAML file"),
@@ -75,6 +96,12 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, message, tmp_path
     elif case == "binary":
         (tmp_path / "x.yaml").write_bytes(bytes(range(256)) * 4)
         argv = ["--config", str(tmp_path / "x.yaml"), *argv]
+    elif case in ALIASES:
+        (tmp_path / "x.yaml").write_text(ALIASES[case])
+        argv = ["--config", str(tmp_path / "x.yaml"), *argv]
+    elif case == "cache_file":
+        (tmp_path / "f").write_text("a file")
+        argv = ["--task", "toy", "--output", str(out), "--cache", str(tmp_path / "f")]
     elif case in ("output_file", "output_under_file"):
         (tmp_path / "f").write_text("a file")
         out = tmp_path / "f" if case == "output_file" else tmp_path / "f" / "run"
@@ -91,6 +118,31 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, message, tmp_path
     assert time.time() - start < 30
     if case != "output_file":
         assert not out.exists(), "nothing is written for bad input"
+
+
+def test_a_web_server_that_is_not_mlflow_is_refused_as_a_tracking_uri(tmp_path, capsys):
+    """It answers /health (a file of that name), so only MLflow's REST API tells it apart."""
+    import functools
+    import http.server
+    import threading
+
+    (tmp_path / "site").mkdir()
+    (tmp_path / "site" / "health").write_text("OK")
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *args):  # the server's own lines would mix with the CLI's stderr
+            pass
+
+    handler = functools.partial(Quiet, directory=str(tmp_path / "site"))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        code = main(["--task", "toy", "--tracking-uri", f"http://127.0.0.1:{server.server_port}", "--output",
+                     str(tmp_path / "out"), "--cache", str(tmp_path / "cache")])
+    finally:
+        server.shutdown()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "is it an MLflow tracking server?" in err[0], err
+    assert not (tmp_path / "out").exists()
 
 
 def test_missing_gpu_is_refused_before_any_trial(ray_session, tmp_path, capsys):

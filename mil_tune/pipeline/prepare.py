@@ -117,6 +117,8 @@ def load(exp: Experiment, task: Task | None, cache: Path, progress: bool = True)
     v = exp.validation
     dataset = load_dataset(cfg, ("train", "val"), v.state_keys if v.kind.needs_forward_model else (),
                            need_labels=v.kind.needs_labels)
+    if task is None and "test" in cfg.splits:  # read and checked now, so a bad test split stops the search
+        load_dataset(cfg, ("train", "test"))   # before it trains, not hours later (tested from the file)
     _check_encoders(exp, dataset)
     return exp, dataset
 

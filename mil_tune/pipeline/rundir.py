@@ -20,7 +20,7 @@ from typing import Any
 
 from mil_tune.config import Experiment, dump_experiment, load_experiment, read_yaml
 from mil_tune.errors import ConfigError
-from mil_tune.report import write_json
+from mil_tune.report import read_json, write_json
 
 RUN_STATE = "run.json"
 EXPERIMENT_FILE = "experiment.yaml"
@@ -78,10 +78,52 @@ class RunDir:
 
     def trials(self) -> list[dict[str, Any]]:
         """Every finished trial of every attempt, in trial order."""
-        if not self.trials_file.exists():
-            return []
-        rows = [json.loads(line) for line in self.trials_file.read_text().splitlines() if line.strip()]
-        return sorted(rows, key=lambda r: r["index"])
+        return read_trials(self.trials_file)
+
+    def check_trials(self, names: list[str]) -> None:
+        """The recorded trials are of these modalities: an experiment.yaml swapped for another one's would
+        otherwise append its masks to this search's."""
+        for t in self.trials():
+            if len(t["mask"]) != len(names):
+                raise ConfigError(f"{self.trials_file}: trial {t['index']} has the {len(t['mask'])}-bit mask "
+                                  f"{t['mask']}, but the experiment has {len(names)} modalities "
+                                  f"({', '.join(names)}): the directory holds another experiment's search")
+
+
+TRIAL_FIELDS = {"index": int, "mask": str, "repeat": int, "variant": str}
+
+
+def read_trials(path: Path) -> list[dict[str, Any]]:
+    """The trials recorded in `path` (trials.jsonl), in trial order; a ConfigError naming the first line that
+    is not one (truncated, not JSON, a field missing), before anything is started or written."""
+    try:
+        lines = path.read_text().splitlines() if path.exists() else []
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path} cannot be read as text ({' '.join(str(e).split())[:120]})") from None
+    rows = []
+    for n, line in enumerate(lines, 1):
+        if line.strip():
+            rows.append(_trial_row(path, n, line))
+    return sorted(rows, key=lambda r: r["index"])
+
+
+def _trial_row(path: Path, n: int, line: str) -> dict[str, Any]:
+    fix = "each line is one finished trial: delete this one to train that trial again"
+    try:
+        row = json.loads(line)
+    except ValueError:
+        raise ConfigError(f"{path}, line {n}: not JSON (truncated?); {fix}") from None
+    if not isinstance(row, dict):
+        raise ConfigError(f"{path}, line {n}: not a trial record; {fix}")
+    for key, kind in TRIAL_FIELDS.items():
+        if not isinstance(row.get(key), kind) or isinstance(row.get(key), bool):
+            raise ConfigError(f"{path}, line {n}: no {kind.__name__} {key!r}; {fix}")
+    if not row["mask"] or set(row["mask"]) - {"0", "1"} or "val_loss" not in row:
+        raise ConfigError(f"{path}, line {n}: not a trial record (mask {row['mask']!r}); {fix}")
+    return row
+
+
+CAMPAIGN_STATE = "campaign.json"  # a comparison's or a study's directory (mil_tune.campaign)
 
 
 def _check_free(path: Path) -> None:
@@ -89,6 +131,8 @@ def _check_free(path: Path) -> None:
         raise ConfigError(f"--output {path} is a file, not a directory")
     if (path / RUN_STATE).exists():
         raise ConfigError(f"{path} already holds a search: pass --resume to continue it, or another --output")
+    if (path / CAMPAIGN_STATE).exists():
+        raise ConfigError(f"{path} holds a comparison or a study ({CAMPAIGN_STATE}); choose another --output")
 
 
 def default_output(exp: Experiment) -> Path:
@@ -116,12 +160,15 @@ def read_state(path: Path) -> dict[str, Any]:
     state_file = path / RUN_STATE
     if not state_file.exists() or not (path / EXPERIMENT_FILE).exists():
         raise ConfigError(f"--resume: {path} holds no search to resume")
-    try:
-        state = json.loads(state_file.read_text())
-    except (OSError, ValueError):
-        raise ConfigError(f"--resume: {state_file} is not a mil_tune run state") from None
+    state = read_json(state_file, "a mil_tune search")
     if state.get("status") == "finished":
         raise ConfigError(f"the search in {path} already finished; its summary is {path / 'summary.json'}")
+    attempt, ids = state.get("attempt", 1), state.get("mlflow", {})
+    if not isinstance(attempt, int) or isinstance(attempt, bool) or attempt < 1:
+        raise ConfigError(f"--resume: {state_file} records no attempt number (attempt: {attempt!r})")
+    if not isinstance(ids, dict) or not all(isinstance(v, str) for v in ids.values()):
+        raise ConfigError(f"--resume: {state_file} records no MLflow ids (mlflow: {str(ids)[:60]})")
+    read_trials(path / TRIALS_FILE)
     return state
 
 
@@ -135,5 +182,5 @@ def resume_experiment(path: Path) -> Experiment:
     return load_experiment(file, [("search.decision", "mean")] if legacy else [])
 
 
-__all__ = ["EXPERIMENT_FILE", "RUN_STATE", "TRIALS_FILE", "RunDir", "RunOptions", "default_output", "locate_run",
-           "read_state", "resume_experiment"]
+__all__ = ["CAMPAIGN_STATE", "EXPERIMENT_FILE", "RUN_STATE", "TRIALS_FILE", "RunDir", "RunOptions", "default_output",
+           "locate_run", "read_state", "read_trials", "resume_experiment"]

@@ -136,7 +136,7 @@ def open_session(exp: Experiment, opts: RunOptions, nested_in: str | None = None
     """Open the phases that precede the Tuner, and close what they opened when the block ends."""
     started = time.time()  # the wall time counts the data (synthesis, forward model) too
     run = locate_run(exp, opts)
-    preflight(exp, run.path)
+    preflight(exp, run.path, opts.cache_dir)
     marks = [time.perf_counter()]
 
     def lap() -> float:  # seconds since the last lap
@@ -144,6 +144,8 @@ def open_session(exp: Experiment, opts: RunOptions, nested_in: str | None = None
         return round(marks[-1] - marks[-2], 3)
 
     prepared = prepare(exp, opts.cache_dir, progress=not opts.quiet)
+    if run.resume:
+        run.check_trials(prepared.names)  # before Ray starts and the attempt is counted
     timings = {"data_s": lap()}
     tuner.connect_ray(prepared.experiment.resources, run.path)
     timings["ray_start_s"] = lap()

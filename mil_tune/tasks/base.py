@@ -55,16 +55,24 @@ def quiet_worker() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
+def fork_is_safe() -> bool:
+    """fork copies the calling thread alone. In a process connected to Ray (a campaign's driver synthesizes
+    each seed's data after Ray started), a lock that one of Ray's gRPC threads held stays held in the child,
+    which can then hang for ever: such a process spawns its workers."""
+    ray = sys.modules.get("ray")
+    return os.name != "nt" and not (ray is not None and ray.is_initialized())
+
+
 def pool_map(fn: Callable[[Any], T], jobs: list[Any], workers: int, desc: str, progress_enabled: bool,
              start: str = "fork", chunksize: int = 1) -> Iterator[T]:
     """`fn` over `jobs` in order, in `workers` processes (each builds its own simulator), with a progress bar.
     A process that has rendered must not fork renderers (a forked EGL context hangs): rendering tasks pass
-    ``start="spawn"``."""
+    ``start="spawn"``. So does a process connected to Ray (`fork_is_safe`)."""
     workers = min(workers, max(len(jobs), 1))
     if workers <= 1 or mp.current_process().daemon:   # daemonic processes may not have children
         yield from progress(map(fn, jobs), len(jobs), desc, progress_enabled)
         return
-    ctx = mp.get_context("spawn" if os.name == "nt" else start)
+    ctx = mp.get_context(start if start == "spawn" or fork_is_safe() else "spawn")
     with ctx.Pool(workers, initializer=quiet_worker) as pool:
         yield from progress(pool.imap(fn, jobs, chunksize=chunksize), len(jobs), desc, progress_enabled)
 

@@ -45,3 +45,67 @@ def test_a_corrupt_experiment_file_is_still_named(tmp_path):
     (run / EXPERIMENT_FILE).write_text("search: [unclosed\n")
     with pytest.raises(ConfigError, match="experiment.yaml"):
         resume_experiment(run)
+
+
+GOOD_TRIAL = {"index": 1, "attempt": 1, "mask": "1100", "repeat": 0, "variant": "none", "val_loss": 0.5}
+DAMAGED = [  # (file, its text, what the one line says)
+    ("trials.jsonl", json.dumps(GOOD_TRIAL) + '\n{"index": 2, "mask": "11', "line 2: not JSON (truncated?)"),
+    ("trials.jsonl", "\udcff garbage \x00\n", "trials.jsonl cannot be read as text"),
+    ("trials.jsonl", "garbage\n", "line 1: not JSON"),
+    ("trials.jsonl", json.dumps({**GOOD_TRIAL, "index": "1"}) + "\n", "line 1: no int 'index'"),
+    ("trials.jsonl", json.dumps({**GOOD_TRIAL, "mask": "12"}) + "\n", "line 1: not a trial record (mask '12')"),
+    ("trials.jsonl", "[1, 2]\n", "line 1: not a trial record"),
+    ("run.json", "[]", "run.json is not a mil_tune search"),
+    ("run.json", "null", "run.json is not a mil_tune search"),
+    ("run.json", '{"attempt": "two"}', "records no attempt number (attempt: 'two')"),
+    ("run.json", '{"attempt": 0}', "records no attempt number (attempt: 0)"),
+    ("run.json", '{"attempt": 1, "mlflow": "zzz"}', "records no MLflow ids (mlflow: zzz)"),
+    ("run.json", '{"attempt": 1', "run.json is not valid JSON"),
+]
+
+
+@pytest.mark.parametrize("name, text, message", DAMAGED, ids=[f"{d[0]}-{i}" for i, d in enumerate(DAMAGED)])
+def test_a_damaged_run_directory_is_refused_before_anything_changes(name, text, message, tmp_path, capsys):
+    """--resume on a run directory whose state a crash, a full disk or a hand truncated: one line, exit 2,
+    every file as it was (nothing started, the attempt not counted)."""
+    from mil_tune.run import main
+
+    run = tmp_path / "run"
+    _interrupted(run, experiment("toy"))
+    (run / name).write_text(text, errors="surrogateescape")
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    assert main(["--resume", "--output", str(run), "--cache", str(tmp_path / "cache")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before
+    assert not (tmp_path / "cache").exists()
+
+
+def test_a_search_and_a_campaign_do_not_share_a_directory(tmp_path, capsys):
+    from mil_tune.compare import main as compare
+    from mil_tune.run import main as run
+
+    search, campaign = tmp_path / "search", tmp_path / "campaign"
+    _interrupted(search, experiment("toy"))
+    campaign.mkdir()
+    (campaign / "campaign.json").write_text(json.dumps({"parent_run_id": "abc", "task": "toy", "kind": "compare"}))
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    assert run(["--task", "toy", "--output", str(campaign)]) == 2
+    assert "holds a comparison or a study (campaign.json)" in capsys.readouterr().err
+    assert compare(["--task", "toy", "--output", str(search), "--cache", str(tmp_path / "cache")]) == 2
+    assert "holds a single search (run.json), not a compare" in capsys.readouterr().err
+    assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
+
+
+def test_resuming_another_experiments_trials_is_refused(cache_dir, tmp_path, capsys):
+    """trap's experiment.yaml (3 modalities) put into a toy search's directory (4-bit masks)."""
+    from mil_tune.run import main
+
+    run = tmp_path / "run"
+    _interrupted(run, experiment("trap"))
+    (run / "trials.jsonl").write_text(json.dumps(GOOD_TRIAL) + "\n")
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    assert main(["--resume", "--output", str(run), "--cache", str(cache_dir)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "trial 1 has the 4-bit mask 1100, but the experiment has 3 modalities" in err and len(err.splitlines()) == 1
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before

@@ -73,24 +73,26 @@ import sys, time
 from pathlib import Path
 from mil_tune.config import ResourcesSpec
 from mil_tune.pipeline.tuner import connect_ray
-from mil_tune.tasks.base import pool_map
+from mil_tune.tasks.base import fork_is_safe, pool_map
+before = fork_is_safe()
 connect_ray(ResourcesSpec(), Path(sys.argv[1]))
-print(list(pool_map(time.sleep, [0.2] * 4, 2, "jobs", False)))
+print(before, fork_is_safe(), list(pool_map(time.sleep, [0.2] * 4, 2, "jobs", False)))
 import ray
 ray.shutdown()
 """
 
 
 def test_synthesis_workers_end_quietly_under_ray(tmp_path):
-    """A pool forked from a driver that runs Ray (a search's synthesis) inherits Ray's fatal-signal handler;
-    without `quiet_worker` each worker printed a stack trace for the pool's closing SIGTERM."""
+    """A driver connected to Ray (a campaign synthesizing a seed's data) spawns its pool: a forked child can
+    inherit a lock one of Ray's threads held, and hang. Its workers end quietly: a forked one inherited Ray's
+    fatal-signal handler, and without `quiet_worker` printed a stack trace for the pool's closing SIGTERM."""
     import subprocess
     import sys
 
     done = subprocess.run([sys.executable, "-c", SYNTHESIS_UNDER_RAY, str(tmp_path / "key")], capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert done.stdout.strip() == "[None, None, None, None]"
+    assert done.stdout.strip() == "True False [None, None, None, None]"
     assert "SIGTERM" not in done.stderr
 
 
