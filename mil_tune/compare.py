@@ -361,6 +361,16 @@ def parser() -> Any:
     return p
 
 
+def _names(text: str, flag: str) -> list[str]:
+    """A comma list; empty means none (`--searchers ""`), but an empty name inside one is a typo."""
+    from mil_tune.errors import ConfigError
+
+    names = [x.strip() for x in text.split(",")]
+    if text.strip() and not all(names):
+        raise ConfigError(f"--{flag} {text!r}: an empty name between commas")
+    return [n for n in names if n]
+
+
 def _overrides(args: Any) -> list[tuple[str, Any]]:
     from mil_tune.cli import key_values
 
@@ -371,7 +381,7 @@ def _overrides(args: Any) -> list[tuple[str, Any]]:
             out.append((key, getattr(args, flag)))
     for flag in ("methods", "searchers"):
         if getattr(args, flag) is not None:
-            out.append((f"compare.{flag}", [x.strip() for x in getattr(args, flag).split(",") if x.strip()]))
+            out.append((f"compare.{flag}", _names(getattr(args, flag), flag)))
     return out + key_values(args.task_option, "--task-option", "task.options.") + key_values(args.sets, "--set")
 
 

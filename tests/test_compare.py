@@ -147,6 +147,12 @@ def test_compare_rejects_unknown_method(capsys, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_an_empty_name_in_a_comma_list_is_refused(capsys, tmp_path):
+    assert main(["--task", "toy", "--methods", "BC-NoMask,,OracleMask", "--output", str(tmp_path / "o")]) == 2
+    assert "--methods 'BC-NoMask,,OracleMask': an empty name between commas" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 def test_compare_bad_task_option_writes_nothing(capsys, tmp_path):
     assert main(["--task", "toy", "--task-option", "n_trainx=3", "--output", str(tmp_path / "out")]) == 2
     assert "has no option 'n_trainx'" in capsys.readouterr().err
