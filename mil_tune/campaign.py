@@ -147,13 +147,10 @@ def spread(values: Sequence[float | None]) -> dict[str, Any]:
     return {"mean": m.mean, "std": std, "ci": [m.low, m.high] if m.n > 1 else None, "n": m.n}
 
 
-STATE_FILE = CAMPAIGN_STATE  # the campaign's MLflow parent run: apart from the tables (<stem>.json) it publishes
-
-
 def _campaign_state(out: Path, kind: str) -> dict[str, Any]:
-    """The saved state of the campaign in `out`, if any; a comparison from before `STATE_FILE` kept it in
+    """The saved state of the campaign in `out`, if any; a comparison from before `CAMPAIGN_STATE` kept it in
     compare.json."""
-    for path in (out / STATE_FILE, out / f"{kind}.json"):
+    for path in (out / CAMPAIGN_STATE, out / f"{kind}.json"):
         state = read_json(path, f"a mil_tune {kind}") if path.exists() else {}
         if "parent_run_id" in state:
             if not isinstance(state["parent_run_id"], str):
@@ -180,7 +177,7 @@ def _open_parent(c: Campaign, params: dict[str, Any]) -> None:
     tracking = c.tracking
     assert tracking.uri is not None and tracking.experiment is not None  # a campaign's tracking names both
     c.client = BufferedClient(tracking.uri, templates=RunOptions(cache=c.plan.cache).cache_dir)
-    state_path = c.out / STATE_FILE
+    state_path = c.out / CAMPAIGN_STATE
     state = _campaign_state(c.out, c.kind)
     exp_id = experiment_id(c.client, tracking.experiment, None if c.experiment.tracking.uri else c.out / "mlartifacts")
     if "parent_run_id" in state and not _run_exists(c.client, state["parent_run_id"]):

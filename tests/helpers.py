@@ -106,6 +106,11 @@ def dataset_of(path: Path, splits=("train", "val")):
     return ds
 
 
+def files_of(root: Path) -> dict[Path, bytes]:
+    """Every file under `root` and its bytes: what a refused command must leave exactly as it was."""
+    return {p: p.read_bytes() for p in Path(root).rglob("*") if p.is_file()}
+
+
 def file_digest(path: Path) -> str:
     """SHA-1 over every dataset of an HDF5 file, names and bytes, in h5py's (sorted) visiting order."""
     h = hashlib.sha1()

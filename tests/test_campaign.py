@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from mil_tune.campaign import OFFLINE, Campaign, CampaignPlan
-from tests.helpers import experiment
+from tests.helpers import experiment, files_of
 
 
 def _campaign(tmp_path: Path, **sets: object) -> Campaign:
@@ -61,12 +61,12 @@ def test_a_damaged_campaign_folder_is_refused_before_anything_changes(name, text
     (out / name).write_text(text)
     if name != "campaign.json":
         (out / "campaign.json").write_text(json.dumps({"parent_run_id": "p", "task": "toy", "kind": "compare"}))
-    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    before = files_of(out)
     start = time.time()
     assert main(["--task", "toy", "--output", str(out), "--cache", str(tmp_path / "cache")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err, err
-    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before and time.time() - start < 30
+    assert files_of(out) == before and time.time() - start < 30
 
 
 def test_a_parent_run_the_store_lacks_is_said_and_replaced(tmp_path, capsys):

@@ -194,4 +194,16 @@ def load_dataset(config: DataConfig, splits: Iterable[str] = ("train", "val"), s
     return Dataset(config, loaded, features)
 
 
-__all__ = ["Dataset", "as_source", "check_held_out", "demo_identities", "load_dataset", "read_split"]
+def load_extra_split(dataset: Dataset, name: str) -> Split:
+    """Another split of `dataset`'s config (the test split), read and checked against the splits already
+    loaded (finite values; the train split's shapes, dtypes and action dimension) without reading them again."""
+    if name not in dataset.config.splits:
+        raise DataError(f"data names no {name!r} split")
+    split = read_split(name, dataset.config.splits[name], dataset.config.keys, (), keep_augmented=True)
+    _check_values(split)
+    _check_agreement({name: split}, dataset.train, dataset.features)
+    return split
+
+
+__all__ = ["Dataset", "as_source", "check_held_out", "demo_identities", "load_dataset", "load_extra_split",
+           "read_split"]

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from mil_tune.data import load_dataset
+from mil_tune.data import load_extra_split
 from mil_tune.pipeline.prepare import Prepared
 from mil_tune.tasks import Controller, Episode, EvalResult, Task, episode_chunks
 
@@ -78,7 +78,7 @@ def offline_test(prepared: Prepared, checkpoints: Sequence[str]) -> dict[str, An
     cfg = prepared.dataset.config
     if "test" not in cfg.splits:
         return None
-    test = load_dataset(cfg, ("train", "test")).splits["test"]  # train too: shapes are checked against it
+    test = load_extra_split(prepared.dataset, "test")
     losses = [action_loss(load_policy(c), test) for c in checkpoints]
     return {"offline_action_loss": float(np.mean(losses)), "per_repeat": losses, "episodes": test.num_demos}
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mil_tune.config import Experiment, TaskSpec, split_sources
-from mil_tune.data import DataConfig, Dataset, Modality, load_dataset
+from mil_tune.data import DataConfig, Dataset, Modality, load_dataset, load_extra_split
 from mil_tune.dynamics import ForwardModel
 from mil_tune.errors import ConfigError
 from mil_tune.masks import Mask, MaskSpec, mask_dict, parse_mask
@@ -118,7 +118,7 @@ def load(exp: Experiment, task: Task | None, cache: Path, progress: bool = True)
     dataset = load_dataset(cfg, ("train", "val"), v.state_keys if v.kind.needs_forward_model else (),
                            need_labels=v.kind.needs_labels)
     if task is None and "test" in cfg.splits:  # read and checked now, so a bad test split stops the search
-        load_dataset(cfg, ("train", "test"))   # before it trains, not hours later (tested from the file)
+        load_extra_split(dataset, "test")      # before it trains, not hours later (tested from the file)
     _check_encoders(exp, dataset)
     return exp, dataset
 

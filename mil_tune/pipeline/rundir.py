@@ -123,7 +123,9 @@ def _trial_row(path: Path, n: int, line: str) -> dict[str, Any]:
     return row
 
 
-CAMPAIGN_STATE = "campaign.json"  # a comparison's or a study's directory (mil_tune.campaign)
+# A comparison's or a study's folder (mil_tune.campaign): its MLflow parent run, kept apart from the tables
+# (<stem>.json) it publishes
+CAMPAIGN_STATE = "campaign.json"
 
 
 def _check_free(path: Path) -> None:

@@ -10,7 +10,7 @@ import yaml
 from mil_tune.config import dump_experiment
 from mil_tune.errors import ConfigError
 from mil_tune.pipeline.rundir import EXPERIMENT_FILE, RUN_STATE, resume_experiment
-from tests.helpers import experiment
+from tests.helpers import experiment, files_of
 
 
 def _interrupted(path, exp) -> None:
@@ -73,11 +73,11 @@ def test_a_damaged_run_directory_is_refused_before_anything_changes(name, text, 
     run = tmp_path / "run"
     _interrupted(run, experiment("toy"))
     (run / name).write_text(text, errors="surrogateescape")
-    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    before = files_of(run)
     assert main(["--resume", "--output", str(run), "--cache", str(tmp_path / "cache")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err, err
-    assert {p.name: p.read_bytes() for p in run.iterdir()} == before
+    assert files_of(run) == before
     assert not (tmp_path / "cache").exists()
 
 
@@ -89,12 +89,12 @@ def test_a_search_and_a_campaign_do_not_share_a_directory(tmp_path, capsys):
     _interrupted(search, experiment("toy"))
     campaign.mkdir()
     (campaign / "campaign.json").write_text(json.dumps({"parent_run_id": "abc", "task": "toy", "kind": "compare"}))
-    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    before = files_of(tmp_path)
     assert run(["--task", "toy", "--output", str(campaign)]) == 2
     assert "holds a comparison or a study (campaign.json)" in capsys.readouterr().err
     assert compare(["--task", "toy", "--output", str(search), "--cache", str(tmp_path / "cache")]) == 2
     assert "holds a single search (run.json), not a compare" in capsys.readouterr().err
-    assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
+    assert files_of(tmp_path) == before
 
 
 def test_resuming_another_experiments_trials_is_refused(cache_dir, tmp_path, capsys):
@@ -104,8 +104,8 @@ def test_resuming_another_experiments_trials_is_refused(cache_dir, tmp_path, cap
     run = tmp_path / "run"
     _interrupted(run, experiment("trap"))
     (run / "trials.jsonl").write_text(json.dumps(GOOD_TRIAL) + "\n")
-    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    before = files_of(run)
     assert main(["--resume", "--output", str(run), "--cache", str(cache_dir)]) == 2
     err = capsys.readouterr().err.strip()
     assert "trial 1 has the 4-bit mask 1100, but the experiment has 3 modalities" in err and len(err.splitlines()) == 1
-    assert {p.name: p.read_bytes() for p in run.iterdir()} == before
+    assert files_of(run) == before
