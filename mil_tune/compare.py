@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import sys
 import time
 from collections.abc import Sequence
@@ -28,7 +27,7 @@ import numpy as np
 from mil_tune.campaign import Campaign, open_campaign, plan_campaign, spread
 from mil_tune.config import Experiment
 from mil_tune.methods import Method, baseline_trainings, check_methods
-from mil_tune.report import write_json
+from mil_tune.report import read_json, write_json
 from mil_tune.tasks import Metric
 
 
@@ -164,6 +163,8 @@ def _searches(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> No
             tally.methods[name]["episodes"].append(_test_episodes(s))
             tally.methods[name]["masks"].append(_mask(s))
         if name == "MIL":
+            if not tally.mil and c.metric.percent:
+                test_by_step(d, s, c.plan.task, c.metric)  # while this search's policies are here
             tally.mil.append(s)
         searcher = "coord_descent" if name == "MIL" else name
         if searcher in tally.searchers:
@@ -290,28 +291,38 @@ def _plots(result: dict[str, Any], mil: list[dict[str, Any]], c: Campaign, prepa
         made.append(c.out / "comparison_bars.png")
     if mil:  # Fig. 5: the mask after each outer step, its validation loss and its test result
         s = mil[0]
+        tested = test_by_step(c.out / f"seed{s['seed']}" / "MIL", s, prepared_task, metric) if metric.percent else None
         p = plot_mask_history(s["mask_history"], c.names, c.out / "mil_trajectory.png",
                               f"MIL on {result['task']} (seed {s['seed']}): mask, val loss, {metric.label}",
-                              test_success=_test_by_step(s, prepared_task, c.metric) if metric.percent else None)
+                              test_success=tested)
         if p:
             made.append(p)
     return made
 
 
-def _test_by_step(summary: dict[str, Any], task: Any, metric: Metric) -> list[float | None]:
-    """The test result of the mask kept after each outer step (each was trained by the search)."""
+TEST_BY_STEP = "test_by_step.json"  # in the first MIL search's folder: Fig. 5's test results, once
+
+
+def test_by_step(folder: Path, summary: dict[str, Any], task: Any, metric: Metric) -> list[float | None]:
+    """The test result of the mask kept after each outer step (each was trained by the search), tested once and
+    kept beside the search's summary: the comparison's last plot reads it even where the policies are gone
+    (a comparison carried over to another machine keeps its summaries, not its policies)."""
     from mil_tune.pipeline.evaluate import evaluate_policies, policies_of
 
+    saved = folder / TEST_BY_STEP
+    if saved.exists():
+        return read_json(saved, "a search's test results by step")["test_by_step"]
     if task is None:
         return [None] * len(summary["mask_history"])
     kept = list(dict.fromkeys(step["kept"] for step in summary["mask_history"]))
-    ckpts = {m: policies_of(summary["trial_table"], m)[:1] for m in kept}
+    ckpts = {m: [c for c in policies_of(summary["trial_table"], m)[:1] if Path(c).exists()] for m in kept}
     wanted = [m for m in kept if ckpts[m]]
-    episodes = json.loads(Path(summary["output"], "summary.json").read_text())["test"]["episodes"] \
-        if Path(summary["output"], "summary.json").exists() else 50
+    episodes = int((summary.get("test") or {}).get("episodes", 50))
     res = evaluate_policies(task, [ckpts[m][0] for m in wanted], summary["seed"], episodes)
     value = {m: r.to_dict().get(metric.key) for m, r in zip(wanted, res)}
-    return [value.get(step["kept"]) for step in summary["mask_history"]]
+    by_step = [value.get(step["kept"]) for step in summary["mask_history"]]
+    write_json(saved, {"metric": metric.key, "episodes": episodes, "test_by_step": by_step})
+    return by_step
 
 
 def run_compare(exp: Experiment, output: str | None = None, cache: str | None = None,

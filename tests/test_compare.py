@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import yaml
 
-from mil_tune.compare import main
+from mil_tune.compare import TEST_BY_STEP, main
 from mil_tune.methods import DEFAULT_METHODS, METHODS, baseline_trainings, check_methods, mask_average_masks
 from tests.helpers import experiment
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def resolved(exp):
@@ -121,6 +126,20 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     assert main([*args, "--set", "search.rule=random"]) == 2
     assert "holds a campaign of another experiment (search.rule: 'gauss_southwell' there, 'random' now)" \
         in capsys.readouterr().err
+    # Carried to another machine as its finished searches' records only (bench/keep_finished.py: no policies, no
+    # MLflow store), the comparison renders again, Fig. 5's test results included, and trains or tests nothing.
+    mil = json.loads((out / "seed100" / "MIL" / "summary.json").read_text())
+    by_step = json.loads((out / "seed100" / "MIL" / TEST_BY_STEP).read_text())["test_by_step"]
+    assert len(by_step) == len(mil["mask_history"]) and all(v is not None for v in by_step)
+    carried = tmp_path / "carried"
+    subprocess.run([sys.executable, str(ROOT / "bench" / "keep_finished.py"), str(out), str(carried)], check=True,
+                   capture_output=True)
+    shutil.rmtree(out)
+    shutil.rmtree(tmp_path / "store")
+    again = [a if a != str(out) else str(carried) for a in args]
+    assert main(again) == 0 and (carried / "mil_trajectory.png").exists()
+    assert not list(carried.glob("seed100/*/tune"))  # nothing trained again
+    assert json.loads((carried / "comparison.json").read_text())["methods"] == result["methods"]
 
 
 def test_compare_on_your_own_data_reports_the_offline_test_loss(ray_session, toy_config, tmp_path):

@@ -101,3 +101,24 @@ def test_a_new_sqlite_store_is_a_copy_of_one_template_per_mlflow_version(tmp_pat
     assert second.read_bytes() == before
     seed_sqlite_store("http://127.0.0.1:5000", tmp_path / "unused")  # a server's store is the server's business
     assert not (tmp_path / "unused").exists()
+
+
+def test_a_stopped_search_ends_the_trial_runs_its_stop_left_unknown(tmp_path):
+    """A stop raised inside a trial run's creation leaves a child no callback knows of (made before its id came
+    back, or made twice): closing an interrupted search ends every child still RUNNING under its parent."""
+    from mlflow.tracking import MlflowClient
+
+    from mil_tune.tracking import BufferedClient, MlflowTrialRuns
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = BufferedClient(uri)
+    exp = client.create_experiment("x")
+    parent = client.create_run(exp, run_name="parent").info.run_id
+    children = MlflowTrialRuns(uri, exp, parent, ["a", "b"]).use(client)
+    known = client.create_run(exp, run_name="known", tags={"mlflow.parentRunId": parent}).info.run_id
+    children.runs["trial-1"] = known
+    orphan = MlflowClient(uri).create_run(exp, run_name="orphan", tags={"mlflow.parentRunId": parent}).info.run_id
+    other = MlflowClient(uri).create_run(exp, run_name="another search's").info.run_id
+    SearchTracking(client, uri, exp, parent, children, status="KILLED").close()
+    status = {r.info.run_id: r.info.status for r in MlflowClient(uri).search_runs([exp])}
+    assert status == {parent: "KILLED", known: "KILLED", orphan: "KILLED", other: "RUNNING"}

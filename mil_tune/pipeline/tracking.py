@@ -75,6 +75,23 @@ class SearchTracking:
         self.trial_runs.close_all("KILLED")
         close_parent(self.client, self.parent_id, self.status)
         self.client.flush(min(self.wait_s, 10.0))
+        if self.status != "FINISHED":
+            self._end_orphans()
+
+    def _end_orphans(self) -> None:
+        """End (KILLED) any child the store still has RUNNING. A stop (Ctrl-C, SIGTERM) raised inside a trial
+        run's creation leaves a run that no callback knows of: made before its id came back, or made twice,
+        its write still queued when the stop came."""
+        from mlflow.exceptions import MlflowException
+
+        parent = self.client.resolve(self.parent_id)
+        if parent is None or not self.client.healthy():
+            return  # the server is away: a resume ends them (open_tracking)
+        try:
+            close_stale_children(self.client, self.experiment_id, parent)
+        except (MlflowException, OSError):
+            return
+        self.client.flush(min(self.wait_s, 5.0))
 
 
 def _new_parent(client: BufferedClient, prepared: Prepared, exp_id: str, nested_in: str | None, run: RunDir,

@@ -1,0 +1,61 @@
+"""Carry a long comparison or study over to another machine or sitting: the records of its finished searches,
+without their policies, MLflow store or Ray logs (kilobytes, not gigabytes).
+
+    .venv/bin/python bench/keep_finished.py runs/report/compare-can docs/runs/compare-can
+    cp -r docs/runs/compare-can runs/report/      # elsewhere, later; then rerun the same command
+
+A campaign reads back every search folder that holds a summary.json and runs the others, so the copy is a
+campaign whose finished searches need nothing trained or tested again. Copied: the campaign's own files
+(its state, experiment.yaml, tables, plots) and, for each finished search, its records (summary.json,
+experiment.yaml, run.json, trials.jsonl, search_state.json, test_by_step.json, plots/). A search still under
+way is left out: resumed without its policies it could not test its mask, so it starts again. The MLflow
+runs stay behind; the rerun says its parent run is not in the store and opens a new one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from mil_tune.pipeline.rundir import CAMPAIGN_STATE  # noqa: E402
+
+CAMPAIGN_SUFFIXES = (".json", ".md", ".png", ".yaml")
+RECORDS = ("summary.json", "experiment.yaml", "run.json", "trials.jsonl", "search_state.json", "test_by_step.json")
+
+
+def keep_finished(src: Path, dest: Path) -> list[Path]:
+    """Copy the campaign in `src`'s own files and its finished searches' records into `dest`; the searches."""
+    if not (src / CAMPAIGN_STATE).is_file():
+        raise SystemExit(f"keep_finished: {src} holds no campaign ({CAMPAIGN_STATE})")
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in src.iterdir():
+        if f.is_file() and f.suffix in CAMPAIGN_SUFFIXES:
+            shutil.copy2(f, dest / f.name)
+    finished = sorted(s.parent for s in src.glob("*/*/summary.json"))
+    for unit in finished:
+        into = dest / unit.relative_to(src)
+        into.mkdir(parents=True, exist_ok=True)
+        for name in RECORDS:
+            if (unit / name).is_file():
+                shutil.copy2(unit / name, into / name)
+        if (unit / "plots").is_dir():
+            shutil.copytree(unit / "plots", into / "plots", dirs_exist_ok=True)
+    return finished
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("campaign", type=Path, help="the comparison's or study's --output")
+    ap.add_argument("dest", type=Path, help="where the records go (e.g. docs/runs/<name>)")
+    args = ap.parse_args()
+    finished = keep_finished(args.campaign, args.dest)
+    print(f"{len(finished)} finished searches kept in {args.dest}: "
+          + ", ".join(str(u.relative_to(args.campaign)) for u in finished))
+
+
+if __name__ == "__main__":
+    main()
