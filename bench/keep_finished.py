@@ -1,15 +1,15 @@
 """Carry a long comparison or study over to another machine or sitting: the records of its finished searches,
-without their policies, MLflow store or Ray logs (kilobytes, not gigabytes).
+without their policies, MLflow store or Ray logs (a few hundred kilobytes of JSON per search).
 
     .venv/bin/python bench/keep_finished.py runs/report/compare-can docs/runs/compare-can
     cp -r docs/runs/compare-can runs/report/      # elsewhere, later; then rerun the same command
 
 A campaign reads back every search folder that holds a summary.json and runs the others, so the copy is a
 campaign whose finished searches need nothing trained or tested again. Copied: the campaign's own files
-(its state, experiment.yaml, tables, plots) and, for each finished search, its records (summary.json,
-experiment.yaml, run.json, trials.jsonl, search_state.json, test_by_step.json, plots/). A search still under
-way is left out: resumed without its policies it could not test its mask, so it starts again. The MLflow
-runs stay behind; the rerun says its parent run is not in the store and opens a new one.
+(its state, experiment.yaml, tables, plots) and, for each finished search, what reading it back needs:
+summary.json (its trial table, every epoch's losses, its test), experiment.yaml and test_by_step.json. A
+search still under way is left out: resumed without its policies it could not test its mask, so it starts
+again. The MLflow runs stay behind; the rerun says its parent run is not in the store and opens a new one.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT))
 from mil_tune.pipeline.rundir import CAMPAIGN_STATE  # noqa: E402
 
 CAMPAIGN_SUFFIXES = (".json", ".md", ".png", ".yaml")
-RECORDS = ("summary.json", "experiment.yaml", "run.json", "trials.jsonl", "search_state.json", "test_by_step.json")
+RECORDS = ("summary.json", "experiment.yaml", "test_by_step.json")
 
 
 def keep_finished(src: Path, dest: Path) -> list[Path]:
@@ -42,8 +42,6 @@ def keep_finished(src: Path, dest: Path) -> list[Path]:
         for name in RECORDS:
             if (unit / name).is_file():
                 shutil.copy2(unit / name, into / name)
-        if (unit / "plots").is_dir():
-            shutil.copytree(unit / "plots", into / "plots", dirs_exist_ok=True)
     return finished
 
 
