@@ -35,7 +35,7 @@ def keep_finished(src: Path, dest: Path) -> list[Path]:
     for f in src.iterdir():
         if f.is_file() and f.suffix in CAMPAIGN_SUFFIXES:
             shutil.copy2(f, dest / f.name)
-    finished = sorted(s.parent for s in src.glob("*/*/summary.json"))
+    finished = sorted(s.parent for s in src.rglob("summary.json"))  # a comparison's seed<N>/<method>, a study's
     for unit in finished:
         into = dest / unit.relative_to(src)
         into.mkdir(parents=True, exist_ok=True)

@@ -104,7 +104,8 @@ class Tally:
 
     methods: dict[str, dict[str, list]]
     searchers: dict[str, dict[str, list]]
-    mil: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    first_mil: dict[str, Any] | None = None  # the first seed's MIL search, for Fig. 5
+    first_mil_tested: list[float | None] | None = None  # its kept masks' test results, by step
 
     @classmethod
     def empty(cls, methods: Sequence[str], searchers: Sequence[str]) -> Tally:
@@ -162,10 +163,10 @@ def _searches(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> No
             tally.methods[name]["per_seed"].append(_test_value(s, c.metric))
             tally.methods[name]["episodes"].append(_test_episodes(s))
             tally.methods[name]["masks"].append(_mask(s))
-        if name == "MIL":
-            if not tally.mil and c.metric.percent:
-                test_by_step(d, s, c.plan.task, c.metric)  # while this search's policies are here
-            tally.mil.append(s)
+        if name == "MIL" and tally.first_mil is None:
+            tally.first_mil = s
+            if c.metric.percent:  # tested while this search's policies are here
+                tally.first_mil_tested = test_by_step(d, s, c.plan.task, c.metric)
         searcher = "coord_descent" if name == "MIL" else name
         if searcher in tally.searchers:
             tally.add_search(searcher, s, c.metric)
@@ -270,7 +271,7 @@ def render_markdown(r: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _plots(result: dict[str, Any], mil: list[dict[str, Any]], c: Campaign, prepared_task: Any) -> list[Path]:
+def _plots(result: dict[str, Any], tally: Tally, c: Campaign) -> list[Path]:
     from mil_tune.report import plot_mask_history, pyplot
 
     plt = pyplot()
@@ -289,12 +290,10 @@ def _plots(result: dict[str, Any], mil: list[dict[str, Any]], c: Campaign, prepa
         fig.savefig(c.out / "comparison_bars.png", dpi=110)
         plt.close(fig)
         made.append(c.out / "comparison_bars.png")
-    if mil:  # Fig. 5: the mask after each outer step, its validation loss and its test result
-        s = mil[0]
-        tested = test_by_step(c.out / f"seed{s['seed']}" / "MIL", s, prepared_task, metric) if metric.percent else None
+    if (s := tally.first_mil) is not None:  # Fig. 5: the mask after each outer step, its val loss and its test
         p = plot_mask_history(s["mask_history"], c.names, c.out / "mil_trajectory.png",
                               f"MIL on {result['task']} (seed {s['seed']}): mask, val loss, {metric.label}",
-                              test_success=tested)
+                              test_success=tally.first_mil_tested)
         if p:
             made.append(p)
     return made
@@ -341,8 +340,7 @@ def run_compare(exp: Experiment, output: str | None = None, cache: str | None = 
         result = aggregate(exp, plan.names, tally, c.metric)
         result["wall_s"] = round(time.time() - c.started, 1)
         c.publish("comparison", result, render_markdown(result),
-                  {f"{m}.mean": r["mean"] for m, r in result["methods"].items()}, _plots(result, tally.mil[:1], c,
-                                                                                       plan.task))
+                  {f"{m}.mean": r["mean"] for m, r in result["methods"].items()}, _plots(result, tally, c))
     return result
 
 
