@@ -320,7 +320,8 @@ def test_by_step(folder: Path, summary: dict[str, Any], task: Any, metric: Metri
     res = evaluate_policies(task, [ckpts[m][0] for m in wanted], summary["seed"], episodes)
     value = {m: r.to_dict().get(metric.key) for m, r in zip(wanted, res)}
     by_step = [value.get(step["kept"]) for step in summary["mask_history"]]
-    write_json(saved, {"metric": metric.key, "episodes": episodes, "test_by_step": by_step})
+    if len(wanted) == len(kept):  # a gap is not kept: a later sitting that has the policies fills it
+        write_json(saved, {"metric": metric.key, "episodes": episodes, "test_by_step": by_step})
     return by_step
 
 

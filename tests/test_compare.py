@@ -235,3 +235,18 @@ def test_an_interrupted_baselines_run_goes_on_as_baselines(ray_session, cache_di
     assert sorted(map(key, again["trial_table"])) == sorted(map(key, first["trial_table"]))
     assert all(t["test"] is not None for t in again["trial_table"])
     assert len(json.loads((out / "comparison.json").read_text())["methods"]["BC-NoMask"]["per_seed"]) == 1
+
+
+def test_fig5_results_with_a_policy_gone_are_not_kept(tmp_path):
+    """A search carried over without its policies can't test its kept masks: the gaps are reported, not saved,
+    so a sitting that has the policies still fills them."""
+    from mil_tune.compare import test_by_step
+    from mil_tune.tasks import get_task
+    from mil_tune.tasks.base import SUCCESS
+
+    trial = {"mask": "11", "repeat": 0, "variant": "none", "checkpoint": str(tmp_path / "gone" / "policy.pt")}
+    summary = {"seed": 100, "mask_history": [{"kept": "11"}, {"kept": "11"}], "trial_table": [trial]}
+    assert test_by_step(tmp_path, summary, get_task("toy"), SUCCESS) == [None, None]
+    assert not (tmp_path / TEST_BY_STEP).exists()
+    (tmp_path / TEST_BY_STEP).write_text(json.dumps({"metric": "success_rate", "test_by_step": [0.5, 0.75]}))
+    assert test_by_step(tmp_path, summary, get_task("toy"), SUCCESS) == [0.5, 0.75]
