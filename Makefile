@@ -25,7 +25,7 @@ ui: setup
 	$(BIN)/mil-tune ui $(RUN)
 
 test: setup
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile tests  # two files at a time, one per core: docs/benchmarks.md#the-test-suite
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder tests  # two files at a time, one per core, the slowest first: docs/benchmarks.md#the-test-suite
 
 lint: setup
 	$(BIN)/ruff check mil_tune searchers trainables tests bench

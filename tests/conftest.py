@@ -15,6 +15,18 @@ import torch
 
 torch.set_num_threads(1)  # two cores: tests and Ray workers share them
 
+# The files that take longest, slowest first (`--durations`, 2026-12-18: docs/benchmarks.md#the-test-suite). With
+# one file per core at a time (`make test`: `--dist loadfile --no-loadscope-reorder`), a long file handed out
+# last keeps one core busy while the other idles; handed out first, the short files fill the gaps at the end.
+SLOW_FILES = ["test_reliability.py", "test_run.py", "test_studies.py", "test_compare.py", "test_square.py",
+              "test_bookshelf.py", "test_cluster.py", "test_can.py", "test_store.py", "test_sync.py",
+              "test_lerobot.py"]
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    rank = {name: i for i, name in enumerate(SLOW_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(SLOW_FILES)))  # stable: the rest keep their order
+
 
 @pytest.fixture(scope="session")
 def ray_session():
