@@ -106,6 +106,7 @@ def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptio
 
     from mil_tune.config import builtin_config, load_experiment, read_yaml
     from mil_tune.pipeline import RunOptions, resume_experiment
+    from mil_tune.pipeline.rundir import read_state
     from mil_tune.tasks import DEFAULT_TASK
 
     opts = RunOptions(output=args.output, cache=args.cache, resume=args.resume, quiet=args.quiet)
@@ -115,8 +116,10 @@ def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptio
             raise ConfigError("--resume needs --output DIR (the interrupted search's run directory)")
         if args.config or args.task or any(k != "resources.address" for k, _ in changes):
             raise ConfigError("--resume continues the search as its experiment.yaml says; pass only --output "
-                              "(and --address, --quiet)")
+                              "(and --address, --cache, --quiet)")
         exp = resume_experiment(Path(args.output).resolve())
+        if args.cache is None:  # the cache it started with: its data, and its training store by default
+            opts.cache = read_state(Path(args.output).resolve()).get("cache")
         return (load_experiment(Path(args.output).resolve() / "experiment.yaml", changes) if changes else exp), opts
     path = args.config or builtin_config(args.task or DEFAULT_TASK)
     if args.task_option and args.config and "task" not in read_yaml(path):

@@ -1,7 +1,7 @@
 """The run directory: where one search keeps everything, and how a search is continued.
 
     DIR/experiment.yaml    the resolved experiment (every setting; `--config` it to reproduce the run)
-    DIR/run.json           status (running | interrupted | finished), attempt, MLflow ids, wall time
+    DIR/run.json           status (running | interrupted | finished), attempt, MLflow ids, wall time, cache
     DIR/trials.jsonl       one line per finished trial, appended as trials end: what a resumed search reuses
     DIR/search_state.json  coordinate descent's decisions so far
     DIR/tune/attempt-N/    Tune's experiment of attempt N (the trials' checkpoints)
@@ -59,8 +59,9 @@ class RunDir:
     def tune_dir(self) -> Path:
         return self.path / "tune"
 
-    def create(self, experiment: Experiment) -> None:
-        """Make the directory and record the experiment: the first write of a search."""
+    def create(self, experiment: Experiment, cache_dir: Path) -> None:
+        """Make the directory and record the experiment and its data cache (its training store's default home,
+        which `--resume` goes on with): the first write of a search."""
         try:
             self.path.mkdir(parents=True, exist_ok=True)
         except OSError as e:
@@ -69,7 +70,7 @@ class RunDir:
             self.state = {**self.state, "attempt": self.attempt + 1}
         else:
             dump_experiment(experiment, self.path / EXPERIMENT_FILE)
-            self.state = {"attempt": 1}
+            self.state = {"attempt": 1, "cache": str(cache_dir)}
         self.mark("running")
 
     def mark(self, status: str, **extra: Any) -> None:
@@ -168,6 +169,8 @@ def read_state(path: Path) -> dict[str, Any]:
     attempt, ids = state.get("attempt", 1), state.get("mlflow", {})
     if not isinstance(attempt, int) or isinstance(attempt, bool) or attempt < 1:
         raise ConfigError(f"--resume: {state_file} records no attempt number (attempt: {attempt!r})")
+    if not isinstance(state.get("cache", ""), str):
+        raise ConfigError(f"--resume: {state_file} records no cache folder (cache: {str(state['cache'])[:60]})")
     if not isinstance(ids, dict) or not all(isinstance(v, str) for v in ids.values()):
         raise ConfigError(f"--resume: {state_file} records no MLflow ids (mlflow: {str(ids)[:60]})")
     read_trials(path / TRIALS_FILE)

@@ -149,7 +149,7 @@ def open_session(exp: Experiment, opts: RunOptions, nested_in: str | None = None
     timings = {"data_s": lap()}
     tuner.connect_ray(prepared.experiment.resources, run.path)
     timings["ray_start_s"] = lap()
-    run.create(prepared.experiment)
+    run.create(prepared.experiment, opts.cache_dir)
     tracking = open_tracking(prepared, run, opts.cache_dir, nested_in)
     run.mark("running", mlflow=tracking.info)
     timings["mlflow_open_s"] = lap()

@@ -39,6 +39,26 @@ def test_a_run_written_before_decisions_resumes_on_one_seed_per_mask(tmp_path):
     assert resume_experiment(run).search.decision == "mean"
 
 
+def test_resume_goes_on_with_the_cache_the_search_started_with(tmp_path, monkeypatch):
+    """Its data and, by default, its training store are there: resumed elsewhere, the search would synthesize
+    the data again and retrain what the store holds."""
+    from mil_tune.pipeline.rundir import RunDir
+    from mil_tune.run import experiment_from_args, parser
+
+    run = RunDir(tmp_path / "run", resume=False)
+    run.create(experiment("toy"), tmp_path / "mine")
+    run.mark("interrupted")
+
+    def cache_of(*flags: str):
+        return experiment_from_args(parser().parse_args(["--resume", "--output", str(run.path), *flags]))[1].cache_dir
+
+    assert cache_of() == tmp_path / "mine"
+    assert cache_of("--cache", str(tmp_path / "other")) == tmp_path / "other"  # a moved cache, named
+    (run.path / RUN_STATE).write_text(json.dumps({"status": "interrupted", "attempt": 1}))  # recorded no cache
+    monkeypatch.chdir(tmp_path)
+    assert cache_of() == tmp_path.resolve() / "runs" / "cache"  # the default, as before
+
+
 def test_a_corrupt_experiment_file_is_still_named(tmp_path):
     run = tmp_path / "bad"
     _interrupted(run, experiment("toy"))
@@ -60,6 +80,7 @@ DAMAGED = [  # (file, its text, what the one line says)
     ("run.json", '{"attempt": "two"}', "records no attempt number (attempt: 'two')"),
     ("run.json", '{"attempt": 0}', "records no attempt number (attempt: 0)"),
     ("run.json", '{"attempt": 1, "mlflow": "zzz"}', "records no MLflow ids (mlflow: zzz)"),
+    ("run.json", '{"attempt": 1, "cache": 3}', "records no cache folder (cache: 3)"),
     ("run.json", '{"attempt": 1', "run.json is not valid JSON"),
 ]
 
