@@ -162,3 +162,13 @@ def test_each_simulator_requirement_is_the_one_the_install_uses(wheel):
     assert not any(r.name == "robosuite" for r in _requirements(wheel))  # its pins force numpy<2: a 2nd command
     assert f"--no-deps {ROBOSUITE.requirement}" in (ROOT / "Makefile").read_text()
     assert f"pip install --no-deps {ROBOSUITE.requirement}" in (ROOT / "docs" / "install.md").read_text()
+
+
+def test_git_ignores_the_runs_a_checkout_writes_but_not_the_records_kept_in_docs():
+    """`runs/` (datasets, policies, MLflow stores) stays out of git; docs/runs/ holds a long comparison's
+    finished searches (bench/keep_finished.py), which the next sitting's checkout must have."""
+    def ignored(path: str) -> bool:
+        return subprocess.run(["git", "-C", str(ROOT), "check-ignore", "-q", path]).returncode == 0
+
+    assert ignored("runs/cache/policies/x.pt") and ignored("runs/report/compare-square/mlflow.db")
+    assert not ignored("docs/runs/compare-square/seed100/MIL/summary.json")
