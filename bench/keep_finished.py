@@ -21,7 +21,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from mil_tune.pipeline.rundir import CAMPAIGN_STATE  # noqa: E402
+from mil_tune.pipeline.rundir import CAMPAIGN_STATE, RUN_STATE  # noqa: E402
 
 CAMPAIGN_SUFFIXES = (".json", ".md", ".png", ".yaml")
 RECORDS = ("summary.json", "experiment.yaml", "test_by_step.json")
@@ -35,7 +35,8 @@ def keep_finished(src: Path, dest: Path) -> list[Path]:
     for f in src.iterdir():
         if f.is_file() and f.suffix in CAMPAIGN_SUFFIXES:
             shutil.copy2(f, dest / f.name)
-    finished = sorted(s.parent for s in src.rglob("summary.json"))  # a comparison's seed<N>/<method>, a study's
+    finished = sorted(s.parent for s in src.rglob("summary.json")  # a comparison's seed<N>/<method>, a study's
+                      if (s.parent / RUN_STATE).is_file())  # not MLflow's copies of it (mlartifacts/)
     for unit in finished:
         into = dest / unit.relative_to(src)
         into.mkdir(parents=True, exist_ok=True)

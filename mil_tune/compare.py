@@ -44,7 +44,8 @@ def test_each(prepared: Any, trials: Sequence[dict[str, Any]], metric: Metric) -
             values.append(result["offline_action_loss"])
     else:
         exp = prepared.experiment
-        res = evaluate_policies(prepared.task, [t["checkpoint"] for t in done], exp.seed, exp.evaluation.episodes)
+        res = evaluate_policies(prepared.task, [t["checkpoint"] for t in done], exp.seed, exp.evaluation.episodes,
+                                store=prepared.context.store_uri)
         values = [r.to_dict().get(metric.key) for r in res]
     by_index = {t["index"]: v for t, v in zip(done, values)}
     return [by_index.get(t["index"]) for t in trials]
@@ -145,6 +146,7 @@ def _baselines(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> N
 def _searches(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> None:
     from mil_tune.methods import METHODS
     from mil_tune.pipeline import run_search
+    from mil_tune.pipeline.prepare import store_uri
 
     exp = c.experiment
     mil_loss = METHODS["MIL"].validation(exp)  # type: ignore[misc]
@@ -166,7 +168,8 @@ def _searches(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> No
         if name == "MIL" and tally.first_mil is None:
             tally.first_mil = s
             if c.metric.percent:  # tested while this search's policies are here
-                tally.first_mil_tested = test_by_step(d, s, c.plan.task, c.metric)
+                tally.first_mil_tested = test_by_step(d, s, c.plan.task, c.metric,
+                                                      store_uri(e, c.options(d).cache_dir))
         searcher = "coord_descent" if name == "MIL" else name
         if searcher in tally.searchers:
             tally.add_search(searcher, s, c.metric)
@@ -302,7 +305,8 @@ def _plots(result: dict[str, Any], tally: Tally, c: Campaign) -> list[Path]:
 TEST_BY_STEP = "test_by_step.json"  # in the first MIL search's folder: Fig. 5's test results, once
 
 
-def test_by_step(folder: Path, summary: dict[str, Any], task: Any, metric: Metric) -> list[float | None]:
+def test_by_step(folder: Path, summary: dict[str, Any], task: Any, metric: Metric,
+                 store: str | None = None) -> list[float | None]:
     """The test result of the mask kept after each outer step (each was trained by the search), tested once and
     kept beside the search's summary: the comparison's last plot reads it even where the policies are gone
     (a comparison carried over to another machine keeps its summaries, not its policies)."""
@@ -317,7 +321,7 @@ def test_by_step(folder: Path, summary: dict[str, Any], task: Any, metric: Metri
     ckpts = {m: [c for c in policies_of(summary["trial_table"], m)[:1] if Path(c).exists()] for m in kept}
     wanted = [m for m in kept if ckpts[m]]
     episodes = int((summary.get("test") or {}).get("episodes", 50))
-    res = evaluate_policies(task, [ckpts[m][0] for m in wanted], summary["seed"], episodes)
+    res = evaluate_policies(task, [ckpts[m][0] for m in wanted], summary["seed"], episodes, store=store)
     value = {m: r.to_dict().get(metric.key) for m, r in zip(wanted, res)}
     by_step = [value.get(step["kept"]) for step in summary["mask_history"]]
     if len(wanted) == len(kept):  # a gap is not kept: a later sitting that has the policies fills it

@@ -15,6 +15,10 @@ An entry is a folder of files and a manifest with their SHA-256, written last: a
 is missing is not there yet, and one whose files do not match it is reported, removed and retrained,
 never loaded. Policies load with `torch.load(weights_only=True)`. The root is a local path or a URI
 (`s3://`, `gs://`, `file://`) that every node of a cluster reads, through pyarrow's filesystems.
+
+The store keeps each policy's closed-loop test results too (`tests/`, by `test_key`): the methods of a
+comparison test the same policies (OracleMask's is MIL's when MIL ends at the oracle; MIL-aug's mask is
+often MIL's), and a test of 50 simulated episodes costs minutes.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from mil_tune.fields import spec, to_plain
 
 MANIFEST = "manifest.json"
 STORE_VERSION = 1  # bump when what an entry holds changes: older entries are then not found
+TEST_RESULTS = "tests"  # the store's folder of closed-loop test results, one JSON file per (policy, test)
 
 
 @spec
@@ -60,6 +65,14 @@ def store_key(data_key: str, mask: Sequence[int], variant: str, seed: int) -> st
     training variant and the training seed."""
     blob = json.dumps({"v": STORE_VERSION, "data": data_key, "mask": [int(b) for b in mask], "variant": variant,
                        "seed": int(seed)}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:32]
+
+
+def test_key(policy_digest: str, test: Mapping[str, Any]) -> str:
+    """The result of one closed-loop test of one policy: the policy's content (`policy_digest`, so a policy
+    copied into another search's folder is the same one) and everything else the test depends on."""
+    blob = json.dumps(to_plain({"v": STORE_VERSION, "policy": policy_digest, "test": test}), sort_keys=True,
+                      default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:32]
 
 
@@ -152,11 +165,38 @@ class PolicyStore:
             self.fs.delete_dir_contents(partial, missing_dir_ok=True)
             self.fs.delete_dir(partial)
 
+    def get_result(self, key: str) -> dict[str, Any] | None:
+        """The test result `key` (`test_key`), or None: absent, or corrupt (reported, removed, tested again)."""
+        from pyarrow import fs as pafs
+
+        path = self._path(TEST_RESULTS, f"{key}.json")
+        if self.fs.get_file_info(path).type != pafs.FileType.File:
+            return None
+        try:
+            result = json.loads(self._read(path))
+            if not isinstance(result, dict) or not isinstance(result.get("episodes"), int):
+                raise ValueError("not a test result")
+            return result
+        except (OSError, ValueError) as e:
+            print(f"mil_tune: training store: test result {key} is corrupt ({e}); removing it and testing again",
+                  file=sys.stderr, flush=True)
+            self.fs.delete_file(path)
+            return None
+
+    def put_result(self, key: str, result: Mapping[str, Any]) -> None:
+        """Keep a test result under `key`; it appears whole (written aside, then renamed)."""
+        self.fs.create_dir(self._path(TEST_RESULTS), recursive=True)
+        partial = self._path(TEST_RESULTS, f".{key}.{uuid.uuid4().hex}.partial")
+        self._write(partial, json.dumps(result).encode())
+        self.fs.move(partial, self._path(TEST_RESULTS, f"{key}.json"))  # a second writer's: the same result
+
     def __len__(self) -> int:
+        """How many trainings the store holds."""
         from pyarrow import fs as pafs
 
         infos = self.fs.get_file_info(pafs.FileSelector(self.root, allow_not_found=True))
-        return sum(i.type == pafs.FileType.Directory and not i.base_name.startswith(".") for i in infos)
+        return sum(i.type == pafs.FileType.Directory and not i.base_name.startswith(".")
+                   and i.base_name != TEST_RESULTS for i in infos)
 
 
 def fit_record(fit: Any) -> dict[str, Any]:
@@ -170,4 +210,5 @@ def scratch_dir() -> tempfile.TemporaryDirectory[str]:
     return tempfile.TemporaryDirectory(prefix="mil_tune-store-")
 
 
-__all__ = ["PolicyStore", "StoreSpec", "Stored", "data_key", "file_digest", "fit_record", "scratch_dir", "store_key"]
+__all__ = ["TEST_RESULTS", "PolicyStore", "StoreSpec", "Stored", "data_key", "file_digest", "fit_record", "scratch_dir",
+           "store_key", "test_key"]

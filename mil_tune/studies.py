@@ -86,10 +86,12 @@ def _losses_of(session: Any, trials: list[dict[str, Any]], metric_key: str) -> l
     ckpts = [t["checkpoint"] for t in done]
     for n in names:
         if n not in scorers:  # MIL-online's: episodes in the validation environment
-            for t, r in zip(done, evaluate_policies(p.task, ckpts, exp.seed, exp.validation.episodes, env="val")):
+            for t, r in zip(done, evaluate_policies(p.task, ckpts, exp.seed, exp.validation.episodes, env="val",
+                                                    store=p.context.store_uri)):
                 t[n] = online_loss(r)
     if p.task is not None:
-        for t, r in zip(done, evaluate_policies(p.task, ckpts, exp.seed, exp.evaluation.episodes)):
+        for t, r in zip(done, evaluate_policies(p.task, ckpts, exp.seed, exp.evaluation.episodes,
+                                                store=p.context.store_uri)):
             t["test"] = r.to_dict().get(metric_key)
     else:
         for t in done:

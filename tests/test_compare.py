@@ -134,6 +134,9 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     carried = tmp_path / "carried"
     subprocess.run([sys.executable, str(ROOT / "bench" / "keep_finished.py"), str(out), str(carried)], check=True,
                    capture_output=True)
+    searches = sorted(p.parent.relative_to(out) for p in out.glob("seed100/*/summary.json"))
+    assert sorted(p.parent.relative_to(carried) for p in carried.rglob("summary.json")) == searches
+    assert (out / "mlartifacts").is_dir() and not (carried / "mlartifacts").exists()  # MLflow's copies stay
     shutil.rmtree(out)
     shutil.rmtree(tmp_path / "store")
     again = [a if a != str(out) else str(carried) for a in args]

@@ -98,7 +98,7 @@ def test_a_search_under_another_loss_trains_nothing_and_decides_as_a_fresh_one(f
     assert rescored["mask"] == fresh["mask"] and rescored["val_loss"] == fresh["val_loss"]
     assert {t["mask"]: t["val_loss"] for t in rescored["trial_table"]} == \
         {t["mask"]: t["val_loss"] for t in fresh["trial_table"]}
-    assert rescored["test"] == fresh["test"]
+    assert {**rescored["test"], "from_store": 0} == fresh["test"]  # a test read back is the test rolled out
 
 
 def test_a_search_trains_only_what_the_store_lacks(first, shared_cache, tmp_path):

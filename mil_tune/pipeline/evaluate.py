@@ -4,13 +4,18 @@ the test split."""
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import hashlib
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mil_tune.data import load_extra_split
 from mil_tune.pipeline.prepare import Prepared
+from mil_tune.store import PolicyStore, file_digest, test_key
 from mil_tune.tasks import Controller, Episode, EvalResult, Task, episode_chunks
 
 # Each chunk of a test pays a worker's start (torch's import, the simulator's build: a second or two), so a
@@ -45,29 +50,83 @@ def chunks_per_policy(task: Task, policies: int, episodes: int, cpus: int) -> in
 
 
 def evaluate_policies(task: Task, checkpoints: Sequence[str], seed: int, episodes: int, env: str = "test",
-                      cpus: int | None = None) -> list[EvalResult]:
+                      cpus: int | None = None, store: str | None = None) -> list[EvalResult]:
     """Closed-loop results of saved policies in environment `env`, in order; each distinct checkpoint is
     rolled out once. Under Ray the policies, and chunks of each one's episodes where the task's episodes run
     apart, are concurrent tasks of one CPU each, shared out over `cpus` (default: the cluster's); the result
-    is the same as one process's."""
+    is the same as one process's. With a training `store` (its URI), a policy already tested the same way,
+    by any search on the store, is read back (`from_store`) and each new result is kept there."""
+    distinct = list(dict.fromkeys(checkpoints))
+    kept = PolicyStore.open(store) if store is not None else None
+    keys = {c: test_key(policy_digest(c), _test_conditions(task, seed, episodes, env)) for c in distinct} \
+        if kept is not None else {}
+    by_ckpt = {c: r for c in distinct if kept is not None and (r := _read_back(kept, keys[c])) is not None}
+    todo = [c for c in distinct if c not in by_ckpt]
+    for c, result in zip(todo, _roll_out(task, todo, seed, episodes, env, cpus)):
+        by_ckpt[c] = result
+        if kept is not None:
+            kept.put_result(keys[c], {k: v for k, v in dataclasses.asdict(result).items() if k != "from_store"})
+    return [by_ckpt[c] for c in checkpoints]
+
+
+def _read_back(store: PolicyStore, key: str) -> EvalResult | None:
+    record = store.get_result(key)
+    try:
+        return EvalResult(**record, from_store=True) if record is not None else None
+    except TypeError:  # not a record of this version's results: tested again
+        return None
+
+
+def _roll_out(task: Task, distinct: Sequence[str], seed: int, episodes: int, env: str,
+              cpus: int | None) -> list[EvalResult]:
     import ray
 
-    distinct = list(dict.fromkeys(checkpoints))
+    if not distinct:
+        return []
     if cpus is None:
         cpus = int(ray.cluster_resources().get("CPU", 1)) if ray.is_initialized() else 1
     parts = chunks_per_policy(task, len(distinct), episodes, cpus)
     if not ray.is_initialized() or (len(distinct) == 1 and parts == 1):
-        results = [_evaluate_one(task, c, seed, episodes, env) for c in distinct]
-    elif parts == 1:
+        return [_evaluate_one(task, c, seed, episodes, env) for c in distinct]
+    if parts == 1:
         remote = ray.remote(num_cpus=1)(_evaluate_one)
-        results = ray.get([remote.remote(task, c, seed, episodes, env) for c in distinct])
-    else:
-        remote_chunk = ray.remote(num_cpus=1)(_run_chunk)
-        pieces = episode_chunks(episodes, parts)
-        refs = [[remote_chunk.remote(task, c, seed, env, r) for r in pieces] for c in distinct]
-        results = [task.summarize([e for part in ray.get(per) for e in part]) for per in refs]
-    by_ckpt = dict(zip(distinct, results))
-    return [by_ckpt[c] for c in checkpoints]
+        return list(ray.get([remote.remote(task, c, seed, episodes, env) for c in distinct]))
+    remote_chunk = ray.remote(num_cpus=1)(_run_chunk)
+    pieces = episode_chunks(episodes, parts)
+    refs = [[remote_chunk.remote(task, c, seed, env, r) for r in pieces] for c in distinct]
+    return [task.summarize([e for part in ray.get(per) for e in part]) for per in refs]
+
+
+def policy_digest(checkpoint: str) -> str:
+    """A saved policy's content, every file of its checkpoint (a path or URI): the same policy copied into
+    another search's folder from the training store has the same digest."""
+    from ray import tune
+
+    h = hashlib.sha256()
+    with tune.Checkpoint(str(checkpoint)).as_directory() as d:
+        root = Path(d)
+        for p in sorted(q for q in root.rglob("*") if q.is_file() and not q.name.startswith(".")):
+            h.update(f"{p.relative_to(root).as_posix()}:{file_digest(p)};".encode())
+    return h.hexdigest()[:32]
+
+
+@functools.cache
+def _test_code() -> str:
+    """The code a closed-loop test runs (the tasks' environments, the policy's loading and controller, the
+    chunking here): a change to any of it tests every policy again."""
+    import mil_tune.policy
+    import mil_tune.tasks
+    import trainables
+
+    h = hashlib.sha256(Path(__file__).read_bytes())
+    for package in (mil_tune.tasks, mil_tune.policy, trainables):
+        for f in sorted(Path(str(package.__file__)).parent.glob("*.py")):
+            h.update(f.name.encode() + f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _test_conditions(task: Task, seed: int, episodes: int, env: str) -> dict[str, Any]:
+    return {"task": task.test_identity(), "seed": seed, "episodes": episodes, "env": env, "code": _test_code()}
 
 
 def offline_test(prepared: Prepared, checkpoints: Sequence[str]) -> dict[str, Any] | None:
@@ -98,7 +157,7 @@ def test_mask(prepared: Prepared, trials: Sequence[dict[str, Any]], mask: str) -
     if prepared.task is None:
         return offline_test(prepared, ckpts)
     exp = prepared.experiment
-    per = evaluate_policies(prepared.task, ckpts, exp.seed, exp.evaluation.episodes)
+    per = evaluate_policies(prepared.task, ckpts, exp.seed, exp.evaluation.episodes, store=prepared.context.store_uri)
     out = per[0].to_dict()
     key = prepared.task.metric.key
     for k in ("success_rate", "mean_return", key):
@@ -107,6 +166,7 @@ def test_mask(prepared: Prepared, trials: Sequence[dict[str, Any]], mask: str) -
         if len(numbers) == len(values):
             out[k] = float(np.mean(numbers))
     out["per_repeat"] = [p.to_dict().get(key) for p in per]
+    out["from_store"] = sum(p.from_store for p in per)  # policies whose test another search ran
     return out
 
 

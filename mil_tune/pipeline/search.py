@@ -211,6 +211,8 @@ def print_summary(s: dict[str, Any]) -> None:
           f"{s['wall_s']:.1f} s")
     t = s["test"]
     repeats = f" x {len(t['per_repeat'])} policies" if t and len(t.get("per_repeat", [])) > 1 else ""
+    if t and t.get("from_store"):
+        repeats += f" ({t['from_store']} read back from the training store)"
     if t and "offline_action_loss" in t:
         print(f"test action loss (offline): {t['offline_action_loss']:.5g}")
     elif t and s["metric"] != "success_rate":

@@ -111,6 +111,7 @@ class EvalResult:
     episodes: int
     details: dict[str, Any] = field(default_factory=dict)
     mean_return: float | None = None
+    from_store: bool = field(default=False, compare=False)  # read back from the training store, not rolled out
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"success_rate": self.success_rate, "episodes": self.episodes, **self.details}
@@ -247,6 +248,12 @@ class Task(abc.ABC):
         blob = json.dumps({"task": self.name, "options": options, "seed": seed, "version": self.data_version},
                           sort_keys=True, default=str)
         return hashlib.sha1(blob.encode()).hexdigest()[:12]
+
+    def test_identity(self) -> dict[str, Any]:
+        """What a closed-loop test depends on beside the policy, the seed, the length and the environment: the
+        task and its options (but those that change no episode, `cache_neutral`)."""
+        options = {k: v for k, v in dataclasses.asdict(self.options).items() if k not in self.cache_neutral}
+        return {"task": self.name, "options": options, "version": self.data_version}
 
     def data_root(self, cache: Path, seed: int) -> Path:
         """Where this task's data for `seed` live in `cache` (one folder per options and seed)."""
