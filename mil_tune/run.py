@@ -106,7 +106,8 @@ def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptio
 
     from mil_tune.config import builtin_config, load_experiment, read_yaml
     from mil_tune.pipeline import RunOptions, resume_experiment
-    from mil_tune.pipeline.rundir import read_state
+    from mil_tune.pipeline.rundir import RUN_STATE
+    from mil_tune.report import read_json
     from mil_tune.tasks import DEFAULT_TASK
 
     opts = RunOptions(output=args.output, cache=args.cache, resume=args.resume, quiet=args.quiet)
@@ -118,8 +119,8 @@ def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptio
             raise ConfigError("--resume continues the search as its experiment.yaml says; pass only --output "
                               "(and --address, --cache, --quiet)")
         exp = resume_experiment(Path(args.output).resolve())
-        if args.cache is None:  # the cache it started with: its data, and its training store by default
-            opts.cache = read_state(Path(args.output).resolve()).get("cache")
+        if args.cache is None:  # the cache it started with (run.json, checked just above by resume_experiment)
+            opts.cache = read_json(Path(args.output).resolve() / RUN_STATE, "a mil_tune search").get("cache")
         return (load_experiment(Path(args.output).resolve() / "experiment.yaml", changes) if changes else exp), opts
     path = args.config or builtin_config(args.task or DEFAULT_TASK)
     if args.task_option and args.config and "task" not in read_yaml(path):

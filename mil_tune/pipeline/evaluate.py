@@ -126,7 +126,7 @@ def _test_code() -> str:
 
 
 def _test_conditions(task: Task, seed: int, episodes: int, env: str) -> dict[str, Any]:
-    return {"task": task.test_identity(), "seed": seed, "episodes": episodes, "env": env, "code": _test_code()}
+    return {"task": task.identity(), "seed": seed, "episodes": episodes, "env": env, "code": _test_code()}
 
 
 def offline_test(prepared: Prepared, checkpoints: Sequence[str]) -> dict[str, Any] | None:

@@ -243,17 +243,15 @@ class Task(abc.ABC):
         Runs in a worker process, which builds its own simulator."""
         raise NotImplementedError(f"task {self.name!r} has no per-demo job: it overrides split_demos")
 
-    def fingerprint(self, seed: int) -> str:
-        options = {k: v for k, v in dataclasses.asdict(self.options).items() if k not in self.cache_neutral}
-        blob = json.dumps({"task": self.name, "options": options, "seed": seed, "version": self.data_version},
-                          sort_keys=True, default=str)
-        return hashlib.sha1(blob.encode()).hexdigest()[:12]
-
-    def test_identity(self) -> dict[str, Any]:
-        """What a closed-loop test depends on beside the policy, the seed, the length and the environment: the
-        task and its options (but those that change no episode, `cache_neutral`)."""
+    def identity(self) -> dict[str, Any]:
+        """What its data and its closed-loop tests depend on beside the seed: the task, its options (but those
+        that change no demo or episode, `cache_neutral`) and its data version."""
         options = {k: v for k, v in dataclasses.asdict(self.options).items() if k not in self.cache_neutral}
         return {"task": self.name, "options": options, "version": self.data_version}
+
+    def fingerprint(self, seed: int) -> str:
+        blob = json.dumps({**self.identity(), "seed": seed}, sort_keys=True, default=str)
+        return hashlib.sha1(blob.encode()).hexdigest()[:12]
 
     def data_root(self, cache: Path, seed: int) -> Path:
         """Where this task's data for `seed` live in `cache` (one folder per options and seed)."""
