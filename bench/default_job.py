@@ -1,6 +1,6 @@
 """Where the default job's time goes: the default Bookshelf search (`make run`) split into its phases.
 
-    .venv/bin/python bench/default_job.py [--cache DIR] [--store] [--output DIR]
+    .venv/bin/python bench/default_job.py [--cache DIR] [--store] [--output DIR] [--baseline KEY=VALUE ...]
 
 By default the data cache is fresh (so synthesis counts, as on a fresh clone) and the training store is
 off (every policy is trained, as on a first run). Phases, from the search's `summary.json` (`timings`)
@@ -13,7 +13,9 @@ and each trial's record:
   report), and the driver's MLflow writes;
 - the closed-loop test, and the report (summary, plots, the MLflow model).
 Per-trial figures are sums over trials, which run concurrently: compare them with each other and with
-the Tuner's wall time. The table is printed and written to `<output>/default_job.json`.
+the Tuner's wall time. `--baseline KEY=VALUE` (repeatable, as `mil-tune run --set`) first runs the job
+with those changes, in the same process and with its own fresh cache, and prints each phase's ratio
+(default / baseline). The tables are printed and written to `<output>/default_job.json`.
 """
 
 from __future__ import annotations
@@ -42,12 +44,12 @@ def trial_sums(trials: list[dict[str, Any]]) -> dict[str, float]:
     return {k: round(v, 2) for k, v in out.items()}
 
 
-def run(cache: Path, output: Path, store: bool) -> dict[str, Any]:
+def run(cache: Path, output: Path, store: bool, changes: list[tuple[str, Any]]) -> dict[str, Any]:
     import mil_tune.run  # noqa: F401  (the CLI's quiet Ray and Tune environment, set before they load)
     from mil_tune.config import builtin_config, load_experiment
     from mil_tune.pipeline import RunOptions, run_search
 
-    exp = load_experiment(builtin_config("bookshelf"), [("store.enabled", store)])
+    exp = load_experiment(builtin_config("bookshelf"), [("store.enabled", store), *changes])
     t0 = time.perf_counter()
     summary = run_search(exp, RunOptions(output=str(output / "search"), cache=str(cache), quiet=True))
     assert summary is not None
@@ -58,18 +60,29 @@ def run(cache: Path, output: Path, store: bool) -> dict[str, Any]:
             "test_success": summary["test"]["success_rate"]}
 
 
-def show(r: dict[str, Any]) -> None:
+def phase_rows(r: dict[str, Any]) -> list[tuple[str, float | None]]:
     p, t = r["phases"], r["trials"]
-    rows = [("data (synthesis, load, checks)", p.get("data_s")), ("Ray start", p.get("ray_start_s")),
+    return [("data (synthesis, load, checks)", p.get("data_s")), ("Ray start", p.get("ray_start_s")),
             ("MLflow open", p.get("mlflow_open_s")), ("Tuner (wall)", p.get("tune_s")),
             ("  per-trial start-up (sum)", t["startup_s"]), ("  inner loop (sum)", t["train_s"]),
             ("  validation loss (sum)", t["score_s"]), ("  trial tail: checkpoint, report (sum)", t["tail_s"]),
             ("  MLflow writes in the driver", p.get("tune_mlflow_s")), ("closed-loop test", p.get("test_s")),
             ("report (summary, plots, MLflow model)", p.get("report_s")), ("whole search", r["wall_s"])]
-    print(f"\ndefault Bookshelf search: {r['n_trials']} trials, {r['trainings']} trainings, mask "
+
+
+def show(r: dict[str, Any], title: str, base: dict[str, Any] | None = None) -> None:
+    """The phase table; with `base`, its column and each phase's ratio beside it."""
+    print(f"\n{title}: {r['n_trials']} trials, {r['trainings']} trainings, mask "
           f"{''.join(str(b) for b in r['mask'].values())}, test success {100 * r['test_success']:.1f}%")
-    for label, value in rows:
-        print(f"{label:40s} {'-' if value is None else f'{value:8.2f}'} s")
+    if base is not None:
+        print(f"{'':40s} {'baseline':>10s} {'this':>10s} {'ratio':>7s}")
+    for (label, value), (_, was) in zip(phase_rows(r), phase_rows(base or r), strict=True):
+        shown = f"{'-' if value is None else f'{value:8.2f}'} s"
+        if base is None:
+            print(f"{label:40s} {shown}")
+            continue
+        ratio = f"{value / was:6.2f}x" if value is not None and was else "      -"
+        print(f"{label:40s} {'-' if was is None else f'{was:8.2f} s':>10s} {shown:>10s} {ratio}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,13 +90,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, help="a data cache to reuse (default: a fresh one, synthesis included)")
     ap.add_argument("--store", action="store_true", help="use the training store (default off: train everything)")
     ap.add_argument("--output", type=Path, default=Path(f"runs/bench/{NAME}"))
+    ap.add_argument("--baseline", action="append", default=[], metavar="KEY=VALUE",
+                    help="also run the job with this change first, as the baseline of a ratio (repeatable)")
     args = ap.parse_args(argv)
+    from mil_tune.cli import key_values
+    from mil_tune.errors import ConfigError
+
+    try:  # a bad change is refused before anything runs
+        changes = key_values(args.baseline, "--baseline")
+    except ConfigError as e:
+        raise SystemExit(f"default_job: {e}") from None
     args.output.mkdir(parents=True, exist_ok=True)
+    base = None
     with tempfile.TemporaryDirectory(dir=args.output) as scratch:
-        r = run(args.cache or Path(scratch) / "cache", Path(scratch), args.store)
-    show(r)
+        if changes:
+            base = run(args.cache or Path(scratch) / "base-cache", Path(scratch) / "base", args.store, changes)
+            show(base, "baseline (" + ", ".join(args.baseline) + ")")
+        r = run(args.cache or Path(scratch) / "cache", Path(scratch) / "this", args.store, [])
+    show(r, "default Bookshelf search", base)
     path = args.output / f"{NAME}.json"
-    path.write_text(json.dumps(r, indent=1))
+    path.write_text(json.dumps({**r, "baseline": base, "baseline_changes": args.baseline}, indent=1))
     print(f"\nwritten: {path}")
     return 0
 
