@@ -87,7 +87,7 @@ class Campaign:
                                    experiment=t.experiment or f"mil_tune-{self.kind}-{self.experiment.source}")
 
     def options(self, out: Path, resume: bool = False) -> RunOptions:
-        return RunOptions(output=str(out), cache=self.plan.cache, resume=resume, quiet=True)
+        return RunOptions(output=str(out), cache=self.plan.cache, resume=resume, quiet=True, trial_lines=not self.quiet)
 
     def search_experiment(self, seed: int, **changes: Any) -> Experiment:
         """The campaign's experiment for one search: its seed, this campaign's MLflow store, and changes to
@@ -108,8 +108,10 @@ class Campaign:
         from mil_tune.pipeline import run_search
 
         if (out / "summary.json").exists():
+            self.say("  finished before: read back")
             return read_json(out / "summary.json", "a search summary")
         if (out / "run.json").exists() and (out / "experiment.yaml").exists():
+            self.say("  interrupted before: resumed")
             summary = resume() if resume else run_search(resume_experiment(out), self.options(out, resume=True))
         else:
             summary = run()

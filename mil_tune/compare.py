@@ -60,6 +60,8 @@ def run_baselines(exp: Experiment, out: Path, trainings: list, c: Campaign, resu
         if not s.fit(s.plan([(mask, 0, variant) for mask, variant in trainings])):
             raise KeyboardInterrupt
         trials = s.trials()
+        what = "closed-loop" if s.prepared.task is not None else "on the test split"
+        c.say(f"seed {exp.seed}: baselines: testing {sum(bool(t['checkpoint']) for t in trials)} policies {what}")
         for t, value in zip(trials, test_each(s.prepared, trials, c.metric)):
             t["test"] = value
         summary = {"seed": exp.seed, "modalities": s.names, "metric": c.metric.key, "trial_table": trials,
@@ -168,6 +170,8 @@ def _searches(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> No
         if name == "MIL" and tally.first_mil is None:
             tally.first_mil = s
             if c.metric.percent:  # tested while this search's policies are here
+                if not (d / TEST_BY_STEP).exists():
+                    c.say(f"seed {seed}: MIL: testing the mask kept after each step (Fig. 5)")
                 tally.first_mil_tested = test_by_step(d, s, c.plan.task, c.metric,
                                                       store_uri(e, c.options(d).cache_dir))
         searcher = "coord_descent" if name == "MIL" else name

@@ -90,6 +90,18 @@ def test_time_to_best_of_a_resumed_search_counts_its_attempts_without_the_pause(
     assert _to_best({**summary, "trial_table": one}) == (2, 50.0)  # one attempt: its own clock is the search's
 
 
+def _shows_progress_inside_each_search(out: str) -> None:
+    """A campaign's console: each search's trial and step lines, indented under the campaign's line for it."""
+    lines = out.splitlines()
+    start = next(i for i, line in enumerate(lines) if "seed 100: MIL (coord_descent" in line)
+    inside = lines[start + 1:next(i for i in range(start + 1, len(lines)) if "seed 100: random" in lines[i])]
+    assert any(line.startswith("    [") and " trial " in line for line in inside)
+    assert any(line.startswith("    step 0 ") for line in inside)
+    assert any("evaluating mask 1100 closed-loop" in line for line in inside)
+    assert any("seed 100: baselines: testing 2 policies closed-loop" in line for line in lines[:start])
+    assert any("seed 100: MIL: testing the mask kept after each step" in line for line in lines)
+
+
 def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     out = tmp_path / "cmp"
     # One seed per mask (decision mean): this tests the comparison, not the decisions (tests/searchers, test_run).
@@ -99,8 +111,9 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     methods = ["BC-NoMask", "OracleMask", "MIL"]
     args = ["--task", "toy", "--seeds", "1", "--max-epochs", "25", "--output", str(out), "--cache", str(cache_dir),
             "--set", f"store.path={tmp_path / 'store'}", "--set", "search.decision=mean", "--test-episodes", "20",
-            "--set", "validation.episodes=5", "--methods", ",".join(methods), "--searchers", "random", "--quiet"]
+            "--set", "validation.episodes=5", "--methods", ",".join(methods), "--searchers", "random"]
     assert main(args) == 0
+    _shows_progress_inside_each_search(capsys.readouterr().out)
     result = json.loads((out / "comparison.json").read_text())
     assert result["task"] == "toy" and result["seeds"] == 1 and result["metric"]["key"] == "success_rate"
     assert set(result["methods"]) == set(methods)
@@ -122,6 +135,8 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     assert len(before) == 3  # baselines, MIL, random
     assert main(args) == 0
     assert sorted(p.stat().st_mtime for p in out.glob("seed100/*/summary.json")) == before
+    again = capsys.readouterr().out
+    assert again.count("finished before: read back") == 3 and " trial " not in again
     # The same folder with another experiment would mix its runs into this one's: refused before Ray starts.
     assert main([*args, "--set", "search.rule=random"]) == 2
     assert "holds a campaign of another experiment (search.rule: 'gauss_southwell' there, 'random' now)" \

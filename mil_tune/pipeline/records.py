@@ -71,15 +71,16 @@ def _record(trial: Any, index: int, attempt: int, names: Sequence[str], started:
 
 
 class TrialRecords(Callback):
-    """Appends each finished trial to `path` and prints a progress line; `decisions` gives the searcher's
-    outer steps so far (printed as they happen). Each row's `search_s` is the search's wall time when the
-    trial ended, over all its attempts: `time.time() - clock_origin` (the attempt's start less the attempts
-    before it), so a resumed search's times add up without the pause between attempts."""
+    """Appends each finished trial to `path` and shows a progress line through `show` (None: no lines);
+    `decisions` gives the searcher's outer steps so far (shown as they happen). Each row's `search_s` is the
+    search's wall time when the trial ended, over all its attempts: `time.time() - clock_origin` (the
+    attempt's start less the attempts before it), so a resumed search's times add up without the pause
+    between attempts."""
 
-    def __init__(self, path: Path, names: Sequence[str], attempt: int, first_index: int, quiet: bool = False,
-                 decisions: Callable[[], list[dict[str, Any]]] | None = None, steps_shown: int = 0,
-                 storage: str | None = None, clock_origin: float | None = None) -> None:
-        self.path, self.names, self.attempt, self.quiet = Path(path), list(names), attempt, quiet
+    def __init__(self, path: Path, names: Sequence[str], attempt: int, first_index: int,
+                 decisions: Callable[[], list[dict[str, Any]]] | None = None, show: Callable[[str], None] | None = None,
+                 steps_shown: int = 0, storage: str | None = None, clock_origin: float | None = None) -> None:
+        self.path, self.names, self.attempt, self.show = Path(path), list(names), attempt, show
         self.storage = storage
         self.clock_origin = time.time() if clock_origin is None else clock_origin
         self.next_index, self.decisions, self.steps_shown = first_index, decisions, steps_shown
@@ -98,8 +99,8 @@ class TrialRecords(Callback):
             row.update(error=error, trained=False, val_loss=None, checkpoint=None)
         with open(self.path, "a") as f:
             f.write(json.dumps(row) + "\n")
-        if not self.quiet:
-            print(_line(row, time.time() - self.start), flush=True)
+        if self.show is not None:
+            self.show(_line(row, time.time() - self.start))
             self._show_decisions()
 
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
@@ -109,11 +110,11 @@ class TrialRecords(Callback):
         self._finish(trial, error_line(trial.get_error()) or "the trial failed")
 
     def _show_decisions(self) -> None:
-        if self.decisions is None:
+        if self.decisions is None or self.show is None:
             return
         steps = self.decisions()
         for step in steps[self.steps_shown:]:
-            print(step_line(step), flush=True)
+            self.show(step_line(step))
         self.steps_shown = len(steps)
 
 

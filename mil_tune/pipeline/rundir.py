@@ -35,6 +35,7 @@ class RunOptions:
     cache: str | None = None  # synthesized datasets; default runs/cache
     resume: bool = False
     quiet: bool = False
+    trial_lines: bool = False  # quiet, but each trial's, step's and test's line still shown, indented (a campaign's)
 
     @property
     def cache_dir(self) -> Path:

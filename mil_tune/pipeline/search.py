@@ -182,7 +182,7 @@ def run_search(exp: Any, opts: RunOptions, nested_in: str | None = None,
             raise MilTuneError(f"no trial finished: every mask failed to train ({'; '.join(sorted(errors))[:300]})")
         outcome = decide(plan, trials, session.names)
         if session.prepared.task is not None:
-            session.say(f"  evaluating mask {outcome.mask} closed-loop in the test environment")
+            session.progress(f"  evaluating mask {outcome.mask} closed-loop in the test environment")
         with session.phase("test"):
             test = test_mask(session.prepared, trials, outcome.mask)
         summary = build_summary(session, outcome, test, trials)

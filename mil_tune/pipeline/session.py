@@ -67,6 +67,11 @@ class SearchSession:
         if not self.opts.quiet:
             print(message, flush=True)
 
+    def progress(self, message: str) -> None:
+        """A line of the search's progress: shown unless quiet, and indented under a campaign's own lines."""
+        if not self.opts.quiet or self.opts.trial_lines:
+            print(("  " if self.opts.quiet else "") + message, flush=True)
+
     def _done(self) -> list[tuple[Mask, int, str, float]]:
         return [(tuple(int(c) for c in t["mask"]), t["repeat"], t["variant"], as_loss(t["val_loss"]))
                 for t in self.run.trials()]
@@ -89,8 +94,8 @@ class SearchSession:
         decisions = (lambda: plan.decisions() or []) if shown is not None else None
         recorded = self.run.trials()
         records = TrialRecords(self.run.trials_file, self.names, self.run.attempt,
-                               1 + max((t["index"] for t in recorded), default=0), self.opts.quiet, decisions,
-                               steps_shown=len(shown) if shown is not None else 0,
+                               1 + max((t["index"] for t in recorded), default=0), decisions=decisions,
+                               show=self.progress, steps_shown=len(shown) if shown is not None else 0,
                                storage=self.experiment.resources.storage,
                                clock_origin=time.time() - self.wall_s)
         mlflow_before = self.tracking.client.write_s
