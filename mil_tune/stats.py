@@ -1,5 +1,6 @@
 """The statistics a decision or a table rests on: paired differences over shared seeds, means with their
-confidence intervals, Wilson intervals for success rates, and Holm's correction for several tests.
+confidence intervals, Wilson intervals for success rates, Holm's correction for several tests, and rank
+correlations (how well a validation loss orders masks as the test does) with their intervals.
 
 Every method and every mask runs on the same seeds (training seed r, test episodes of seed s), so
 comparisons are paired: the paired t-test on per-seed differences. (Wilcoxon's signed-rank test cannot
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import stats as sps
 
 
@@ -171,9 +173,69 @@ def holm(pvalues: Sequence[float]) -> list[float]:
     return adjusted
 
 
+@dataclass(frozen=True)
+class RankCorrelation:
+    """Spearman's rho over n pairs, its confidence interval (Fisher's z with the Fieller-Hartley-Pearson
+    variance 1.06 / (n - 3)) and the p of rho = 0."""
+
+    n: int
+    rho: float
+    low: float
+    high: float
+    p: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"n": self.n, "rho": _finite(self.rho), "ci": [_finite(self.low), _finite(self.high)],
+                "p": _finite(self.p)}
+
+
+def spearman_interval(x: ArrayLike, y: ArrayLike, confidence: float = 0.95) -> RankCorrelation:
+    """rho(x, y) with its interval; nan where undefined (rho: a constant side or one pair; the interval:
+    fewer than 4 pairs)."""
+    a, b = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    n = int(a.size)
+    if n < 2 or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return RankCorrelation(n, math.nan, math.nan, math.nan, math.nan)
+    r = sps.spearmanr(a, b)
+    rho, p = float(r.statistic), float(r.pvalue)
+    if math.isclose(abs(rho), 1.0):  # a perfect order: no spread to estimate
+        return RankCorrelation(n, float(np.sign(rho)), float(np.sign(rho)), float(np.sign(rho)), p)
+    if n < 4:
+        return RankCorrelation(n, rho, math.nan, math.nan, p)
+    half = float(sps.norm.ppf(0.5 + confidence / 2)) * math.sqrt(1.06 / (n - 3))
+    z = math.atanh(rho)
+    return RankCorrelation(n, rho, math.tanh(z - half), math.tanh(z + half), p)
+
+
+def spearman_difference(x1: ArrayLike, x2: ArrayLike, y: ArrayLike, confidence: float = 0.95,
+                        resamples: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """rho(x1, y) - rho(x2, y) and its percentile bootstrap interval over the pairs, resampled together (the
+    two correlations share y, so they are not independent). Seeded: the same inputs give the same interval."""
+    a, b, t = (np.asarray(v, dtype=float) for v in (x1, x2, y))
+    point = _rho(a, t) - _rho(b, t)
+    rng = np.random.default_rng(seed)
+    draws = []
+    for _ in range(resamples):
+        i = rng.integers(0, t.size, t.size)
+        d = _rho(a[i], t[i]) - _rho(b[i], t[i])
+        if math.isfinite(d):
+            draws.append(d)
+    if not draws or not math.isfinite(point):
+        return point, math.nan, math.nan
+    tail = 100 * (1 - confidence) / 2
+    low, high = np.percentile(draws, [tail, 100 - tail])
+    return point, float(low), float(high)
+
+
+def _rho(a: np.ndarray, b: np.ndarray) -> float:
+    if np.ptp(a) == 0 or np.ptp(b) == 0:
+        return math.nan
+    return float(sps.spearmanr(a, b).statistic)
+
+
 def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-__all__ = ["MeanInterval", "NoisePool", "PairedDifference", "holm", "mean_interval", "paired_difference",
-           "pooled_difference", "wilson_interval"]
+__all__ = ["MeanInterval", "NoisePool", "PairedDifference", "RankCorrelation", "holm", "mean_interval",
+           "paired_difference", "pooled_difference", "spearman_difference", "spearman_interval", "wilson_interval"]

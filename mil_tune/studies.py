@@ -122,11 +122,11 @@ def _train_every_mask(c: Campaign, repeats: int, out: Path, resume: bool = False
 
 
 def fidelity_table(trials: Sequence[dict[str, Any]], higher_is_better: bool,
-                   losses: Sequence[str] | None = None) -> dict[str, Any]:
+                   losses: Sequence[str] | None = None, reference: str | None = None) -> dict[str, Any]:
     """Per loss (default: every registered one the trials carry): Spearman rho (loss vs test, across masks:
-    mean over repeats), and best-mask agreement."""
-    from scipy import stats
-
+    mean over repeats) with its 95 % interval and p, best-mask agreement, and, beside the `reference` loss
+    (the experiment's), the difference of the two rhos with its bootstrap interval over the masks."""
+    from mil_tune.stats import spearman_difference, spearman_interval
     from mil_tune.validation import LOSS_NAMES
 
     by_mask: dict[str, list[dict[str, Any]]] = {}
@@ -136,16 +136,21 @@ def fidelity_table(trials: Sequence[dict[str, Any]], higher_is_better: bool,
     masks = sorted(by_mask)
     test = np.array([np.mean([t["test"] for t in by_mask[m]]) for m in masks])
     best_test = masks[int(np.argmax(test) if higher_is_better else np.argmin(test))]
-    rows = {}
+    rows, means = {}, {}
     losses = list(LOSS_NAMES if losses is None else losses)
     for loss in losses:
         if any(t.get(loss) is None for m in masks for t in by_mask[m]):
             continue
-        mean = np.array([np.mean([t[loss] for t in by_mask[m]]) for m in masks])
-        rho = float(stats.spearmanr(mean, test).statistic)
+        mean = means[loss] = np.array([np.mean([t[loss] for t in by_mask[m]]) for m in masks])
+        rank = spearman_interval(mean, test).to_dict()
         best = masks[int(np.argmin(mean))]
-        rows[loss] = {"spearman": None if math.isnan(rho) else rho, "best_mask": best,
+        rows[loss] = {"spearman": rank["rho"], "ci": rank["ci"], "p": rank["p"], "best_mask": best,
                       "best_mask_test": float(test[masks.index(best)]), "agrees": best == best_test}
+    if reference in means:
+        for loss, row in rows.items():
+            if loss != reference:
+                diff, low, high = spearman_difference(means[loss], means[reference], test)
+                row["vs_reference"] = {"loss": reference, "diff": _number(diff), "ci": [_number(low), _number(high)]}
     return {"masks": masks, "test": test.tolist(), "best_test_mask": best_test,
             "best_test": float(test[masks.index(best_test)]), "losses": rows,
             "per_mask": {m: {k: float(np.mean([t[k] for t in by_mask[m]])) for k in [*losses, "test"]
@@ -153,19 +158,32 @@ def fidelity_table(trials: Sequence[dict[str, Any]], higher_is_better: bool,
 
 
 def render_fidelity(r: dict[str, Any], c: Campaign) -> str:
-    m = c.metric
+    m, ref = c.metric, c.experiment.validation.loss
     good = "−1" if m.higher_is_better else "+1"
     lines = [f"# Validation fidelity on `{c.experiment.source}`: {len(r['masks'])} masks", "",
              f"Spearman ρ between each validation loss and the {m.label} across masks (means over repeats); "
-             f"a perfect loss has ρ = {good}. The test's best mask is `{r['best_test_mask']}` "
+             f"a perfect loss has ρ = {good}. CI: Fisher's z (variance 1.06 / (n − 3)); p of ρ = 0. "
+             f"ρ − ρ({ref}): the difference from the experiment's loss, with a percentile bootstrap interval "
+             f"over the masks (2000 resamples). The test's best mask is `{r['best_test_mask']}` "
              f"({m.show(r['best_test'])}). Bits in the order `{' '.join(c.names)}`.", "",
-             f"| validation loss | Spearman ρ | loss's best mask | its {m.label} | the test's best? |",
-             "|---|---|---|---|---|"]
+             f"| validation loss | Spearman ρ | 95 % CI | p | ρ − ρ({ref}) [95 % CI] | loss's best mask | "
+             f"its {m.label} | the test's best? |", "|---|---|---|---|---|---|---|---|"]
     for loss, row in r["losses"].items():
-        rho = "—" if row["spearman"] is None else f"{row['spearman']:+.2f}"
-        lines.append(f"| {loss} | {rho} | {row['best_mask']} | {m.show(row['best_mask_test'])} | "
-                     f"{'yes' if row['agrees'] else 'no'} |")
+        lo, hi = row["ci"]
+        p = "—" if row["p"] is None else f"{row['p']:.2g}"
+        vs = row.get("vs_reference")
+        diff = "—" if vs is None else f"{_signed(vs['diff'])} [{_signed(vs['ci'][0])}, {_signed(vs['ci'][1])}]"
+        lines.append(f"| {loss} | {_signed(row['spearman'])} | [{_signed(lo)}, {_signed(hi)}] | {p} | {diff} | "
+                     f"{row['best_mask']} | {m.show(row['best_mask_test'])} | {'yes' if row['agrees'] else 'no'} |")
     return "\n".join(lines) + "\n"
+
+
+def _signed(x: float | None) -> str:
+    return "—" if x is None else f"{x:+.2f}"
+
+
+def _number(x: float) -> float | None:
+    return None if math.isnan(x) else x
 
 
 def _plot_fidelity(r: dict[str, Any], c: Campaign) -> Path:
@@ -199,7 +217,8 @@ def fidelity(exp: Experiment, output: str | None, cache: str | None, repeats: in
         masks = c.out / "masks"
         s = c.reuse_or_run(masks, lambda: _train_every_mask(c, repeats, masks),
                            resume=lambda: _train_every_mask(c, repeats, masks, resume=True))
-        result = fidelity_table(s["trial_table"], c.metric.higher_is_better, s.get("losses"))
+        result = fidelity_table(s["trial_table"], c.metric.higher_is_better, s.get("losses"),
+                                reference=c.experiment.validation.loss)
         c.publish("fidelity", result, render_fidelity(result, c),
                   {f"{k}.spearman": v["spearman"] for k, v in result["losses"].items()}, [_plot_fidelity(result, c)])
     return result

@@ -8,7 +8,16 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from mil_tune.stats import NoisePool, holm, mean_interval, paired_difference, pooled_difference, wilson_interval
+from mil_tune.stats import (
+    NoisePool,
+    holm,
+    mean_interval,
+    paired_difference,
+    pooled_difference,
+    spearman_difference,
+    spearman_interval,
+    wilson_interval,
+)
 
 
 def test_paired_difference_is_scipys_paired_t_test():
@@ -62,3 +71,28 @@ def test_wilson_interval_textbook_values():
 def test_holm_adjusts_step_down_and_keeps_the_order():
     assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
     assert holm([0.5]) == [0.5]
+
+
+def test_spearman_interval_is_fisher_z_with_the_rank_variance():
+    x = np.arange(10.0)
+    y = x + np.array([0, 3, -2, 4, 1, -3, 2, 0, 5, -1.0])
+    r = spearman_interval(x, y)
+    assert r.rho == pytest.approx(sps.spearmanr(x, y).statistic) and r.p == pytest.approx(sps.spearmanr(x, y).pvalue)
+    half = 1.959964 * math.sqrt(1.06 / 7)
+    assert (r.low, r.high) == pytest.approx((math.tanh(math.atanh(r.rho) - half), math.tanh(math.atanh(r.rho) + half)))
+    assert r.low < r.rho < r.high
+    assert spearman_interval(x, -x).to_dict()["ci"] == [-1.0, -1.0]  # a perfect order: no spread to estimate
+    assert spearman_interval(x, np.ones(10)).to_dict() == {"n": 10, "rho": None, "ci": [None, None], "p": None}
+    few = spearman_interval(x[:3], y[:3] + np.array([0, 0, -5.0])).to_dict()
+    assert few["rho"] == pytest.approx(-0.5) and few["ci"] == [None, None]  # too few pairs for an interval
+
+
+def test_spearman_difference_bootstraps_the_masks_together():
+    rng = np.random.default_rng(0)
+    test = rng.normal(size=31)
+    close, loose = -test + 0.1 * rng.normal(size=31), -test + 2.0 * rng.normal(size=31)
+    diff, low, high = spearman_difference(close, loose, test)
+    assert diff == pytest.approx(sps.spearmanr(close, test).statistic - sps.spearmanr(loose, test).statistic)
+    assert low <= diff <= high < 0  # the close loss ranks the masks reliably better (more negative)
+    assert spearman_difference(close, loose, test) == (diff, low, high)  # seeded
+    assert spearman_difference(close, close, test) == (0.0, 0.0, 0.0)

@@ -18,6 +18,11 @@ def test_fidelity_table_ranks_and_best_masks():
     assert r["losses"]["action"]["spearman"] == -1.0 and r["losses"]["action"]["agrees"]
     assert r["losses"]["dynamics"]["spearman"] == 1.0 and not r["losses"]["dynamics"]["agrees"]
     assert "online" not in r["losses"]  # no value for it: left out, not guessed
+    assert r["losses"]["action"]["ci"] == [-1.0, -1.0] and "vs_reference" not in r["losses"]["action"]
+    r = fidelity_table(trials, higher_is_better=True, reference="action")
+    assert "vs_reference" not in r["losses"]["action"]
+    assert r["losses"]["dynamics"]["vs_reference"]["loss"] == "action"
+    assert r["losses"]["dynamics"]["vs_reference"]["diff"] == 2.0  # +1 against -1
 
 
 def test_fidelity_on_toy(ray_session, cache_dir, tmp_path, capsys):
