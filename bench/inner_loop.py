@@ -36,7 +36,8 @@ from typing import Any
 import torch
 
 from mil_tune.bc import active_keys, fit, split_holdout, to_tensors
-from mil_tune.data import Dataset, Mask, load_dataset
+from mil_tune.data import Dataset, load_dataset
+from mil_tune.masks import Mask
 from mil_tune.policy import MaskedPolicy, Normalizer, PolicyConfig
 from mil_tune.tasks import get_task
 from mil_tune.train_config import TrainConfig
