@@ -207,8 +207,20 @@ def spearman_interval(x: ArrayLike, y: ArrayLike, confidence: float = 0.95) -> R
     return RankCorrelation(n, rho, math.tanh(z - half), math.tanh(z + half), p)
 
 
+@dataclass(frozen=True)
+class RankDifference:
+    """rho(x1, y) - rho(x2, y) and its percentile bootstrap interval (`spearman_difference`)."""
+
+    diff: float
+    low: float
+    high: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"diff": _finite(self.diff), "ci": [_finite(self.low), _finite(self.high)]}
+
+
 def spearman_difference(x1: ArrayLike, x2: ArrayLike, y: ArrayLike, confidence: float = 0.95,
-                        resamples: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+                        resamples: int = 2000, seed: int = 0) -> RankDifference:
     """rho(x1, y) - rho(x2, y) and its percentile bootstrap interval over the pairs, resampled together (the
     two correlations share y, so they are not independent). Seeded: the same inputs give the same interval."""
     a, b, t = (np.asarray(v, dtype=float) for v in (x1, x2, y))
@@ -221,10 +233,10 @@ def spearman_difference(x1: ArrayLike, x2: ArrayLike, y: ArrayLike, confidence: 
         if math.isfinite(d):
             draws.append(d)
     if not draws or not math.isfinite(point):
-        return point, math.nan, math.nan
+        return RankDifference(point, math.nan, math.nan)
     tail = 100 * (1 - confidence) / 2
     low, high = np.percentile(draws, [tail, 100 - tail])
-    return point, float(low), float(high)
+    return RankDifference(point, float(low), float(high))
 
 
 def _rho(a: np.ndarray, b: np.ndarray) -> float:
@@ -237,5 +249,6 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-__all__ = ["MeanInterval", "NoisePool", "PairedDifference", "RankCorrelation", "holm", "mean_interval",
-           "paired_difference", "pooled_difference", "spearman_difference", "spearman_interval", "wilson_interval"]
+__all__ = ["MeanInterval", "NoisePool", "PairedDifference", "RankCorrelation", "RankDifference", "holm",
+           "mean_interval", "paired_difference", "pooled_difference", "spearman_difference", "spearman_interval",
+           "wilson_interval"]

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import functools
 import itertools
-import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -149,8 +148,8 @@ def fidelity_table(trials: Sequence[dict[str, Any]], higher_is_better: bool,
     if reference in means:
         for loss, row in rows.items():
             if loss != reference:
-                diff, low, high = spearman_difference(means[loss], means[reference], test)
-                row["vs_reference"] = {"loss": reference, "diff": _number(diff), "ci": [_number(low), _number(high)]}
+                row["vs_reference"] = {"loss": reference,
+                                       **spearman_difference(means[loss], means[reference], test).to_dict()}
     return {"masks": masks, "test": test.tolist(), "best_test_mask": best_test,
             "best_test": float(test[masks.index(best_test)]), "losses": rows,
             "per_mask": {m: {k: float(np.mean([t[k] for t in by_mask[m]])) for k in [*losses, "test"]
@@ -181,9 +180,6 @@ def render_fidelity(r: dict[str, Any], c: Campaign) -> str:
 def _signed(x: float | None) -> str:
     return "—" if x is None else f"{x:+.2f}"
 
-
-def _number(x: float) -> float | None:
-    return None if math.isnan(x) else x
 
 
 def _plot_fidelity(r: dict[str, Any], c: Campaign) -> Path:

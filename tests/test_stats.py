@@ -91,8 +91,9 @@ def test_spearman_difference_bootstraps_the_masks_together():
     rng = np.random.default_rng(0)
     test = rng.normal(size=31)
     close, loose = -test + 0.1 * rng.normal(size=31), -test + 2.0 * rng.normal(size=31)
-    diff, low, high = spearman_difference(close, loose, test)
+    d = spearman_difference(close, loose, test)
+    diff, low, high = d.diff, d.low, d.high
     assert diff == pytest.approx(sps.spearmanr(close, test).statistic - sps.spearmanr(loose, test).statistic)
     assert low <= diff <= high < 0  # the close loss ranks the masks reliably better (more negative)
-    assert spearman_difference(close, loose, test) == (diff, low, high)  # seeded
-    assert spearman_difference(close, close, test) == (0.0, 0.0, 0.0)
+    assert spearman_difference(close, loose, test) == d  # seeded
+    assert spearman_difference(close, close, test).to_dict() == {"diff": 0.0, "ci": [0.0, 0.0]}
