@@ -18,7 +18,7 @@ import dataclasses
 import functools
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -170,10 +170,8 @@ def _searches(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> No
         if name == "MIL" and tally.first_mil is None:
             tally.first_mil = s
             if c.metric.percent:  # tested while this search's policies are here
-                if not (d / TEST_BY_STEP).exists():
-                    c.say(f"seed {seed}: MIL: testing the mask kept after each step (Fig. 5)")
                 tally.first_mil_tested = test_by_step(d, s, c.plan.task, c.metric,
-                                                      store_uri(e, c.options(d).cache_dir))
+                                                      store_uri(e, c.options(d).cache_dir), say=c.say)
         searcher = "coord_descent" if name == "MIL" else name
         if searcher in tally.searchers:
             tally.add_search(searcher, s, c.metric)
@@ -309,11 +307,12 @@ def _plots(result: dict[str, Any], tally: Tally, c: Campaign) -> list[Path]:
 TEST_BY_STEP = "test_by_step.json"  # in the first MIL search's folder: Fig. 5's test results, once
 
 
-def test_by_step(folder: Path, summary: dict[str, Any], task: Any, metric: Metric,
-                 store: str | None = None) -> list[float | None]:
+def test_by_step(folder: Path, summary: dict[str, Any], task: Any, metric: Metric, store: str | None = None,
+                 say: Callable[[str], None] | None = None) -> list[float | None]:
     """The test result of the mask kept after each outer step (each was trained by the search), tested once and
     kept beside the search's summary: the comparison's last plot reads it even where the policies are gone
-    (a comparison carried over to another machine keeps its summaries, not its policies)."""
+    (a comparison carried over to another machine keeps its summaries, not its policies). `say` announces a
+    test that runs."""
     from mil_tune.pipeline.evaluate import evaluate_policies, policies_of
 
     saved = folder / TEST_BY_STEP
@@ -325,6 +324,8 @@ def test_by_step(folder: Path, summary: dict[str, Any], task: Any, metric: Metri
     ckpts = {m: [c for c in policies_of(summary["trial_table"], m)[:1] if Path(c).exists()] for m in kept}
     wanted = [m for m in kept if ckpts[m]]
     episodes = int((summary.get("test") or {}).get("episodes", 50))
+    if say is not None:
+        say(f"seed {summary['seed']}: MIL: testing the mask kept after each step (Fig. 5)")
     res = evaluate_policies(task, [ckpts[m][0] for m in wanted], summary["seed"], episodes, store=store)
     value = {m: r.to_dict().get(metric.key) for m, r in zip(wanted, res)}
     by_step = [value.get(step["kept"]) for step in summary["mask_history"]]
