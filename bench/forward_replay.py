@@ -13,15 +13,21 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
+if TYPE_CHECKING:
+    from mil_tune.data import Split
+    from mil_tune.dynamics import ForwardModel
+
 HORIZONS = (1, 2, 5, 10, 20, 30, 50, 100, 150, 200, 300)
 
 
-def replay_errors(model, split, keys) -> np.ndarray:
+def replay_errors(model: ForwardModel, split: Split, keys: Sequence[str]) -> np.ndarray:
     """Mean over demos of ||s_hat_t - s_t||^2 at each step t, s_hat replaying the recorded actions."""
     from mil_tune.validation.rollouts import padded_rows
 
@@ -49,6 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     exp = load_experiment(a.config, [("seed", a.seed)])
     task = make_task(exp)
+    if task is None:
+        raise SystemExit("forward_replay: the experiment needs a built-in task (a `task:` section)")
     cfg = task.prepare(Path("runs/cache"), exp.seed)
     exp = resolve(exp, cfg, task)
     keys = exp.validation.state_keys

@@ -69,7 +69,8 @@ def make_case(name: str, task_name: str, options: dict[str, Any], mask: Mask | N
     from mil_tune.config import builtin_config, load_experiment
 
     exp = load_experiment(builtin_config(task_name))
-    task = get_task(task_name, **{**exp.task.options, **options})
+    base_options = exp.task.options if exp.task is not None else {}
+    task = get_task(task_name, **{**base_options, **options})
     cfg = task.prepare(cache, seed=0, progress=False)
     dataset = load_dataset(cfg)
     mask = mask if mask is not None else cfg.oracle()

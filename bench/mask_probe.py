@@ -39,6 +39,8 @@ def _setup(exp: Any) -> dict[str, Any]:
     from mil_tune.policy import Normalizer
 
     task = make_task(exp)
+    if task is None:
+        raise SystemExit("mask_probe: the experiment needs a built-in task (a `task:` section)")
     t0 = time.perf_counter()
     cfg = task.prepare(Path("runs/cache"), exp.seed)
     synth = time.perf_counter() - t0

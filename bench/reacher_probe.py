@@ -98,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     exp = load_experiment(Path(args.config), [(k, yaml.safe_load(v)) for k, v in
                                               (s.split("=", 1) for s in args.set)])
+    if exp.task is None:
+        raise SystemExit("reacher_probe: the experiment needs a built-in task (a `task:` section)")
     options = {**exp.task.options, **_opts(args.opt)}
     keys = exp.validation.state_keys if args.state_keys is None else [k for k in args.state_keys.split(",") if k]
     masks = args.masks.split(",")
@@ -117,10 +119,11 @@ def main(argv: list[str] | None = None) -> int:
               f"  val {f['val_reward']:6.2f}  test {f['test_reward']:6.2f} +- {sd:.2f}  "
               f"({100 * f['test_success']:.0f} %)  train {f['train_s']:.1f} s")
     for s in sorted({r["seed"] for r in rows}):
-        rs = {r["mask"]: r for r in rows if r["seed"] == s}
-        picks = {k: min(rs, key=lambda m: rs[m][k]) for k in ("action", "dynamics", "dyn_norm") if k in rs[masks[0]]}
+        by_mask = {r["mask"]: r for r in rows if r["seed"] == s}
+        picks = {k: min(by_mask, key=lambda m: by_mask[m][k]) for k in ("action", "dynamics", "dyn_norm")
+                 if k in by_mask[masks[0]]}
         print(f"  seed {s}: best by " + ", ".join(f"{k} {m}" for k, m in picks.items())
-              + f", by test {max(rs, key=lambda m: rs[m]['test_reward'])}")
+              + f", by test {max(by_mask, key=lambda m: by_mask[m]['test_reward'])}")
     if args.json:
         args.json.write_text(json.dumps({"options": options, "rows": rows}, indent=1, default=str))
     return 0

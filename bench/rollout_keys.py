@@ -57,12 +57,13 @@ def main(argv: list[str] | None = None) -> int:
     spec, keys = exp.validation, list(exp.validation.state_keys)
     inputs = ScoringInputs(ds.val, model)
     sets = {s: (() if s == "all" else tuple(s.split(","))) for s in (a.score or ["all"])}
-    trials = {}
+    trials: dict[str, str] = {}
     for line in (a.run / "trials.jsonl").read_text().splitlines():
         t = json.loads(line)
         if t.get("checkpoint"):
             trials.setdefault(t["mask"], t["checkpoint"])
-    rows, shares = {}, []
+    rows: dict[str, dict[str, float]] = {}
+    shares: list[np.ndarray] = []
     for mask, ckpt in sorted(trials.items()):
         policy = load_policy(ckpt)
         per_key = np.array([_score(dataclasses.replace(spec, loss="dynamics", score_keys=(k,)), inputs, policy)
@@ -82,7 +83,7 @@ def _print_ranks(run: Path, rows: dict[str, dict[str, float]], sets: list[str]) 
     chosen = "".join(str(b) for b in summary.get("mask", {}).values())
     metric = summary.get("metric", "")
     test = (summary.get("test") or {}).get(metric)
-    ranks = {s: sorted(rows, key=lambda m, s=s: rows[m][s]) for s in sets}
+    ranks = {s: sorted(rows, key=lambda m: rows[m][s]) for s in sets}
     for i, s in enumerate(sets):
         print(f"[{i}] scored on {s}")
     print(f"{'mask':>8} " + " ".join(f"{f'[{i}] loss':>12} {'rank':>4}" for i in range(len(sets))))
