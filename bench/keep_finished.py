@@ -10,6 +10,9 @@ campaign whose finished searches need nothing trained or tested again. Copied: t
 summary.json (its trial table, every epoch's losses, its test), experiment.yaml and test_by_step.json. A
 search still under way is left out: resumed without its policies it could not test its mask, so it starts
 again. The MLflow runs stay behind; the rerun says its parent run is not in the store and opens a new one.
+In the searches' records and the campaign's tables, paths under the folder the command runs in are written
+relative to it (`sqlite:///runs/...`, `runs/...`), so they name no folder of this machine. The campaign's
+experiment.yaml is copied as it is: it is the experiment a rerun must match, the user's own paths included.
 """
 
 from __future__ import annotations
@@ -21,20 +24,31 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from mil_tune.pipeline.rundir import CAMPAIGN_STATE, RUN_STATE  # noqa: E402
+from mil_tune.pipeline.rundir import CAMPAIGN_STATE, EXPERIMENT_FILE, RUN_STATE  # noqa: E402
 
 CAMPAIGN_SUFFIXES = (".json", ".md", ".png", ".yaml")
+TEXT_SUFFIXES = (".json", ".md", ".yaml")
 RECORDS = ("summary.json", "experiment.yaml", "test_by_step.json")
 
 
-def keep_finished(src: Path, dest: Path) -> list[Path]:
-    """Copy the campaign in `src`'s own files and its finished searches' records into `dest`; the searches."""
+def copy_record(src: Path, dest: Path, base: Path, portable: bool = True) -> None:
+    """Copy one file; in a text record, unless not `portable`, the absolute paths under `base` become
+    relative to it."""
+    shutil.copy2(src, dest)
+    if portable and dest.suffix in TEXT_SUFFIXES:
+        dest.write_text(dest.read_text().replace(f"{base}/", ""))
+
+
+def keep_finished(src: Path, dest: Path, base: Path | None = None) -> list[Path]:
+    """Copy the campaign in `src`'s own files and its finished searches' records into `dest`; the searches.
+    Paths under `base` (default: the working directory) are written relative to it."""
+    base = (base or Path.cwd()).resolve()
     if not (src / CAMPAIGN_STATE).is_file():
         raise SystemExit(f"keep_finished: {src} holds no campaign ({CAMPAIGN_STATE})")
     dest.mkdir(parents=True, exist_ok=True)
     for f in src.iterdir():
         if f.is_file() and f.suffix in CAMPAIGN_SUFFIXES:
-            shutil.copy2(f, dest / f.name)
+            copy_record(f, dest / f.name, base, portable=f.name != EXPERIMENT_FILE)
     finished = sorted(s.parent for s in src.rglob("summary.json")  # a comparison's seed<N>/<method>, a study's
                       if (s.parent / RUN_STATE).is_file())  # not MLflow's copies of it (mlartifacts/)
     for unit in finished:
@@ -42,7 +56,7 @@ def keep_finished(src: Path, dest: Path) -> list[Path]:
         into.mkdir(parents=True, exist_ok=True)
         for name in RECORDS:
             if (unit / name).is_file():
-                shutil.copy2(unit / name, into / name)
+                copy_record(unit / name, into / name, base)
     return finished
 
 

@@ -146,9 +146,13 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     mil = json.loads((out / "seed100" / "MIL" / "summary.json").read_text())
     by_step = json.loads((out / "seed100" / "MIL" / TEST_BY_STEP).read_text())["test_by_step"]
     assert len(by_step) == len(mil["mask_history"]) and all(v is not None for v in by_step)
+    # Run where the comparison's folder is, the searches' records name it relatively: no path of this machine.
     carried = tmp_path / "carried"
-    subprocess.run([sys.executable, str(ROOT / "bench" / "keep_finished.py"), str(out), str(carried)], check=True,
-                   capture_output=True)
+    subprocess.run([sys.executable, str(ROOT / "bench" / "keep_finished.py"), str(out.relative_to(tmp_path)),
+                    "carried"], check=True, capture_output=True, cwd=tmp_path)
+    records = [p for p in carried.rglob("*") if p.suffix in (".json", ".yaml", ".md")]
+    records.remove(carried / "experiment.yaml")  # the campaign's identity, the user's own paths included
+    assert records and not [p for p in records if str(tmp_path) in p.read_text()]
     searches = sorted(p.parent.relative_to(out) for p in out.glob("seed100/*/summary.json"))
     assert sorted(p.parent.relative_to(carried) for p in carried.rglob("summary.json")) == searches
     assert (out / "mlartifacts").is_dir() and not (carried / "mlartifacts").exists()  # MLflow's copies stay

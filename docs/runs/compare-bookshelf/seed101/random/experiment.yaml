@@ -103,7 +103,7 @@ resources:
   address: null
   storage: null
 tracking:
-  uri: sqlite:////work/main/runs/report/compare-bookshelf/mlflow.db
+  uri: sqlite:///runs/report/compare-bookshelf/mlflow.db
   experiment: mil_tune-compare-bookshelf
   system_metrics: false
   wait_for_server_s: 30.0

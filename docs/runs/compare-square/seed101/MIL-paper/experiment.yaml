@@ -140,7 +140,7 @@ resources:
   address: null
   storage: null
 tracking:
-  uri: sqlite:////work/main/runs/report/compare-square/mlflow.db
+  uri: sqlite:///runs/report/compare-square/mlflow.db
   experiment: mil_tune-compare-square
   system_metrics: false
   wait_for_server_s: 30.0
