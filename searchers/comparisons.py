@@ -55,12 +55,24 @@ def default_budget(num_bits: int) -> int:
     return min(2 ** num_bits, 2 * num_bits + 1)
 
 
+PERMUTED_BITS = 20  # up to 2^20 masks a permutation of all of them is cheap (8 MB); beyond, distinct draws
+
+
 def random_masks(num_bits: int, budget: int, seed: int) -> list[Mask]:
     """`budget` distinct masks drawn uniformly without replacement (as scikit-learn's ParameterSampler
-    does for a finite grid): a random search that draws the same mask twice wastes a training."""
-    # A prefix of one seeded permutation: a larger budget tries a superset of the masks a smaller one tries.
-    picks = np.random.default_rng(seed).permutation(2 ** num_bits)[:budget]
-    return [tuple((int(p) >> (num_bits - 1 - j)) & 1 for j in range(num_bits)) for p in picks]
+    does for a finite grid): a random search that draws the same mask twice wastes a training.
+
+    Either way the masks are a prefix of one seeded sequence, so a larger budget tries a superset of the
+    masks a smaller one tries."""
+    rng = np.random.default_rng(seed)
+    budget = min(budget, 2 ** num_bits)
+    if num_bits <= PERMUTED_BITS:
+        picks = rng.permutation(2 ** num_bits)[:budget]
+        return [tuple((int(p) >> (num_bits - 1 - j)) & 1 for j in range(num_bits)) for p in picks]
+    drawn: dict[Mask, None] = {}  # ordered; with 2^21+ masks a repeat is rare, so this ends in ~budget draws
+    while len(drawn) < budget:
+        drawn.setdefault(tuple(int(b) for b in rng.integers(0, 2, num_bits)), None)
+    return list(drawn)
 
 
 def _remaining(names: Sequence[str], wanted: Sequence[tuple[Mask, int, str]], done: Sequence[Done]) -> list[dict]:
@@ -115,5 +127,5 @@ def plan_fixed(names: list[str], s: SearchSettings) -> SearchPlan:
     return list_plan(names, [(tuple(s.fixed_mask), r, "none") for r in range(s.repeats)], s.done, s.metric)
 
 
-__all__ = ["ListSearcher", "default_budget", "list_plan", "plan_exhaustive", "plan_fixed", "plan_optuna",
-           "plan_random", "random_masks"]
+__all__ = ["PERMUTED_BITS", "ListSearcher", "default_budget", "list_plan", "plan_exhaustive", "plan_fixed",
+           "plan_optuna", "plan_random", "random_masks"]

@@ -29,6 +29,21 @@ TESTED_DECISIONS: tuple[str, ...] = ("sequential", "pooled")  # those that test 
 TIES: tuple[str, ...] = ("fewer", "current")  # a sequential step that is not separated at the cap
 
 
+EXHAUSTIVE_MAX_BITS = 16  # 65,536 masks: an exhaustive search of more modalities would not finish
+BUDGETED: tuple[str, ...] = ("random", "optuna")  # the searchers that spend `search.num_samples` trainings
+
+
+def check_search_size(name: str, num_bits: int, num_samples: int | None) -> None:
+    """A search that could not finish, or that asks for more distinct masks than exist, refused in one line."""
+    if name == "exhaustive" and num_bits > EXHAUSTIVE_MAX_BITS:
+        raise ValueError(f"the exhaustive searcher would train every one of the {2 ** num_bits:,} masks of "
+                         f"{num_bits} modalities; it takes at most {EXHAUSTIVE_MAX_BITS} (coord_descent, random "
+                         "and optuna search larger sets)")
+    if name in BUDGETED and num_samples is not None and num_samples > 2 ** num_bits:
+        raise ValueError(f"search.num_samples {num_samples}: {num_bits} modalities have only {2 ** num_bits} "
+                         "distinct masks")
+
+
 def searcher_builder(name: str) -> Callable[[list[str], SearchSettings], SearchPlan]:
     """The plan builder of searcher `name`."""
     if name not in SEARCHERS:
@@ -50,5 +65,5 @@ def build_searcher(name: str, modalities: Sequence[str], **settings: Any) -> Sea
     return searcher_builder(name)(list(modalities), SearchSettings(**settings))
 
 
-__all__ = ["COMPARE_SEARCHERS", "DECISIONS", "RULES", "SEARCHERS", "SEARCHER_NAMES", "TESTED_DECISIONS", "TIES",
-           "build_searcher", "searcher_builder"]
+__all__ = ["BUDGETED", "COMPARE_SEARCHERS", "DECISIONS", "EXHAUSTIVE_MAX_BITS", "RULES", "SEARCHERS", "SEARCHER_NAMES",
+           "TESTED_DECISIONS", "TIES", "build_searcher", "check_search_size", "searcher_builder"]

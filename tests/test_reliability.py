@@ -38,7 +38,12 @@ def _own_data(tmp_path: Path, case: str) -> Path:
         kinds = {"side_image": "depth"}
     elif case == "overflow":
         train[1].obs["eef_pos"][2, 0] = 3e38
-    path = write_config(tmp_path / "data", train=train, val=val, modalities=mods, kinds=kinds)
+    extra = {}
+    if case == "wide":  # 17 modalities: an exhaustive search would train 131,072 masks
+        for d in train + val:
+            d.obs.update({f"k{i}": d.obs["eef_pos"].copy() for i in range(17)})
+        mods, extra = {f"m{i}": [f"k{i}"] for i in range(17)}, {"search": {"searcher": "exhaustive"}}
+    path = write_config(tmp_path / "data", train=train, val=val, modalities=mods, kinds=kinds, **extra)
     if case == "nan_test":  # found before the search trains, not after it
         from mil_tune.data import write_split
 
@@ -84,6 +89,9 @@ BAD = [  # (argv or a data case, what the one line says)
     ("output_file", "is a file, not a directory"),
     ("output_under_file", "cannot be created"),
     ("store_file", "store.path"),
+    ("wide", "the exhaustive searcher would train every one of the 131,072 masks of 17 modalities"),
+    (["--task", "toy", "--searcher", "random", "--num-samples", "17"],
+     "search.num_samples 17: 4 modalities have only 16 distinct masks"),
 ]
 
 

@@ -18,6 +18,7 @@ from mil_tune.masks import Mask, MaskSpec, mask_dict, parse_mask
 from mil_tune.store import data_key
 from mil_tune.tasks import Task, get_task
 from mil_tune.validation import ScoringInputs, ValidationSpec
+from searchers.registry import check_search_size
 from trainables import SearchContext
 
 
@@ -88,6 +89,10 @@ def resolve(exp: Experiment, cfg: DataConfig, task: Task | None) -> Experiment:
     if exp.search.order is not None and sorted(exp.search.order) != sorted(names):
         raise ConfigError(f"search.order {list(exp.search.order)} must name each modality once: {', '.join(names)}")
     _masks("compare.mask_average", exp.compare.mask_average or (), names)
+    try:
+        check_search_size(exp.search.searcher, len(names), exp.search.num_samples)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     task_spec = exp.task
     if task is not None:
         task_spec = TaskSpec(task.name, dataclasses.asdict(task.options))

@@ -9,7 +9,7 @@ import pytest
 from ray.tune.search import Searcher
 
 from searchers import CoordinateDescentSearcher, ListSearcher, SearchPlan, build_searcher, list_plan, trial_config
-from searchers.comparisons import default_budget, random_masks
+from searchers.comparisons import PERMUTED_BITS, default_budget, random_masks
 
 NAMES = ["proprio", "goal", "goal_copy", "distractor"]
 
@@ -41,6 +41,20 @@ def test_random_masks_are_distinct_binary_masks(bits, budget):
 def test_random_masks_are_seeded():
     assert random_masks(6, 13, seed=4) == random_masks(6, 13, seed=4)
     assert random_masks(6, 13, seed=4) != random_masks(6, 13, seed=5)
+
+
+def test_random_masks_of_many_modalities_are_drawn_without_listing_every_mask():
+    """2^64 masks: a permutation of all of them could not be held; the draws are distinct, seeded, nested."""
+    bits = PERMUTED_BITS + 44
+    masks = random_masks(bits, 9, seed=2)
+    assert len(set(masks)) == 9 and all(len(m) == bits and set(m) <= {0, 1} for m in masks)
+    assert all(type(b) is int for m in masks for b in m)
+    assert masks == random_masks(bits, 9, seed=2) != random_masks(bits, 9, seed=3)
+    assert random_masks(bits, 4, seed=2) == masks[:4]
+
+
+def test_a_budget_above_the_number_of_masks_gives_every_mask_once():
+    assert sorted(random_masks(2, 10, seed=0)) == [(0, 0), (0, 1), (1, 0), (1, 1)]
 
 
 @pytest.mark.parametrize("seed", [0, 1, 7])
