@@ -30,6 +30,7 @@ from mil_tune.campaign import Campaign, open_campaign, plan_campaign, spread
 from mil_tune.config import Experiment
 from mil_tune.errors import ConfigError
 from mil_tune.report import write_json
+from searchers.registry import check_search_size
 
 
 def _mask(summary: dict[str, Any]) -> str:
@@ -209,6 +210,10 @@ def _plot_fidelity(r: dict[str, Any], c: Campaign) -> Path:
 
 def fidelity(exp: Experiment, output: str | None, cache: str | None, repeats: int, quiet: bool) -> dict[str, Any]:
     plan = plan_campaign(exp, cache)
+    try:
+        check_search_size("exhaustive", len(plan.names), None)  # the study trains every mask
+    except ValueError as e:
+        raise ConfigError(f"fidelity: {e}") from None
     with open_campaign("fidelity", plan, output, quiet, {"repeats": repeats}) as c:
         masks = c.out / "masks"
         s = c.reuse_or_run(masks, lambda: _train_every_mask(c, repeats, masks),

@@ -76,6 +76,20 @@ def test_studies_refuse_bad_input_and_write_nothing(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_fidelity_refuses_more_modalities_than_it_could_train(tmp_path, capsys):
+    from tests.helpers import demos, write_config
+
+    train, val = demos(4), demos(2)
+    for d in train + val:
+        d.obs.update({f"k{i}": d.obs["eef_pos"].copy() for i in range(17)})
+    path = write_config(tmp_path / "data", train=train, val=val, modalities={f"m{i}": [f"k{i}"] for i in range(17)})
+    argv = ["fidelity", "--config", str(path), "--output", str(tmp_path / "o"), "--cache", str(tmp_path / "c")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "fidelity: the exhaustive searcher would train every one of the 131," in err
+    assert not (tmp_path / "o").exists()
+
+
 def test_redundant_compares_the_variant_with_the_base_paired_by_seed():
     from mil_tune.studies import _paired_variant
 
