@@ -96,6 +96,7 @@ def list_plan(names: Sequence[str], wanted: Sequence[tuple[Mask, int, str]], don
 def _optuna_plan(names: Sequence[str], budget: int, seed: int, done: Sequence[Done], metric: str) -> SearchPlan:
     import optuna
 
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # no "A new study created" line among the trials'
     sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=max(2, len(names)))
     # Trainings already done seed the study, as if Optuna had proposed them (a resumed search).
     finished = [(m, loss) for m, _, _, loss in done][:budget]
