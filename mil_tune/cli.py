@@ -65,7 +65,9 @@ def sigterm_kept() -> Iterator[None]:
 def guarded(body: Callable[[], int], on_interrupt: str = RERUN, interrupt_code: int = 130) -> int:
     """Run `body`; a MilTuneError is one line on stderr and exit 2, Ctrl-C a hint and `interrupt_code`.
     SIGTERM (a scheduler's stop, `timeout`, `kill`) is Ctrl-C: the search stops recorded as interrupted and
-    resumable, with no MLflow run left RUNNING (left to Ray, the driver would die at once)."""
+    resumable, with no MLflow run left RUNNING (left to Ray, the driver would die at once). A failure of
+    Ray itself (a worker that cannot start on an overloaded node, a lost object) is one line and exit 1:
+    the finished work is recorded, so the same command continues."""
     if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _sigterm_as_ctrl_c)  # not over a command's own (ui's)
     try:
@@ -73,6 +75,12 @@ def guarded(body: Callable[[], int], on_interrupt: str = RERUN, interrupt_code: 
     except MilTuneError as e:
         print(f"mil_tune: error: {e}", file=sys.stderr)
         return 2
+    except Exception as e:
+        if not type(e).__module__.startswith("ray."):  # told by module: importing Ray here costs seconds
+            raise
+        print(f"mil_tune: error: Ray failed ({type(e).__name__}: {_first_line(e)}); {on_interrupt or RERUN}",
+              file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         if on_interrupt:
             print(f"mil_tune: interrupted; {on_interrupt}", file=sys.stderr)
@@ -81,6 +89,11 @@ def guarded(body: Callable[[], int], on_interrupt: str = RERUN, interrupt_code: 
             sys.stderr.flush()
             os._exit(128 + signal.SIGTERM)
         return interrupt_code
+
+
+def _first_line(e: BaseException, limit: int = 200) -> str:
+    line = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), "no message")
+    return line if len(line) <= limit else line[:limit] + "..."
 
 
 _running: list[str] = []  # the subcommand running now (`mil-tune run`), for its parser's usage line

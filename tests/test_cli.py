@@ -189,3 +189,24 @@ def test_help_and_a_bad_experiment_import_neither_torch_nor_plots(argv):
                          timeout=120)
     result = out.stdout[out.stdout.rindex("RESULT"):].split()
     assert result == ["RESULT", "0" if "--help" in argv else "2", "-"], out.stdout + out.stderr
+
+
+def test_a_failure_of_ray_itself_is_one_line_exit_1_and_says_how_to_continue(capsys):
+    from ray.exceptions import RaySystemError
+
+    def body() -> int:
+        raise RaySystemError("System error: Failed to startup worker after retrying 5 times. " + "x" * 400
+                             + "\nmore context on the next line")
+
+    assert cli.guarded(body) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("mil_tune: error: Ray failed (RaySystemError: System error")
+    assert err.endswith(f"...); {cli.RERUN}") and len(err) < 300
+
+
+def test_an_error_of_mil_tune_itself_is_not_taken_for_ray_s():
+    def body() -> int:
+        raise ZeroDivisionError("a bug is a traceback, not a line that hides it")
+
+    with pytest.raises(ZeroDivisionError):
+        cli.guarded(body)
