@@ -48,6 +48,9 @@ def plan_campaign(exp: Experiment, cache: str | None = None) -> CampaignPlan:
     task = make_task(exp)
     cache_dir = RunOptions(cache=cache).cache_dir
     cfg = data_config(exp, task, cache_dir)
+    if task is None and "test" not in cfg.splits:
+        raise ConfigError("data.test: a comparison or study scores every policy on your test split; the "
+                          "experiment names none")
     exp = resolve(exp, cfg, task)
     methods = compare_methods(exp, has_env=task is not None)
     exp = dataclasses.replace(exp, compare=dataclasses.replace(exp.compare, methods=methods))

@@ -233,9 +233,17 @@ class Experiment:
 SPLIT_NAMES = ("train", "val", "test")  # what `data` may name: test is optional (no test, no closed-loop score)
 
 
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")  # the experiment's name becomes a folder's: runs/<name>-...
+
+
 def _check_source(exp: Experiment) -> None:
+    if exp.task is not None and exp.data is not None:
+        raise ValueError("an experiment takes 'task' (a built-in task) or 'data' (your HDF5 splits), not both")
     if (exp.task is None) == (exp.data is None):
         raise ValueError("an experiment needs either 'task' (a built-in task) or 'data' (your HDF5 splits)")
+    if exp.name is not None and not NAME_PATTERN.fullmatch(exp.name):
+        raise ValueError(f"name {exp.name!r}: a name is letters, digits, '_', '.' and '-', starting with a letter or "
+                         "digit (it names the run's folder)")
     if exp.task is not None and (exp.modalities or exp.kinds):
         raise ValueError("'modalities' and 'kinds' describe your own data; a task defines its own")
     if exp.data is not None and not exp.modalities:
@@ -255,6 +263,9 @@ def _check_compare(c: CompareSpec) -> None:
             raise ValueError(f"compare.{what} lists {', '.join(twice)} more than once")
     if c.methods is not None and not c.methods and not c.searchers:
         raise ValueError("compare.methods and compare.searchers are both empty: nothing to compare")
+    last = c.first_seed + c.seeds - 1
+    if last >= 2 ** 32:
+        raise ValueError(f"compare: seeds {c.first_seed}..{last} go past the largest seed, 2^32 - 1")
 
 
 def _check_search(s: SearchSpec) -> None:

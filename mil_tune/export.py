@@ -66,8 +66,12 @@ def read_summary(run_dir: Path) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError(f"{run_dir} holds no {SUMMARY_FILE}: it is not a finished search")
     summary = read_json(path, "a mil_tune search summary")
-    if not isinstance(summary.get("mask"), dict):
+    mask = summary.get("mask")
+    if not isinstance(mask, dict):
         raise ConfigError(f"{path} names no mask: it is not a mil_tune search summary")
+    bad = next((n for n, b in mask.items() if b not in (0, 1) or isinstance(b, bool)), None)
+    if bad is not None:
+        raise ConfigError(f"{path}: the mask's bit for {bad!r} is {mask[bad]!r}, not 0 or 1")
     return summary
 
 

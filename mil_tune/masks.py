@@ -35,6 +35,8 @@ def _pairs(spec: str, names: Sequence[str]) -> dict[str, Any]:
         name, sep, bit = part.partition("=")
         if not sep:
             raise ConfigError(f"mask entry {part!r} is not NAME=0|1")
+        if name.strip() in pairs:
+            raise ConfigError(f"mask names modality {name.strip()!r} twice")
         pairs[name.strip()] = bit.strip()
     return pairs
 

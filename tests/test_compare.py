@@ -201,12 +201,34 @@ def test_compare_bad_task_option_writes_nothing(capsys, tmp_path):
 
 
 def test_compare_own_data_refuses_online_methods(capsys, tmp_path):
-    from tests.helpers import write_config
+    from mil_tune.data import write_split
+    from tests.helpers import demos, write_config
 
     path = write_config(tmp_path / "d", compare={"methods": ["MIL-online"]})
+    write_split(tmp_path / "d" / "demos" / "test.hdf5", demos(2, seed=3))
+    cfg = yaml.safe_load(path.read_text())
+    path.write_text(yaml.safe_dump({**cfg, "data": {**cfg["data"], "test": "demos/test.hdf5"}}))
     assert main(["--config", str(path), "--output", str(tmp_path / "out")]) == 2
     assert "MIL-online rolls policies out in a validation environment" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_compare_own_data_without_a_test_split_is_refused_before_anything_starts(capsys, tmp_path):
+    from tests.helpers import write_config
+
+    path = write_config(tmp_path / "d")
+    assert main(["--config", str(path), "--output", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("mil_tune: error: data.test: a comparison or study scores every policy on your test split; the "
+                   "experiment names none")
+    assert not (tmp_path / "out").exists()
+
+
+def test_compare_seeds_past_the_largest_seed_are_refused(capsys, tmp_path):
+    argv = ["--task", "toy", "--first-seed", "4294967295", "--seeds", "2", "--output", str(tmp_path / "o")]
+    assert main(argv) == 2
+    assert "compare: seeds 4294967295..4294967296 go past the largest seed, 2^32 - 1" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 def test_method_rows_pair_by_seed_and_correct_for_the_methods():

@@ -97,7 +97,7 @@ def test_a_run_without_features_in_its_summary_reads_the_chosen_checkpoint(tmp_p
 
 BAD = [("missing", "is not a directory"), ("empty", "holds no summary.json"), ("corrupt", "is not valid JSON"),
        ("no_mask", "names no mask"), ("no_features", "records no obs keys"),
-       ("foreign_modality", "name modalities its mask lacks: robot")]
+       ("foreign_modality", "name modalities its mask lacks: robot"), ("bit_7", "bit for 'rgb_top' is 7, not 0 or 1")]
 
 
 @pytest.mark.parametrize("case, message", BAD, ids=[b[0] for b in BAD])
@@ -114,6 +114,8 @@ def test_a_bad_run_dir_is_one_line_exit_2_and_nothing_written(case, message, tmp
         _run_dir(run, features=None)
     elif case == "foreign_modality":
         _run_dir(run, mask={"rgb_top": 0, "rgb_side": 1, "proprio": 1})
+    elif case == "bit_7":
+        _run_dir(run, mask={"rgb_top": 7, "rgb_side": 1, "proprio": 1})
     assert main([str(run)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("mil_tune: error: ") and message in err, err

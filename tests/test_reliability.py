@@ -90,6 +90,9 @@ BAD = [  # (argv or a data case, what the one line says)
     ("output_under_file", "cannot be created"),
     ("store_file", "store.path"),
     ("wide", "the exhaustive searcher would train every one of the 131,072 masks of 17 modalities"),
+    (["--task", "toy", "--searcher", "fixed", "--mask", "proprio=1,proprio=0,goal=1,goal_copy=1,distractor=1"],
+     "mask names modality 'proprio' twice"),
+    (["--task", "toy", "--set", "name=../../evil"], "name '../../evil': a name is letters, digits"),
     (["--task", "toy", "--searcher", "random", "--num-samples", "17"],
      "search.num_samples 17: 4 modalities have only 16 distinct masks"),
 ]
