@@ -11,7 +11,6 @@ no job execution): about 5 s and 0.5 GB, against 20+ s and ~3 GB for a plain `ml
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import socket
@@ -22,6 +21,7 @@ import urllib.request
 from pathlib import Path
 
 from mil_tune.errors import ConfigError, MilTuneError
+from mil_tune.report import read_json
 
 # A search's files; a campaign's (compare.json: a comparison's before campaign.json).
 STATE_FILES = ("run.json", "summary.json", "campaign.json", "compare.json")
@@ -41,23 +41,41 @@ def find_run(path: str | None) -> Path:
 
 
 def tracking_of(run: Path) -> dict[str, str]:
-    """The run's MLflow store, experiment and parent run."""
+    """The run's MLflow store, experiment and parent run; a damaged state file is one line, as is a
+    comparison whose store is gone (nothing is created in its place)."""
     for name in STATE_FILES:
         f = run / name
         if f.exists():
-            state = json.loads(f.read_text())
+            state = read_json(f, "a mil_tune run's state")
             if "mlflow" in state:
-                return state["mlflow"]
+                info = state["mlflow"]
+                if not isinstance(info, dict) or not isinstance(info.get("tracking_uri"), str):
+                    raise ConfigError(f"{f}: its 'mlflow' entry names no tracking_uri")
+                return info
             if "parent_run_id" in state:  # a comparison
-                from mlflow.tracking import MlflowClient
-
-                from mil_tune.tracking import default_tracking_uri
-
-                uri = default_tracking_uri(run)
-                info = MlflowClient(uri).get_run(state["parent_run_id"]).info
-                return {"tracking_uri": uri, "experiment_id": info.experiment_id,
-                        "parent_run_id": state["parent_run_id"]}
+                return _campaign_tracking(run, str(state["parent_run_id"]))
     raise ConfigError(f"{run} records no MLflow run")
+
+
+def check_store_exists(run: Path, uri: str) -> None:
+    """A SQLite store that is not there is refused: opening it would create an empty one (and its folder)."""
+    if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).is_file():
+        raise ConfigError(f"{run}: its MLflow store {uri.removeprefix('sqlite:///')} does not exist")
+
+
+def _campaign_tracking(run: Path, parent: str) -> dict[str, str]:
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    from mil_tune.tracking import default_tracking_uri
+
+    uri = default_tracking_uri(run)
+    check_store_exists(run, uri)
+    try:
+        info = MlflowClient(uri).get_run(parent).info
+    except MlflowException as e:
+        raise ConfigError(f"{run}: its MLflow store has no run {parent!r} ({e.error_code})") from None
+    return {"tracking_uri": uri, "experiment_id": info.experiment_id, "parent_run_id": parent}
 
 
 def free_port(preferred: int) -> int:
@@ -141,6 +159,7 @@ def serve(run_dir: str | None, preferred_port: int) -> int:
     """Serve the run's MLflow store until Ctrl-C (or print where it is, for a remote server)."""
     run = find_run(run_dir)
     info = tracking_of(run)
+    check_store_exists(run, info["tracking_uri"])
     if not info["tracking_uri"].startswith("sqlite:"):
         table, parent = links(info["tracking_uri"].rstrip("/"), info)
         print(f"this search logged to {info['tracking_uri']}; open:\n  {parent}\n  {table}", flush=True)

@@ -1,0 +1,29 @@
+"""`mil-tune ui` on a damaged run directory: one line and exit 2, and nothing created (no MLflow store)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from mil_tune import cli, ui
+
+BROKEN = [
+    ("run.json", '{"attempt": 1, "stat', "is not valid JSON"),
+    ("run.json", "123", "is not a mil_tune run's state"),
+    ("run.json", '{"mlflow": {}}', "its 'mlflow' entry names no tracking_uri"),
+    ("run.json", json.dumps({"mlflow": {"tracking_uri": "sqlite:///{run}/gone/mlflow.db"}}), "does not exist"),
+    ("campaign.json", '{"parent_run_id": "abc"}', "mlflow.db does not exist"),
+]
+
+
+@pytest.mark.parametrize("name, text, message", BROKEN, ids=[f"{b[0]}:{b[1][:20]}" for b in BROKEN])
+def test_a_damaged_run_directory_is_one_line_and_creates_nothing(name, text, message, tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / name).write_text(text.replace("{run}", str(run)))
+    before = sorted(p.name for p in run.rglob("*"))
+    assert cli.guarded(lambda: ui.serve(str(run), 5000)) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("mil_tune: error: ") and message in err, err
+    assert sorted(p.name for p in run.rglob("*")) == before  # no store, no folder made in its place
