@@ -224,6 +224,15 @@ def test_compare_own_data_without_a_test_split_is_refused_before_anything_starts
     assert not (tmp_path / "out").exists()
 
 
+def test_compare_refuses_a_missing_gpu_before_ray_starts(capsys, tmp_path):
+    argv = ["--task", "toy", "--set", "resources.gpus_per_trial=1", "--output", str(tmp_path / "o"),
+            "--cache", str(tmp_path / "c")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "resources.gpus_per_trial 1: Ray sees 0 GPUs" in err, err
+    assert not (tmp_path / "o").exists()
+
+
 def test_compare_seeds_past_the_largest_seed_are_refused(capsys, tmp_path):
     argv = ["--task", "toy", "--first-seed", "4294967295", "--seeds", "2", "--output", str(tmp_path / "o")]
     assert main(argv) == 2
