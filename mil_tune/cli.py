@@ -78,17 +78,26 @@ def guarded(body: Callable[[], int], on_interrupt: str = RERUN, interrupt_code: 
     except Exception as e:
         if not type(e).__module__.startswith("ray."):  # told by module: importing Ray here costs seconds
             raise
+        if _terminated:  # a group SIGTERM took Ray's processes first: the stop, not a failure of Ray
+            print(f"mil_tune: interrupted; {on_interrupt or RERUN}", file=sys.stderr)
+            _exit_if_terminated()
         print(f"mil_tune: error: Ray failed ({type(e).__name__}: {_first_line(e)}); {on_interrupt or RERUN}",
               file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         if on_interrupt:
             print(f"mil_tune: interrupted; {on_interrupt}", file=sys.stderr)
-        if _terminated:  # what had to be recorded is: skip Ray's exit hook, which waits a minute for a GCS that a
-            sys.stdout.flush()  # group SIGTERM took with it (the watchdog reaps what is left of a local Ray)
-            sys.stderr.flush()
-            os._exit(128 + signal.SIGTERM)
+        _exit_if_terminated()
         return interrupt_code
+
+
+def _exit_if_terminated() -> None:
+    """After a SIGTERM, what had to be recorded is: skip Ray's exit hook, which waits a minute for a GCS that a
+    group SIGTERM took with it (the watchdog reaps what is left of a local Ray)."""
+    if _terminated:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(128 + signal.SIGTERM)
 
 
 def _first_line(e: BaseException, limit: int = 200) -> str:

@@ -25,13 +25,16 @@ def demos(n: int = 4, t: int = 6, seed: int = 0, image: bool = False) -> list[De
 
 
 def write_config(root: Path, train: list[Demo] | None = None, val: list[Demo] | None = None,
-                 modalities: dict | None = None, **extra) -> Path:
+                 modalities: dict | None = None, test: list[Demo] | None = None, **extra) -> Path:
     root.mkdir(parents=True, exist_ok=True)
     (root / "demos").mkdir(exist_ok=True)
     write_split(root / "demos" / "train.hdf5", train if train is not None else demos(6, seed=1))
     write_split(root / "demos" / "val.hdf5", val if val is not None else demos(3, seed=2))
-    cfg = {"data": {"train": "demos/train.hdf5", "val": "demos/val.hdf5"},
-           "modalities": modalities or {"proprio": ["eef_pos"], "gripper": ["gripper"]}, **extra}
+    data = {"train": "demos/train.hdf5", "val": "demos/val.hdf5"}
+    if test is not None:
+        write_split(root / "demos" / "test.hdf5", test)
+        data["test"] = "demos/test.hdf5"
+    cfg = {"data": data, "modalities": modalities or {"proprio": ["eef_pos"], "gripper": ["gripper"]}, **extra}
     path = root / "config.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     return path

@@ -57,9 +57,9 @@ def test_by_default_compare_runs_the_methods_the_data_can_run(tmp_path):
     oracle_mask, no OracleMask; a built-in task runs all of the defaults."""
     from mil_tune.campaign import plan_campaign
     from mil_tune.config import load_experiment
-    from tests.helpers import write_config
+    from tests.helpers import demos, write_config
 
-    own = load_experiment(write_config(tmp_path / "d"))
+    own = load_experiment(write_config(tmp_path / "d", test=demos(2, seed=3)))
     assert own.compare.methods is None and own.oracle_mask is None
     assert plan_campaign(own, str(tmp_path / "cache")).experiment.compare.methods == tuple(
         m for m in DEFAULT_METHODS if m not in ("MIL-online", "OracleMask"))
@@ -201,13 +201,9 @@ def test_compare_bad_task_option_writes_nothing(capsys, tmp_path):
 
 
 def test_compare_own_data_refuses_online_methods(capsys, tmp_path):
-    from mil_tune.data import write_split
     from tests.helpers import demos, write_config
 
-    path = write_config(tmp_path / "d", compare={"methods": ["MIL-online"]})
-    write_split(tmp_path / "d" / "demos" / "test.hdf5", demos(2, seed=3))
-    cfg = yaml.safe_load(path.read_text())
-    path.write_text(yaml.safe_dump({**cfg, "data": {**cfg["data"], "test": "demos/test.hdf5"}}))
+    path = write_config(tmp_path / "d", test=demos(2, seed=3), compare={"methods": ["MIL-online"]})
     assert main(["--config", str(path), "--output", str(tmp_path / "out")]) == 2
     assert "MIL-online rolls policies out in a validation environment" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()

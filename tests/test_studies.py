@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import pytest
-import yaml
 
 from mil_tune.studies import fidelity_table, main
 
@@ -78,16 +77,13 @@ def test_studies_refuse_bad_input_and_write_nothing(tmp_path, capsys):
 
 
 def test_fidelity_refuses_more_modalities_than_it_could_train(tmp_path, capsys):
-    from mil_tune.data import write_split
     from tests.helpers import demos, write_config
 
     train, val, test = demos(4), demos(2), demos(2, seed=3)
     for d in train + val + test:
         d.obs.update({f"k{i}": d.obs["eef_pos"].copy() for i in range(17)})
-    path = write_config(tmp_path / "data", train=train, val=val, modalities={f"m{i}": [f"k{i}"] for i in range(17)})
-    write_split(tmp_path / "data" / "demos" / "test.hdf5", test)
-    cfg = yaml.safe_load(path.read_text())
-    path.write_text(yaml.safe_dump({**cfg, "data": {**cfg["data"], "test": "demos/test.hdf5"}}))
+    path = write_config(tmp_path / "data", train=train, val=val, test=test,
+                        modalities={f"m{i}": [f"k{i}"] for i in range(17)})
     argv = ["fidelity", "--config", str(path), "--output", str(tmp_path / "o"), "--cache", str(tmp_path / "c")]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
