@@ -51,6 +51,7 @@ def tracking_of(run: Path) -> dict[str, str]:
                 info = state["mlflow"]
                 if not isinstance(info, dict) or not isinstance(info.get("tracking_uri"), str):
                     raise ConfigError(f"{f}: its 'mlflow' entry names no tracking_uri")
+                check_store_exists(run, info["tracking_uri"])
                 return info
             if "parent_run_id" in state:  # a comparison
                 return _campaign_tracking(run, str(state["parent_run_id"]))
@@ -159,7 +160,6 @@ def serve(run_dir: str | None, preferred_port: int) -> int:
     """Serve the run's MLflow store until Ctrl-C (or print where it is, for a remote server)."""
     run = find_run(run_dir)
     info = tracking_of(run)
-    check_store_exists(run, info["tracking_uri"])
     if not info["tracking_uri"].startswith("sqlite:"):
         table, parent = links(info["tracking_uri"].rstrip("/"), info)
         print(f"this search logged to {info['tracking_uri']}; open:\n  {parent}\n  {table}", flush=True)
