@@ -1,6 +1,7 @@
 """Where the default job's time goes: the default Bookshelf search (`make run`) split into its phases.
 
     .venv/bin/python bench/default_job.py [--cache DIR] [--store] [--output DIR] [--baseline KEY=VALUE ...]
+                                          [--baseline-tree DIR]
 
 By default the data cache is fresh (so synthesis counts, as on a fresh clone) and the training store is
 off (every policy is trained, as on a first run). Phases, from the search's `summary.json` (`timings`)
@@ -8,20 +9,24 @@ and each trial's record:
 - data: synthesis, loading and checks (and a forward model where the loss needs one);
 - Ray start, and opening MLflow (the run directory, the parent run, the dataset inputs);
 - the Tuner: per trial, its start-up (the driver's start of the trial to the trainable's first line:
-  scheduling, a worker, the context from the object store), the inner loop (training and the held-out
-  loss), the validation loss, the tail (the trainable's end to the driver's record: the checkpoint, the
-  report), and the driver's MLflow writes;
+  scheduling, a worker, the context from the object store), its set-up (the data as tensors, the policy,
+  the training store), the inner loop (training and the held-out loss), the validation loss, the tail (the
+  trainable's end to the driver's record: the checkpoint, the report), and the driver's MLflow writes;
 - the closed-loop test, and the report (summary, plots, the MLflow model).
 Per-trial figures are sums over trials, which run concurrently: compare them with each other and with
 the Tuner's wall time. `--baseline KEY=VALUE` (repeatable, as `mil-tune run --set`) first runs the job
 with those changes, in the same process and with its own fresh cache, and prints each phase's ratio
-(default / baseline). The tables are printed and written to `<output>/default_job.json`.
+(default / baseline). `--baseline-tree DIR` (a `git worktree` of an older commit) runs the baseline with
+that tree's code and configs instead; both jobs then run in fresh interpreters, one after the other. The
+tables are printed and written to `<output>/default_job.json`.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -31,15 +36,16 @@ NAME = "default_job"
 
 
 def trial_sums(trials: list[dict[str, Any]]) -> dict[str, float]:
-    """Seconds summed over trials: start-up, inner loop, validation loss, tail."""
-    out = {"startup_s": 0.0, "train_s": 0.0, "score_s": 0.0, "tail_s": 0.0}
+    """Seconds summed over trials: start-up, set-up, inner loop, validation loss, tail."""
+    out = {"startup_s": 0.0, "setup_s": 0.0, "train_s": 0.0, "score_s": 0.0, "tail_s": 0.0}
     for t in trials:
         tm = t.get("timings")
         if not tm:
             continue
         out["startup_s"] += tm["startup_s"]
         out["score_s"] += tm["score_s"]
-        out["train_s"] += tm["total_s"] - tm["score_s"]
+        out["train_s"] += tm["fit_s"]
+        out["setup_s"] += tm["total_s"] - tm["fit_s"] - tm["score_s"]
         out["tail_s"] += t["ended"] - tm["exit"]
     return {k: round(v, 2) for k, v in out.items()}
 
@@ -60,11 +66,25 @@ def run(cache: Path, output: Path, store: bool, changes: list[tuple[str, Any]]) 
             "test_success": summary["test"]["success_rate"]}
 
 
+def run_in(tree: Path, cache: Path, output: Path, store: bool, changes: list[tuple[str, Any]]) -> dict[str, Any]:
+    """`run` in a fresh interpreter whose `mil_tune` (code and built-in configs) is `tree`'s."""
+    result = output / "result.json"
+    code = ("import json, sys; sys.path[:0] = [sys.argv[1], sys.argv[2]]; from pathlib import Path; "
+            "import default_job as b; a = json.loads(sys.argv[3]); "
+            "r = b.run(Path(a['cache']), Path(a['output']), a['store'], [tuple(c) for c in a['changes']]); "
+            "Path(a['result']).write_text(json.dumps(r))")
+    args = {"cache": str(cache), "output": str(output), "store": store, "changes": changes, "result": str(result)}
+    subprocess.run([sys.executable, "-c", code, str(tree.resolve()), str(Path(__file__).resolve().parent),
+                    json.dumps(args)], check=True)
+    return dict(json.loads(result.read_text()))
+
+
 def phase_rows(r: dict[str, Any]) -> list[tuple[str, float | None]]:
     p, t = r["phases"], r["trials"]
     return [("data (synthesis, load, checks)", p.get("data_s")), ("Ray start", p.get("ray_start_s")),
             ("MLflow open", p.get("mlflow_open_s")), ("Tuner (wall)", p.get("tune_s")),
-            ("  per-trial start-up (sum)", t["startup_s"]), ("  inner loop (sum)", t["train_s"]),
+            ("  per-trial start-up (sum)", t["startup_s"]), ("  set-up: tensors, policy, store (sum)", t["setup_s"]),
+            ("  inner loop (sum)", t["train_s"]),
             ("  validation loss (sum)", t["score_s"]), ("  trial tail: checkpoint, report (sum)", t["tail_s"]),
             ("  MLflow writes in the driver", p.get("tune_mlflow_s")), ("closed-loop test", p.get("test_s")),
             ("report (summary, plots, MLflow model)", p.get("report_s")), ("whole search", r["wall_s"])]
@@ -92,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--output", type=Path, default=Path(f"runs/bench/{NAME}"))
     ap.add_argument("--baseline", action="append", default=[], metavar="KEY=VALUE",
                     help="also run the job with this change first, as the baseline of a ratio (repeatable)")
+    ap.add_argument("--baseline-tree", type=Path, metavar="DIR",
+                    help="also run the job first with the code and configs of DIR, as the baseline")
     args = ap.parse_args(argv)
     from mil_tune.cli import key_values
     from mil_tune.errors import ConfigError
@@ -100,16 +122,27 @@ def main(argv: list[str] | None = None) -> int:
         changes = key_values(args.baseline, "--baseline")
     except ConfigError as e:
         raise SystemExit(f"default_job: {e}") from None
+    if args.baseline_tree is not None and not (args.baseline_tree / "mil_tune").is_dir():
+        raise SystemExit(f"default_job: --baseline-tree {args.baseline_tree} has no mil_tune/")
     args.output.mkdir(parents=True, exist_ok=True)
     base = None
     with tempfile.TemporaryDirectory(dir=args.output) as scratch:
-        if changes:
-            base = run(args.cache or Path(scratch) / "base-cache", Path(scratch) / "base", args.store, changes)
-            show(base, "baseline (" + ", ".join(args.baseline) + ")")
-        r = run(args.cache or Path(scratch) / "cache", Path(scratch) / "this", args.store, [])
+        tmp = Path(scratch)
+        if args.baseline_tree is not None:
+            (tmp / "base").mkdir()
+            base = run_in(args.baseline_tree, args.cache or tmp / "base-cache", tmp / "base", args.store, changes)
+            show(base, f"baseline ({args.baseline_tree}" + "".join(f", {c}" for c in args.baseline) + ")")
+            (tmp / "this").mkdir()
+            r = run_in(Path(__file__).resolve().parents[1], args.cache or tmp / "cache", tmp / "this", args.store, [])
+        else:
+            if changes:
+                base = run(args.cache or tmp / "base-cache", tmp / "base", args.store, changes)
+                show(base, "baseline (" + ", ".join(args.baseline) + ")")
+            r = run(args.cache or tmp / "cache", tmp / "this", args.store, [])
     show(r, "default Bookshelf search", base)
     path = args.output / f"{NAME}.json"
-    path.write_text(json.dumps({**r, "baseline": base, "baseline_changes": args.baseline}, indent=1))
+    path.write_text(json.dumps({**r, "baseline": base, "baseline_changes": args.baseline,
+                                "baseline_tree": str(args.baseline_tree) if args.baseline_tree else None}, indent=1))
     print(f"\nwritten: {path}")
     return 0
 

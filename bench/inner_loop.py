@@ -35,7 +35,7 @@ from typing import Any
 
 import torch
 
-from mil_tune.bc import active_keys, fit, split_holdout, to_tensors
+from mil_tune.bc import fit, split_holdout, to_tensors
 from mil_tune.data import Dataset, load_dataset
 from mil_tune.masks import Mask
 from mil_tune.policy import MaskedPolicy, Normalizer, PolicyConfig
@@ -95,7 +95,7 @@ def time_bare(case: Case, seed: int, epochs: int) -> dict[str, float]:
     cfg = case.train
     assert not policy.is_recurrent and cfg.frame_stride == 1 and cfg.mask_dropout == 0
     fit_split, _ = split_holdout(case.dataset.train, cfg.holdout, seed)
-    keys = active_keys(policy)
+    keys = policy.active_keys()
     data = to_tensors(fit_split, keys, torch.device("cpu"))
     actions = data["actions"]
     n = len(fit_split)

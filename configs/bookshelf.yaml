@@ -31,11 +31,11 @@ policy:
     # test success on design seeds 0-2 (docs/tasks/bookshelf.md)
     rgb: {type: conv, channels: [8, 16, 32], strides: [2, 2, 2], feature: 64}
 
-train:                      # images make epochs costly; the cue is learnt in a few epochs
+train:                      # images make epochs costly; the cue is learnt in a few hundred updates
   lr: 1.0e-3
-  batch_size: 256
-  max_epochs: 40
-  patience: 6
+  batch_size: 64            # 8 epochs of 64 (256 updates): 0.4x the time of 40 epochs of 256 (320 updates),
+  max_epochs: 8             # same masks, test success and BC-NoMask on design seeds 0-2 (docs/tasks/bookshelf.md)
+  patience: 3
   holdout: 0.1
 
 validation:

@@ -51,14 +51,6 @@ def to_tensors(split: Split, keys: list[str], device: torch.device) -> dict[str,
     return out
 
 
-def active_keys(policy: MaskedPolicy, dropout: bool = False) -> list[str]:
-    """Obs keys the policy reads: a masked modality's keys are never loaded."""
-    bits = policy.bits().tolist()
-    keys = [k for m, b in zip(policy.modalities, bits) if b != 0.0 or dropout or policy.continuous for k in m.keys]
-    # The all-zero mask reads nothing; one small key still carries the batch size.
-    return keys or [min(policy.features, key=lambda k: policy.features[k].dim)]
-
-
 def split_holdout(split: Split, fraction: float, seed: int) -> tuple[Split, Split | None]:
     """Hold out whole demos (not steps: neighbouring steps would leak)."""
     n_hold = int(round(fraction * split.num_demos)) if split.num_demos >= 2 else 0
@@ -109,7 +101,7 @@ def fit(policy: MaskedPolicy, train: Split, cfg: TrainConfig, seed: int,
     policy.to(device)
     fit_split, holdout = split_holdout(train, cfg.holdout, seed)
     dropout = cfg.mask_dropout > 0
-    keys = active_keys(policy, dropout)
+    keys = policy.active_keys(dropout)  # a masked modality's keys are never loaded
     data = to_tensors(fit_split, keys, device)
     seq = min(policy.seq_len, int(fit_split.lengths.min())) if policy.is_recurrent else None
     index = torch.as_tensor(_sample_index(fit_split, cfg, seq), device=device)

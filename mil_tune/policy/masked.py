@@ -117,6 +117,14 @@ class MaskedPolicy(nn.Module):
     def seq_len(self) -> int:
         return self.config.seq_len
 
+    def active_keys(self, dropout: bool = False) -> list[str]:
+        """The obs keys the policy reads: its unmasked modalities' (every key where bits are learnt or, with
+        `dropout`, drawn per sample). The all-zero mask reads nothing; one small key still carries the batch
+        size."""
+        bits = self.bits().tolist()
+        keys = [k for m, b in zip(self.modalities, bits) if b != 0.0 or dropout or self.continuous for k in m.keys]
+        return keys or [min(self.features, key=lambda k: self.features[k].dim)]
+
     def bits(self) -> torch.Tensor:
         """The mask applied now: fixed bits, or sigmoid(logits) for ContinuousMask."""
         return torch.sigmoid(self.mask_logits) if self.mask_logits is not None else self.mask
@@ -177,13 +185,15 @@ class MaskedPolicy(nn.Module):
 class PolicyController:
     """Runs a MaskedPolicy step by step in an environment (the `Controller` protocol of tasks).
 
-    The LSTM head's state starts from zero every `seq_len` steps, as in training.
+    It reads only its unmasked modalities' keys (`reads`), so a task need not make the others. The LSTM
+    head's state starts from zero every `seq_len` steps, as in training.
     """
 
     def __init__(self, policy: MaskedPolicy, device: str | torch.device = "cpu") -> None:
         self.policy = policy.to(device).eval()
         self.device = torch.device(device)
-        self.keys = [k for m in policy.modalities for k in m.keys]
+        self.keys = policy.active_keys()
+        self.reads: frozenset[str] | None = frozenset(self.keys)
         self.state = None
         self.steps = 0
 

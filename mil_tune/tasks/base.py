@@ -78,7 +78,10 @@ def pool_map(fn: Callable[[Any], T], jobs: list[Any], workers: int, desc: str, p
 
 
 class Controller(Protocol):
-    """A policy as an environment sees it: one observation dict in, one action out."""
+    """A policy as an environment sees it: one observation dict in, one action out. `reads` names the obs
+    keys `act` looks at (None: any of them), so that a task may skip making the others (a camera's image)."""
+
+    reads: frozenset[str] | None
 
     def reset(self) -> None: ...
 

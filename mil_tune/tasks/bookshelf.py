@@ -51,6 +51,7 @@ SECTIONS = ("left", "center", "right")
 SECTION_Y = (0.3, 0.0, -0.3)                  # left is +y seen from the robot (which faces +x)
 SECTION_TARGET_X, SECTION_TARGET_Z = 0.56, 0.45
 START_EEF = np.array([0.35, 0.0, 0.55])
+CAMERAS = {"top_image": "top", "side_image": "side"}  # obs key -> camera
 
 # Standing cover labels (true cue) and lying covers (spurious cue), one per section id.
 LABEL_COLOURS = ((0.9, 0.1, 0.1), (0.1, 0.65, 0.1), (0.1, 0.2, 0.9))
@@ -187,9 +188,14 @@ class Scene:
         return np.asarray(rgba, np.uint8).reshape(size, size, 4)[:, :, :3].copy()
 
     def render(self, size: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        size = size or self.size
-        top = self._render(self.top_view, self.top_proj, size)
-        return top, self._render(self.side_view, self.side_proj, size)
+        """Both cameras' images: (top, side)."""
+        return self.render_view("top", size), self.render_view("side", size)
+
+    def render_view(self, view: str, size: int | None = None) -> np.ndarray:
+        """One camera's image: `view` "top" or "side"."""
+        if view == "top":
+            return self._render(self.top_view, self.top_proj, size or self.size)
+        return self._render(self.side_view, self.side_proj, size or self.size)
 
     def overview(self, size: int) -> np.ndarray:
         """A wide shot of the whole scene (for the preview only)."""
@@ -257,10 +263,14 @@ def _scene(o: BookshelfOptions) -> Scene:
     return _SCENE
 
 
-def _obs(scene: Scene) -> dict[str, np.ndarray]:
-    top, side = scene.render()
-    return {"top_image": top, "side_image": side, "joint_pos": scene.joints().astype(np.float32),
-            "eef_pos": scene.eef().astype(np.float32)}
+def _state(scene: Scene) -> dict[str, np.ndarray]:
+    return {"joint_pos": scene.joints().astype(np.float32), "eef_pos": scene.eef().astype(np.float32)}
+
+
+def _obs(scene: Scene, reads: frozenset[str] | None = None) -> dict[str, np.ndarray]:
+    """The observation; with `reads`, only the cameras it names are rendered (a render is most of a step)."""
+    images = {key: scene.render_view(view) for key, view in CAMERAS.items() if reads is None or key in reads}
+    return {**images, **_state(scene)}
 
 
 def _clip(a: np.ndarray, max_step: float) -> np.ndarray:
@@ -307,26 +317,27 @@ class BookshelfReach(Task):
 
     # --- the template's hooks ------------------------------------------------------------------------------
     def make_demo(self, job: DemoJob) -> Demo:
-        """The expert from a random start to the standing cover's section, every `frame_skip`-th step kept."""
+        """The expert from a random start to the standing cover's section, every `frame_skip`-th step kept.
+
+        Only the kept steps are rendered (rendering is most of a demo's time); the action noise is still
+        drawn at every step."""
         o = self.options
         scene = _scene(o)
         rng = job.rng()
         standing, lying = _episode_start(scene, rng, job.split, o)
         rows, nexts, actions, rewards = [], [], [], []
-        obs = _obs(scene)
-        for _ in range(o.horizon):
+        for t in range(o.horizon):
+            kept = t % o.frame_skip == 0
+            if kept:
+                rows.append(_obs(scene))
             a = expert_action(scene.eef(), standing, o)
             executed = _clip(a + o.action_noise * rng.standard_normal(3), o.max_step)
             scene.move_to(scene.eef() + executed)
-            nxt = _obs(scene)
-            rows.append(obs)
-            nexts.append({k: nxt[k] for k in ("joint_pos", "eef_pos")})
-            actions.append(a)
-            rewards.append(-float(np.linalg.norm(section_target(standing) - scene.eef())))
-            obs = nxt
-        keep = range(0, o.horizon, o.frame_skip)
-        return Demo.episode([rows[i] for i in keep], [actions[i] for i in keep], [nexts[i] for i in keep],
-                            [rewards[i] for i in keep], standing=standing, lying=lying, section=SECTIONS[standing])
+            if kept:
+                nexts.append(_state(scene))
+                actions.append(a)
+                rewards.append(-float(np.linalg.norm(section_target(standing) - scene.eef())))
+        return Demo.episode(rows, actions, nexts, rewards, standing=standing, lying=lying, section=SECTIONS[standing])
 
     def split_attrs(self, split: str) -> dict[str, Any]:
         return {"pairing": np.array(PAIRINGS[split]), "binding": PAIRINGS[split][0] >= 0,
@@ -349,7 +360,7 @@ class BookshelfReach(Task):
         ret = 0.0
         target = section_target(standing)
         for _ in range(o.horizon):
-            a = np.asarray(controller.act(_obs(scene)), np.float64).reshape(3)
+            a = np.asarray(controller.act(_obs(scene, controller.reads)), np.float64).reshape(3)
             if not np.isfinite(a).all():
                 a = np.zeros(3)
             scene.move_to(scene.eef() + _clip(a, o.max_step))
@@ -363,6 +374,8 @@ class BookshelfReach(Task):
 
 class ExpertController:
     """The scripted expert as a closed-loop controller: it reads the goal off the side camera's label."""
+
+    reads = frozenset({"side_image", "eef_pos"})
 
     def __init__(self, options: BookshelfOptions) -> None:
         self.o = options

@@ -222,6 +222,8 @@ def _law(obs: Mapping[str, np.ndarray], can: np.ndarray, goal_xy: np.ndarray) ->
 class ExpertController:
     """A demonstrator as a closed-loop controller (it reads the can's position from the simulator)."""
 
+    reads = None  # it reads any key
+
     def __init__(self, demonstrator: str, options: CanOptions) -> None:
         self.demonstrator, self.o = demonstrator, options
 

@@ -307,6 +307,8 @@ class ReacherTask(Task):
 class ExpertController:
     """The PD expert closed-loop, from setting 1's observations (link_angle, target_angle, ...)."""
 
+    reads = None  # it reads any key
+
     def __init__(self, options: ReacherOptions) -> None:
         self.o = options
 

@@ -172,6 +172,8 @@ def expert_action(obs: Mapping[str, np.ndarray]) -> np.ndarray:
 class ExpertController:
     """The scripted expert as a closed-loop controller."""
 
+    reads = None  # it reads any key
+
     def reset(self) -> None:
         pass
 

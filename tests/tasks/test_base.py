@@ -167,6 +167,8 @@ def test_summary_counts_groups_and_averages_measures():
 class _Wander:
     """A controller of small random actions, the same draws each episode."""
 
+    reads = None
+
     def __init__(self, dim: int) -> None:
         self.dim = dim
 

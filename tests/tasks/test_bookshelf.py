@@ -134,6 +134,8 @@ def test_expert_succeeds_closed_loop(task, env):
 
 def test_wrong_policy_fails(task):
     class Still:
+        reads = None
+
         def reset(self):
             pass
 
@@ -141,6 +143,33 @@ def test_wrong_policy_fails(task):
             return np.zeros(3)
 
     assert task.evaluate(Still(), seed=0, episodes=3).success_rate == 0.0
+
+
+def test_a_test_renders_only_the_cameras_a_policy_reads(task, prepared):
+    """A masked camera is not rendered in a closed-loop test, and the episodes are those of a full render."""
+    import torch
+
+    from mil_tune.policy import MaskedPolicy, Normalizer, PolicyController
+
+    ds = load_dataset(prepared[1])
+    torch.manual_seed(0)
+    policy = MaskedPolicy(ds.config.modalities, ds.features, ds.action_dim, (0, 1, 1), normalizer=Normalizer.fit(ds))
+    seen: list[set[str]] = []
+
+    class Watching(PolicyController):
+        def act(self, obs):
+            seen.append(set(obs))
+            return super().act(obs)
+
+    lean, full = Watching(policy), Watching(policy)
+    full.reads = None
+    assert lean.reads == {"side_image", "joint_pos", "eef_pos"}
+    episodes = task.run_episodes(lean, 0, "test", range(3))
+    assert seen[-1] == {"side_image", "joint_pos", "eef_pos"}
+    rendered_all = task.run_episodes(full, 0, "test", range(3))
+    assert "top_image" in seen[-1]
+    assert episodes == rendered_all
+    assert len({e.ret for e in episodes}) == 3  # three different episodes, not one repeated
 
 
 def test_start_pose_is_settled(scene, task):
@@ -187,7 +216,7 @@ def test_short_end_to_end_search(ray_session, tmp_path):
 
     opts = dict(SMALL, n_train=80, n_val=10, workers=2)
     s = search("bookshelf", tmp_path / "run", tmp_path / "cache", *[(f"task.options.{k}", v) for k, v in opts.items()],
-               train__max_epochs=30, evaluation__episodes=12,
+               evaluation__episodes=12,
                search__rule="cyclic", search__max_passes=1)  # the cheapest search: 4 trainings (the default: toy)
     assert s["modalities"] == ["rgb_top", "rgb_side", "proprio"]
     assert s["mask"]["rgb_top"] == 0
