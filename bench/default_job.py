@@ -10,7 +10,8 @@ and each trial's record:
 - Ray start, and opening MLflow (the run directory, the parent run, the dataset inputs);
 - the Tuner: per trial, its start-up (the driver's start of the trial to the trainable's first line:
   scheduling, a worker, the context from the object store), its set-up (the data as tensors, the policy,
-  the training store), the inner loop (training and the held-out loss), the validation loss, the tail (the
+  the training store), the inner loop (training and the held-out loss), the validation loss (the action
+  loss, scored inside the inner loop at each held-out improvement and counted apart), the tail (the
   trainable's end to the driver's record: the checkpoint, the report), and the driver's MLflow writes;
 - the closed-loop test, and the report (summary, plots, the MLflow model).
 Per-trial figures are sums over trials, which run concurrently: compare them with each other and with
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -44,18 +46,20 @@ def trial_sums(trials: list[dict[str, Any]]) -> dict[str, float]:
             continue
         out["startup_s"] += tm["startup_s"]
         out["score_s"] += tm["score_s"]
-        out["train_s"] += tm["fit_s"]
-        out["setup_s"] += tm["total_s"] - tm["fit_s"] - tm["score_s"]
+        # Bookshelf's action loss is scored inside the inner loop (at each held-out improvement)
+        out["train_s"] += tm["fit_s"] - tm["score_s"]
+        out["setup_s"] += tm["total_s"] - tm["fit_s"]
         out["tail_s"] += t["ended"] - tm["exit"]
     return {k: round(v, 2) for k, v in out.items()}
 
 
-def run(cache: Path, output: Path, store: bool, changes: list[tuple[str, Any]]) -> dict[str, Any]:
+def run(config: Path | None, cache: Path, output: Path, store: bool, changes: list[tuple[str, Any]]) -> dict[str, Any]:
+    """The search of `config` (None: the built-in configs/bookshelf.yaml) with `changes`, and its phases."""
     import mil_tune.run  # noqa: F401  (the CLI's quiet Ray and Tune environment, set before they load)
     from mil_tune.config import builtin_config, load_experiment
     from mil_tune.pipeline import RunOptions, run_search
 
-    exp = load_experiment(builtin_config("bookshelf"), [("store.enabled", store), *changes])
+    exp = load_experiment(config or builtin_config("bookshelf"), [("store.enabled", store), *changes])
     t0 = time.perf_counter()
     summary = run_search(exp, RunOptions(output=str(output / "search"), cache=str(cache), quiet=True))
     assert summary is not None
@@ -67,15 +71,20 @@ def run(cache: Path, output: Path, store: bool, changes: list[tuple[str, Any]]) 
 
 
 def run_in(tree: Path, cache: Path, output: Path, store: bool, changes: list[tuple[str, Any]]) -> dict[str, Any]:
-    """`run` in a fresh interpreter whose `mil_tune` (code and built-in configs) is `tree`'s."""
+    """`run` in a fresh interpreter whose `mil_tune` (code and configs/bookshelf.yaml) is `tree`'s: the tree
+    leads PYTHONPATH, so Ray's workers and the synthesis processes import it too."""
+    tree, cache, output = tree.resolve(), cache.resolve(), output.resolve()  # the child runs in `tree`
     result = output / "result.json"
-    code = ("import json, sys; sys.path[:0] = [sys.argv[1], sys.argv[2]]; from pathlib import Path; "
-            "import default_job as b; a = json.loads(sys.argv[3]); "
-            "r = b.run(Path(a['cache']), Path(a['output']), a['store'], [tuple(c) for c in a['changes']]); "
-            "Path(a['result']).write_text(json.dumps(r))")
-    args = {"cache": str(cache), "output": str(output), "store": store, "changes": changes, "result": str(result)}
-    subprocess.run([sys.executable, "-c", code, str(tree.resolve()), str(Path(__file__).resolve().parent),
-                    json.dumps(args)], check=True)
+    code = ("import json, sys; sys.path.insert(0, sys.argv[1]); from pathlib import Path; "
+            "import default_job as b; a = json.loads(sys.argv[2]); "
+            "r = b.run(Path(a['config']), Path(a['cache']), Path(a['output']), a['store'], "
+            "[tuple(c) for c in a['changes']]); Path(a['result']).write_text(json.dumps(r))")
+    args = {"config": str(tree / "configs" / "bookshelf.yaml"), "cache": str(cache), "output": str(output),
+            "store": store, "changes": changes, "result": str(result)}
+    paths = [str(tree), *filter(None, [os.environ.get("PYTHONPATH")])]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(paths)}
+    subprocess.run([sys.executable, "-c", code, str(Path(__file__).resolve().parent), json.dumps(args)],
+                   check=True, cwd=tree, env=env)
     return dict(json.loads(result.read_text()))
 
 
@@ -136,9 +145,9 @@ def main(argv: list[str] | None = None) -> int:
             r = run_in(Path(__file__).resolve().parents[1], args.cache or tmp / "cache", tmp / "this", args.store, [])
         else:
             if changes:
-                base = run(args.cache or tmp / "base-cache", tmp / "base", args.store, changes)
+                base = run(None, args.cache or tmp / "base-cache", tmp / "base", args.store, changes)
                 show(base, "baseline (" + ", ".join(args.baseline) + ")")
-            r = run(args.cache or tmp / "cache", tmp / "this", args.store, [])
+            r = run(None, args.cache or tmp / "cache", tmp / "this", args.store, [])
     show(r, "default Bookshelf search", base)
     path = args.output / f"{NAME}.json"
     path.write_text(json.dumps({**r, "baseline": base, "baseline_changes": args.baseline,
