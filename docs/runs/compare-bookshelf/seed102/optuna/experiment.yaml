@@ -62,9 +62,9 @@ policy:
       feature: 64
 train:
   lr: 0.001
-  batch_size: 256
-  max_epochs: 40
-  patience: 6
+  batch_size: 64
+  max_epochs: 8
+  patience: 3
   holdout: 0.1
   min_epochs: 1
   frame_stride: 1
