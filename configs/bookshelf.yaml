@@ -33,7 +33,7 @@ policy:
 
 train:                      # images make epochs costly; the cue is learnt in a few hundred updates
   lr: 1.0e-3
-  batch_size: 64            # 8 epochs of 64 (256 updates): 0.4x the time of 40 epochs of 256 (320 updates),
+  batch_size: 64            # 8 epochs of 64 (256 updates): 0.3x the time of 40 epochs of 256 (320 updates),
   max_epochs: 8             # same masks, test success and BC-NoMask on design seeds 0-2 (docs/tasks/bookshelf.md)
   patience: 3
   holdout: 0.1
