@@ -26,9 +26,10 @@ import numpy as np
 
 from mil_tune.campaign import Campaign, open_campaign, plan_campaign, search_variant, spread
 from mil_tune.config import Experiment
-from mil_tune.methods import Method, baseline_trainings, check_methods
+from mil_tune.methods import MIL, Method, baseline_trainings, check_methods
 from mil_tune.report import read_json, write_json
 from mil_tune.tasks import Metric
+from searchers.registry import COORD_DESCENT
 
 
 def test_each(prepared: Any, trials: Sequence[dict[str, Any]], metric: Metric) -> list[float | None]:
@@ -146,13 +147,13 @@ def search_changes(methods: list[Method], searchers: Sequence[str], exp: Experim
     """Each search of a seed, by name, as changes to the experiment's search and validation loss."""
     from mil_tune.methods import METHODS
 
-    mil_loss = METHODS["MIL"].validation(exp)  # type: ignore[misc]
-    runs = [(m.name, {"searcher": "coord_descent", "loss": m.validation(exp), **dict(m.search)})
+    mil_loss = METHODS[MIL].validation(exp)  # type: ignore[misc]
+    runs = [(m.name, {"searcher": COORD_DESCENT, "loss": m.validation(exp), **dict(m.search)})
             for m in methods if m.validation is not None]
-    if "coord_descent" in searchers and "MIL" not in [n for n, _ in runs]:
-        runs.append(("MIL", {"searcher": "coord_descent", "loss": mil_loss}))
+    if COORD_DESCENT in searchers and MIL not in [n for n, _ in runs]:
+        runs.append((MIL, {"searcher": COORD_DESCENT, "loss": mil_loss}))
     # The other searchers search with MIL's validation loss, so only the search differs.
-    return runs + [(s, {"searcher": s, "loss": mil_loss}) for s in searchers if s != "coord_descent"]
+    return runs + [(s, {"searcher": s, "loss": mil_loss}) for s in searchers if s != COORD_DESCENT]
 
 
 def _searches(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> None:
@@ -169,12 +170,12 @@ def _searches(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> No
             tally.methods[name]["per_seed"].append(_test_value(s, c.metric))
             tally.methods[name]["episodes"].append(_test_episodes(s))
             tally.methods[name]["masks"].append(_mask(s))
-        if name == "MIL" and tally.first_mil is None:
+        if name == MIL and tally.first_mil is None:
             tally.first_mil = s
             if c.metric.percent:  # tested while this search's policies are here
                 tally.first_mil_tested = test_by_step(d, s, c.plan.task, c.metric,
                                                       store_uri(e, c.options(d).cache_dir), say=c.say)
-        searcher = "coord_descent" if name == "MIL" else name
+        searcher = COORD_DESCENT if name == MIL else name
         if searcher in tally.searchers:
             tally.add_search(searcher, s, c.metric)
 
@@ -184,7 +185,7 @@ def method_rows(tally: Tally, metric: Metric) -> dict[str, dict[str, Any]]:
     against MIL, the paired t-test over the seeds both have, Holm-corrected across the methods."""
     from mil_tune.stats import holm, paired_difference, wilson_interval
 
-    mil = tally.methods.get("MIL", {}).get("per_seed", [])
+    mil = tally.methods.get(MIL, {}).get("per_seed", [])
     rows: dict[str, dict[str, Any]] = {}
     for m, r in tally.methods.items():
         row = {**spread(r["per_seed"]), "per_seed": r["per_seed"], "masks": r["masks"], "episodes": r["episodes"]}
@@ -192,7 +193,7 @@ def method_rows(tally: Tally, metric: Metric) -> dict[str, dict[str, Any]]:
             row["per_seed_ci"] = [None if v is None or not n else list(wilson_interval(round(v * n), n))
                                   for v, n in zip(r["per_seed"], r["episodes"])]
         pairs = [(a, b) for a, b in zip(mil, r["per_seed"]) if a is not None and b is not None]
-        if m != "MIL" and len(pairs) >= 2:
+        if m != MIL and len(pairs) >= 2:
             d = paired_difference([a for a, _ in pairs], [b for _, b in pairs], 0.95)
             row["vs_MIL"] = {"seeds": d.n, "diff": d.mean, "ci": [d.low, d.high], "p": d.p}
         rows[m] = row

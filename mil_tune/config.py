@@ -43,7 +43,7 @@ from mil_tune.store import StoreSpec
 from mil_tune.train_config import TrainConfig
 from mil_tune.validation import ValidationSpec
 from searchers.plan import Evidence
-from searchers.registry import BUDGETED, DECISIONS, RULES, SEARCHER_NAMES, TESTED_DECISIONS, TIES
+from searchers.registry import BUDGETED, COORD_DESCENT, DECISIONS, RULES, SEARCHER_NAMES, TESTED_DECISIONS, TIES
 
 
 def _configs_dir() -> Path | None:
@@ -75,7 +75,7 @@ class TaskSpec:
 class SearchSpec:
     """The outer loop: which searcher, and its settings (see `searchers/`)."""
 
-    searcher: Literal[SEARCHER_NAMES] = "coord_descent"  # type: ignore[valid-type]
+    searcher: Literal[SEARCHER_NAMES] = COORD_DESCENT  # type: ignore[valid-type]
     rule: Literal[RULES] = "gauss_southwell"  # type: ignore[valid-type]  # bench/rules.py
     reuse: bool = True
     decision: Literal[DECISIONS] = "sequential"  # type: ignore[valid-type]  # coord_descent: bench/decisions.py
@@ -110,7 +110,7 @@ class SearchSpec:
         fitted: dict[str, Any] = {}
         if searcher != "fixed":
             fitted["mask"] = None
-        if searcher != "coord_descent" or rule != "cyclic":
+        if searcher != COORD_DESCENT or rule != "cyclic":
             fitted["order"] = None
         if searcher in BUDGETED:
             fitted["repeats"] = 1
@@ -298,16 +298,16 @@ def _check_search(s: SearchSpec) -> None:
         raise ValueError("search.mask is only for search.searcher 'fixed'")
     if s.repeats > 1 and s.searcher in BUDGETED:
         raise ValueError("search.repeats applies to coord_descent, exhaustive and fixed")
-    if s.decision == "sequential" and s.searcher == "coord_descent" and not 2 <= s.min_repeats <= s.max_repeats:
+    if s.decision == "sequential" and s.searcher == COORD_DESCENT and not 2 <= s.min_repeats <= s.max_repeats:
         raise ValueError("sequential decisions need 2 <= search.min_repeats <= search.max_repeats (one seed per "
                          "mask cannot be tested; search.decision: mean trains search.repeats seeds each)")
-    if s.decision == "pooled" and s.searcher == "coord_descent" and not (
+    if s.decision == "pooled" and s.searcher == COORD_DESCENT and not (
             s.min_repeats <= s.max_repeats and s.max_repeats >= 2):
         raise ValueError("pooled decisions need search.min_repeats <= search.max_repeats and search.max_repeats >= 2 "
                          "(the first step has no pooled noise yet: it tests two seeds of its own)")
-    if s.searcher == "coord_descent" and not 0.5 <= s.confidence < 1:  # mean decisions label steps with it
+    if s.searcher == COORD_DESCENT and not 0.5 <= s.confidence < 1:  # mean decisions label steps with it
         raise ValueError(f"search.confidence {s.confidence} must lie in [0.5, 1)")
-    if s.order is not None and (s.searcher != "coord_descent" or s.rule != "cyclic"):
+    if s.order is not None and (s.searcher != COORD_DESCENT or s.rule != "cyclic"):
         raise ValueError("search.order is the visiting order of cyclic coord_descent: set search.rule to cyclic too")
 
 

@@ -95,13 +95,14 @@ def _offline_loss(exp: Experiment) -> str:
     return DynamicsLoss.name if kind.needs_forward_model else ActionLoss.name
 
 
+MIL = "MIL"  # mil_tune's search: the method every other is tested against
 METHODS: dict[str, Method] = {m.name: m for m in (
     Method("BC-NoMask", trainings=lambda n, e, s: [(_ones(n), NO_VARIANT)]),
     Method("MaskDropout", trainings=lambda n, e, s: [(_ones(n), DROPOUT)]),
     Method("MaskAverage", trainings=lambda n, e, s: [(m, NO_VARIANT) for m in mask_average_masks(n, e, s)]),
     Method("OracleMask", trainings=_oracle, needs_oracle=True),
     Method("ContinuousMask", trainings=lambda n, e, s: [(_ones(n), CONTINUOUS)]),
-    Method("MIL", validation=_offline_loss),
+    Method(MIL, validation=_offline_loss),
     Method("MIL-paper", validation=_offline_loss, search=(("rule", "cyclic"), ("decision", "mean"), ("repeats", 1))),
     Method("MIL-aug", validation=lambda e: AugmentedLoss.name),
     Method("MIL-online", validation=lambda e: OnlineLoss.name, needs_env=True),
@@ -110,7 +111,7 @@ METHOD_NAMES: tuple[str, ...] = tuple(METHODS)
 # What `compare` runs unless compare.methods says: less MIL-online on your own data (no simulator) and
 # OracleMask where the experiment declares no oracle mask. MIL-aug needs success-labelled val demos.
 DEFAULT_METHODS: tuple[str, ...] = ("BC-NoMask", "MaskDropout", "MaskAverage", "OracleMask", "ContinuousMask",
-                                    "MIL-paper", "MIL", "MIL-online")
+                                    "MIL-paper", MIL, "MIL-online")
 
 
 REPORT_SEEDS_FROM = 100  # seeds below it are design seeds (probes, benches, studies); tables report from it

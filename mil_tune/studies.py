@@ -32,7 +32,7 @@ from mil_tune.errors import ConfigError
 from mil_tune.methods import REPORT_SEEDS_FROM
 from mil_tune.report import write_json
 from searchers.plan import NO_VARIANT
-from searchers.registry import check_search_size
+from searchers.registry import COORD_DESCENT, check_search_size
 
 
 def _mask(summary: dict[str, Any]) -> str:
@@ -237,7 +237,7 @@ def ordering(exp: Experiment, output: str | None, cache: str | None, seeds: int,
             rng = np.random.default_rng([seed, 1234])
             for k in range(orders):
                 order = tuple(c.names[j] for j in rng.permutation(len(c.names)))
-                e = c.search_experiment(seed, searcher="coord_descent", rule="cyclic", order=order)
+                e = c.search_experiment(seed, searcher=COORD_DESCENT, rule="cyclic", order=order)
                 d = c.out / f"seed{seed}" / f"order{k}"
                 c.say(f"seed {seed}, order {k + 1}/{orders}: {' '.join(order)}")
                 s = c.reuse_or_run(d, functools.partial(run_search, e, c.options(d), c.parent))
@@ -300,7 +300,7 @@ def redundant(exp: Experiment, changes: list[tuple[str, Any]], output: str | Non
             row: dict[str, Any] = {"seed": seed}
             for label, camp in (("base", c), ("variant", vc)):
                 d = c.out / f"seed{seed}" / label
-                e = camp.search_experiment(seed, searcher="coord_descent")
+                e = camp.search_experiment(seed, searcher=COORD_DESCENT)
                 c.say(f"seed {seed}: {label}")
                 s = c.reuse_or_run(d, functools.partial(run_search, e, c.options(d), c.parent))
                 row[label] = {"mask": _mask(s), "modalities": s["modalities"], "test": _metric_of(s, c.metric.key)}

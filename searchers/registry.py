@@ -13,16 +13,18 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:  # plan.py reads this module's names
     from searchers.plan import SearchPlan, SearchSettings
 
+COORD_DESCENT = "coord_descent"  # Algorithm 1's searcher, MIL's
+
 # name -> "module:function", a builder (modalities, SearchSettings) -> SearchPlan
 SEARCHERS: dict[str, str] = {
-    "coord_descent": "searchers.coord_descent:plan_coord_descent",
+    COORD_DESCENT: "searchers.coord_descent:plan_coord_descent",
     "random": "searchers.comparisons:plan_random",
     "optuna": "searchers.comparisons:plan_optuna",
     "exhaustive": "searchers.comparisons:plan_exhaustive",
     "fixed": "searchers.comparisons:plan_fixed",
 }
 SEARCHER_NAMES: tuple[str, ...] = tuple(SEARCHERS)
-COMPARE_SEARCHERS: tuple[str, ...] = ("coord_descent", "random", "optuna")  # the mask searches `compare` runs
+COMPARE_SEARCHERS: tuple[str, ...] = (COORD_DESCENT, "random", "optuna")  # the mask searches `compare` runs
 RULES: tuple[str, ...] = ("cyclic", "random", "gauss_southwell")  # coordinate descent's rules (Wright 2015)
 DECISIONS: tuple[str, ...] = ("sequential", "pooled", "mean")  # how a coord_descent step decides (plan.Evidence)
 TESTED_DECISIONS: tuple[str, ...] = ("sequential", "pooled")  # those that test paired differences, seed by seed

@@ -24,7 +24,7 @@ from mil_tune.report import plot_mask_history, plot_trial_losses, write_json
 from mil_tune.scores import fmt_loss
 from searchers import SearchPlan
 from searchers.plan import NO_VARIANT
-from searchers.registry import TESTED_DECISIONS
+from searchers.registry import COORD_DESCENT, TESTED_DECISIONS
 
 if TYPE_CHECKING:
     from mil_tune.config import Experiment
@@ -59,7 +59,7 @@ def build_summary(session: SearchSession, outcome: Outcome, test: dict[str, Any]
     exp, names, p = session.experiment, session.names, session.prepared
     mask = tuple(int(c) for c in outcome.mask)
     oracle = p.oracle
-    cd = exp.search.searcher == "coord_descent"
+    cd = exp.search.searcher == COORD_DESCENT
     return {
         "task": exp.source, "searcher": exp.search.searcher, "seed": exp.seed, "modalities": names,
         "mask": mask_dict(mask, names), "oracle_mask": mask_dict(oracle, names) if oracle else None,
