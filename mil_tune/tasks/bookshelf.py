@@ -162,14 +162,16 @@ class Scene:
 
     def _cameras(self) -> None:
         p = self.p
-        # Top: straight down over the lying book; the standing cover faces +y, away from it.
-        self.top_view = p.computeViewMatrix((BOOK_X, LYING_Y, 0.95), (BOOK_X, LYING_Y, 0.0), (1.0, 0.0, 0.0))
-        self.top_proj = p.computeProjectionMatrixFOV(22.0, 1.0, 0.3, 1.2)
-        # Side: horizontal, facing the standing cover from +y, at a height where the standing book hides the
-        # lying one.
-        self.side_view = p.computeViewMatrix((BOOK_X, STAND_Y + 0.75, 0.12), (BOOK_X, STAND_Y, 0.11),
-                                             (0.0, 0.0, 1.0))
-        self.side_proj = p.computeProjectionMatrixFOV(22.0, 1.0, 0.2, 3.0)
+        # camera -> (view, projection) matrices
+        self.cameras = {
+            # Top: straight down over the lying book; the standing cover faces +y, away from it.
+            "top": (p.computeViewMatrix((BOOK_X, LYING_Y, 0.95), (BOOK_X, LYING_Y, 0.0), (1.0, 0.0, 0.0)),
+                    p.computeProjectionMatrixFOV(22.0, 1.0, 0.3, 1.2)),
+            # Side: horizontal, facing the standing cover from +y, at a height where the standing book hides
+            # the lying one.
+            "side": (p.computeViewMatrix((BOOK_X, STAND_Y + 0.75, 0.12), (BOOK_X, STAND_Y, 0.11), (0.0, 0.0, 1.0)),
+                     p.computeProjectionMatrixFOV(22.0, 1.0, 0.2, 3.0)),
+        }
 
     def set_covers(self, standing: int, lying: int) -> None:
         p = self.p
@@ -191,11 +193,10 @@ class Scene:
         """Both cameras' images: (top, side)."""
         return self.render_view("top", size), self.render_view("side", size)
 
-    def render_view(self, view: str, size: int | None = None) -> np.ndarray:
-        """One camera's image: `view` "top" or "side"."""
-        if view == "top":
-            return self._render(self.top_view, self.top_proj, size or self.size)
-        return self._render(self.side_view, self.side_proj, size or self.size)
+    def render_view(self, camera: str, size: int | None = None) -> np.ndarray:
+        """One camera's image: `camera` "top" or "side"."""
+        view, proj = self.cameras[camera]
+        return self._render(view, proj, size or self.size)
 
     def overview(self, size: int) -> np.ndarray:
         """A wide shot of the whole scene (for the preview only)."""
@@ -269,7 +270,7 @@ def _state(scene: Scene) -> dict[str, np.ndarray]:
 
 def _obs(scene: Scene, reads: frozenset[str] | None = None) -> dict[str, np.ndarray]:
     """The observation; with `reads`, only the cameras it names are rendered (a render is most of a step)."""
-    images = {key: scene.render_view(view) for key, view in CAMERAS.items() if reads is None or key in reads}
+    images = {key: scene.render_view(camera) for key, camera in CAMERAS.items() if reads is None or key in reads}
     return {**images, **_state(scene)}
 
 
