@@ -23,6 +23,7 @@ from pydantic import ValidationError
 
 from mil_tune.config import Experiment, TrackingSpec, dump_experiment, explain
 from mil_tune.errors import ConfigError
+from mil_tune.locks import exclusive
 from mil_tune.pipeline.rundir import CAMPAIGN_STATE, RUN_STATE, RunOptions, resume_experiment
 from mil_tune.report import read_json, write_json
 from mil_tune.tasks import Metric, Task
@@ -261,12 +262,20 @@ def _yaml_roundtrip(tree: Any) -> Any:
 def open_campaign(kind: str, plan: CampaignPlan, output: str | None = None, quiet: bool = False,
                   params: dict[str, Any] | None = None) -> Iterator[Campaign]:
     """The campaign's directory, Ray and MLflow parent run; the parent is closed however the block ends."""
+    c = Campaign(kind, plan, Path(output or f"runs/{kind}-{plan.experiment.source}").resolve(), quiet)
+    with exclusive(c.out), _opened(c, params) as opened:  # one process per campaign directory
+        yield opened
+
+
+@contextlib.contextmanager
+def _opened(c: Campaign, params: dict[str, Any] | None) -> Iterator[Campaign]:
+    """The campaign's directory, Ray and parent run, in a directory this process holds."""
     from mil_tune.checks import preflight
     from mil_tune.pipeline.tuner import connect_ray
 
-    c = Campaign(kind, plan, Path(output or f"runs/{kind}-{plan.experiment.source}").resolve(), quiet)
+    plan = c.plan
     preflight(plan.experiment, c.out, RunOptions(cache=plan.cache).cache_dir)  # each one line, before Ray
-    check_campaign_dir(c.out, kind)
+    check_campaign_dir(c.out, c.kind)
     check_same_experiment(plan.experiment, c.out)
     connect_ray(plan.experiment.resources, c.out)
     c.out.mkdir(parents=True, exist_ok=True)  # only once the input is known to be good

@@ -13,7 +13,8 @@ rule, eps or loss. A stored policy is re-scored under whichever loss the caller 
 
 An entry is a folder of files and a manifest with their SHA-256, written last: an entry whose manifest
 is missing is not there yet, and one whose files do not match it is reported, removed and retrained,
-never loaded. Policies load with `torch.load(weights_only=True)`. The root is a local path or a URI
+never loaded. Policies load with `torch.load(weights_only=True)`; one whose files match but do not load
+(written so, or forged with its checksums) is removed and retrained too. The root is a local path or a URI
 (`s3://`, `gs://`, `file://`) that every node of a cluster reads, through pyarrow's filesystems.
 
 The store keeps each policy's closed-loop test results too (`tests/`, by `test_key`): the methods of a
@@ -134,11 +135,15 @@ class PolicyStore:
                 (into / name).write_bytes(data)
             return Stored(into, dict(manifest["fit"]))
         except (OSError, ValueError, KeyError, TypeError) as e:
-            print(f"mil_tune: training store: entry {key} is corrupt ({e}); removing it and training again",
-                  file=sys.stderr, flush=True)
-            self.fs.delete_dir_contents(self._path(key), missing_dir_ok=True)
-            self.fs.delete_dir(self._path(key))
+            self.discard(key, str(e))
             return None
+
+    def discard(self, key: str, why: str) -> None:
+        """Remove the corrupt entry `key`, saying so on stderr: its caller trains it again."""
+        print(f"mil_tune: training store: entry {key} is corrupt ({why}); removing it and training again",
+              file=sys.stderr, flush=True)
+        self.fs.delete_dir_contents(self._path(key), missing_dir_ok=True)
+        self.fs.delete_dir(self._path(key))
 
     def put(self, key: str, files: Path, fit: dict[str, Any]) -> None:
         """Store the files of folder `files` and the fit record under `key`. The entry appears whole: its

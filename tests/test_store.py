@@ -118,3 +118,39 @@ def test_stored_policies_load_without_code(first, shared_cache):
     for entry in entries:
         torch.load(entry / "policy.pt", map_location="cpu", weights_only=True)
         assert json.loads((entry / MANIFEST).read_text())["fit"]["epochs"] > 0
+
+
+class _RunsCode:
+    """A pickle that would run a command when loaded by an unsafe loader."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        import os
+
+        return os.system, (f"touch {self.marker}",)
+
+
+def test_an_entry_that_matches_its_checksums_but_does_not_load_is_trained_again(first, shared_cache, tmp_path):
+    """A policy file forged with its manifest's checksums fixed (or written broken) is neither loaded nor
+    run, nor scored as a failed training: it is removed and trained again, and the search decides as ever."""
+    import hashlib
+    import pickle
+    import shutil
+
+    cache = tmp_path / "cache"
+    shutil.copytree(shared_cache, cache)
+    mask = first["trial_table"][0]["mask"]
+    marker = tmp_path / "ran"
+    for entry in (p for p in (cache / "policies").iterdir() if (p / MANIFEST).exists()):
+        forged = pickle.dumps(_RunsCode(marker))
+        (entry / "policy.pt").write_bytes(forged)
+        manifest = json.loads((entry / MANIFEST).read_text())
+        manifest["files"]["policy.pt"] = hashlib.sha256(forged).hexdigest()
+        (entry / MANIFEST).write_text(json.dumps(manifest))
+    again = search("toy", tmp_path / "again", cache, search__searcher="fixed", search__mask=mask, **TOY_FAST)
+    assert not marker.exists()
+    assert again["trainings"] == 1 and again["from_store"] == 0 and not again["failed_trials"]
+    original = next(t for t in first["trial_table"] if t["mask"] == mask)
+    assert again["val_loss"] == original["val_loss"]  # the same seed, trained again: the same policy

@@ -136,7 +136,11 @@ def _stored(context: SearchContext, key: str, seed: int, device: torch.device) -
         hit = store.get(key, Path(d))
         if hit is None:
             return None
-        policy = load_policy_dir(hit.policy_dir).to(device)
+        try:
+            policy = load_policy_dir(hit.policy_dir).to(device)
+        except Exception as e:  # checksums match but the files do not load (written so, or forged): train again
+            store.discard(key, f"its policy does not load: {type(e).__name__}")
+            return None
     rec = hit.fit
     result = FitResult(policy, rec["epochs"], rec["best_epoch"], rec["best_holdout"], None, rec["samples"],
                        rec["train_s"], [EpochLog(**h) for h in rec["history"]])

@@ -22,6 +22,8 @@ from typing import Any
 
 from mil_tune.checks import preflight
 from mil_tune.config import Experiment
+from mil_tune.errors import ConfigError
+from mil_tune.locks import exclusive
 from mil_tune.masks import Mask
 from mil_tune.pipeline import tuner
 from mil_tune.pipeline.prepare import Prepared, prepare
@@ -143,7 +145,19 @@ def _announce(session: SearchSession) -> None:
 def open_session(exp: Experiment, opts: RunOptions, nested_in: str | None = None) -> Iterator[SearchSession]:
     """Open the phases that precede the Tuner, and close what they opened when the block ends."""
     started = time.time()  # the wall time counts the data (synthesis, forward model) too
-    run = locate_run(exp, opts)
+    first = locate_run(exp, opts)
+    with exclusive(first.path):  # one process per run directory (mil_tune.locks)
+        run = locate_run(exp, opts)  # again, now that no other process can start in it
+        if run.path != first.path:
+            raise ConfigError(f"another search started in {first.path} as this one did; run this one again")
+        with _opened(exp, opts, run, started, nested_in) as session:
+            yield session
+
+
+@contextlib.contextmanager
+def _opened(exp: Experiment, opts: RunOptions, run: RunDir, started: float,
+            nested_in: str | None) -> Iterator[SearchSession]:
+    """The phases before the Tuner, in a run directory this process holds."""
     preflight(exp, run.path, opts.cache_dir)
     marks = [time.perf_counter()]
 

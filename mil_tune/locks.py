@@ -1,0 +1,58 @@
+"""One mil_tune process per output directory.
+
+A second search (or comparison, or study) started on a directory that another process is using would reap
+that process's Ray (both key their Ray's temp dir by the directory) and interleave their records. Each holds
+an advisory lock for as long as it uses the directory; the kernel drops it however the process ends (exit,
+Ctrl-C, kill -9), so a lock is never stale. The lock file lives beside the Ray temp dir, not in the output:
+a refused start writes nothing there.
+
+    with exclusive(Path("runs/bookshelf-coord_descent-seed0"), "--output"):
+        ...  # no other mil_tune process can hold this directory now
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+from mil_tune.errors import ConfigError
+from mil_tune.reaper import ray_dir
+
+_HELD: set[Path] = set()  # directories this process holds: a nested hold of the same one is no conflict
+
+
+def lock_file(path: Path) -> Path:
+    temp = ray_dir(path)
+    return temp.with_name(f"{temp.name}.lock")
+
+
+@contextlib.contextmanager
+def exclusive(path: Path, what: str = "--output") -> Iterator[None]:
+    """Hold `path` for this process, or say in one line which process holds it."""
+    path = Path(path).resolve()
+    if path in _HELD:
+        yield
+        return
+    fd = os.open(lock_file(path), os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 16, 0).decode(errors="replace").strip() or "unknown"
+            raise ConfigError(f"{what} {path} is in use by another mil_tune process (pid {holder}); let it "
+                              "finish or stop it, then run again") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        _HELD.add(path)
+        try:
+            yield
+        finally:
+            _HELD.discard(path)
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
+
+
+__all__ = ["exclusive", "lock_file"]

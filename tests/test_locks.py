@@ -1,0 +1,71 @@
+"""One mil_tune process per output directory: a second one is refused in one line, never left to reap the
+first one's Ray."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mil_tune.errors import ConfigError
+from mil_tune.locks import exclusive
+
+ROOT = Path(__file__).resolve().parents[1]
+HOLD = "import sys; from pathlib import Path; from mil_tune.locks import exclusive\n" \
+       "with exclusive(Path(sys.argv[1])):\n    print('held', flush=True); sys.stdin.read()"
+
+
+@pytest.fixture
+def holder(tmp_path):
+    """Another process holding tmp_path/out until its stdin closes."""
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(tmp_path / "out")], cwd=ROOT, text=True,
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "held"
+    yield proc
+    if proc.poll() is None:
+        proc.communicate("", timeout=30)
+
+
+def test_a_directory_another_process_holds_is_refused_with_its_pid(holder, tmp_path):
+    with pytest.raises(ConfigError, match=rf"--output {tmp_path / 'out'} is in use by another mil_tune process "
+                                          rf"\(pid {holder.pid}\)"), exclusive(tmp_path / "out"):
+        pass
+
+
+def test_the_lock_goes_with_the_process_that_held_it(holder, tmp_path):
+    holder.communicate("", timeout=30)
+    with exclusive(tmp_path / "out"):
+        pass
+
+
+def test_a_killed_holder_leaves_no_lock(holder, tmp_path):
+    holder.kill()
+    holder.wait(timeout=30)
+    with exclusive(tmp_path / "out"):
+        pass
+
+
+def test_another_directory_and_a_nested_hold_are_no_conflict(holder, tmp_path):
+    with exclusive(tmp_path / "other"), exclusive(tmp_path / "other"):
+        pass
+
+
+def test_a_search_in_a_held_directory_is_one_line_exit_2_and_writes_nothing(holder, tmp_path, capsys):
+    from mil_tune.run import main
+
+    assert main(["--task", "toy", "--output", str(tmp_path / "out"), "--cache", str(tmp_path / "cache")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"pid {holder.pid}" in err[0], err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+def test_a_comparison_in_a_held_directory_is_refused(holder, tmp_path, capsys):
+    from mil_tune.compare import main
+
+    code = main(["--task", "toy", "--seeds", "1", "--output", str(tmp_path / "out"), "--cache",
+                 str(tmp_path / "cache")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "is in use by another mil_tune process" in err[0], err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
