@@ -40,6 +40,8 @@ def check_sqlite_store(uri: str, where: str, must_exist: bool = True) -> None:
     db = sqlite_file(uri)
     if db is None or (not must_exist and not db.exists()):
         return
+    if db.is_dir():
+        raise ConfigError(f"{where}: its MLflow store {db} is a folder, not a database file")
     if not db.is_file():
         raise ConfigError(f"{where}: its MLflow store {db} does not exist")
     with open(db, "rb") as f:
@@ -164,10 +166,14 @@ def check_tracking(uri: str | None) -> None:
             raise ConfigError(f"tracking.uri {uri!r}: {e}") from None
         return
     if scheme == "sqlite":
-        folder = (sqlite_file(uri) or Path(uri)).parent
-        if not folder.is_dir():  # MLflow would create it, so a typo makes folders
-            raise ConfigError(f"tracking.uri {uri}: the folder {folder} does not exist")
-        check_output(folder, "tracking.uri's folder")  # MLflow writes its database there
+        db = sqlite_file(uri)
+        if db is None or not db.name or db.name == ":memory:":  # an in-memory store vanishes with the process
+            raise ConfigError(f"tracking.uri {uri!r}: name a database file, sqlite:///<path>.db")
+        if not db.parent.is_dir():  # MLflow would create it, so a typo makes folders
+            raise ConfigError(f"tracking.uri {uri}: the folder {db.parent} does not exist")
+        check_output(db.parent, "tracking.uri's folder")  # MLflow writes its database there
+        if db.exists() and (not db.is_file() or db.stat().st_size):  # an empty file MLflow fills as a new store
+            check_sqlite_store(uri, "tracking.uri")
         return
     if scheme in ("databricks", "databricks-uc"):
         return

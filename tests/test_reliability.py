@@ -75,6 +75,10 @@ BAD = [  # (argv or a data case, what the one line says)
     (["--task", "toy", "--tracking-uri", "http://127.0.0.1:1"], "no MLflow server answers"),
     (["--task", "toy", "--tracking-uri", "sqlite:////nonexistent/dir/x.db"], "the folder /nonexistent/dir does not"),
     (["--task", "toy", "--tracking-uri", "sqlite:////proc/x.db"], "tracking.uri's folder /proc: /proc is not writable"),
+    (["--task", "toy", "--tracking-uri", "sqlite:///"], "tracking.uri 'sqlite:///': name a database file"),
+    (["--task", "toy", "--tracking-uri", "sqlite:///:memory:"], "name a database file, sqlite:///<path>.db"),
+    ("db_folder", "mlflow.db is a folder, not a database file"),
+    ("damaged_db", "mlflow.db is not a SQLite database (damaged?)"),
     (["--task", "toy", "--tracking-uri", "http://127.0.0.1:abc"], "not a URL (Port could not be cast"),
     (["--task", "toy", "--tracking-uri", "http://[::1"], "not a URL (Invalid IPv6 URL)"),
     (["--task", "toy", "--address", "127.0.0.1:99999"], "port 99999 is not 1-65535"),
@@ -125,6 +129,12 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, message, tmp_path
         (tmp_path / "f").write_text("a file")
         out = tmp_path / "f" if case == "output_file" else tmp_path / "f" / "run"
         argv = ["--task", "toy", "--output", str(out), "--cache", str(tmp_path / "cache")]
+    elif case in ("damaged_db", "db_folder"):
+        if case == "db_folder":
+            (tmp_path / "mlflow.db").mkdir()
+        else:
+            (tmp_path / "mlflow.db").write_bytes(b"\x00not sqlite" * 300)
+        argv = ["--task", "toy", "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}", *argv]
     elif case == "store_file":
         (tmp_path / "f").write_text("a file")
         argv = ["--task", "toy", "--set", f"store.path={tmp_path / 'f'}", *argv]

@@ -272,6 +272,26 @@ def test_resume_in_process_keeps_decisions(ray_session, cache_dir, tmp_path, toy
     assert {t["attempt"] for t in s["trial_table"][3:]} == {state["attempt"] + 1}
 
 
+@pytest.mark.parametrize("store", ["garbage", "empty", "another"])
+def test_resume_with_its_mlflow_store_damaged_or_replaced_is_one_line_before_ray(store, toy_search, tmp_path,
+                                                                                  capsys):
+    out = tmp_path / "copy"
+    shutil.copytree(toy_search["output"], out, ignore=shutil.ignore_patterns("summary.json", "mlartifacts"))
+    state = json.loads((out / "run.json").read_text())
+    (out / "run.json").write_text(json.dumps({**state, "status": "interrupted"}))
+    if store == "another":  # a store MLflow made, without this search's runs
+        (out / "mlflow.db").unlink()
+        MlflowClient(f"sqlite:///{out / 'mlflow.db'}").search_experiments()
+    else:
+        (out / "mlflow.db").write_bytes(b"" if store == "empty" else b"\x00garbage" * 200)
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    assert main(["--resume", "--output", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"mil_tune: error: --resume {out}: its MLflow store "), err
+    assert ("no longer holds the search's run" if store == "another" else "is not a SQLite database") in err[0]
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before  # no attempt begun, nothing written
+
+
 def test_ui_serves_the_search_on_loopback(toy_search):
     """`python -m mil_tune.ui RUN_DIR`: a real MLflow server on 127.0.0.1; the link's run is served."""
     import re

@@ -29,7 +29,7 @@ from mil_tune.pipeline import tuner
 from mil_tune.pipeline.prepare import Prepared, prepare
 from mil_tune.pipeline.records import TrialRecords
 from mil_tune.pipeline.rundir import RunDir, RunOptions, locate_run
-from mil_tune.pipeline.tracking import SearchTracking, open_tracking
+from mil_tune.pipeline.tracking import SearchTracking, check_resumable_store, open_tracking
 from mil_tune.scores import as_loss, fmt_loss
 from searchers import SearchPlan, build_searcher, list_plan
 
@@ -159,6 +159,8 @@ def _opened(exp: Experiment, opts: RunOptions, run: RunDir, started: float,
             nested_in: str | None) -> Iterator[SearchSession]:
     """The phases before the Tuner, in a run directory this process holds."""
     preflight(exp, run.path, opts.cache_dir)
+    if run.resume:
+        check_resumable_store(exp, run)
     marks = [time.perf_counter()]
 
     def lap() -> float:  # seconds since the last lap

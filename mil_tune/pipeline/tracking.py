@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from mil_tune.config import to_plain
+from mil_tune.errors import ConfigError
 from mil_tune.pipeline.prepare import Prepared
 from mil_tune.pipeline.rundir import EXPERIMENT_FILE, RunDir
 from mil_tune.tracking import (
@@ -105,6 +106,28 @@ def _new_parent(client: BufferedClient, prepared: Prepared, exp_id: str, nested_
                          params=params)
     client.log_artifact(parent, str(run.path / EXPERIMENT_FILE))
     return parent
+
+
+def check_resumable_store(exp: Any, run: RunDir) -> None:
+    """Before Ray starts: a resumed search's SQLite store is a database that still holds its parent run (a
+    file emptied or replaced since would fail the search after its first trainings). A server is checked
+    as the search opens: it may be away for a while, and the client buffers."""
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    from mil_tune.checks import check_sqlite_store, sqlite_file
+
+    parent = (run.state.get("mlflow") or {}).get("parent_run_id")
+    uri = exp.tracking.uri or default_tracking_uri(run.path)
+    db = sqlite_file(uri)
+    if not parent or db is None:
+        return
+    check_sqlite_store(uri, f"--resume {run.path}")  # an emptied file is no database either
+    try:
+        MlflowClient(uri).get_run(parent)
+    except MlflowException:
+        raise ConfigError(f"--resume {run.path}: its MLflow store {db} no longer holds the search's run {parent} "
+                          "(replaced?); put the store back to resume") from None
 
 
 def open_tracking(prepared: Prepared, run: RunDir, cache: Path, nested_in: str | None = None) -> SearchTracking:
