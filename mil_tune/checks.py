@@ -58,8 +58,25 @@ RAY_CONNECT_ENV = {"RAY_py_gcs_connect_timeout_s": "5", "RAY_gcs_rpc_server_conn
                    "RAY_CLIENT_MAX_CONNECTION_TIMEOUT_S": "4"}
 
 
+NAME_MAX = 255  # bytes in one file name (Linux, macOS): every call on a longer one is an OSError
+
+
+def overlong_name(path: str | Path) -> str | None:
+    """The first name in `path` longer than the file system takes, cut for a message; None if all fit."""
+    for name in Path(path).parts:
+        if len(os.fsencode(name)) > NAME_MAX:
+            return f"{name[:24]}...{name[-8:]} ({len(os.fsencode(name))} bytes)"
+    return None
+
+
+def check_path_fits(path: str | Path, what: str) -> None:
+    if (name := overlong_name(path)) is not None:
+        raise ConfigError(f"{what}: the name {name} is longer than the {NAME_MAX} bytes a file name may have")
+
+
 def check_output(path: Path, what: str = "--output") -> None:
     """The directory `what` names can be created (or is a directory) and written."""
+    check_path_fits(path, what)
     if path.exists() and not path.is_dir():
         raise ConfigError(f"{what} {path} is a file, not a directory")
     ancestor = path
@@ -167,6 +184,7 @@ def check_tracking(uri: str | None) -> None:
         return
     if scheme == "sqlite":
         db = sqlite_file(uri)
+        check_path_fits(db or uri, "tracking.uri")
         if db is None or not db.name or db.name == ":memory:":  # an in-memory store vanishes with the process
             raise ConfigError(f"tracking.uri {uri!r}: name a database file, sqlite:///<path>.db")
         if not db.parent.is_dir():  # MLflow would create it, so a typo makes folders
@@ -308,6 +326,6 @@ def _check_fits(kind: str, field: str, wanted: float, cluster: dict[str, float],
                           f"(on an autoscaling cluster, start {node} first)")
 
 
-__all__ = ["RAY_CONNECT_ENV", "check_address", "check_cpus", "check_gpus", "check_folder", "check_local_cpus",
-           "check_local_gpus", "check_output", "check_sqlite_store", "check_tracking", "is_loopback", "preflight",
-           "ray_environment"]
+__all__ = ["NAME_MAX", "RAY_CONNECT_ENV", "check_address", "check_cpus", "check_folder", "check_gpus",
+           "check_local_cpus", "check_local_gpus", "check_output", "check_path_fits", "check_sqlite_store",
+           "check_tracking", "is_loopback", "overlong_name", "preflight", "ray_environment"]

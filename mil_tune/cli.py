@@ -26,6 +26,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+from mil_tune.checks import NAME_MAX, overlong_name
 from mil_tune.errors import MilTuneError
 
 # command -> (the module whose main(argv) runs it, what it does)
@@ -132,6 +133,8 @@ def a_path(text: str) -> str:
     default directory, so it is refused."""
     if not text.strip():
         raise argparse.ArgumentTypeError("is empty: give a directory")
+    if (name := overlong_name(text)) is not None:
+        raise argparse.ArgumentTypeError(f"the name {name} is longer than the {NAME_MAX} bytes a file name may have")
     return text
 
 

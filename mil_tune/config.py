@@ -33,6 +33,7 @@ from typing import Annotated, Any, Literal, Union
 import yaml
 from pydantic import AfterValidator, TypeAdapter, ValidationError, model_validator
 
+from mil_tune.checks import check_path_fits
 from mil_tune.data import Hdf5Source, Kind, LeRobotSource, SplitSource
 from mil_tune.errors import ConfigError
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, Seed, spec, to_plain
@@ -494,11 +495,14 @@ def _check_data_paths(exp: Experiment, source: str) -> None:
         if isinstance(value, str) or value.file is not None:
             file = value if isinstance(value, str) else value.file
             where = f"data.{split}" if isinstance(value, str) else f"data.{split}.file"
+            check_path_fits(str(file), f"{source}: {where}")
             if Path(str(file)).is_dir():
                 raise ConfigError(f"{source}: {where}: {file} is a folder, not an HDF5 file")
             if not Path(str(file)).is_file():
                 raise ConfigError(f"{source}: {where}: file not found: {file}")
-        elif not (Path(str(value.lerobot)) / "meta" / "info.json").is_file():
+            continue
+        check_path_fits(str(value.lerobot), f"{source}: data.{split}.lerobot")
+        if not (Path(str(value.lerobot)) / "meta" / "info.json").is_file():
             raise ConfigError(f"{source}: data.{split}.lerobot: not a LeRobot dataset (no meta/info.json): "
                               f"{value.lerobot}")
 

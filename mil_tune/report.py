@@ -33,7 +33,7 @@ def read_json(path: Path, what: str) -> dict[str, Any]:
         data = json.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"{path.parent} holds no {path.name}: it is not {what}'s directory") from None
-    except (OSError, UnicodeDecodeError, ValueError) as e:
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as e:
         raise ConfigError(f"{path} is not valid JSON ({' '.join(str(e).split())[:120]})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path} is not {what}")

@@ -134,7 +134,7 @@ class PolicyStore:
                     raise ValueError(f"{name} does not match its checksum")
                 (into / name).write_bytes(data)
             return Stored(into, dict(manifest["fit"]))
-        except (OSError, ValueError, KeyError, TypeError) as e:
+        except (OSError, ValueError, KeyError, TypeError, RecursionError) as e:
             self.discard(key, str(e))
             return None
 
@@ -183,7 +183,7 @@ class PolicyStore:
             if not isinstance(result, dict) or not isinstance(result.get("episodes"), int):
                 raise ValueError("not a test result")
             return result
-        except (OSError, ValueError) as e:
+        except (OSError, ValueError, RecursionError) as e:
             print(f"mil_tune: training store: test result {key} is corrupt ({e}); removing it and testing again",
                   file=sys.stderr, flush=True)
             self.fs.delete_file(path)

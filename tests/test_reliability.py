@@ -79,6 +79,9 @@ BAD = [  # (argv or a data case, what the one line says)
     (["--task", "toy", "--tracking-uri", "sqlite:///:memory:"], "name a database file, sqlite:///<path>.db"),
     ("db_folder", "mlflow.db is a folder, not a database file"),
     ("damaged_db", "mlflow.db is not a SQLite database (damaged?)"),
+    ("long_output", "argument --output: the name aaaaaaaaaaaaaaaaaaaaaaaa...aaaaaaaa (300 bytes) is longer than"),
+    ("long_data", "x.yaml: data.train: the name aaaaaaaaaaaaaaaaaaaaaaaa...aaa.hdf5 (305 bytes) is longer than"),
+    (["--task", "toy", "--set", "store.path=/tmp/" + "b" * 256], "store.path: the name bbbbbbbbbbbbbbbbbbbbbbbb"),
     (["--task", "toy", "--tracking-uri", "http://127.0.0.1:abc"], "not a URL (Port could not be cast"),
     (["--task", "toy", "--tracking-uri", "http://[::1"], "not a URL (Invalid IPv6 URL)"),
     (["--task", "toy", "--address", "127.0.0.1:99999"], "port 99999 is not 1-65535"),
@@ -129,6 +132,12 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, message, tmp_path
         (tmp_path / "f").write_text("a file")
         out = tmp_path / "f" if case == "output_file" else tmp_path / "f" / "run"
         argv = ["--task", "toy", "--output", str(out), "--cache", str(tmp_path / "cache")]
+    elif case == "long_output":
+        out = tmp_path / ("a" * 300)
+        argv = ["--task", "toy", "--output", str(out), "--cache", str(tmp_path / "cache")]
+    elif case == "long_data":
+        (tmp_path / "x.yaml").write_text(f"data: {{train: {'a' * 300}.hdf5, val: v.hdf5}}\nmodalities: {{a: [x]}}\n")
+        argv = ["--config", str(tmp_path / "x.yaml"), *argv]
     elif case in ("damaged_db", "db_folder"):
         if case == "db_folder":
             (tmp_path / "mlflow.db").mkdir()
@@ -141,11 +150,16 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, message, tmp_path
     else:
         argv = ["--config", str(_own_data(tmp_path, case)), *argv]
     start = time.time()
-    code = main(argv)
+    try:
+        code = main(argv)
+    except SystemExit as e:  # a flag's own check, argparse's: one line and exit 2 too
+        code = e.code
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and message in err, err
     assert time.time() - start < 30
-    if case != "output_file":
+    if case == "long_output":  # a name the file system refuses: no call on it answers, so look at its folder
+        assert not any(tmp_path.iterdir()), "nothing is written for bad input"
+    elif case != "output_file":
         assert not out.exists(), "nothing is written for bad input"
 
 

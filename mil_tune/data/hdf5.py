@@ -209,7 +209,7 @@ def _env_args(attrs: Mapping[str, Any]) -> dict[str, Any] | None:
     raw = attrs.get("env_args")
     try:
         parsed = json.loads(raw) if isinstance(raw, (str, bytes)) else None
-    except ValueError:
+    except (ValueError, RecursionError):
         return None
     return parsed if isinstance(parsed, dict) else None
 

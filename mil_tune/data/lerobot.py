@@ -29,6 +29,7 @@ import io
 import json
 import math
 import re
+import string
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from mil_tune.checks import NAME_MAX, overlong_name
 from mil_tune.data.spec import LeRobotSource
 from mil_tune.data.split import Split
 from mil_tune.errors import DataError
@@ -115,11 +117,16 @@ class _Meta:
         return 0.0 if self.per_episode_files else float(row[f"videos/{feature}/from_timestamp"])
 
     def _path(self, template: Any, **fields: Any) -> Path:
+        info = self.root / "meta" / "info.json"
         try:
-            return self.root / str(template).format(**fields)
+            path = self.root / str(template).format(**fields)
         except (KeyError, IndexError, ValueError) as e:
-            raise DataError(f"{self.root / 'meta' / 'info.json'}: path template {template!r} does not fill from "
-                            f"{', '.join(fields)} ({type(e).__name__}: {e})") from None
+            raise DataError(f"{info}: path template {template!r} does not fill from {', '.join(fields)} "
+                            f"({type(e).__name__}: {e})") from None
+        if (name := overlong_name(path)) is not None:
+            raise DataError(f"{info}: path template {str(template)[:40]!r}... makes the name {name}, longer than "
+                            f"a file name may be ({NAME_MAX} bytes)")
+        return path
 
     def _episode_place(self, row: dict[str, Any]) -> dict[str, int]:
         index = int(row["episode_index"])
@@ -139,8 +146,8 @@ def _read_info(name: str, root: Path) -> dict[str, Any]:
         info = json.loads(path.read_text())
     except OSError:
         raise DataError(f"{name} split: {root} is not a LeRobot dataset (no meta/info.json)") from None
-    except ValueError as e:
-        raise DataError(f"{name} split: {path} is not valid JSON ({e})") from None
+    except (ValueError, RecursionError) as e:  # RecursionError: nested deeper than the parser goes
+        raise DataError(f"{name} split: {path} is not valid JSON ({_json_error(e)})") from None
     if not isinstance(info, dict) or not isinstance(info.get("features"), dict):
         raise DataError(f"{name} split: {path} has no 'features' mapping")
     for feature, spec in info["features"].items():
@@ -178,6 +185,8 @@ def _check_info_fields(name: str, path: Path, info: dict[str, Any]) -> None:
         template = info.get(key)
         if template is not None and not isinstance(template, str):
             raise DataError(f"{name} split: {path}: {key!r} must be a path template (a string), not {template!r}")
+        if template is not None:
+            _check_template(path, key, template)
 
 
 INTEGER, NUMBER, NUMERIC = "integer", "number", "numeric"  # what a parquet column holds (see _parquet)
@@ -189,6 +198,23 @@ def _first_line(e: BaseException) -> str:
     """An exception's message, cut to its first line (pyarrow's messages may paste a whole schema)."""
     lines = str(e).strip().splitlines()
     return f"{type(e).__name__}: {lines[0]}" if lines else type(e).__name__
+
+
+def _json_error(e: BaseException) -> str:
+    return "nested too deeply to read" if isinstance(e, RecursionError) else str(e)
+
+
+def _check_template(path: Path, key: str, template: str) -> None:
+    """A path template fills plain named fields (`{episode_index:06d}`): no attribute or item lookups, and no
+    width that would build a gigabyte of padding."""
+    try:
+        fields = [(f, spec, conv) for _, f, spec, conv in string.Formatter().parse(template) if f is not None]
+    except ValueError as e:
+        raise DataError(f"{path}: {key!r} {template!r} is not a path template ({e})") from None
+    for field, spec, conversion in fields:
+        if not field.isidentifier() or conversion or any(int(n) > 64 for n in re.findall(r"\d+", spec or "")):
+            raise DataError(f"{path}: {key!r} {template!r}: each field must be a plain name with an integer "
+                            "format, such as {episode_index:06d}")
 
 
 def _present(what: str, path: Path) -> None:
@@ -289,8 +315,8 @@ def _read_episodes_jsonl(name: str, root: Path) -> dict[int, dict[str, Any]]:
         where = f"{path} line {number}"
         try:
             row = json.loads(line)
-        except ValueError as e:
-            raise DataError(f"{name} split: {where} is not an episode's row (not JSON: {e})") from None
+        except (ValueError, RecursionError) as e:
+            raise DataError(f"{name} split: {where} is not an episode's row (not JSON: {_json_error(e)})") from None
         if not isinstance(row, dict):
             raise DataError(f"{name} split: {where} is not an episode's row (a JSON object with its episode_index "
                             "and length)")

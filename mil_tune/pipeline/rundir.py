@@ -114,7 +114,7 @@ def _trial_row(path: Path, n: int, line: str) -> dict[str, Any]:
     fix = "each line is one finished trial: delete this one to train that trial again"
     try:
         row = json.loads(line)
-    except ValueError:
+    except (ValueError, RecursionError):
         raise ConfigError(f"{path}, line {n}: not JSON (truncated?); {fix}") from None
     if not isinstance(row, dict):
         raise ConfigError(f"{path}, line {n}: not a trial record; {fix}")
@@ -123,6 +123,9 @@ def _trial_row(path: Path, n: int, line: str) -> dict[str, Any]:
             raise ConfigError(f"{path}, line {n}: no {kind.__name__} {key!r}; {fix}")
     if not row["mask"] or set(row["mask"]) - {"0", "1"} or "val_loss" not in row:
         raise ConfigError(f"{path}, line {n}: not a trial record (mask {row['mask']!r}); {fix}")
+    loss = row["val_loss"]
+    if loss is not None and (not isinstance(loss, (int, float)) or isinstance(loss, bool)):
+        raise ConfigError(f"{path}, line {n}: val_loss {str(loss)[:40]!r} is not a number; {fix}")
     return row
 
 
