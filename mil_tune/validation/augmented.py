@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, ClassVar, Literal
 
 import numpy as np
 
+from mil_tune.errors import DataError
 from mil_tune.validation.base import ScoringInputs
 from mil_tune.validation.dynamics import DynamicsLoss, forward_model_of
 
@@ -105,6 +106,24 @@ def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: 
     return float(np.mean(terms))
 
 
+def check_references(val: Split, model: ForwardModel) -> None:
+    """Before any training: some start of the val split has both a successful and a failed trajectory. Each
+    start's term compares a rollout with both, so without one every trial would fail on its loss."""
+    import torch
+
+    from mil_tune.validation.rollouts import padded_rows
+
+    rows, _ = padded_rows(val)
+    starts = torch.as_tensor(np.concatenate([val.obs[k] for k in model.state_keys], -1)[rows[:, :1]],
+                             dtype=torch.float32)
+    assert val.success is not None  # the data's checks asked for labels (`needs_labels`)
+    if not any(len({int(val.success[d]) for d in members}) == 2
+               for members in start_groups(starts, model.key_scale.cpu())):
+        raise DataError(f"validation loss 'dynamics_aug': no start of the val split ({val.path}) has both a "
+                        "successful and a failed trajectory, which each of its terms compares a rollout with (a "
+                        "task makes such replays with its val_augment option)")
+
+
 @dataclass(frozen=True)
 class AugmentedScorer:
     val: Split
@@ -132,7 +151,10 @@ class AugmentedLoss(DynamicsLoss):
     aug_distance: Distance = "state"
 
     def build(self, inputs: ScoringInputs) -> AugmentedScorer:  # type: ignore[override]
-        return AugmentedScorer(inputs.val, forward_model_of(inputs), self)
+        model = forward_model_of(inputs)
+        check_references(inputs.val, model)
+        return AugmentedScorer(inputs.val, model, self)
 
 
-__all__ = ["AugmentedLoss", "AugmentedScorer", "asinh_of_exp_difference", "augmented_loss", "start_groups"]
+__all__ = ["AugmentedLoss", "AugmentedScorer", "asinh_of_exp_difference", "augmented_loss", "check_references",
+           "start_groups"]

@@ -67,6 +67,19 @@ def test_augmented_loss_needs_success_labels(tmp_path):
         dataset_of(path)
 
 
+def test_without_a_start_that_both_succeeded_and_failed_the_loss_is_refused_before_training(augmented):
+    """Each of MIL-aug's terms compares a rollout with a successful and a failed trajectory from its start:
+    with none, every trial would fail on it, so the loss is refused as it is built."""
+    from mil_tune.validation import ScoringInputs
+    from mil_tune.validation.augmented import AugmentedLoss, check_references
+
+    ds, model = augmented
+    check_references(ds.val, model)  # toy's noisy replays: failures beside successes, from the same starts
+    only_successes = dataclasses.replace(ds.val, success=np.ones_like(ds.val.success))
+    with pytest.raises(DataError, match="no start of the val split .* has both a successful and a failed"):
+        AugmentedLoss().build(ScoringInputs(only_successes, model, None))
+
+
 class Scripted(torch.nn.Module):
     """A forward model that ignores the policy: the rollout is whatever `path(t)` says."""
 
