@@ -289,7 +289,8 @@ def _check_compare(c: CompareSpec) -> None:
         raise ValueError("compare.methods and compare.searchers are both empty: nothing to compare")
     last = c.first_seed + c.seeds - 1
     if last >= 2 ** 32:
-        raise ValueError(f"compare: seeds {c.first_seed}..{last} go past the largest seed, 2^32 - 1")
+        raise ValueError(f"compare.first_seed {c.first_seed} and compare.seeds {c.seeds}: seeds {c.first_seed}.."
+                         f"{last} go past the largest seed, 2^32 - 1")
 
 
 def _check_search(s: SearchSpec) -> None:

@@ -37,7 +37,10 @@ def find_run(path: str | None) -> Path:
         return run
     runs = [p.parent for f in ("run.json", "campaign.json", "compare.json") for p in Path("runs").glob(f"*/{f}")]
     if not runs:
-        raise ConfigError("no run directory under runs/; pass one: python -m mil_tune.ui RUN_DIR")
+        from mil_tune.cli import invoked_as
+
+        command = invoked_as() or "python -m mil_tune.ui"
+        raise ConfigError(f"no run directory under runs/; pass one: {command} RUN_DIR")
     return max(runs, key=lambda p: p.stat().st_mtime).resolve()
 
 

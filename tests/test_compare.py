@@ -260,7 +260,8 @@ def test_compare_refuses_a_missing_gpu_before_ray_starts(capsys, tmp_path):
 def test_compare_seeds_past_the_largest_seed_are_refused(capsys, tmp_path):
     argv = ["--task", "toy", "--first-seed", "4294967295", "--seeds", "2", "--output", str(tmp_path / "o")]
     assert main(argv) == 2
-    assert "compare: seeds 4294967295..4294967296 go past the largest seed, 2^32 - 1" in capsys.readouterr().err
+    assert ("mil_tune: error: command line: compare.first_seed 4294967295 and compare.seeds 2: seeds "
+            "4294967295..4294967296 go past the largest seed, 2^32 - 1") in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 

@@ -166,23 +166,32 @@ class _Parts:
     has_next: bool = True
 
 
+def _numeric(node: Any, where: str) -> h5py.Dataset:
+    """An array of numbers (or booleans): strings or compound records are no observation or action."""
+    if not isinstance(node, h5py.Dataset):
+        raise DataError(f"{where} is a group, not an array")
+    if node.dtype.kind not in "biuf":
+        raise DataError(f"{where} holds {node.dtype} values, not numbers")
+    return node
+
+
 def _read_demo(where: str, g: h5py.Group, parts: _Parts) -> None:
     """Append one demo's arrays to `parts`, each obs and per-step field checked against its actions."""
     if "actions" not in g:
         raise DataError(f"{where} has no 'actions'")
-    a = np.asarray(g["actions"], dtype=np.float32)
+    a = np.asarray(_numeric(g["actions"], f"{where}/actions"), dtype=np.float32)
     if a.ndim != 2 or len(a) == 0:
         raise DataError(f"{where}/actions has shape {a.shape}, expected (T>0, A)")
     for k, out in parts.obs.items():
         if "obs" not in g or k not in g["obs"]:
             raise DataError(f"{where} lacks obs key {k!r}")
-        v = np.asarray(g["obs"][k])
+        v = np.asarray(_numeric(g["obs"][k], f"{where}/obs/{k}"))
         if len(v) != len(a):
             raise DataError(f"{where}/obs/{k} has {len(v)} steps but actions has {len(a)}")
         out.append(v)
     for k, out in parts.next_obs.items():
         if "next_obs" in g and k in g["next_obs"]:
-            nxt = np.asarray(g["next_obs"][k])
+            nxt = np.asarray(_numeric(g["next_obs"][k], f"{where}/next_obs/{k}"))
             if len(nxt) != len(a):
                 raise DataError(f"{where}/next_obs/{k} has {len(nxt)} steps but actions has {len(a)}")
             out.append(nxt)

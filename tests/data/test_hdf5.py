@@ -61,6 +61,9 @@ def test_write_is_atomic_no_temp_left(tmp_path):
     ("missing_file", "file not found"),
     ("split_shapes", "has shape (4,) in the val split but (3,) in the train split"),
     ("length", "has 5 steps but actions has 6"),
+    ("string_actions", "val split: {val}: demo_0/actions holds |S3 values, not numbers"),
+    ("string_obs", "val split: {val}: demo_1/obs/gripper holds |S3 values, not numbers"),
+    ("obs_group", "val split: {val}: demo_0/obs/eef_pos is a group, not an array"),
 ])
 def test_bad_data_is_one_clear_error(tmp_path, case, message):
     path = write_config(tmp_path)
@@ -90,9 +93,19 @@ def test_bad_data_is_one_clear_error(tmp_path, case, message):
         with h5py.File(val, "a") as f:
             del f["data/demo_0/obs/eef_pos"]
             f["data/demo_0/obs/eef_pos"] = np.zeros((5, 3), np.float32)
+    elif case in ("string_actions", "string_obs", "obs_group"):
+        with h5py.File(val, "a") as f:
+            node = {"string_actions": "data/demo_0/actions", "string_obs": "data/demo_1/obs/gripper",
+                    "obs_group": "data/demo_0/obs/eef_pos"}[case]
+            length = len(f[node])
+            del f[node]
+            if case == "obs_group":
+                f.create_group(node)
+            else:
+                f[node] = np.array([[b"abc"]] * length)
     with pytest.raises(MilTuneError) as err:
         dataset_of(path)
-    assert message in str(err.value)
+    assert message.format(val=val) in str(err.value)
     assert "\n" not in str(err.value)
 
 
