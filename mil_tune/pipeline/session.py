@@ -167,12 +167,16 @@ def _opened(exp: Experiment, opts: RunOptions, run: RunDir, started: float,
         marks.append(time.perf_counter())
         return round(marks[-1] - marks[-2], 3)
 
+    joined = 0.0
+    if exp.resources.address:  # joining is the address's last check: before the data is synthesized
+        tuner.connect_ray(exp.resources, run.path)
+        joined = lap()
     prepared = prepare(exp, opts.cache_dir, progress=not opts.quiet)
     if run.resume:
         run.check_trials(prepared.names)  # before Ray starts and the attempt is counted
     timings = {"data_s": lap()}
-    tuner.connect_ray(prepared.experiment.resources, run.path)
-    timings["ray_start_s"] = lap()
+    tuner.connect_ray(prepared.experiment.resources, run.path)  # a local Ray starts only now
+    timings["ray_start_s"] = round(joined + lap(), 3)
     run.create(prepared.experiment, opts.cache_dir)
     tracking = open_tracking(prepared, run, opts.cache_dir, nested_in)
     run.mark("running", mlflow=tracking.info)

@@ -77,7 +77,7 @@ def connect_ray(resources: ResourcesSpec, key: Path) -> dict[str, float]:
             with _native_stderr_held() as held, sigterm_kept():
                 try:
                     ray.init(address=resources.address, runtime_env=_project_code(), **common)
-                except (ConnectionError, TimeoutError, ValueError) as e:
+                except (ConnectionError, TimeoutError, ValueError, RuntimeError) as e:  # Runtime: a version mismatch
                     held.drop = True  # Ray's C++ retry warnings: the one line below says what they say
                     raise ConfigError(f"resources.address {resources.address}: cannot join the Ray cluster "
                                       f"({' '.join(str(e).split())[:200]})") from None

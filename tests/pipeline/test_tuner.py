@@ -238,6 +238,19 @@ def test_connect_ray_cannot_join_is_one_line_and_drops_rays_noise(monkeypatch, t
     assert "retrying GCS" not in capfd.readouterr().err
 
 
+def test_a_cluster_of_another_ray_or_python_version_is_one_line(monkeypatch, tmp_path):
+    def init(**kwargs):  # what Ray raises for a head of another version
+        raise RuntimeError("Version mismatch: The cluster was started with:\n    Ray: 2.40.0\n    Python: 3.10.12\n"
+                           "This process on node 10.0.0.7 was started with:\n    Ray: 2.52.1\n    Python: 3.11.9\n")
+
+    _not_running(monkeypatch, init)
+    with pytest.raises(ConfigError) as e:
+        connect_ray(ResourcesSpec(address="10.0.0.5:6379"), tmp_path)
+    assert str(e.value).startswith("resources.address 10.0.0.5:6379: cannot join the Ray cluster (Version mismatch: "
+                                   "The cluster was started with: Ray: 2.40.0 Python: 3.10.12 This process")
+    assert "\n" not in str(e.value)
+
+
 def test_native_stderr_held_writes_what_it_held_unless_dropped(capfd):
     with tuner._native_stderr_held():
         os.write(2, b"kept line\n")
