@@ -26,7 +26,6 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from mil_tune.checks import NAME_MAX, overlong_name
 from mil_tune.errors import MilTuneError
 
 # command -> (the module whose main(argv) runs it, what it does)
@@ -50,6 +49,27 @@ def _sigterm_as_ctrl_c(signum: int, frame: Any) -> None:
     # Ray's own processes may be gone already and a graceful stop would wait for them.
     _terminated.append(signum)
     raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def signals_held() -> Iterator[None]:
+    """Ctrl-C and SIGTERM wait for the block to end, then act as they would have. Around a write to a local
+    SQLite store (milliseconds): a KeyboardInterrupt inside its transaction would leave the file locked to
+    every later write of this process, the closing of the search's runs included."""
+    if threading.current_thread() is not threading.main_thread():  # signals reach the main thread only
+        yield
+        return
+    caught: list[int] = []
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in before:
+        signal.signal(s, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        for s, handler in before.items():
+            signal.signal(s, handler)
+        if caught:
+            signal.raise_signal(caught[0])  # to the handler it was meant for, now
 
 
 @contextlib.contextmanager
@@ -133,6 +153,8 @@ def a_path(text: str) -> str:
     default directory, so it is refused."""
     if not text.strip():
         raise argparse.ArgumentTypeError("is empty: give a directory")
+    from mil_tune.checks import NAME_MAX, overlong_name  # here: the dispatcher imports no module it need not
+
     if (name := overlong_name(text)) is not None:
         raise argparse.ArgumentTypeError(f"the name {name} is longer than the {NAME_MAX} bytes a file name may have")
     return text

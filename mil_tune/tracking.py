@@ -9,6 +9,7 @@ and a resumed search first ends (KILLED) the children its interrupted attempt le
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -57,6 +58,7 @@ class BufferedClient:
             os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "5")
         os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
         self.raw = MlflowClient(uri)
+        self.local = sqlite_file(uri) is not None  # a file this process writes: no signal may cut a write short
         self.retry_every_s = retry_every_s
         self.queue: deque[tuple[str, tuple, dict]] = deque()
         self.ids: dict[str, str] = {}  # placeholder -> the server's run id
@@ -91,9 +93,12 @@ class BufferedClient:
         self.pump()
 
     def _send(self, method: str, args: tuple, kw: dict) -> None:
+        from mil_tune.cli import signals_held
+
         t0 = time.perf_counter()
         try:
-            self._send_now(method, args, kw)
+            with signals_held() if self.local else contextlib.nullcontext():
+                self._send_now(method, args, kw)
         finally:
             self.write_s += time.perf_counter() - t0
 

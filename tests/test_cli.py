@@ -215,3 +215,30 @@ def test_an_error_of_mil_tune_itself_is_not_taken_for_ray_s():
 
     with pytest.raises(ZeroDivisionError):
         cli.guarded(body)
+
+
+def test_a_signal_inside_a_held_block_acts_once_the_block_ends():
+    """`signals_held` (around a local MLflow store's writes): Ctrl-C or SIGTERM never lands inside the block,
+    and is not lost either."""
+    import signal
+
+    got: list[str] = []
+    before = signal.signal(signal.SIGTERM, lambda signum, frame: got.append("term"))
+    before_int = signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C as a command has it
+    try:
+        with cli.signals_held():
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(1000):  # bytecodes: where Python would run a pending handler
+                pass
+            got.append("block done")
+        assert got == ["block done", "term"]
+        with pytest.raises(KeyboardInterrupt), cli.signals_held():
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):
+                pass
+            got.append("second block done")
+        assert got[-1] == "second block done"
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handlers are back
+    finally:
+        signal.signal(signal.SIGTERM, before)
+        signal.signal(signal.SIGINT, before_int)
