@@ -69,9 +69,15 @@ def overlong_name(path: str | Path) -> str | None:
     return None
 
 
+def overlong_problem(path: str | Path) -> str | None:
+    """What is wrong with `path`'s length, as a message's clause; None if every name fits."""
+    name = overlong_name(path)
+    return None if name is None else f"the name {name} is longer than the {NAME_MAX} bytes a file name may have"
+
+
 def check_path_fits(path: str | Path, what: str) -> None:
-    if (name := overlong_name(path)) is not None:
-        raise ConfigError(f"{what}: the name {name} is longer than the {NAME_MAX} bytes a file name may have")
+    if (problem := overlong_problem(path)) is not None:
+        raise ConfigError(f"{what}: {problem}")
 
 
 def check_output(path: Path, what: str = "--output") -> None:
@@ -328,4 +334,4 @@ def _check_fits(kind: str, field: str, wanted: float, cluster: dict[str, float],
 
 __all__ = ["NAME_MAX", "RAY_CONNECT_ENV", "check_address", "check_cpus", "check_folder", "check_gpus",
            "check_local_cpus", "check_local_gpus", "check_output", "check_path_fits", "check_sqlite_store",
-           "check_tracking", "is_loopback", "overlong_name", "preflight", "ray_environment"]
+           "check_tracking", "is_loopback", "overlong_name", "overlong_problem", "preflight", "ray_environment"]

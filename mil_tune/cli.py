@@ -153,10 +153,10 @@ def a_path(text: str) -> str:
     default directory, so it is refused."""
     if not text.strip():
         raise argparse.ArgumentTypeError("is empty: give a directory")
-    from mil_tune.checks import NAME_MAX, overlong_name  # here: the dispatcher imports no module it need not
+    from mil_tune.checks import overlong_problem  # here: the dispatcher imports no module it need not
 
-    if (name := overlong_name(text)) is not None:
-        raise argparse.ArgumentTypeError(f"the name {name} is longer than the {NAME_MAX} bytes a file name may have")
+    if (problem := overlong_problem(text)) is not None:
+        raise argparse.ArgumentTypeError(problem)
     return text
 
 

@@ -29,6 +29,7 @@ from mlflow.tracking import MlflowClient
 from ray.tune import Callback
 
 from mil_tune.checks import sqlite_file
+from mil_tune.cli import signals_held
 from mil_tune.store import file_digest
 from searchers.plan import NO_VARIANT
 
@@ -93,8 +94,6 @@ class BufferedClient:
         self.pump()
 
     def _send(self, method: str, args: tuple, kw: dict) -> None:
-        from mil_tune.cli import signals_held
-
         t0 = time.perf_counter()
         try:
             with signals_held() if self.local else contextlib.nullcontext():

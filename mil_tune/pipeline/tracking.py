@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mil_tune.config import to_plain
+from mil_tune.config import Experiment, to_plain
 from mil_tune.errors import ConfigError
 from mil_tune.pipeline.prepare import Prepared
 from mil_tune.pipeline.rundir import EXPERIMENT_FILE, RunDir
@@ -108,7 +108,7 @@ def _new_parent(client: BufferedClient, prepared: Prepared, exp_id: str, nested_
     return parent
 
 
-def check_resumable_store(exp: Any, run: RunDir) -> None:
+def check_resumable_store(exp: Experiment, run: RunDir) -> None:
     """Before Ray starts: a resumed search's SQLite store is a database that still holds its parent run (a
     file emptied or replaced since would fail the search after its first trainings). A server is checked
     as the search opens: it may be away for a while, and the client buffers."""

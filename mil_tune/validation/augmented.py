@@ -109,13 +109,10 @@ def augmented_loss(policy: MaskedPolicy, model: ForwardModel, split: Split, t1: 
 def check_references(val: Split, model: ForwardModel) -> None:
     """Before any training: some start of the val split has both a successful and a failed trajectory. Each
     start's term compares a rollout with both, so without one every trial would fail on its loss."""
-    import torch
-
-    from mil_tune.validation.rollouts import padded_rows
+    from mil_tune.validation.rollouts import padded_rows, recorded_states
 
     rows, _ = padded_rows(val)
-    starts = torch.as_tensor(np.concatenate([val.obs[k] for k in model.state_keys], -1)[rows[:, :1]],
-                             dtype=torch.float32)
+    starts = recorded_states(val, model.state_keys, rows[:, :1])  # start_groups reads step 0 only
     assert val.success is not None  # the data's checks asked for labels (`needs_labels`)
     if not any(len({int(val.success[d]) for d in members}) == 2
                for members in start_groups(starts, model.key_scale.cpu())):

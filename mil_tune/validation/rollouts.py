@@ -58,6 +58,13 @@ def predict_actions(policy: MaskedPolicy, split: Split, device: torch.device | s
     return torch.cat(out)
 
 
+def recorded_states(split: Split, state_keys: Sequence[str], rows: np.ndarray,
+                    device: torch.device | str = "cpu") -> torch.Tensor:
+    """The demos' recorded states over `state_keys`, at the step indices `rows` (D, T): (D, T, S)."""
+    return torch.as_tensor(np.concatenate([split.obs[k] for k in state_keys], -1)[rows], dtype=torch.float32,
+                           device=device)
+
+
 @torch.no_grad()
 def rollout(policy: MaskedPolicy, model: ForwardModel, split: Split, device: torch.device | str = "cpu",
             window: int = 0) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
@@ -75,8 +82,7 @@ def rollout(policy: MaskedPolicy, model: ForwardModel, split: Split, device: tor
     model = model.to(device).eval()
     keys = _keys(policy)
     rows, valid = padded_rows(split)
-    states = torch.as_tensor(np.concatenate([split.obs[k] for k in model.state_keys], -1)[rows],
-                             dtype=torch.float32, device=device)
+    states = recorded_states(split, model.state_keys, rows, device)
     s_bar = [states[:, 0]]
     lstm_state = None
     for t in range(rows.shape[1] - 1):
@@ -114,4 +120,4 @@ def scored(s_bar: torch.Tensor, states: torch.Tensor, model: ForwardModel,
     return s_bar[..., dims], states[..., dims]
 
 
-__all__ = ["padded_rows", "predict_actions", "rollout", "scored", "step_distances", "windows"]
+__all__ = ["padded_rows", "predict_actions", "recorded_states", "rollout", "scored", "step_distances", "windows"]
