@@ -70,8 +70,8 @@ class EncoderConfig:
 
 @spec
 class PolicyConfig:
-    """Network shape. `head="mlp"` is the paper's three-layer tanh MLP; `"lstm"` (robomimic's choice for its
-    tasks) runs over `seq_len`-step windows."""
+    """Network shape. `head` names one of `heads.HEADS` (a test keeps the two lists equal): `"mlp"`, the
+    paper's three-layer tanh MLP, or `"lstm"`, robomimic's choice for its tasks, over `seq_len`-step windows."""
 
     head: Literal["mlp", "lstm"] = "mlp"
     hidden: PosInt = 128

@@ -22,6 +22,7 @@ from mil_tune.data import Dataset, Feature, Kind, Modality
 from mil_tune.masks import Mask
 from mil_tune.policy.config import PolicyConfig
 from mil_tune.policy.encoders import build_encoder
+from mil_tune.policy.heads import HEADS, LSTMState, upgrade_lstm_names
 
 
 def module_name(key: str) -> str:
@@ -87,15 +88,9 @@ class MaskedPolicy(nn.Module):
         self.encoders = nn.ModuleDict({module_name(k): e for k, e in encoders.items()})
         self.dims = [sum(encoders[k].out_dim for k in m.keys) for m in self.modalities]
         width = sum(self.dims)
-        h = self.config.hidden
-        if self.config.head == "mlp":
-            self.head: nn.Module = nn.Sequential(nn.Linear(width, h), nn.Tanh(), nn.Linear(h, h), nn.Tanh(),
-                                                 nn.Linear(h, action_dim))
-        elif self.config.head == "lstm":
-            self.lstm = nn.LSTM(width, h, batch_first=True)
-            self.head = nn.Linear(h, action_dim)
-        else:
-            raise ValueError(f"unknown head {self.config.head!r}")
+        self.head = HEADS[self.config.head](width, self.config.hidden, action_dim)
+        if self.is_recurrent:
+            self.register_load_state_dict_pre_hook(_lstm_names_before_heads)
         self._register_normalizer(normalizer)
 
     def _register_normalizer(self, norm: Normalizer | None) -> None:
@@ -111,7 +106,7 @@ class MaskedPolicy(nn.Module):
 
     @property
     def is_recurrent(self) -> bool:
-        return self.config.head == "lstm"
+        return bool(self.head.recurrent)
 
     @property
     def seq_len(self) -> int:
@@ -149,8 +144,8 @@ class MaskedPolicy(nn.Module):
         return torch.cat(parts, -1)
 
     def forward(self, obs: Mapping[str, torch.Tensor], mask: torch.Tensor | None = None,
-                state: tuple[torch.Tensor, torch.Tensor] | None = None
-                ) -> torch.Tensor | tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+                state: LSTMState | None = None
+                ) -> torch.Tensor | tuple[torch.Tensor, LSTMState]:
         """Normalised action for a batch (MLP head), or for (B, T) sequences with the LSTM head.
 
         Returns the action in data units; the LSTM head also returns its state.
@@ -160,9 +155,8 @@ class MaskedPolicy(nn.Module):
         b, t = next(iter(obs.values())).shape[:2]
         flat = {k: v.reshape(b * t, *v.shape[2:]) for k, v in obs.items()}
         m = None if mask is None else mask.repeat_interleave(t, 0)
-        z = self.features_of(flat, m).reshape(b, t, -1)
-        out, state = self.lstm(z, state)
-        return self.head(out) * self.act_std + self.act_mean, state
+        out, state = self.head(self.features_of(flat, m).reshape(b, t, -1), state)
+        return out * self.act_std + self.act_mean, state
 
     def spec(self) -> dict:
         """What rebuilds this network from a checkpoint."""
@@ -180,6 +174,10 @@ class MaskedPolicy(nn.Module):
         if state_dict is not None:
             policy.load_state_dict(state_dict)
         return policy
+
+
+def _lstm_names_before_heads(module: nn.Module, state_dict: dict, prefix: str, *_: object) -> None:
+    upgrade_lstm_names(state_dict, prefix)
 
 
 class PolicyController:
