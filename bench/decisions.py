@@ -40,19 +40,20 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-CONFIGS = ("toy", "trap", "reacher_setting1", "reacher_setting2", "bookshelf", "square")
+CONFIGS = ("toy", "trap", "reacher_setting1", "reacher_setting2", "bookshelf", "square", "can")
 REFERENCE_SEEDS = 5
 TARGET_RATIO = 0.6
 
 
 def variants() -> dict[str, Any]:
     from searchers.plan import Evidence
+    from searchers.registry import TIES
 
     out = {"single": Evidence(), "fixed3": Evidence(min_repeats=3, max_repeats=3)}
-    for lo, hi, conf, tie in itertools.product((2, 3), (4, 6), (0.8, 0.9), ("fewer", "current")):
+    for lo, hi, conf, tie in itertools.product((2, 3), (4, 6), (0.8, 0.9), TIES):
         out[f"seq{lo}-{hi}@{conf:g}/{tie}"] = Evidence(sequential=True, min_repeats=lo, max_repeats=hi,
                                                        confidence=conf, tie=tie)
-    for lo, conf, tie in itertools.product((1, 2), (0.8, 0.9, 0.95), ("fewer", "current")):
+    for lo, conf, tie in itertools.product((1, 2), (0.8, 0.9, 0.95), TIES):
         out[f"pool{lo}-4@{conf:g}/{tie}"] = Evidence(sequential=True, pooled=True, min_repeats=lo, max_repeats=4,
                                                      confidence=conf, tie=tie)
     return out

@@ -212,6 +212,8 @@ class CoordinateDescent:
         return paired_difference(a, b, self.evidence.confidence)
 
     def _tie_break(self, best: Mask) -> Mask:
+        if self.evidence.tie == "lowest":
+            return best
         if self.evidence.tie == "fewer":
             fewest = min(sum(m) for m in self.contenders)
             pool = [m for m in self.contenders if sum(m) == fewest]
@@ -229,7 +231,7 @@ class CoordinateDescent:
         else:
             psi0, psi1 = step.candidates
             if tied:
-                kept = psi0 if ev.tie == "fewer" else self.mask
+                kept = {"fewer": psi0, "current": self.mask}.get(ev.tie, best)
             else:  # Algorithm 1, lines 19-25: keep Psi^0 only if it is strictly better.
                 kept = psi0 if step.losses[psi0] < step.losses[psi1] else psi1
         self._record(step, kept, tied)

@@ -28,7 +28,7 @@ COMPARE_SEARCHERS: tuple[str, ...] = (COORD_DESCENT, "random", "optuna")  # the 
 RULES: tuple[str, ...] = ("cyclic", "random", "gauss_southwell")  # coordinate descent's rules (Wright 2015)
 DECISIONS: tuple[str, ...] = ("sequential", "pooled", "mean")  # how a coord_descent step decides (plan.Evidence)
 TESTED_DECISIONS: tuple[str, ...] = ("sequential", "pooled")  # those that test paired differences, seed by seed
-TIES: tuple[str, ...] = ("fewer", "current")  # a sequential step that is not separated at the cap
+TIES: tuple[str, ...] = ("fewer", "current", "lowest")  # a sequential step that is not separated at the cap
 
 
 EXHAUSTIVE_MAX_BITS = 16  # 65,536 masks: an exhaustive search of more modalities would not finish

@@ -59,6 +59,27 @@ def test_no_difference_trains_to_the_cap_and_the_tie_keeps_fewer_modalities():
     assert stay.history("a")[0]["kept"] == "1"  # the current mask, 1^M
 
 
+def test_the_lowest_tie_rule_keeps_the_contender_with_the_lowest_mean_loss():
+    lowest = Evidence(sequential=True, min_repeats=2, max_repeats=5, tie="lowest")
+    cyclic = CoordinateDescent(1, rule="cyclic", evidence=lowest)
+    run(cyclic, noisy({(0,): 0.3, (1,): 0.3}, sd=0.05, seed=1))
+    step = cyclic.history("a")[0]
+    means = {t["mask"]: t["loss"] for t in step["tried"]}
+    assert step["evidence"] == "tie" and step["kept"] == min(means, key=means.__getitem__)
+    # Gauss-Southwell: the current 11 has the lowest mean, the flip 10 ties it; `fewer` would move to 10
+    wobble = [0.05, -0.05, 0.04, -0.06, 0.05]
+
+    def loss(mask, r):
+        base = {(1, 1): 0.29, (0, 1): 0.90, (1, 0): 0.30 + wobble[r], (0, 0): 0.95}[mask]
+        return base + SEED_EFFECT[r]
+    for tie, kept in (("lowest", "11"), ("fewer", "10")):
+        cd = CoordinateDescent(2, rule="gauss_southwell", evidence=Evidence(sequential=True, min_repeats=2,
+                                                                            max_repeats=5, tie=tie))
+        run(cd, loss)
+        first = cd.history("ab")[0]
+        assert first["evidence"] == "tie" and first["kept"] == kept, tie
+
+
 def test_gauss_southwell_trains_more_seeds_only_for_masks_in_contention():
     # current 11; flip 01 clearly worse; flip 10 differs from 11 by +-0.05 alternately, never separated
     wobble = [0.05, -0.05, 0.04, -0.06, 0.05]
