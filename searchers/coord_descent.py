@@ -212,6 +212,8 @@ class CoordinateDescent:
         return paired_difference(a, b, self.evidence.confidence)
 
     def _tie_break(self, best: Mask) -> Mask:
+        """The contender a tie keeps, by `Evidence.tie`, for either rule (cyclic's two candidates are psi0,
+        the one reading fewer modalities, and psi1; the current mask is one of them)."""
         if self.evidence.tie == "lowest":
             return best
         if self.evidence.tie == "fewer":
@@ -224,16 +226,13 @@ class CoordinateDescent:
     def _decide(self, best: Mask) -> None:
         step, ev = self.steps[-1], self.evidence
         tied = ev.sequential and len(self.contenders) > 1
-        if self.rule == "gauss_southwell":
-            kept = self._tie_break(best) if tied else best
-            if not tied and kept != self.mask and not step.losses[kept] < step.losses[self.mask] - self.eps:
-                kept = self.mask
-        else:
+        if tied:
+            kept = self._tie_break(best)
+        elif self.rule == "gauss_southwell":  # move only for an improvement of more than eps
+            kept = best if step.losses[best] < step.losses[self.mask] - self.eps else self.mask
+        else:  # Algorithm 1, lines 19-25: keep Psi^0 only if it is strictly better.
             psi0, psi1 = step.candidates
-            if tied:
-                kept = {"fewer": psi0, "current": self.mask}.get(ev.tie, best)
-            else:  # Algorithm 1, lines 19-25: keep Psi^0 only if it is strictly better.
-                kept = psi0 if step.losses[psi0] < step.losses[psi1] else psi1
+            kept = psi0 if step.losses[psi0] < step.losses[psi1] else psi1
         self._record(step, kept, tied)
         if self.rule == "gauss_southwell":
             self._after_gauss_southwell(kept)
