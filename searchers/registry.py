@@ -28,7 +28,12 @@ COMPARE_SEARCHERS: tuple[str, ...] = (COORD_DESCENT, "random", "optuna")  # the 
 RULES: tuple[str, ...] = ("cyclic", "random", "gauss_southwell")  # coordinate descent's rules (Wright 2015)
 DECISIONS: tuple[str, ...] = ("sequential", "pooled", "mean")  # how a coord_descent step decides (plan.Evidence)
 TESTED_DECISIONS: tuple[str, ...] = ("sequential", "pooled")  # those that test paired differences, seed by seed
-TIES: tuple[str, ...] = ("fewer", "current", "lowest")  # a sequential step that is not separated at the cap
+TIE_RULES: dict[str, str] = {  # a sequential step not separated at the cap keeps ...
+    "fewer": "the mask reading fewer modalities",
+    "current": "the current mask",
+    "lowest": "the mask with the lowest mean loss",
+}
+TIES: tuple[str, ...] = tuple(TIE_RULES)
 
 
 EXHAUSTIVE_MAX_BITS = 16  # 65,536 masks: an exhaustive search of more modalities would not finish
@@ -68,4 +73,4 @@ def build_searcher(name: str, modalities: Sequence[str], **settings: Any) -> Sea
 
 
 __all__ = ["BUDGETED", "COMPARE_SEARCHERS", "DECISIONS", "EXHAUSTIVE_MAX_BITS", "RULES", "SEARCHERS", "SEARCHER_NAMES",
-           "TESTED_DECISIONS", "TIES", "build_searcher", "check_search_size", "searcher_builder"]
+           "TESTED_DECISIONS", "TIES", "TIE_RULES", "build_searcher", "check_search_size", "searcher_builder"]

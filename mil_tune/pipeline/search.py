@@ -24,7 +24,7 @@ from mil_tune.report import plot_mask_history, plot_trial_losses, write_json
 from mil_tune.scores import fmt_loss
 from searchers import SearchPlan
 from searchers.plan import NO_VARIANT
-from searchers.registry import COORD_DESCENT, TESTED_DECISIONS
+from searchers.registry import COORD_DESCENT, TESTED_DECISIONS, TIE_RULES
 
 if TYPE_CHECKING:
     from mil_tune.config import Experiment
@@ -234,8 +234,7 @@ def decisions_line(s: dict[str, Any]) -> str:
     if not tested and d["repeats"] == 1:
         return f"decisions: {e['steps']} steps, one training seed per mask (untested, as in Algorithm 1)"
     level = f" at {100 * d['confidence']:.0f}% confidence" if tested else ""
-    tie = f"; ties keep the mask reading {'fewer modalities' if d.get('tie') == 'fewer' else 'the current mask'}" \
-        if e["tie"] and tested else ""
+    tie = f"; ties keep {TIE_RULES[d['tie']]}" if e["tie"] and tested else ""
     return f"decisions: {e['decided']} of {e['steps']} significant{level} ({e['tie']} not separated){tie}"
 
 

@@ -1,0 +1,29 @@
+"""The search's closing decisions line (`mil_tune.pipeline.search.decisions_line`)."""
+
+from __future__ import annotations
+
+import pytest
+
+from mil_tune.pipeline.search import decisions_line
+from searchers.registry import TIE_RULES, TIES
+
+
+def _summary(decision: dict, decided: int = 2, tie: int = 1) -> dict:
+    return {"evidence": {"steps": decided + tie, "decided": decided, "tie": tie}, "decision": decision}
+
+
+@pytest.mark.parametrize("rule", TIES)
+def test_the_line_names_the_tie_rule_the_search_ran(rule):
+    settings = {"decision": "sequential", "min_repeats": 2, "max_repeats": 4, "confidence": 0.8, "tie": rule}
+    line = decisions_line(_summary(settings))
+    assert line == f"decisions: 2 of 3 significant at 80% confidence (1 not separated); ties keep {TIE_RULES[rule]}"
+    others = [TIE_RULES[r] for r in TIES if r != rule]
+    assert not any(o in line for o in others)
+
+
+def test_no_tie_no_tie_clause_and_one_draw_says_untested():
+    settings = {"decision": "sequential", "min_repeats": 2, "max_repeats": 4, "confidence": 0.9, "tie": "lowest"}
+    assert decisions_line(_summary(settings, decided=3, tie=0)) == \
+        "decisions: 3 of 3 significant at 90% confidence (0 not separated)"
+    assert decisions_line(_summary({"decision": "mean", "repeats": 1})) == \
+        "decisions: 3 steps, one training seed per mask (untested, as in Algorithm 1)"
