@@ -1,6 +1,6 @@
 """How should a coordinate-descent step decide? One draw per mask (the paper), a fixed 3 seeds per mask,
 sequential paired tests (a grid of min/max repeats, confidence and tie rule), or sequential tests against the
-noise pooled over the search's earlier steps (`pool*`), on design seeds only.
+noise pooled over the search's earlier steps (`pool*`), on design seeds (or, to check a choice, fresh seeds from 200).
 
 Every variant runs the same algorithm (`searchers.CoordinateDescent`, the one the Tune searcher runs, with
 each task's own rule) on the same table of losses: a mask's loss depends on (experiment, seed, mask, repeat)
@@ -22,7 +22,8 @@ every variant finds the oracle, so the pick rests on trainings alone.
     .venv/bin/python bench/decisions.py [--configs toy,trap,...] [--seeds 0,1,2,3,4] [--workers 2]
                                         [--output runs/bench/decisions]
 
-Seeds must be design seeds (< 100): this bench chooses defaults.
+Seeds must be design seeds (< 100), where this bench chooses defaults, or fresh ones (>= 200), where it checks a
+choice whose motivation came from report seeds; report seeds (100-199) are refused.
 """
 
 from __future__ import annotations
@@ -244,8 +245,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     configs = [c.strip() for c in args.configs.split(",") if c.strip()]
     seeds = [int(s) for s in args.seeds.split(",")]
-    if any(s >= 100 for s in seeds):
-        print("bench/decisions.py: error: design seeds only (< 100); report seeds are for the tables", file=sys.stderr)
+    if any(100 <= s < 200 for s in seeds):
+        print("bench/decisions.py: error: seeds 100-199 are report seeds, for the tables; choose on design seeds "
+              "(< 100) and check a choice on fresh ones (>= 200)", file=sys.stderr)
         return 2
     args.output.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
