@@ -83,7 +83,7 @@ class SearchSpec:
     min_repeats: PosInt = 2  # sequential: training seeds every candidate of a step starts with
     max_repeats: PosInt = 4  # sequential: the cap; not separated by then is a tie
     confidence: float = 0.8  # sequential: level of the paired t-interval that separates two masks
-    tie: Literal[TIES] = "fewer"  # type: ignore[valid-type]  # sequential: a tie keeps the mask reading fewer modalities
+    tie: Literal[TIES] = "lowest"  # type: ignore[valid-type]  # sequential: a tie keeps the lowest mean; bench/decisions.py
     repeats: PosInt = 1  # decision mean (and the other searchers): training seeds per mask, compared on the mean
     eps: NonNegFloat = 1e-6
     max_passes: PosInt = 5

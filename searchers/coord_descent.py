@@ -15,7 +15,8 @@ Options beyond the paper:
   default is *sequential*: the candidates train on shared seeds (seed r is the same for every mask, so
   the comparison is paired), and while the best mean is not separated from a rival by a paired
   t-interval, the masks still in contention train one more seed, up to a cap; at the cap it is a tie,
-  broken towards the mask that reads fewer modalities. Each step records its seeds, the paired
+  which keeps the contender with the lowest mean loss (or, by ``Evidence.tie``, the one reading fewer
+  modalities, or the current mask). Each step records its seeds, the paired
   difference to every rival, the interval, p, and whether it was decided. With ``pooled`` evidence the
   test is on log losses and its variance pools every earlier comparison of the search, so a step whose
   masks differ by far more than the pooled noise is decided on one seed each.

@@ -39,7 +39,7 @@ class Evidence:
     min_repeats: int = 1
     max_repeats: int = 1
     confidence: float = 0.9
-    tie: str = "fewer"  # a name in searchers.registry.TIE_RULES, which says what each keeps
+    tie: str = "lowest"  # a name in searchers.registry.TIE_RULES, which says what each keeps
     pooled: bool = False
 
     def __post_init__(self) -> None:

@@ -29,9 +29,9 @@ RULES: tuple[str, ...] = ("cyclic", "random", "gauss_southwell")  # coordinate d
 DECISIONS: tuple[str, ...] = ("sequential", "pooled", "mean")  # how a coord_descent step decides (plan.Evidence)
 TESTED_DECISIONS: tuple[str, ...] = ("sequential", "pooled")  # those that test paired differences, seed by seed
 TIE_RULES: dict[str, str] = {  # a sequential step not separated at the cap keeps ...
+    "lowest": "the mask with the lowest mean loss",  # the default: bench/decisions.py, docs/benchmarks.md
     "fewer": "the mask reading fewer modalities",
     "current": "the current mask",
-    "lowest": "the mask with the lowest mean loss",
 }
 TIES: tuple[str, ...] = tuple(TIE_RULES)
 

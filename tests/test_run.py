@@ -329,7 +329,7 @@ def test_sequential_decisions_reach_the_console_the_summary_and_mlflow(ray_sessi
                  "40", "--set", "search.rule=cyclic", "--set", "search.max_passes=1", "--test-episodes", "20"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["decision"] == {"decision": "sequential", "min_repeats": 2, "max_repeats": 4, "confidence": 0.8,
-                             "tie": "fewer"}
+                             "tie": "lowest"}
     assert s["mask"] == ORACLE and s["evidence"]["steps"] == len(s["mask_history"]) >= 2
     assert s["evidence"]["decided"] + s["evidence"]["tie"] == s["evidence"]["steps"]
     first = s["mask_history"][0]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -47,8 +48,8 @@ def test_pairing_removes_the_seed_effect_shared_by_both_masks():
     assert step["kept"] == "0" and step["evidence"] == "decided" and step["seeds"] <= 3
 
 
-def test_no_difference_trains_to_the_cap_and_the_tie_keeps_fewer_modalities():
-    cd = CoordinateDescent(1, rule="cyclic", evidence=SEQ)
+def test_no_difference_trains_to_the_cap_and_the_fewer_tie_rule_keeps_fewer_modalities():
+    cd = CoordinateDescent(1, rule="cyclic", evidence=dataclasses.replace(SEQ, tie="fewer"))
     trained = run(cd, noisy({(0,): 0.3, (1,): 0.3}, sd=0.05, seed=1))
     step = cd.history("a")[0]
     assert len(trained) == 2 * SEQ.max_repeats and step["seeds"] == SEQ.max_repeats
@@ -92,7 +93,7 @@ def test_gauss_southwell_trains_more_seeds_only_for_masks_in_contention():
     first = cd.history("ab")[0]
     seeds = {t["mask"]: t["seeds"] for t in first["tried"]}
     assert seeds["01"] == SEQ.min_repeats and seeds["11"] == seeds["10"] == SEQ.max_repeats
-    assert first["evidence"] == "tie" and first["kept"] == "10"  # the tie reads fewer modalities
+    assert first["evidence"] == "tie" and first["kept"] == "11"  # the default tie rule: the lowest mean (0.300 < 0.306)
     assert len(trained) == len(set(trained))  # every (mask, seed) once, across steps
 
 
