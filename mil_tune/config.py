@@ -44,7 +44,16 @@ from mil_tune.store import StoreSpec
 from mil_tune.train_config import TrainConfig
 from mil_tune.validation import ValidationSpec
 from searchers.plan import Evidence
-from searchers.registry import BUDGETED, COORD_DESCENT, DECISIONS, RULES, SEARCHER_NAMES, TESTED_DECISIONS, TIES
+from searchers.registry import (
+    BUDGETED,
+    COORD_DESCENT,
+    DECISIONS,
+    DEFAULT_TIE,
+    RULES,
+    SEARCHER_NAMES,
+    TESTED_DECISIONS,
+    TIES,
+)
 
 
 def _configs_dir() -> Path | None:
@@ -83,7 +92,7 @@ class SearchSpec:
     min_repeats: PosInt = 2  # sequential: training seeds every candidate of a step starts with
     max_repeats: PosInt = 4  # sequential: the cap; not separated by then is a tie
     confidence: float = 0.8  # sequential: level of the paired t-interval that separates two masks
-    tie: Literal[TIES] = "lowest"  # type: ignore[valid-type]  # sequential: a tie keeps the lowest mean; bench/decisions.py
+    tie: Literal[TIES] = DEFAULT_TIE  # type: ignore[valid-type]  # sequential: what a tie keeps (TIE_RULES)
     repeats: PosInt = 1  # decision mean (and the other searchers): training seeds per mask, compared on the mean
     eps: NonNegFloat = 1e-6
     max_passes: PosInt = 5

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from mil_tune.masks import Mask
-from searchers.registry import TIES
+from searchers.registry import DEFAULT_TIE, TIES
 
 if TYPE_CHECKING:
     from ray.tune.search import Searcher
@@ -39,7 +39,7 @@ class Evidence:
     min_repeats: int = 1
     max_repeats: int = 1
     confidence: float = 0.9
-    tie: str = "lowest"  # a name in searchers.registry.TIE_RULES, which says what each keeps
+    tie: str = DEFAULT_TIE  # a name in searchers.registry.TIE_RULES, which says what each keeps
     pooled: bool = False
 
     def __post_init__(self) -> None:

@@ -29,11 +29,12 @@ RULES: tuple[str, ...] = ("cyclic", "random", "gauss_southwell")  # coordinate d
 DECISIONS: tuple[str, ...] = ("sequential", "pooled", "mean")  # how a coord_descent step decides (plan.Evidence)
 TESTED_DECISIONS: tuple[str, ...] = ("sequential", "pooled")  # those that test paired differences, seed by seed
 TIE_RULES: dict[str, str] = {  # a sequential step not separated at the cap keeps ...
-    "lowest": "the mask with the lowest mean loss",  # the default: bench/decisions.py, docs/benchmarks.md
+    "lowest": "the mask with the lowest mean loss",
     "fewer": "the mask reading fewer modalities",
     "current": "the current mask",
 }
 TIES: tuple[str, ...] = tuple(TIE_RULES)
+DEFAULT_TIE = "lowest"  # chosen on design seeds: bench/decisions.py, docs/benchmarks.md "Tie rules"
 
 
 EXHAUSTIVE_MAX_BITS = 16  # 65,536 masks: an exhaustive search of more modalities would not finish
@@ -72,5 +73,6 @@ def build_searcher(name: str, modalities: Sequence[str], **settings: Any) -> Sea
     return searcher_builder(name)(list(modalities), SearchSettings(**settings))
 
 
-__all__ = ["BUDGETED", "COMPARE_SEARCHERS", "DECISIONS", "EXHAUSTIVE_MAX_BITS", "RULES", "SEARCHERS", "SEARCHER_NAMES",
-           "TESTED_DECISIONS", "TIES", "TIE_RULES", "build_searcher", "check_search_size", "searcher_builder"]
+__all__ = ["BUDGETED", "COMPARE_SEARCHERS", "DECISIONS", "DEFAULT_TIE", "EXHAUSTIVE_MAX_BITS", "RULES", "SEARCHERS",
+           "SEARCHER_NAMES", "TESTED_DECISIONS", "TIES", "TIE_RULES", "build_searcher", "check_search_size",
+           "searcher_builder"]
