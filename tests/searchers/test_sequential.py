@@ -30,6 +30,17 @@ def noisy(means: dict, sd: float = 0.0, seed: int = 0):
     return loss
 
 
+WOBBLE = [0.05, -0.05, 0.04, -0.06, 0.05]  # flip 10 against the current 11: +-0.05 alternately, never separated
+
+
+def wobbling(current: float):
+    """Two bits, current 11 at `current`; flip 01 clearly worse; flip 10 at 0.30 + WOBBLE[r]."""
+    def loss(mask, r):
+        base = {(1, 1): current, (0, 1): 0.90, (1, 0): 0.30 + WOBBLE[r], (0, 0): 0.95}[mask]
+        return base + SEED_EFFECT[r]
+    return loss
+
+
 def test_a_clear_difference_is_decided_on_the_first_seeds():
     cd = CoordinateDescent(1, rule="cyclic", evidence=SEQ)
     trained = run(cd, noisy({(0,): 0.2, (1,): 0.5}, sd=0.001))
@@ -68,28 +79,17 @@ def test_the_lowest_tie_rule_keeps_the_contender_with_the_lowest_mean_loss():
     means = {t["mask"]: t["loss"] for t in step["tried"]}
     assert step["evidence"] == "tie" and step["kept"] == min(means, key=means.__getitem__)
     # Gauss-Southwell: the current 11 has the lowest mean, the flip 10 ties it; `fewer` would move to 10
-    wobble = [0.05, -0.05, 0.04, -0.06, 0.05]
-
-    def loss(mask, r):
-        base = {(1, 1): 0.29, (0, 1): 0.90, (1, 0): 0.30 + wobble[r], (0, 0): 0.95}[mask]
-        return base + SEED_EFFECT[r]
     for tie, kept in (("lowest", "11"), ("fewer", "10")):
         cd = CoordinateDescent(2, rule="gauss_southwell", evidence=Evidence(sequential=True, min_repeats=2,
                                                                             max_repeats=5, tie=tie))
-        run(cd, loss)
+        run(cd, wobbling(0.29))
         first = cd.history("ab")[0]
         assert first["evidence"] == "tie" and first["kept"] == kept, tie
 
 
 def test_gauss_southwell_trains_more_seeds_only_for_masks_in_contention():
-    # current 11; flip 01 clearly worse; flip 10 differs from 11 by +-0.05 alternately, never separated
-    wobble = [0.05, -0.05, 0.04, -0.06, 0.05]
-
-    def loss(mask, r):
-        base = {(1, 1): 0.30, (0, 1): 0.90, (1, 0): 0.30 + wobble[r], (0, 0): 0.95}[mask]
-        return base + SEED_EFFECT[r]
     cd = CoordinateDescent(2, rule="gauss_southwell", evidence=SEQ)
-    trained = run(cd, loss)
+    trained = run(cd, wobbling(0.30))
     first = cd.history("ab")[0]
     seeds = {t["mask"]: t["seeds"] for t in first["tried"]}
     assert seeds["01"] == SEQ.min_repeats and seeds["11"] == seeds["10"] == SEQ.max_repeats
