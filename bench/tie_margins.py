@@ -83,16 +83,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=Path("runs/cache"))
     ap.add_argument("--variant", default="seq2-4@0.8/lowest")
     args = ap.parse_args(argv)
-    seeds = [int(s) for s in args.seeds.split(",")]
-    if args.variant not in decisions.variants() or not args.variant.startswith(("seq", "pool")):
-        print(f"bench/tie_margins.py: error: {args.variant} is not a sequential variant of bench/decisions.py",
-              file=sys.stderr)
+    configs = [c.strip() for c in args.configs.split(",") if c.strip()]
+    seeds = [int(s) for s in args.seeds.split(",") if s.strip().isdigit()]
+    problem = next((msg for bad, msg in (
+        (len(seeds) != len(args.seeds.split(",")), f"--seeds {args.seeds!r} is not a list of seeds"),
+        (any(100 <= s < 200 for s in seeds), "seeds 100-199 are report seeds"),
+        (not set(configs) <= set(decisions.CONFIGS), f"--configs must name tasks of {', '.join(decisions.CONFIGS)}"),
+        (not args.tables.is_dir(), f"--tables {args.tables} is not a folder of bench/decisions.py's tables"),
+        (args.variant not in decisions.variants() or not args.variant.startswith(("seq", "pool")),
+         f"{args.variant} is not a sequential variant of bench/decisions.py")) if bad), None)
+    if problem:
+        print(f"bench/tie_margins.py: error: {problem}", file=sys.stderr)
         return 2
-    if any(100 <= s < 200 for s in seeds):
-        print("bench/tie_margins.py: error: seeds 100-199 are report seeds", file=sys.stderr)
-        return 2
-    smallest = min(show(c, s, replay(c, s, args.tables, args.cache, args.variant))
-                   for c in args.configs.split(",") for s in seeds)
+    smallest = min(show(c, s, replay(c, s, args.tables, args.cache, args.variant)) for c in configs for s in seeds)
     where = "no tie has a contender reading fewer modalities" if math.isinf(smallest) else f"{100 * smallest:.2f}%"
     print(f"\nthe smallest margin that changes a kept mask on these seeds: {where}")
     return 0

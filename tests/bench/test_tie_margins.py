@@ -50,3 +50,16 @@ def test_a_tie_among_masks_reading_as_many_modalities_never_flips(tie_margins):
     run(cd, wobbling(-0.05))  # now 10, which reads fewer, is the lowest: nothing reads fewer than it
     ties = tie_margins.tie_rows(cd.steps)
     assert ties and ties[0]["kept"] == (1, 0) and math.isinf(ties[0]["flips_at"])
+
+
+@pytest.mark.parametrize("bad", [["--seeds", "150"], ["--seeds", "x"], ["--configs", "nope"],
+                                 ["--variant", "single"]])
+def test_bad_input_is_refused_in_one_line(tie_margins, tmp_path, capsys, bad):
+    assert tie_margins.main(["--tables", str(tmp_path), *bad]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("bench/tie_margins.py: error: ") and err.count("\n") == 1
+
+
+def test_tables_that_are_not_a_folder_are_refused(tie_margins, tmp_path, capsys):
+    assert tie_margins.main(["--tables", str(tmp_path / "missing")]) == 2
+    assert "is not a folder" in capsys.readouterr().err
