@@ -12,6 +12,7 @@ import pytest
 from searchers import CoordinateDescent
 from searchers.plan import Evidence
 from tests.searchers.test_coord_descent import run
+from tests.searchers.test_sequential import SEED_EFFECT, WOBBLE, wobbling
 
 BENCH = Path(__file__).resolve().parents[2] / "bench"
 
@@ -26,28 +27,21 @@ def tie_margins():
     return module
 
 
-def wobbling(fewer_offset: float):
-    """Current 11 at 0.30; flip 10 (one modality fewer) at 0.30 + fewer_offset, +-0.05 by seed: never separated;
-    flip 01 clearly worse."""
-    wobble = [0.05, -0.05, 0.04, -0.06, 0.05]
-    return lambda mask, r: {(1, 1): 0.30, (0, 1): 0.90, (1, 0): 0.30 + fewer_offset + wobble[r],
-                            (0, 0): 0.95}[mask]
-
-
 def test_a_tie_flips_at_the_gap_of_the_contender_reading_fewer_modalities(tie_margins):
     cd = CoordinateDescent(2, rule="gauss_southwell", evidence=Evidence(sequential=True, min_repeats=2,
                                                                         max_repeats=5, tie="lowest"))
-    run(cd, wobbling(0.006))
+    run(cd, wobbling(0.294))  # 10, reading one modality fewer, 0.006 above 11 in the mean, never separated
     first = tie_margins.tie_rows(cd.steps)[0]
     assert first["kept"] == (1, 1) and set(first["gaps"]) == {(1, 1), (1, 0)}  # 01 was separated: not a contender
-    mean_10 = sum(0.306 + w for w in [0.05, -0.05, 0.04, -0.06, 0.05]) / 5
-    assert first["flips_at"] == pytest.approx(mean_10 / 0.30 - 1)
+    mean_10 = sum(0.30 + w + e for w, e in zip(WOBBLE, SEED_EFFECT)) / 5
+    mean_11 = sum(0.294 + e for e in SEED_EFFECT[:5]) / 5
+    assert first["flips_at"] == pytest.approx(mean_10 / mean_11 - 1)
 
 
 def test_a_tie_among_masks_reading_as_many_modalities_never_flips(tie_margins):
     cd = CoordinateDescent(2, rule="gauss_southwell", evidence=Evidence(sequential=True, min_repeats=2,
                                                                         max_repeats=5, tie="lowest"))
-    run(cd, wobbling(-0.05))  # now 10, which reads fewer, is the lowest: nothing reads fewer than it
+    run(cd, wobbling(0.35))  # now 10, which reads fewer, is the lowest: nothing reads fewer than it
     ties = tie_margins.tie_rows(cd.steps)
     assert ties and ties[0]["kept"] == (1, 0) and math.isinf(ties[0]["flips_at"])
 
