@@ -31,19 +31,19 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
-from pydantic import AfterValidator, TypeAdapter, ValidationError, model_validator
+from pydantic import AfterValidator, Field, TypeAdapter, ValidationError, model_validator
 
 from mil_tune.checks import check_path_fits
 from mil_tune.data import Hdf5Source, Kind, LeRobotSource, SplitSource
 from mil_tune.errors import ConfigError
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, Seed, spec, to_plain
 from mil_tune.masks import MaskField
-from mil_tune.methods import CompareSpec
+from mil_tune.methods import SEED_RANGES, CompareSpec, seed_ranges_text
 from mil_tune.policy import PolicyConfig
 from mil_tune.store import StoreSpec
 from mil_tune.train_config import TrainConfig
 from mil_tune.validation import ValidationSpec
-from searchers.plan import Evidence
+from searchers.plan import MAX_REPEATS, Evidence
 from searchers.registry import (
     BUDGETED,
     COORD_DESCENT,
@@ -54,6 +54,9 @@ from searchers.registry import (
     TESTED_DECISIONS,
     TIES,
 )
+
+Repeats = Annotated[int, Field(gt=0, le=MAX_REPEATS, strict=True)]  # training seeds per mask
+Confidence = Annotated[float, Field(strict=True)]  # YAML's '0.9' is a string, not a level; its range: _check_search
 
 
 def _configs_dir() -> Path | None:
@@ -89,11 +92,11 @@ class SearchSpec:
     rule: Literal[RULES] = "gauss_southwell"  # type: ignore[valid-type]  # bench/rules.py
     reuse: bool = True
     decision: Literal[DECISIONS] = "sequential"  # type: ignore[valid-type]  # coord_descent: bench/decisions.py
-    min_repeats: PosInt = 2  # sequential: training seeds every candidate of a step starts with
-    max_repeats: PosInt = 4  # sequential: the cap; not separated by then is a tie
-    confidence: float = 0.8  # sequential: level of the paired t-interval that separates two masks
+    min_repeats: Repeats = 2  # sequential: training seeds every candidate of a step starts with
+    max_repeats: Repeats = 4  # sequential: the cap; not separated by then is a tie
+    confidence: Confidence = 0.8  # sequential: level of the paired t-interval that separates two masks
     tie: Literal[TIES] = DEFAULT_TIE  # type: ignore[valid-type]  # sequential: what a tie keeps (TIE_RULES)
-    repeats: PosInt = 1  # decision mean (and the other searchers): training seeds per mask, compared on the mean
+    repeats: Repeats = 1  # decision mean (and the other searchers): training seeds per mask, compared on the mean
     eps: NonNegFloat = 1e-6
     max_passes: PosInt = 5
     num_samples: PosInt | None = None  # random / optuna budget; default 2M+1
@@ -300,6 +303,10 @@ def _check_compare(c: CompareSpec) -> None:
     if last >= 2 ** 32:
         raise ValueError(f"compare.first_seed {c.first_seed} and compare.seeds {c.seeds}: seeds {c.first_seed}.."
                          f"{last} go past the largest seed, 2^32 - 1")
+    ranges = [name for name, (lo, hi) in SEED_RANGES.items() if lo <= last and c.first_seed < hi]
+    if len(ranges) > 1:
+        raise ValueError(f"compare.first_seed {c.first_seed} and compare.seeds {c.seeds}: seeds {c.first_seed}..{last} "
+                         f"mix {' and '.join(ranges)} seeds; one table reports one range ({seed_ranges_text()})")
 
 
 def _check_search(s: SearchSpec) -> None:
@@ -309,6 +316,11 @@ def _check_search(s: SearchSpec) -> None:
         raise ValueError("search.mask is only for search.searcher 'fixed'")
     if s.repeats > 1 and s.searcher in BUDGETED:
         raise ValueError("search.repeats applies to coord_descent, exhaustive and fixed")
+    if s.repeats > 1 and s.searcher == COORD_DESCENT and s.tested:
+        raise ValueError(f"search.repeats is for search.decision mean; {s.decision} decisions train "
+                         "search.min_repeats..search.max_repeats seeds per mask")
+    if s.min_repeats > s.max_repeats:
+        raise ValueError(f"search.min_repeats {s.min_repeats} is above search.max_repeats {s.max_repeats}")
     if s.decision == "sequential" and s.searcher == COORD_DESCENT and not 2 <= s.min_repeats <= s.max_repeats:
         raise ValueError("sequential decisions need 2 <= search.min_repeats <= search.max_repeats (one seed per "
                          "mask cannot be tested; search.decision: mean trains search.repeats seeds each)")
@@ -316,7 +328,7 @@ def _check_search(s: SearchSpec) -> None:
             s.min_repeats <= s.max_repeats and s.max_repeats >= 2):
         raise ValueError("pooled decisions need search.min_repeats <= search.max_repeats and search.max_repeats >= 2 "
                          "(the first step has no pooled noise yet: it tests two seeds of its own)")
-    if s.searcher == COORD_DESCENT and not 0.5 <= s.confidence < 1:  # mean decisions label steps with it
+    if not 0.5 <= s.confidence < 1:  # written to experiment.yaml whichever searcher reads it
         raise ValueError(f"search.confidence {s.confidence} must lie in [0.5, 1)")
     if s.order is not None and (s.searcher != COORD_DESCENT or s.rule != "cyclic"):
         raise ValueError("search.order is the visiting order of cyclic coord_descent: set search.rule to cyclic too")
@@ -484,7 +496,7 @@ def load_experiment(path: str | Path | None, overrides: Sequence[tuple[str, Any]
     try:
         exp = TypeAdapter(Experiment).validate_python(raw)
     except ValidationError as e:
-        raise explain(e, source, overridden) from None
+        raise explain(e, source, overridden, label or "command line") from None
     _check_data_paths(exp, source)
     return exp
 
@@ -557,8 +569,9 @@ def _fields_of(tp: Any) -> list[str]:
     return [f for m in _members(tp) if dataclasses.is_dataclass(m) for f in typing.get_type_hints(m)]
 
 
-def explain(err: ValidationError, source: str, overridden: set[str] = frozenset()) -> ConfigError:  # type: ignore[assignment]
-    """The first problem pydantic found, as one line naming the file (or the command line, for a key set
+def explain(err: ValidationError, source: str, overridden: set[str] = frozenset(),  # type: ignore[assignment]
+            overrides_source: str = "command line") -> ConfigError:
+    """The first problem pydantic found, as one line naming the file (or `overrides_source`, for a key set
     there) and the dotted key."""
     e = err.errors()[0]
     tp: Any = Experiment
@@ -578,7 +591,7 @@ def explain(err: ValidationError, source: str, overridden: set[str] = frozenset(
     dotted = ".".join(shown).replace(".[", "[")
     if any(dotted == k or dotted.startswith((k + ".", k + "[")) or k.startswith(dotted + ".")
            for k in overridden if dotted):
-        source = "command line"
+        source = overrides_source
     if e["type"] in ("unexpected_keyword_argument", "extra_forbidden"):
         near = difflib.get_close_matches(str(e["loc"][-1]), _fields_of(parent), n=1)
         hint = f"; did you mean {'.'.join(shown[:-1] + near)!r}?" if near else \

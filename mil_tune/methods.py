@@ -115,6 +115,17 @@ DEFAULT_METHODS: tuple[str, ...] = ("BC-NoMask", "MaskDropout", "MaskAverage", "
 
 
 REPORT_SEEDS_FROM = 100  # seeds below it are design seeds (probes, benches, studies); tables report from it
+FRESH_SEEDS_FROM = 200  # a choice whose motivation came from report seeds is checked on seeds from here
+# The three ranges, [low, high): what each seed may be used for.
+SEED_RANGES: dict[str, tuple[int, int]] = {"design": (0, REPORT_SEEDS_FROM),
+                                           "report": (REPORT_SEEDS_FROM, FRESH_SEEDS_FROM),
+                                           "fresh": (FRESH_SEEDS_FROM, 2 ** 32)}
+
+
+def seed_ranges_text() -> str:
+    """The ranges as a reader sees them: 'design 0-99, report 100-199, fresh 200+'."""
+    return (f"design 0-{REPORT_SEEDS_FROM - 1}, report {REPORT_SEEDS_FROM}-{FRESH_SEEDS_FROM - 1}, "
+            f"fresh {FRESH_SEEDS_FROM}+")
 
 
 @spec
@@ -166,5 +177,6 @@ def baseline_trainings(methods: Sequence[Method], names: Sequence[str], exp: Exp
     return trainings, uses
 
 
-__all__ = ["DEFAULT_METHODS", "METHODS", "METHOD_NAMES", "REPORT_SEEDS_FROM", "CompareSpec", "Method",
-           "baseline_trainings", "check_methods", "compare_methods", "mask_average_masks"]
+__all__ = ["DEFAULT_METHODS", "FRESH_SEEDS_FROM", "METHODS", "METHOD_NAMES", "REPORT_SEEDS_FROM", "SEED_RANGES",
+           "CompareSpec", "Method", "baseline_trainings", "check_methods", "compare_methods", "mask_average_masks",
+           "seed_ranges_text"]

@@ -26,12 +26,12 @@ from typing import Any
 
 import numpy as np
 
-from mil_tune.campaign import Campaign, open_campaign, plan_campaign, spread
+from mil_tune.campaign import Campaign, open_campaign, plan_campaign, search_variant, spread
 from mil_tune.config import Experiment
 from mil_tune.errors import ConfigError
 from mil_tune.methods import REPORT_SEEDS_FROM
 from mil_tune.report import write_json
-from searchers.plan import NO_VARIANT
+from searchers.plan import MAX_REPEATS, NO_VARIANT
 from searchers.registry import COORD_DESCENT, check_search_size
 
 
@@ -214,6 +214,7 @@ def fidelity(exp: Experiment, output: str | None, cache: str | None, repeats: in
         check_search_size("exhaustive", len(plan.names), None)  # the study trains every mask
     except ValueError as e:
         raise ConfigError(f"fidelity: {e}") from None
+    search_variant(plan.experiment, "fidelity", searcher="exhaustive", repeats=repeats)  # said before it writes
     with open_campaign("fidelity", plan, output, quiet, {"repeats": repeats}) as c:
         masks = c.out / "masks"
         s = c.reuse_or_run(masks, lambda: _train_every_mask(c, repeats, masks),
@@ -231,6 +232,8 @@ def ordering(exp: Experiment, output: str | None, cache: str | None, seeds: int,
     from mil_tune.pipeline import run_search
 
     plan = plan_campaign(exp, cache)
+    search_variant(plan.experiment, "ordering", searcher=COORD_DESCENT, rule="cyclic",
+                   order=tuple(plan.names))  # a search that does not fit is said before anything is written
     rows = []
     with open_campaign("ordering", plan, output, quiet, {"seeds": seeds, "orders": orders}) as c:
         for seed in range(seeds):
@@ -293,6 +296,8 @@ def redundant(exp: Experiment, changes: list[tuple[str, Any]], output: str | Non
 
     plan = plan_campaign(exp, cache)
     variant_plan = plan_campaign(variant, cache)
+    for p in (plan, variant_plan):  # a search that does not fit is said before anything is written
+        search_variant(p.experiment, "redundant", searcher=COORD_DESCENT)
     rows = []
     with open_campaign("redundant", plan, output, quiet, {"seeds": seeds, "with": str(changes)}) as c:
         vc = Campaign("redundant", variant_plan, c.out, c.quiet, c.parent, c.client, c.started)
@@ -414,6 +419,8 @@ def _run(args: Any) -> int:
     for flag in ("seeds", "repeats", "orders"):
         if getattr(args, flag) < 1:
             raise ConfigError(f"--{flag} must be at least 1")
+    if args.repeats > MAX_REPEATS:
+        raise ConfigError(f"--repeats {args.repeats}: at most {MAX_REPEATS} training seeds per mask")
     if args.seeds > REPORT_SEEDS_FROM:
         raise ConfigError(f"--seeds {args.seeds}: a study runs on design seeds 0..{REPORT_SEEDS_FROM - 1}; "
                           f"seeds from {REPORT_SEEDS_FROM} are the report seeds of `mil-tune compare`")

@@ -24,6 +24,10 @@ VARIANTS: tuple[str, ...] = (NO_VARIANT, DROPOUT, CONTINUOUS)
 
 Done = tuple[Mask, int, str, float]  # (mask, repeat, variant, loss) of a finished training
 
+# The most training seeds a mask may get: far past where a paired test stops gaining (docs/benchmarks.md),
+# and a bound that keeps a mistyped setting from planning an endless search.
+MAX_REPEATS = 100
+
 
 @dataclass(frozen=True)
 class Evidence:
@@ -43,8 +47,8 @@ class Evidence:
     pooled: bool = False
 
     def __post_init__(self) -> None:
-        if self.min_repeats < 1 or self.max_repeats < self.min_repeats:
-            raise ValueError("repeats: need 1 <= min_repeats <= max_repeats")
+        if not 1 <= self.min_repeats <= self.max_repeats <= MAX_REPEATS:
+            raise ValueError(f"repeats: need 1 <= min_repeats <= max_repeats <= {MAX_REPEATS}")
         if self.pooled and not self.sequential:
             raise ValueError("pooled noise is a form of sequential decisions: set sequential too")
         if self.sequential and self.min_repeats < 2 and not (self.pooled and self.max_repeats >= 2):

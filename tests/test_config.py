@@ -405,3 +405,29 @@ def test_mean_decisions_label_their_steps_at_the_searchs_confidence():
     exp = load_experiment(TOY, [("search.decision", "mean"), ("search.repeats", 3), ("search.confidence", 0.6)])
     evidence = exp.search.evidence()
     assert (evidence.sequential, evidence.min_repeats, evidence.max_repeats, evidence.confidence) == (False, 3, 3, 0.6)
+
+
+@pytest.mark.parametrize("overrides, expected", [
+    ([("search.max_repeats", 10 ** 26)], "search.max_repeats: Input should be less than or equal to 100"),
+    ([("search.decision", "mean"), ("search.repeats", 101)], "search.repeats: Input should be less than or equal"),
+    ([("search.repeats", 3)], "search.repeats is for search.decision mean; sequential decisions train"),
+    ([("search.decision", "mean"), ("search.min_repeats", 7), ("search.max_repeats", 3)],
+     "search.min_repeats 7 is above search.max_repeats 3"),
+    ([("search.searcher", "random"), ("search.confidence", float("nan"))], "search.confidence nan must lie in"),
+    ([("search.searcher", "exhaustive"), ("search.confidence", 5.0)], "search.confidence 5.0 must lie in"),
+    ([("search.confidence", "0.9")], "search.confidence: Input should be a valid number (got '0.9')"),
+])
+def test_search_settings_that_cannot_apply_are_refused_whatever_the_searcher(overrides, expected):
+    """A bound keeps a mistyped seed count from planning an endless search; a value the search would ignore
+    or misread is refused rather than written to experiment.yaml."""
+    msg = _error(TOY, overrides)
+    assert msg.startswith("command line: ") and expected in msg
+
+
+@pytest.mark.parametrize("first, seeds, ranges", [(98, 5, "design and report"), (199, 2, "report and fresh")])
+def test_a_comparison_reports_one_range_of_seeds(first, seeds, ranges):
+    msg = _error(TOY, [("compare.first_seed", first), ("compare.seeds", seeds)])
+    assert f"mix {ranges} seeds; one table reports one range (design 0-99, report 100-199, fresh 200+)" in msg
+    for first, seeds in ((0, 100), (100, 100), (200, 3)):
+        exp = load_experiment(TOY, [("compare.first_seed", first), ("compare.seeds", seeds)])
+        assert (exp.compare.first_seed, exp.compare.seeds) == (first, seeds)

@@ -80,7 +80,23 @@ def test_studies_refuse_bad_input_and_write_nothing(tmp_path, capsys):
     assert "--with resources.gpus_per_trial: a variant changes task, data" in capsys.readouterr().err
     assert main(["ordering", "--task", "toy", "--seeds", "101", "--output", str(tmp_path / "o")]) == 2
     assert "--seeds 101: a study runs on design seeds 0..99" in capsys.readouterr().err
+    assert main(["fidelity", "--task", "toy", "--repeats", "101", "--output", str(tmp_path / "o")]) == 2
+    assert "--repeats 101: at most 100 training seeds per mask" in capsys.readouterr().err
+    assert main(["redundant", "--task", "toy", "--with", "search.tie=x", "--output", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err.startswith("mil_tune: error: the variant (--with): search.tie: ")
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("study", ["ordering", "redundant"])
+def test_a_study_refuses_a_search_that_fits_only_the_base_searcher_before_writing(tmp_path, capsys, study):
+    """One seed per mask is valid for the random searcher, not for the coordinate descent a study runs."""
+    variant = ["--with", "task.options.n_train=50"] if study == "redundant" else []
+    argv = [study, "--task", "toy", "--seeds", "1", "--set", "search.searcher=random", "--set",
+            "search.min_repeats=1", *variant, "--output", str(tmp_path / "o"), "--cache", str(tmp_path / "c")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"{study}'s search" in err and "sequential decisions need 2" in err
+    assert not (tmp_path / "o").exists() and not (tmp_path / "c").exists()
 
 
 def test_fidelity_refuses_more_modalities_than_it_could_train(tmp_path, capsys):

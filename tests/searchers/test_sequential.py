@@ -153,7 +153,8 @@ def test_losses_that_cannot_be_logged_are_decided_by_the_plain_paired_test():
 
 
 @pytest.mark.parametrize("bad", [dict(min_repeats=1), dict(min_repeats=3, max_repeats=2), dict(confidence=1.0),
-                                 dict(tie="coin"), dict(pooled=True, min_repeats=1, max_repeats=1)])
+                                 dict(tie="coin"), dict(pooled=True, min_repeats=1, max_repeats=1),
+                                 dict(max_repeats=10 ** 26)])
 def test_bad_evidence_settings_are_refused(bad):
     with pytest.raises(ValueError):
         Evidence(**{"sequential": True, "min_repeats": 2, "max_repeats": 4, **bad})
