@@ -34,6 +34,7 @@ import itertools
 import json
 import math
 import multiprocessing as mp
+import re
 import statistics
 import sys
 import time
@@ -64,12 +65,65 @@ class NotInTable(Exception):
     """--tables-only: the (mask, repeat) a variant needs next was never trained."""
 
 
+class TableError(ValueError):
+    """A file where a loss table should be that is not one: said in one line, before anything trains."""
+
+
+TABLE_KEY = re.compile(r"[01]+/[0-9]+")  # "mask/repeat"
+
+
+def read_table(path: Path) -> dict[str, list[float]]:
+    """The loss table at `path` ({} where there is none yet), checked entry by entry: a corrupt or hand-edited
+    table is refused whole rather than half-read, and a NaN loss is never ranked."""
+    if not path.exists() and not path.is_symlink():
+        return {}
+    try:
+        rows = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise TableError(f"{path} is not a readable loss table ({type(e).__name__})") from None
+    if not isinstance(rows, dict):
+        raise TableError(f"{path}: a loss table maps 'mask/repeat' to [loss, seconds], not a {type(rows).__name__}")
+    for key, value in rows.items():
+        numbers = isinstance(value, list) and len(value) == 2 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+        if not TABLE_KEY.fullmatch(key) or not numbers or math.isnan(value[0]) or not (
+                math.isfinite(value[1]) and value[1] >= 0):
+            raise TableError(f"{path}: entry {key!r}: {value!r} is not [loss, seconds] (a loss that is not NaN, "
+                             "seconds >= 0)")
+    return rows
+
+
+def parse_seeds(text: str) -> list[int]:
+    """A comma-separated list of design (< 100) or fresh (>= 200) seeds; ValueError naming what is wrong."""
+    from mil_tune.methods import FRESH_SEEDS_FROM, REPORT_SEEDS_FROM
+
+    parts = [p.strip() for p in text.split(",")]
+    if not parts or not all(re.fullmatch(r"[0-9]+", p) for p in parts):
+        raise ValueError(f"--seeds {text!r} is not a comma-separated list of seeds")
+    seeds = [int(p) for p in parts]
+    if any(s >= 2 ** 32 for s in seeds):
+        raise ValueError("--seeds: a seed is below 2^32")
+    if any(REPORT_SEEDS_FROM <= s < FRESH_SEEDS_FROM for s in seeds):
+        raise ValueError(f"seeds {REPORT_SEEDS_FROM}-{FRESH_SEEDS_FROM - 1} are report seeds, for the tables; choose "
+                         f"on design seeds (< {REPORT_SEEDS_FROM}) and check a choice on fresh ones "
+                         f"(>= {FRESH_SEEDS_FROM})")
+    return seeds
+
+
+def parse_configs(text: str) -> list[str]:
+    """A comma-separated list of the bench's tasks; ValueError naming what is wrong."""
+    configs = [c.strip() for c in text.split(",") if c.strip()]
+    if not configs or not set(configs) <= set(CONFIGS):
+        raise ValueError(f"--configs {text!r}: name one or more of {', '.join(CONFIGS)}")
+    return configs
+
+
 class LossTable:
     """(mask, repeat) -> (loss, seconds), trained on demand (train None: never) and written after every training."""
 
     def __init__(self, path: Path, train: Any) -> None:
         self.path, self.train = path, train
-        self.rows: dict[str, list[float]] = json.loads(path.read_text()) if path.exists() else {}
+        self.rows: dict[str, list[float]] = read_table(path)
 
     def __call__(self, mask: tuple[int, ...], repeat: int) -> float:
         key = f"{''.join(map(str, mask))}/{repeat}"
@@ -221,6 +275,29 @@ def report(rows: list[dict[str, Any]], configs: list[str]) -> dict[str, Any]:
     return result
 
 
+def checked(args: argparse.Namespace) -> tuple[list[str], list[str], list[str], list[int]]:
+    """The chosen and reference variants, tasks and seeds, each checked, and every table the run would read,
+    so that bad input is one line before any data is prepared or any folder made; ValueError says what."""
+    every = list(variants())
+    chosen = every if args.variants == "all" else [v.strip() for v in args.variants.split(",") if v.strip()]
+    reference = chosen if args.reference == "all" else [v.strip() for v in args.reference.split(",") if v.strip()]
+    needed = {"single", "fixed3"}  # the paper's rule and the bar the others are measured against
+    unknown = sorted(set(chosen + reference) - set(every) | set(reference) - set(chosen) | needed - set(chosen))
+    if unknown:
+        raise ValueError(f"unknown, missing or unchosen variants {', '.join(unknown)} (single and fixed3 are always "
+                         "needed; the variants are single, fixed3, seqA-B@C/TIE and poolA-4@C/TIE)")
+    configs, seeds = parse_configs(args.configs), parse_seeds(args.seeds)
+    if args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: at least 1")
+    if args.output.exists() and not args.output.is_dir():
+        raise ValueError(f"--output {args.output} is a file, not a folder of loss tables")
+    if args.tables_only and not args.output.is_dir():
+        raise ValueError(f"--tables-only: {args.output} holds no tables (train them first, without --tables-only)")
+    for config, seed in itertools.product(configs, seeds):
+        read_table(args.output / f"{config}-seed{seed}.json")
+    return chosen, reference, configs, seeds
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--configs", default=",".join(CONFIGS))
@@ -234,20 +311,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reference", default="all",
                     help="variants whose steps get the 5-seed reference, the costly part (default: every one)")
     args = ap.parse_args(argv)
-    every = list(variants())
-    chosen = every if args.variants == "all" else [v.strip() for v in args.variants.split(",") if v.strip()]
-    reference = chosen if args.reference == "all" else [v.strip() for v in args.reference.split(",") if v.strip()]
-    needed = {"single", "fixed3"}  # the paper's rule and the bar the others are measured against
-    unknown = sorted(set(chosen + reference) - set(every) | set(reference) - set(chosen) | needed - set(chosen))
-    if unknown:
-        print(f"bench/decisions.py: error: unknown, missing or unchosen variants {', '.join(unknown)} "
-              f"(single and fixed3 are always needed; choose from {', '.join(every)})", file=sys.stderr)
-        return 2
-    configs = [c.strip() for c in args.configs.split(",") if c.strip()]
-    seeds = [int(s) for s in args.seeds.split(",")]
-    if any(100 <= s < 200 for s in seeds):
-        print("bench/decisions.py: error: seeds 100-199 are report seeds, for the tables; choose on design seeds "
-              "(< 100) and check a choice on fresh ones (>= 200)", file=sys.stderr)
+    try:
+        chosen, reference, configs, seeds = checked(args)
+    except ValueError as e:
+        print(f"bench/decisions.py: error: {e}", file=sys.stderr)
         return 2
     args.output.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -257,8 +324,9 @@ def main(argv: list[str] | None = None) -> int:
         rows = [r for rs in pool.map(run_seed, *zip(*jobs), [str(args.cache)] * n, [str(args.output)] * n,
                                      [chosen] * n, [reference] * n, [args.tables_only] * n) for r in rs]
     if not rows:
-        print("bench/decisions.py: no (task, seed) has fixed3's search complete in its table yet", file=sys.stderr)
-        return 1
+        print("bench/decisions.py: error: no (task, seed) has fixed3's search complete in its table yet",
+              file=sys.stderr)
+        return 2
     result = report(rows, configs)
     path = args.output / f"decisions-{'-'.join(configs)}{'-tables' if args.tables_only else ''}.json"
     path.write_text(json.dumps({"seeds": seeds, "configs": configs, **result, "runs": rows,

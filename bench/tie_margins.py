@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import math
 import sys
 from pathlib import Path
@@ -25,6 +26,14 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import decisions  # noqa: E402  (the bench's variants, loss tables and replay)
+
+
+def relative_gap(loss: float, lowest: float) -> float:
+    """How far `loss` lies above `lowest`, relative to it (a loss may be <= 0: MIL-aug's; then relative to its
+    size; equal losses are 0 apart, whatever they are)."""
+    if loss == lowest:
+        return 0.0
+    return (loss - lowest) / abs(lowest) if lowest != 0 else math.inf
 
 
 def tie_rows(steps: list[Any]) -> list[dict[str, Any]]:
@@ -37,9 +46,9 @@ def tie_rows(steps: list[Any]) -> list[dict[str, Any]]:
                   if len(st.seed_losses[m]) == most and not (d.separated and d.mean > 0)]
         means = {m: st.losses[m] for m in [st.kept, *rivals]}
         lowest = min(means, key=means.__getitem__)
-        gaps = {m: means[m] / means[lowest] - 1.0 for m in means}
+        gaps = {m: relative_gap(means[m], means[lowest]) for m in means}
         fewer = [g for m, g in gaps.items() if sum(m) < sum(lowest)]
-        rows.append({"step": st.index, "kept": lowest, "seeds": most, "gaps": gaps,
+        rows.append({"step": st.index, "kept": st.kept, "lowest": lowest, "seeds": most, "gaps": gaps,
                      "flips_at": min(fewer) if fewer else math.inf})
     return rows
 
@@ -71,8 +80,23 @@ def show(config: str, seed: int, ties: list[dict[str, Any]] | None) -> float:
         gaps = ", ".join(f"{bits(m)} ({sum(m)}) {100 * g:+.2f}%" for m, g in sorted(t["gaps"].items(),
                                                                                    key=lambda kv: kv[1]))
         flips = "never" if math.isinf(t["flips_at"]) else f"{100 * t['flips_at']:.2f}%"
-        print(f"  step {t['step']} at {t['seeds']} seeds, kept {bits(t['kept'])}: {gaps}; flips at {flips}")
+        kept = bits(t["kept"]) + ("" if t["kept"] == t["lowest"] else f" (lowest {bits(t['lowest'])})")
+        print(f"  step {t['step']} at {t['seeds']} seeds, kept {kept}: {gaps}; flips at {flips}")
     return min((t["flips_at"] for t in ties), default=math.inf)
+
+
+def checked(args: argparse.Namespace) -> tuple[list[str], list[int]]:
+    """The tasks and seeds, and every table they name read and checked, before any data is prepared."""
+    configs, seeds = decisions.parse_configs(args.configs), decisions.parse_seeds(args.seeds)
+    if not args.tables.is_dir():
+        raise ValueError(f"--tables {args.tables} is not a folder of bench/decisions.py's tables")
+    if args.variant not in decisions.variants() or not args.variant.startswith(("seq", "pool")):
+        raise ValueError(f"{args.variant} is not a sequential variant of bench/decisions.py")
+    for config, seed in itertools.product(configs, seeds):
+        path = args.tables / f"{config}-seed{seed}.json"
+        if not decisions.read_table(path):
+            raise ValueError(f"{path}: no loss table there (bench/decisions.py --output writes one per task and seed)")
+    return configs, seeds
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,19 +107,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=Path("runs/cache"))
     ap.add_argument("--variant", default="seq2-4@0.8/lowest")
     args = ap.parse_args(argv)
-    configs = [c.strip() for c in args.configs.split(",") if c.strip()]
-    seeds = [int(s) for s in args.seeds.split(",") if s.strip().isdigit()]
-    problem = next((msg for bad, msg in (
-        (len(seeds) != len(args.seeds.split(",")), f"--seeds {args.seeds!r} is not a list of seeds"),
-        (any(100 <= s < 200 for s in seeds), "seeds 100-199 are report seeds"),
-        (not set(configs) <= set(decisions.CONFIGS), f"--configs must name tasks of {', '.join(decisions.CONFIGS)}"),
-        (not args.tables.is_dir(), f"--tables {args.tables} is not a folder of bench/decisions.py's tables"),
-        (args.variant not in decisions.variants() or not args.variant.startswith(("seq", "pool")),
-         f"{args.variant} is not a sequential variant of bench/decisions.py")) if bad), None)
-    if problem:
-        print(f"bench/tie_margins.py: error: {problem}", file=sys.stderr)
+    try:
+        configs, seeds = checked(args)
+    except ValueError as e:
+        print(f"bench/tie_margins.py: error: {e}", file=sys.stderr)
         return 2
-    smallest = min(show(c, s, replay(c, s, args.tables, args.cache, args.variant)) for c in configs for s in seeds)
+    replayed = {(c, s): replay(c, s, args.tables, args.cache, args.variant) for c in configs for s in seeds}
+    smallest = min(show(c, s, ties) for (c, s), ties in replayed.items())
+    if all(ties is None for ties in replayed.values()):
+        print("bench/tie_margins.py: error: no table holds the variant's whole search yet", file=sys.stderr)
+        return 2
     where = "no tie has a contender reading fewer modalities" if math.isinf(smallest) else f"{100 * smallest:.2f}%"
     print(f"\nthe smallest margin that changes a kept mask on these seeds: {where}")
     return 0

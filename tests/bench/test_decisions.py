@@ -1,0 +1,75 @@
+"""bench/decisions.py: its loss tables are read whole or refused, and bad input is one line before any work."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[2] / "bench"
+
+
+@pytest.fixture(scope="module")
+def decisions():
+    sys.path.insert(0, str(BENCH))
+    spec = importlib.util.spec_from_file_location("decisions", BENCH / "decisions.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_a_table_round_trips_and_a_missing_one_is_empty(decisions, tmp_path):
+    path = tmp_path / "toy-seed0.json"
+    assert decisions.read_table(path) == {}
+    path.write_text(json.dumps({"1111/0": [0.25, 3.5], "0111/2": [math.inf, 1]}))  # inf: a failed training
+    assert decisions.read_table(path) == {"1111/0": [0.25, 3.5], "0111/2": [math.inf, 1]}
+
+
+@pytest.mark.parametrize("text", ["", '{"1111/0": [0.2', "null", '"hello"', '{"1111/0": [NaN, 1.0]}',
+                                  '{"1111/0": [0.2]}', '{"1111/0": 0.2}', '{"1111/0": ["0.2", 1.0]}',
+                                  '{"1111/0": [true, 1.0]}', '{"1111/0": [0.2, -1]}', '{"11x1/0": [0.2, 1.0]}',
+                                  '{"1111": [0.2, 1.0]}'])
+def test_a_corrupt_table_is_refused_whole(decisions, tmp_path, text):
+    path = tmp_path / "toy-seed0.json"
+    path.write_text(text)
+    with pytest.raises(decisions.TableError) as e:
+        decisions.read_table(path)
+    assert str(path) in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_folder_in_place_of_a_table_is_refused(decisions, tmp_path):
+    (tmp_path / "toy-seed0.json").mkdir()
+    with pytest.raises(decisions.TableError):
+        decisions.read_table(tmp_path / "toy-seed0.json")
+
+
+@pytest.mark.parametrize("bad, said", [
+    (["--seeds", "abc"], "not a comma-separated list"), (["--seeds", ""], "not a comma-separated list"),
+    (["--seeds", "1.5"], "not a comma-separated list"), (["--seeds", "-1"], "not a comma-separated list"),
+    (["--seeds", "0,150"], "report seeds"), (["--seeds", "99999999999"], "below 2^32"),
+    (["--configs", "foo"], "--configs 'foo'"), (["--configs", ""], "--configs ''"),
+    (["--workers", "0"], "--workers 0"), (["--variants", "single"], "fixed3"),
+    (["--variants", "single,fixed3,seq9"], "seq9"), (["--tables-only"], "holds no tables"),
+])
+def test_bad_input_is_one_line_and_makes_no_folder(decisions, tmp_path, capsys, bad, said):
+    out = tmp_path / "out"
+    assert decisions.main(["--configs", "toy", "--seeds", "0", "--output", str(out), *bad]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("bench/decisions.py: error: ") and err.count("\n") == 1 and said in err, err
+    assert not out.exists()
+
+
+def test_an_output_that_is_a_file_or_holds_a_corrupt_table_is_refused(decisions, tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    assert decisions.main(["--configs", "toy", "--seeds", "0", "--output", str(tmp_path / "file")]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "toy-seed0.json").write_text('{"1111/0": [NaN, 1.0]}')
+    argv = ["--configs", "toy", "--seeds", "0", "--output", str(tmp_path / "out"), "--cache", str(tmp_path / "c")]
+    assert decisions.main(argv) == 2
+    assert "entry '1111/0'" in capsys.readouterr().err and not (tmp_path / "c").exists()
