@@ -75,6 +75,14 @@ def overlong_problem(path: str | Path) -> str | None:
     return None if name is None else f"the name {name} is longer than the {NAME_MAX} bytes a file name may have"
 
 
+def resolved_path(path: str | Path, what: str) -> Path:
+    """`path` made absolute with its links followed; a symlink loop is one line naming `what`."""
+    try:
+        return Path(path).resolve()
+    except RuntimeError:  # pathlib's "Symlink loop from ..."
+        raise ConfigError(f"{what}: {path} is a symlink loop") from None
+
+
 def check_path_fits(path: str | Path, what: str) -> None:
     if (problem := overlong_problem(path)) is not None:
         raise ConfigError(f"{what}: {problem}")

@@ -33,7 +33,7 @@ from typing import Annotated, Any, Literal, Union
 import yaml
 from pydantic import AfterValidator, Field, TypeAdapter, ValidationError, model_validator
 
-from mil_tune.checks import check_path_fits
+from mil_tune.checks import check_path_fits, resolved_path
 from mil_tune.data import Hdf5Source, Kind, LeRobotSource, SplitSource
 from mil_tune.errors import ConfigError
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, Seed, spec, to_plain
@@ -270,6 +270,7 @@ SPLIT_NAMES = ("train", "val", "test")  # what `data` may name: test is optional
 
 
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")  # the experiment's name becomes a folder's: runs/<name>-...
+MODALITY_PATTERN = re.compile(r"[A-Za-z0-9_.\-:/]+")  # a mask bit's name: in mask strings and MLflow keys
 
 
 def _check_source(exp: Experiment) -> None:
@@ -284,6 +285,9 @@ def _check_source(exp: Experiment) -> None:
         raise ValueError("'modalities' and 'kinds' describe your own data; a task defines its own")
     if exp.data is not None and not exp.modalities:
         raise ValueError("'data' needs 'modalities: {name: [obs keys]}'")
+    bad = next((m for m in exp.modalities or {} if not MODALITY_PATTERN.fullmatch(m)), None)
+    if bad is not None:  # '=' and ',' split a mask string; MLflow's keys take no other characters
+        raise ValueError(f"modalities: {bad!r}: a modality name is letters, digits, '_', '.', '-', ':' and '/'")
     unknown = sorted(set(exp.data or {}) - set(SPLIT_NAMES))
     if unknown:
         raise ValueError(f"data: unknown split {', '.join(map(repr, unknown))}; a split is one of "
@@ -492,7 +496,7 @@ def load_experiment(path: str | Path | None, overrides: Sequence[tuple[str, Any]
     if path is not None:
         raw.setdefault("name", Path(path).stem)
         if isinstance(raw.get("data"), dict):
-            raw["data"] = _resolve_data_paths(raw["data"], Path(path).resolve().parent)
+            raw["data"] = _resolve_data_paths(raw["data"], resolved_path(path, "config").parent)
     try:
         exp = TypeAdapter(Experiment).validate_python(raw)
     except ValidationError as e:
@@ -505,7 +509,7 @@ def _resolve_data_paths(data: dict[str, Any], base: Path) -> dict[str, Any]:
     """Each split's path (a plain one, or a mapping's `file` or `lerobot`) resolved against `base`, the
     YAML file's folder; values of other types are left for validation to refuse."""
     def resolved(p: Any) -> Any:
-        return str((base / str(p)).resolve()) if isinstance(p, (str, Path)) else p
+        return str(resolved_path(base / str(p), "data")) if isinstance(p, (str, Path)) else p
 
     return {s: {k: resolved(v) if k in ("file", "lerobot") else v for k, v in p.items()} if isinstance(p, dict)
             else resolved(p) for s, p in data.items()}

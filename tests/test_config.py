@@ -431,3 +431,16 @@ def test_a_comparison_reports_one_range_of_seeds(first, seeds, ranges):
     for first, seeds in ((0, 100), (100, 100), (200, 3)):
         exp = load_experiment(TOY, [("compare.first_seed", first), ("compare.seeds", seeds)])
         assert (exp.compare.first_seed, exp.compare.seeds) == (first, seeds)
+
+
+@pytest.mark.parametrize("name", ["a=b", "c,d", "", "two words", "é"])
+def test_a_modality_name_that_a_mask_string_or_mlflow_cannot_carry_is_refused(name):
+    own = [("task", None), ("data", {"train": "a.hdf5", "val": "b.hdf5"}), ("modalities", {name: ["x"], "ok": ["y"]})]
+    assert _error(TOY, own) == (f"command line: modalities: {name!r}: a modality name is letters, digits, '_', '.', "
+                                "'-', ':' and '/'")
+
+
+def test_a_data_path_that_is_a_symlink_loop_is_one_line(tmp_path):
+    (tmp_path / "loop.hdf5").symlink_to(tmp_path / "loop.hdf5")
+    path = _write(tmp_path, "data: {train: loop.hdf5, val: loop.hdf5}\nmodalities: {p: [x]}\n")
+    assert _error(path).endswith("loop.hdf5 is a symlink loop")

@@ -343,3 +343,12 @@ def test_sequential_decisions_reach_the_console_the_summary_and_mlflow(ray_sessi
     parent = MlflowClient(s["mlflow"]["tracking_uri"]).get_run(s["mlflow"]["parent_run_id"])
     assert parent.data.metrics["decisions_decided"] == s["evidence"]["decided"]
     assert "step_p" in parent.data.metrics and "step_seeds" in parent.data.metrics
+
+
+@pytest.mark.parametrize("flag", ["--output", "--cache"])
+def test_a_symlink_loop_is_one_line_and_exit_2(flag, capsys, tmp_path):
+    (tmp_path / "loop").symlink_to(tmp_path / "loop")
+    paths = {"--output": str(tmp_path / "out"), "--cache": str(tmp_path / "cache"), flag: str(tmp_path / "loop")}
+    assert main(["--task", "toy", *[x for kv in paths.items() for x in kv]]) == 2
+    assert capsys.readouterr().err.strip() == f"mil_tune: error: {flag}: {tmp_path / 'loop'} is a symlink loop"
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()

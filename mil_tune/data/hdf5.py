@@ -129,11 +129,16 @@ def _filter_key_demos(name: str, f: h5py.File, source: Hdf5Source) -> list[str]:
         raw = np.asarray(masks[source.filter_key][()]).reshape(-1)
     except (OSError, KeyError, RuntimeError, TypeError) as e:
         raise DataError(f"{name} split: {source.describe()} is unreadable ({type(e).__name__}: {e})") from None
-    names = [n.decode() if isinstance(n, bytes) else str(n) for n in raw]
+    try:
+        names = [n.decode() if isinstance(n, bytes) else str(n) for n in raw]
+    except UnicodeDecodeError:
+        raise DataError(f"{name} split: filter key {source.filter_key!r} of {source.path} holds a name that is "
+                        "not UTF-8") from None
+    members = set(f["data"].keys())  # the demos' own names: h5py would also resolve "./demo_0" or "demo_0/"
     for n in names:
-        if n not in f["data"]:
+        if n not in members:
             raise DataError(f"{name} split: filter key {source.filter_key!r} of {source.path} names demo {n!r}, "
-                            "which its 'data' group lacks")
+                            "which is not a demo of its 'data' group")
     return sorted(dict.fromkeys(names), key=_demo_order)
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mil_tune.checks import resolved_path
 from mil_tune.config import Experiment, dump_experiment, load_experiment, read_yaml
 from mil_tune.errors import ConfigError
 from mil_tune.report import read_json, write_json
@@ -40,7 +41,7 @@ class RunOptions:
 
     @property
     def cache_dir(self) -> Path:
-        return Path(self.cache or "runs/cache").resolve()
+        return resolved_path(self.cache or "runs/cache", "--cache")
 
 
 @dataclass
@@ -150,10 +151,10 @@ def default_output(exp: Experiment) -> Path:
 def locate_run(exp: Experiment, opts: RunOptions) -> RunDir:
     """Where this run goes (nothing is written): a fresh directory, or the interrupted search to continue."""
     if opts.resume:
-        path = Path(opts.output).resolve() if opts.output else default_output(exp)
+        path = resolved_path(opts.output, "--output") if opts.output else default_output(exp)
         return RunDir(path, True, read_state(path))
     if opts.output:
-        path = Path(opts.output).resolve()
+        path = resolved_path(opts.output, "--output")
         _check_free(path)
         return RunDir(path, False)
     path, k = default_output(exp), 1

@@ -4,6 +4,7 @@ that are not held out refused, the README's example; every bad input one line an
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import h5py
@@ -137,7 +138,7 @@ def test_a_file_without_filter_keys_says_so(tmp_path):
 
 def test_a_filter_key_naming_a_missing_demo_or_none(tmp_path):
     multi_operator(tmp_path, {**MASKS, "better": ["demo_0", "demo_9"], "worse": []})
-    with pytest.raises(DataError, match="filter key 'better' of .* names demo 'demo_9', which its 'data' group lacks"):
+    with pytest.raises(DataError, match="filter key 'better' of .* names demo 'demo_9', which is not a demo of"):
         dataset_of(_config(tmp_path))
     with pytest.raises(DataError, match="filter key 'worse' of .* names no demonstrations"):
         dataset_of(_config(tmp_path, train={"file": "demos/multi_operator.hdf5", "filter_key": "okay"}, test=None))
@@ -154,3 +155,12 @@ def test_the_templates_commented_forms_are_valid_splits():
     specs = [TypeAdapter(SplitSpec).validate_python(yaml.safe_load(ln)) for ln in lines]
     assert len(specs) == 5 and {s.filter_key for s in specs if s.file} == {"better", "worse", "okay"}
     assert [s.episodes for s in specs if s.lerobot] == ["0:40", None]
+
+
+@pytest.mark.parametrize("alias", ["./demo_0", "demo_0/", "/data/demo_0", "demo_0//", "demo_0/."])
+def test_a_demo_named_as_a_path_is_refused_so_held_out_splits_stay_held_out(tmp_path, alias):
+    """h5py resolves each of these to demo_0; the held-out check compares names, so a val key spelt so would
+    hold a train demo unseen. A filter key names demos as the 'data' group does, or is refused."""
+    multi_operator(tmp_path, {**MASKS, "better": ["demo_1", alias]})
+    with pytest.raises(DataError, match=f"names demo '{re.escape(alias)}', which is not a demo of its 'data' group"):
+        dataset_of(_config(tmp_path))
