@@ -427,8 +427,13 @@ def _frames_table(name: str, meta: _Meta, episodes: list[int], columns: dict[str
 
 def _numeric(name: str, column: Any, feature: str, rows: int) -> np.ndarray:
     """A numeric feature's column (numbers, or lists of them, nested for a matrix) as float32 (rows, D)."""
+    import pyarrow.compute as pc
+
     flat = column.combine_chunks()
     while _is_list(flat.type):
+        lengths = pc.drop_null(pc.list_value_length(flat)).to_numpy(zero_copy_only=False)
+        if lengths.size and (lengths != lengths[0]).any():  # a total that divides evenly would hide it
+            raise DataError(f"{name} split: feature {feature!r} has rows of different lengths")
         flat = flat.flatten()
     values = np.asarray(flat.to_numpy(zero_copy_only=False), dtype=np.float32)
     if rows == 0 or values.size % rows:

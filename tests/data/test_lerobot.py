@@ -359,3 +359,14 @@ def test_a_malformed_dataset_is_one_data_error_naming_the_file_and_the_problem(
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and expected in err, err
     assert not out.exists() and not (tmp_path / "cache").exists()
+
+
+def test_rows_of_different_lengths_are_refused_even_where_their_total_divides_evenly():
+    """[3, 1, 2] values over 3 rows would reshape into (3, 2) frames whose components shift from row to row."""
+    from mil_tune.data.lerobot import _numeric
+
+    ragged = pa.chunked_array([pa.array([[1.0, 2.0, 3.0], [4.0], [5.0, 6.0]])])
+    with pytest.raises(DataError, match="feature 'observation.state' has rows of different lengths"):
+        _numeric("train", ragged, "observation.state", 3)
+    even = pa.chunked_array([pa.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])])
+    assert _numeric("train", even, "observation.state", 3).tolist() == [[1, 2], [3, 4], [5, 6]]
