@@ -149,7 +149,11 @@ def hdf5_demo_names(name: str, source: Hdf5Source, keep_augmented: bool = True) 
         demos = (_filter_key_demos(name, f, source) if source.filter_key is not None
                  else sorted(f["data"].keys(), key=_demo_order))
         if not keep_augmented:
-            demos = [d for d in demos if not int(f["data"][d].attrs.get("augmented", 0))]
+            try:
+                demos = [d for d in demos
+                         if not _int_attr(f["data"][d], "augmented", f"{name} split: {source.path}: {d}")]
+            except (OSError, KeyError, RuntimeError) as e:
+                raise DataError(f"{name} split: {source.path} is corrupt ({type(e).__name__}: {e})") from None
     if not demos:
         what = (f"filter key {source.filter_key!r} of {source.path} names" if source.filter_key
                 else f"{source.path} holds")
@@ -180,42 +184,70 @@ def _numeric(node: Any, where: str) -> h5py.Dataset:
     return node
 
 
-def _read_demo(where: str, g: h5py.Group, parts: _Parts) -> None:
+def _steps(node: Any, where: str) -> np.ndarray:
+    """A per-step field as an array with one row per step: a scalar has no steps."""
+    v = np.asarray(node)
+    if v.ndim == 0:
+        raise DataError(f"{where} is a single value, not one row per step")
+    return v
+
+
+def _int_attr(g: Any, key: str, where: str) -> int | None:
+    """A demo's integer attribute (robomimic's `num_samples`, mil_tune's `success`, `augmented`); None where
+    absent. A string, an array or a fraction is refused by name rather than cast."""
+    if key not in g.attrs:
+        return None
+    v = np.asarray(g.attrs[key])
+    if v.ndim != 0 or v.dtype.kind not in "biuf" or not np.isfinite(v) or float(v) != int(v):
+        raise DataError(f"{where}: attribute {key!r} is {v.tolist()!r}, not an integer")
+    return int(v)
+
+
+def _read_demo(where: str, g: Any, parts: _Parts) -> None:
     """Append one demo's arrays to `parts`, each obs and per-step field checked against its actions."""
+    if not isinstance(g, h5py.Group):
+        raise DataError(f"{where} is not a group of a demo's arrays")
     if "actions" not in g:
         raise DataError(f"{where} has no 'actions'")
+    if "obs" in g and not isinstance(g["obs"], h5py.Group):
+        raise DataError(f"{where}/obs is not a group of obs keys")
     a = np.asarray(_numeric(g["actions"], f"{where}/actions"), dtype=np.float32)
     if a.ndim != 2 or len(a) == 0:
         raise DataError(f"{where}/actions has shape {a.shape}, expected (T>0, A)")
     for k, out in parts.obs.items():
         if "obs" not in g or k not in g["obs"]:
             raise DataError(f"{where} lacks obs key {k!r}")
-        v = np.asarray(_numeric(g["obs"][k], f"{where}/obs/{k}"))
+        v = _steps(_numeric(g["obs"][k], f"{where}/obs/{k}"), f"{where}/obs/{k}")
         if len(v) != len(a):
             raise DataError(f"{where}/obs/{k} has {len(v)} steps but actions has {len(a)}")
         out.append(v)
     for k, out in parts.next_obs.items():
         if "next_obs" in g and k in g["next_obs"]:
-            nxt = np.asarray(_numeric(g["next_obs"][k], f"{where}/next_obs/{k}"))
+            nxt = _steps(_numeric(g["next_obs"][k], f"{where}/next_obs/{k}"), f"{where}/next_obs/{k}")
             if len(nxt) != len(a):
                 raise DataError(f"{where}/next_obs/{k} has {len(nxt)} steps but actions has {len(a)}")
             out.append(nxt)
         else:
             parts.has_next = False
     for k, out_extra in parts.extras.items():
-        extra = np.asarray(g[k]) if k in g and isinstance(g[k], h5py.Dataset) else None
+        extra = _steps(g[k], f"{where}/{k}") if k in g and isinstance(g[k], h5py.Dataset) else None
         if extra is not None and len(extra) != len(a):
             raise DataError(f"{where}/{k} has {len(extra)} steps but actions has {len(a)}")
         out_extra.append(extra)
     parts.actions.append(a)
-    parts.success.append(int(g.attrs["success"]) if "success" in g.attrs else None)
-    parts.num_samples.append(int(g.attrs["num_samples"]) if "num_samples" in g.attrs else None)
+    parts.success.append(_int_attr(g, "success", where))
+    parts.num_samples.append(_int_attr(g, "num_samples", where))
 
 
-def _concat_or_none(parts: list[np.ndarray | None]) -> np.ndarray | None:
+def _concat_or_none(name: str, field_name: str, parts: list[np.ndarray | None]) -> np.ndarray | None:
     """The per-demo arrays concatenated, or None where any demo lacks the field."""
     present = [p for p in parts if p is not None]
-    return np.concatenate(present) if present and len(present) == len(parts) else None
+    if not present or len(present) != len(parts):
+        return None
+    if len({p.shape[1:] for p in present}) > 1:
+        raise DataError(f"{name} split: {field_name!r} has shapes that disagree across demos: "
+                        f"{sorted({str(p.shape[1:]) for p in present})}")
+    return np.concatenate(present)
 
 
 def _env_args(attrs: Mapping[str, Any]) -> dict[str, Any] | None:
@@ -243,6 +275,12 @@ def check_demos_agree(name: str, obs: Mapping[str, Sequence[np.ndarray]], action
 def _to_split(name: str, source: Hdf5Source, demos: list[str], parts: _Parts, attrs: dict[str, Any]) -> Split:
     """The gathered demos as one Split: arrays concatenated, boundaries, labels and robomimic's fields."""
     check_demos_agree(name, parts.obs, parts.actions)
+    if parts.has_next:
+        check_demos_agree(name, parts.next_obs, parts.actions)
+        for k in set(parts.next_obs) & set(parts.obs):
+            if parts.next_obs[k][0].shape[1:] != parts.obs[k][0].shape[1:]:
+                raise DataError(f"{name} split: next_obs key {k!r} has shape {parts.next_obs[k][0].shape[1:]}, "
+                                f"its obs {parts.obs[k][0].shape[1:]}")
     lengths = np.asarray([len(a) for a in parts.actions], dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
     next_obs = {k: np.concatenate(v) for k, v in parts.next_obs.items()} if parts.has_next else {}
@@ -250,8 +288,10 @@ def _to_split(name: str, source: Hdf5Source, demos: list[str], parts: _Parts, at
     counts = None if any(x is None for x in parts.num_samples) else np.asarray(parts.num_samples, np.int64)
     return Split(name, source.path, {k: np.concatenate(v) for k, v in parts.obs.items()}, next_obs,
                  np.concatenate(parts.actions), starts, lengths, attrs, labels,
-                 rewards=_concat_or_none(parts.extras["rewards"]), dones=_concat_or_none(parts.extras["dones"]),
-                 states=_concat_or_none(parts.extras["states"]), num_samples=counts, env_args=_env_args(attrs),
+                 rewards=_concat_or_none(name, "rewards", parts.extras["rewards"]),
+                 dones=_concat_or_none(name, "dones", parts.extras["dones"]),
+                 states=_concat_or_none(name, "states", parts.extras["states"]), num_samples=counts,
+                 env_args=_env_args(attrs),
                  demos=tuple(demos), source=source, files=(source.path,),
                  selection=None if source.filter_key is None else tuple(demos))
 

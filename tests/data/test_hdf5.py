@@ -150,3 +150,45 @@ def test_image_dtypes_are_checked(tmp_path, case, message):
                         kinds=kinds)
     with pytest.raises(DataError, match=message):
         dataset_of(path)
+
+
+def _replace(f: h5py.File, node: str, value: object) -> None:
+    del f[node]
+    f[node] = value
+
+
+# Malformed content a hostile pass found raising a traceback; each is an edit of the val file.
+MALFORMED = {
+    "scalar_obs": (lambda f: _replace(f, "data/demo_1/obs/eef_pos", np.float32(1)),
+                   "demo_1/obs/eef_pos is a single value, not one row per step"),
+    "scalar_rewards": (lambda f: f.create_dataset("data/demo_1/rewards", data=np.float32(1)),
+                       "demo_1/rewards is a single value"),
+    "rewards_ndim": (lambda f: [f.create_dataset(f"data/{d}/rewards", data=np.zeros((6, 1) if d == "demo_0" else 6))
+                                for d in f["data"]], "'rewards' has shapes that disagree across demos"),
+    "success_str": (lambda f: f["data/demo_0"].attrs.create("success", "yes"),
+                    "demo_0: attribute 'success' is 'yes', not an integer"),
+    "success_nan": (lambda f: f["data/demo_0"].attrs.create("success", np.nan), "attribute 'success' is nan"),
+    "num_samples_array": (lambda f: f["data/demo_0"].attrs.create("num_samples", [6, 6]),
+                          "attribute 'num_samples' is [6, 6], not an integer"),
+    "demo_is_a_dataset": (lambda f: _replace(f, "data/demo_0", np.float32(1)),
+                          "demo_0 is not a group of a demo's arrays"),
+    "obs_is_a_dataset": (lambda f: _replace(f, "data/demo_0/obs", np.zeros((6, 3), np.float32)),
+                         "demo_0/obs is not a group of obs keys"),
+    "next_obs_shapes": (lambda f: [f.create_dataset(f"data/{d}/next_obs/eef_pos", data=np.zeros(
+        (len(f[f"data/{d}/actions"]), 4 if d == "demo_1" else 3), np.float32)) for d in f["data"]],
+        "obs key 'eef_pos' has shapes/dtypes that disagree across demos"),
+    "next_obs_not_obs": (lambda f: [f.create_dataset(f"data/{d}/next_obs/eef_pos", data=np.zeros(
+        (len(f[f"data/{d}/actions"]), 4), np.float32)) for d in f["data"]],
+        "next_obs key 'eef_pos' has shape (4,), its obs (3,)"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(MALFORMED))
+def test_malformed_content_is_one_clear_error(tmp_path, case):
+    edit, message = MALFORMED[case]
+    path = write_config(tmp_path)
+    with h5py.File(tmp_path / "demos" / "val.hdf5", "a") as f:
+        edit(f)
+    with pytest.raises(MilTuneError) as err:
+        load_dataset(data_config_of(path), state_keys=["eef_pos"])
+    assert message in str(err.value) and "\n" not in str(err.value), str(err.value)
