@@ -166,8 +166,13 @@ def _read_info(name: str, root: Path) -> dict[str, Any]:
 
 
 def _is_number(value: Any) -> bool:
-    """A finite JSON number (not a boolean)."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    """A finite JSON number (not a boolean) that a float holds: JSON's integers have no bound."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
 
 
 def _check_info_fields(name: str, path: Path, info: dict[str, Any]) -> None:
@@ -535,6 +540,9 @@ def _obs(name: str, meta: _Meta, keys: list[tuple[ObsKey, list[int] | None]], ta
             obs[ok.key] = _images(name, meta.root, table[ok.feature], ok.feature)
         else:
             values = _numeric(name, table[ok.feature], ok.feature, len(table))
+            if index is not None and max(index) >= values.shape[1]:
+                raise DataError(f"{name} split: {ok.key!r} names component {max(index)} of feature {ok.feature!r}, "
+                                f"whose rows have {values.shape[1]} (its names in meta/info.json list more)")
             obs[ok.key] = values if index is None else values[:, index]
     return obs, videos
 

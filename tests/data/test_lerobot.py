@@ -370,3 +370,9 @@ def test_rows_of_different_lengths_are_refused_even_where_their_total_divides_ev
         _numeric("train", ragged, "observation.state", 3)
     even = pa.chunked_array([pa.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])])
     assert _numeric("train", even, "observation.state", 3).tolist() == [[1, 2], [3, 4], [5, 6]]
+
+
+def test_a_json_number_too_large_for_a_float_is_no_number():
+    from mil_tune.data.lerobot import _is_number
+
+    assert _is_number(10) and _is_number(2.5) and not _is_number(10 ** 400) and not _is_number(True)
