@@ -2,25 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
-from pathlib import Path
 
 import pytest
 
-BENCH = Path(__file__).resolve().parents[2] / "bench"
+from tests.bench import load_bench
 
 
 @pytest.fixture(scope="module")
 def decisions():
-    sys.path.insert(0, str(BENCH))
-    spec = importlib.util.spec_from_file_location("decisions", BENCH / "decisions.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("decisions")
 
 
 def test_a_table_round_trips_and_a_missing_one_is_empty(decisions, tmp_path):

@@ -2,29 +2,20 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import pytest
 
 from searchers import CoordinateDescent
 from searchers.plan import Evidence
+from tests.bench import load_bench
 from tests.searchers.test_coord_descent import run
 from tests.searchers.test_sequential import SEED_EFFECT, WOBBLE, wobbling
-
-BENCH = Path(__file__).resolve().parents[2] / "bench"
 
 
 @pytest.fixture(scope="module")
 def tie_margins():
-    sys.path.insert(0, str(BENCH))
-    spec = importlib.util.spec_from_file_location("tie_margins", BENCH / "tie_margins.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("tie_margins")
 
 
 def test_a_tie_flips_at_the_gap_of_the_contender_reading_fewer_modalities(tie_margins):
