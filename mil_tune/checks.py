@@ -83,6 +83,17 @@ def resolved_path(path: str | Path, what: str) -> Path:
         raise ConfigError(f"{what}: {path} is a symlink loop") from None
 
 
+def file_problem(path: str | Path) -> str | None:
+    """Why `path` cannot be read as a data file, as a message's clause; None for a regular file (or a link to
+    one). A FIFO, socket or device passes `exists()` but would block the read or never end it."""
+    p = Path(path)
+    if p.is_file():
+        return None
+    if p.is_dir():
+        return "is a folder, not a file"
+    return "is not a regular file (a FIFO, socket or device)" if p.exists() else "is missing"
+
+
 def check_path_fits(path: str | Path, what: str) -> None:
     if (problem := overlong_problem(path)) is not None:
         raise ConfigError(f"{what}: {problem}")

@@ -33,7 +33,7 @@ from typing import Annotated, Any, Literal, Union
 import yaml
 from pydantic import AfterValidator, Field, TypeAdapter, ValidationError, model_validator
 
-from mil_tune.checks import check_path_fits, resolved_path
+from mil_tune.checks import check_path_fits, file_problem, resolved_path
 from mil_tune.data import Hdf5Source, Kind, LeRobotSource, SplitSource
 from mil_tune.errors import ConfigError
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, Seed, spec, to_plain
@@ -117,8 +117,9 @@ class SearchSpec:
 
     def for_searcher(self, **changes: Any) -> SearchSpec:
         """This section with `changes` (a campaign's method or study: another searcher, rule, loss), less
-        what fits only the searcher or rule it leaves: the fixed searcher's mask, cyclic descent's order,
-        and seeds per mask where a budgeted searcher spends its trainings on masks."""
+        what fits only the searcher, rule or decision it leaves: the fixed searcher's mask, cyclic descent's
+        order, seeds per mask where a budgeted searcher spends its trainings on masks, and the tie rule where
+        a decision compares means."""
         searcher, rule = changes.get("searcher", self.searcher), changes.get("rule", self.rule)
         fitted: dict[str, Any] = {}
         if searcher != "fixed":
@@ -127,6 +128,8 @@ class SearchSpec:
             fitted["order"] = None
         if searcher in BUDGETED:
             fitted["repeats"] = 1
+        if changes.get("decision", self.decision) not in TESTED_DECISIONS:
+            fitted["tie"] = DEFAULT_TIE  # a mean decision has no tie to break
         return dataclasses.replace(self, **{**fitted, **changes})
 
 
@@ -323,6 +326,9 @@ def _check_search(s: SearchSpec) -> None:
     if s.repeats > 1 and s.searcher == COORD_DESCENT and s.tested:
         raise ValueError(f"search.repeats is for search.decision mean; {s.decision} decisions train "
                          "search.min_repeats..search.max_repeats seeds per mask")
+    if s.tie != DEFAULT_TIE and s.searcher == COORD_DESCENT and not s.tested:
+        raise ValueError(f"search.tie is for sequential and pooled decisions; {s.decision} decisions keep the lowest "
+                         "mean and have no tie to break")
     if s.min_repeats > s.max_repeats:
         raise ValueError(f"search.min_repeats {s.min_repeats} is above search.max_repeats {s.max_repeats}")
     if s.decision == "sequential" and s.searcher == COORD_DESCENT and not 2 <= s.min_repeats <= s.max_repeats:
@@ -522,10 +528,8 @@ def _check_data_paths(exp: Experiment, source: str) -> None:
             file = value if isinstance(value, str) else value.file
             where = f"data.{split}" if isinstance(value, str) else f"data.{split}.file"
             check_path_fits(str(file), f"{source}: {where}")
-            if Path(str(file)).is_dir():
-                raise ConfigError(f"{source}: {where}: {file} is a folder, not an HDF5 file")
-            if not Path(str(file)).is_file():
-                raise ConfigError(f"{source}: {where}: file not found: {file}")
+            if (problem := file_problem(str(file))) is not None:
+                raise ConfigError(f"{source}: {where}: {file} {problem}")
             continue
         check_path_fits(str(value.lerobot), f"{source}: data.{split}.lerobot")
         if not (Path(str(value.lerobot)) / "meta" / "info.json").is_file():

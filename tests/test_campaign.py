@@ -92,6 +92,7 @@ def test_a_parent_run_the_store_lacks_is_said_and_replaced(tmp_path, capsys):
     {"search__decision": "mean", "search__repeats": 3},  # repeats: not for random and optuna
     {"search__rule": "cyclic", "search__order": ["distractor", "goal_copy", "goal", "proprio"]},  # cyclic only
     {"search__searcher": "fixed", "search__mask": "proprio=1,goal=1,goal_copy=0,distractor=0"},  # fixed only
+    {"search__tie": "fewer"},  # sequential only: not for MIL-paper's mean decisions
 ])
 def test_every_search_of_a_campaign_fits_a_file_whose_search_section_fits_only_its_own(sets, tmp_path):
     from mil_tune.compare import search_changes
@@ -105,3 +106,4 @@ def test_every_search_of_a_campaign_fits_a_file_whose_search_section_fits_only_i
     assert searches["MIL"].searcher == "coord_descent" and searches["MIL"].mask is None
     assert searches["MIL-paper"].rule == "cyclic" and searches["MIL-paper"].order == c.experiment.search.order
     assert searches["exhaustive"].repeats == c.experiment.search.repeats  # it trains seeds per mask, as the file's
+    assert searches["MIL"].tie == c.experiment.search.tie

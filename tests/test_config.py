@@ -126,7 +126,7 @@ def test_load_experiment_resolves_data_against_the_files_folder(tmp_path):
 def test_load_experiment_names_a_missing_data_file(tmp_path):
     path = _write(tmp_path, "data: {train: nope.hdf5}\nmodalities: {a: [x]}\n")
     msg = _error(path)
-    assert msg.startswith(f"{path}: data.train: file not found: ") and "nope.hdf5" in msg
+    assert msg.startswith(f"{path}: data.train: ") and msg.endswith("nope.hdf5 is missing")
 
 
 # --- read_yaml -------------------------------------------------------------------------------------------
@@ -413,6 +413,7 @@ def test_mean_decisions_label_their_steps_at_the_searchs_confidence():
     ([("search.repeats", 3)], "search.repeats is for search.decision mean; sequential decisions train"),
     ([("search.decision", "mean"), ("search.min_repeats", 7), ("search.max_repeats", 3)],
      "search.min_repeats 7 is above search.max_repeats 3"),
+    ([("search.decision", "mean"), ("search.tie", "fewer")], "search.tie is for sequential and pooled decisions"),
     ([("search.searcher", "random"), ("search.confidence", float("nan"))], "search.confidence nan must lie in"),
     ([("search.searcher", "exhaustive"), ("search.confidence", 5.0)], "search.confidence 5.0 must lie in"),
     ([("search.confidence", "0.9")], "search.confidence: Input should be a valid number (got '0.9')"),

@@ -222,7 +222,7 @@ def test_bad_cli_input_is_one_line_and_exit_2(argv, message, capsys, tmp_path):
      "unknown key 'policy.encoders.rgb.chanels'; did you mean 'policy.encoders.rgb.channels'?"),
     ("task: {name: toy}\nsearch: {eps: -1}\n", "search.eps: Input should be greater than or equal to 0"),
     ("task: {name: toy}\nseed: -1\n", "seed: Input should be greater than or equal to 0"),
-    ("data: {train: nope.hdf5, val: nope.hdf5}\nmodalities: {a: [x]}\n", "data.train: file not found"),
+    ("data: {train: nope.hdf5, val: nope.hdf5}\nmodalities: {a: [x]}\n", "nope.hdf5 is missing"),
     ("task: [toy]\n", "task: Input should be"),
     ("- just a list\n", "must be a mapping"),
 ])

@@ -25,7 +25,7 @@ from mil_tune.data.spec import (
     describe_source,
     infer_kind,
 )
-from mil_tune.data.split import Split
+from mil_tune.data.split import Split, beyond_float32
 from mil_tune.errors import DataError
 
 
@@ -95,9 +95,6 @@ def read_split(name: str, source: SplitSource, keys: tuple[str, ...], state_keys
     return read_hdf5_split(name, src, keys, state_keys, keep_augmented)
 
 
-MAX_ABS = 1e18  # beyond this, squares overflow float32 (the policy's inputs and losses): a unit mistake
-
-
 def _first_bad_step(split: Split, values: np.ndarray) -> str:
     """Where the first non-finite row is: its demo's name and the step in it."""
     row = int(np.argmax(~np.isfinite(values.reshape(len(values), -1)).all(axis=1)))
@@ -117,10 +114,8 @@ def _check_values(split: Split) -> None:
             if not np.isfinite(v).all():
                 raise DataError(f"{split.name} split: {split.path}: {where} contains NaN or inf "
                                 f"({_first_bad_step(split, v)})")
-            peak = float(np.abs(v).max())
-            if peak > MAX_ABS:
-                raise DataError(f"{split.name} split: {split.path}: {where} has values up to {peak:.3g}; beyond "
-                                f"{MAX_ABS:.0e} their squares overflow float32 (rescale the key)")
+            if (problem := beyond_float32(v, where)) is not None:
+                raise DataError(f"{split.name} split: {split.path}: {problem}")
 
 
 def _features(config: DataConfig, ref: Split) -> dict[str, Feature]:

@@ -21,8 +21,9 @@ from typing import Any
 import h5py
 import numpy as np
 
+from mil_tune.checks import file_problem
 from mil_tune.data.spec import Hdf5Source
-from mil_tune.data.split import Split
+from mil_tune.data.split import Split, beyond_float32
 from mil_tune.errors import DataError
 
 
@@ -106,8 +107,8 @@ def _demo_order(name: str) -> tuple[int, str]:
 
 def _open(name: str, path: Path) -> h5py.File:
     """The file, open for reading, with a robomimic 'data' group; else one DataError."""
-    if not path.exists():
-        raise DataError(f"{name} split: file not found: {path}")
+    if (problem := file_problem(path)) is not None:
+        raise DataError(f"{name} split: {path} {problem}")
     try:
         f = h5py.File(path, "r")
     except OSError:
@@ -211,7 +212,10 @@ def _read_demo(where: str, g: Any, parts: _Parts) -> None:
         raise DataError(f"{where} has no 'actions'")
     if "obs" in g and not isinstance(g["obs"], h5py.Group):
         raise DataError(f"{where}/obs is not a group of obs keys")
-    a = np.asarray(_numeric(g["actions"], f"{where}/actions"), dtype=np.float32)
+    raw = np.asarray(_numeric(g["actions"], f"{where}/actions"))
+    if (problem := beyond_float32(raw, f"{where}/actions")) is not None:
+        raise DataError(problem)
+    a = raw.astype(np.float32)
     if a.ndim != 2 or len(a) == 0:
         raise DataError(f"{where}/actions has shape {a.shape}, expected (T>0, A)")
     for k, out in parts.obs.items():

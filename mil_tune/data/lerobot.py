@@ -37,9 +37,9 @@ from typing import Any
 
 import numpy as np
 
-from mil_tune.checks import NAME_MAX, overlong_name
+from mil_tune.checks import NAME_MAX, file_problem, overlong_name
 from mil_tune.data.spec import LeRobotSource
-from mil_tune.data.split import Split
+from mil_tune.data.split import Split, beyond_float32
 from mil_tune.errors import DataError
 
 ACTION = "action"
@@ -224,8 +224,8 @@ def _check_template(path: Path, key: str, template: str) -> None:
 
 def _present(what: str, path: Path) -> None:
     """A file the dataset names must be there: one DataError naming it, otherwise."""
-    if not path.is_file():
-        raise DataError(f"{what} {path} is missing" + (" (a folder is there, not a file)" if path.is_dir() else ""))
+    if (problem := file_problem(path)) is not None:
+        raise DataError(f"{what} {path} {problem}")
 
 
 def _is_list(arrow_type: Any) -> bool:
@@ -394,6 +394,9 @@ def _resolve_keys(name: str, meta: _Meta, keys: Sequence[str]) -> list[tuple[Obs
         if ok.feature not in features:
             raise DataError(f"{name} split: obs key {key!r}: {meta.root} has no feature {ok.feature!r} "
                             f"(features: {', '.join(features)})")
+        if ok.feature == ACTION or ok.feature.startswith("next."):
+            raise DataError(f"{name} split: obs key {key!r}: {ok.feature!r} is what the policy predicts or what "
+                            "follows the frame (LeRobot's action and next.* features), not an observation")
         if ok.names is None:
             out.append((ok, None))
             continue
@@ -440,13 +443,16 @@ def _numeric(name: str, column: Any, feature: str, rows: int) -> np.ndarray:
         if lengths.size and (lengths != lengths[0]).any():  # a total that divides evenly would hide it
             raise DataError(f"{name} split: feature {feature!r} has rows of different lengths")
         flat = flat.flatten()
-    values = np.asarray(flat.to_numpy(zero_copy_only=False), dtype=np.float32)
+    raw = np.asarray(flat.to_numpy(zero_copy_only=False))
+    if (problem := beyond_float32(raw, f"feature {feature!r}")) is not None:
+        raise DataError(f"{name} split: {problem}")
+    values = raw.astype(np.float32)
     if rows == 0 or values.size % rows:
         raise DataError(f"{name} split: feature {feature!r} has rows of different lengths")
     return values.reshape(rows, -1)
 
 
-def _image_source(root: Path, cell: Any) -> Any:
+def _image_source(name: str, feature: str, root: Path, cell: Any) -> Any:
     """An image cell's PNG/JPEG bytes (as a file object) or the file it names under the root; None where it
     holds neither."""
     if isinstance(cell, bytes):
@@ -455,7 +461,10 @@ def _image_source(root: Path, cell: Any) -> Any:
         return None
     if isinstance(cell.get("bytes"), bytes) and cell["bytes"]:
         return io.BytesIO(cell["bytes"])
-    return root / cell["path"] if isinstance(cell.get("path"), str) and cell["path"] else None
+    if not (isinstance(cell.get("path"), str) and cell["path"]):
+        return None
+    _present(f"{name} split: feature {feature!r}: image", root / cell["path"])
+    return root / cell["path"]
 
 
 def _images(name: str, root: Path, column: Any, feature: str) -> np.ndarray:
@@ -464,7 +473,7 @@ def _images(name: str, root: Path, column: Any, feature: str) -> np.ndarray:
 
     frames = []
     for cell in column.to_pylist():
-        source = _image_source(root, cell)
+        source = _image_source(name, feature, root, cell)
         if source is None:
             raise DataError(f"{name} split: feature {feature!r} holds a value that is no image (expected PNG/JPEG "
                             f"bytes or a path): {repr(cell)[:80]}")
@@ -529,6 +538,10 @@ def _obs(name: str, meta: _Meta, keys: list[tuple[ObsKey, list[int] | None]], ta
     """Each obs key's array over the table's rows, and the video files read for them."""
     episode_of = table["episode_index"].to_numpy()
     timestamps = np.asarray(table["timestamp"].to_numpy(), dtype=np.float64)
+    if not np.isfinite(timestamps).all():  # a video frame is found by its time
+        row = int(np.argmax(~np.isfinite(timestamps)))
+        raise DataError(f"{name} split: column 'timestamp' holds {timestamps[row]} (episode {int(episode_of[row])}, "
+                        f"frame {int(table['frame_index'][row].as_py())}): each frame needs a finite time")
     obs: dict[str, np.ndarray] = {}
     videos: list[Path] = []
     for ok, index in keys:

@@ -16,6 +16,20 @@ import numpy as np
 
 from mil_tune.data.spec import SplitSource
 
+MAX_ABS = 1e18  # beyond this, squares overflow float32 (the policy's inputs and losses): a unit mistake
+
+
+def beyond_float32(values: np.ndarray, where: str) -> str | None:
+    """`where` has finite values too large for the policy (above MAX_ABS), as a message; None if it has none.
+    Checked before a cast to float32, which would turn 1e300 into inf and report a unit mistake as NaN."""
+    if values.dtype.kind != "f" or values.size == 0:
+        return None
+    finite = np.abs(values[np.isfinite(values)])
+    peak = float(finite.max()) if finite.size else 0.0
+    if peak <= MAX_ABS:
+        return None
+    return f"{where} has values up to {peak:.3g}; beyond {MAX_ABS:.0e} their squares overflow float32 (rescale it)"
+
 
 def _take(values: np.ndarray | None, index: np.ndarray) -> np.ndarray | None:
     """The rows `index` of an optional field (None stays None)."""

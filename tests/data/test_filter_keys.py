@@ -113,7 +113,7 @@ BAD = [  # (the data section's change, what the one line says)
      "the test split shares 2 of its 2 demos with the val split (e.g. 'demo_5'"),
     ({"test": {"file": "demos/multi_operator.hdf5", "filter_key": "better"}},
      "the test split shares 3 of its 3 demos with the train split"),
-    ({"test": {"file": "demos/missing.hdf5", "filter_key": "okay"}}, "data.test.file: file not found"),
+    ({"test": {"file": "demos/missing.hdf5", "filter_key": "okay"}}, "missing.hdf5 is missing"),
     ({"val": {"filter_key": "worse"}}, "data.val: a split names either 'file'"),
     ({"val": {"file": "demos/multi_operator.hdf5", "filter_kye": "worse"}},
      "unknown key 'data.val.filter_kye'; did you mean 'data.val.filter_key'?"),

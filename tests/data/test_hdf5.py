@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import h5py
 import numpy as np
 import pytest
@@ -58,7 +60,11 @@ def test_write_is_atomic_no_temp_left(tmp_path):
     ("nan", "obs/eef_pos contains NaN or inf (first in demo_0, step 2)"),
     ("empty", "holds no demonstrations"),
     ("corrupt", "is not a readable HDF5 file"),
-    ("missing_file", "file not found"),
+    ("missing_file", "is missing"),
+    ("huge_actions", "val split: {val}: demo_0/actions has values up to 1e+300; beyond 1e+18 their squares "
+                     "overflow float32"),  # not "NaN or inf", which is what a float32 cast would have made of them
+    ("huge_obs", "val split: {val}: obs/eef_pos has values up to 1e+300; beyond 1e+18"),
+    ("fifo_file", "{val} is not a regular file (a FIFO, socket or device)"),  # opening one would block
     ("split_shapes", "has shape (4,) in the val split but (3,) in the train split"),
     ("length", "has 5 steps but actions has 6"),
     ("string_actions", "val split: {val}: demo_0/actions holds |S3 values, not numbers"),
@@ -84,6 +90,17 @@ def test_bad_data_is_one_clear_error(tmp_path, case, message):
         val.write_bytes(b"not an hdf5 file at all" * 10)
     elif case == "missing_file":
         val.unlink()
+    elif case in ("huge_actions", "huge_obs"):
+        with h5py.File(val, "a") as f:  # every demo's key made float64, as their dtypes must agree
+            for demo in f["data"]:
+                node = f"data/{demo}/" + ("actions" if case == "huge_actions" else "obs/eef_pos")
+                values = np.asarray(f[node], np.float64)
+                values[1, 0] = 1e300 if demo == "demo_0" else values[1, 0]
+                del f[node]
+                f[node] = values
+    elif case == "fifo_file":
+        val.unlink()
+        os.mkfifo(val)
     elif case == "split_shapes":
         bad = demos(2)
         for d in bad:

@@ -5,6 +5,7 @@ README's example searched end to end; every bad input one line and exit 2 with n
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -157,6 +158,7 @@ BAD = [  # (what is wrong, what the one line says)
     ("unknown_feature", "has no feature 'observation.images.wrist' (features: observation.state,"),
     ("unknown_name", "'z' is not a name of 'observation.state' (its names: x, y, goal_x, goal_y)"),
     ("names_of_a_camera", "feature 'observation.images.top' has no component names"),
+    ("action_as_obs", "obs key 'action[0]': 'action' is what the policy predicts or what follows the frame"),
     ("val_overlaps_train", "the val split shares 1 of its 4 demos with the train split (e.g. 'episode_5'"),
     ("test_overlaps_val", "the test split shares 3 of its 3 demos with the val split"),
     ("v16_dataset", "is a LeRobot v1.6 dataset; mil_tune reads v3.0 and v2.x"),
@@ -174,9 +176,9 @@ def _bad_case(case: str, copy_of, root: Path) -> Path:
     dataset = copy_of() if case != "no_dataset" else None
     if case == "episode_out_of_range":
         data["val"]["episodes"] = [6, 12]
-    elif case in ("unknown_feature", "unknown_name", "names_of_a_camera"):
+    elif case in ("unknown_feature", "unknown_name", "names_of_a_camera", "action_as_obs"):
         mods["goal"] = {"unknown_feature": ["observation.images.wrist"], "unknown_name": ["observation.state[x,z]"],
-                        "names_of_a_camera": ["observation.images.top[r]"]}[case]
+                        "names_of_a_camera": ["observation.images.top[r]"], "action_as_obs": ["action[0]"]}[case]
     elif case == "val_overlaps_train":
         data["val"]["episodes"] = "5:"
     elif case == "test_overlaps_val":
@@ -235,6 +237,11 @@ def _edit_jsonl_line(root: Path, number: int, line: str) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
+def _fifo_in_place_of(path: Path) -> None:
+    path.unlink(missing_ok=True)
+    os.mkfifo(path)
+
+
 def _corrupt_v30(case: str, root: Path, files: dict[str, Path]) -> None:
     """One thing wrong in a copy of the v3.0 dataset."""
     info = json.loads(files["info"].read_text())
@@ -259,6 +266,10 @@ def _corrupt_v30(case: str, root: Path, files: dict[str, Path]) -> None:
         "ep_length_zero": lambda: _edit_table(files["episodes"], _set_column("length", lambda v: [v[0], 0, *v[2:]])),
         "ep_not_parquet": lambda: files["episodes"].write_bytes(b"PAR1 not really"),
         "data_action_strings": lambda: _edit_table(files["data"], _set_column("action", lambda v: [str(a) for a in v])),
+        "data_action_huge": lambda: _edit_table(files["data"], _set_column("action", lambda v: [
+            [1e300] * len(v[0]), *v[1:]])),
+        "data_timestamp_nan": lambda: _edit_table(files["data"], _set_column("timestamp", lambda v: [
+            *v[:3], float("nan"), *v[4:]])),
         "data_action_null": lambda: _edit_table(files["data"], _set_column("action", lambda v: [None, *v[1:]])),
         "data_no_timestamp": lambda: _edit_table(files["data"], lambda t: t.drop_columns(["timestamp"])),
         "data_no_action": lambda: _edit_table(files["data"], lambda t: t.drop_columns(["action"])),
@@ -266,6 +277,10 @@ def _corrupt_v30(case: str, root: Path, files: dict[str, Path]) -> None:
                                                                                lambda v: ["a picture"] * len(v))),
         "missing_data_file": lambda: files["data"].unlink(),
         "missing_video": lambda: files["video"].unlink(),
+        "data_file_fifo": lambda: _fifo_in_place_of(files["data"]),
+        "video_fifo": lambda: _fifo_in_place_of(files["video"]),
+        "image_path_fifo": lambda: (_fifo_in_place_of(root / "side.png"), _edit_table(files["data"], _set_column(
+            "observation.images.side", lambda v: [{"bytes": None, "path": "side.png"}] * len(v)))),
     }
     if case in column:
         _edit_table(files["episodes"], lambda t: t.drop_columns([column[case]]))
@@ -315,6 +330,9 @@ CORRUPT = [  # (what is wrong, what the one line says: {info}, {episodes}, {data
     ("ep_not_parquet", "LeRobot episodes file {episodes} is not a readable parquet file ("),
     ("data_action_strings", "LeRobot data file {data}: column 'action' must be numeric (numbers, or lists of "
                             "numbers); it holds string"),
+    ("data_action_huge", "train split: feature 'action' has values up to 1e+300; beyond 1e+18 their squares"),
+    ("data_timestamp_nan", "train split: column 'timestamp' holds nan (episode 0, frame 3): each frame needs a "
+                           "finite time"),
     ("data_action_null", "{data}: column 'action' is empty (null) in 1 of its 72 rows"),
     ("data_no_timestamp", "LeRobot data file {data} has no column 'timestamp'"),
     ("data_no_action", "LeRobot data file {data} has no column 'action'"),
@@ -322,6 +340,10 @@ CORRUPT = [  # (what is wrong, what the one line says: {info}, {episodes}, {data
                              "bytes or a path): 'a picture'"),
     ("missing_data_file", "LeRobot data file {data} is missing"),
     ("missing_video", "video {video} is missing"),
+    # a FIFO passes exists(), and opening one blocks until a writer comes: it must be refused, not read
+    ("data_file_fifo", "LeRobot data file {data} is not a regular file (a FIFO, socket or device)"),
+    ("video_fifo", "video {video} is not a regular file (a FIFO, socket or device)"),
+    ("image_path_fifo", "feature 'observation.images.side': image {root}/side.png is not a regular file"),
     ("v21_row_not_json", "{jsonl} line 3 is not an episode's row (not JSON: "),
     ("v21_row_not_object", "{jsonl} line 3 is not an episode's row (a JSON object with its episode_index and length)"),
     ("v21_length_null", "{jsonl} line 3 is not an episode's row ('length' is None, not a whole number)"),
@@ -341,7 +363,7 @@ def test_a_malformed_dataset_is_one_data_error_naming_the_file_and_the_problem(
     root = tmp_path / "datasets" / "reach"
     shutil.copytree(reach_v21 if case.startswith("v21_") else reach, root)
     first = "chunk-000/episode_000000" if case.startswith("v21_") else "chunk-000/file-000"
-    files = {"info": root / "meta" / "info.json", "jsonl": root / "meta" / "episodes.jsonl",
+    files = {"root": root, "info": root / "meta" / "info.json", "jsonl": root / "meta" / "episodes.jsonl",
              "episodes": root / "meta" / "episodes" / f"{first}.parquet", "data": root / "data" / f"{first}.parquet",
              "video": (root / "videos" / "chunk-000" / "observation.images.top" / "episode_000000.mp4"
                        if case.startswith("v21_") else root / "videos" / "observation.images.top" / f"{first}.mp4")}
