@@ -32,10 +32,9 @@ import yaml
 from mil_tune.cli import Parser, a_path_of, guarded
 from mil_tune.data.spec import Kind
 from mil_tune.errors import ConfigError
-from mil_tune.report import read_json
+from mil_tune.summary_file import read_summary_file
 
 EXPORT_DIR = "export"
-SUMMARY_FILE = "summary.json"
 KINDS = tuple(k.value for k in Kind)  # robomimic names its obs modalities as our kinds
 LEROBOT_STATE = "observation.state"
 COMPONENTS = re.compile(r"^(observation\.[^\[\]]+)\[([^\[\]]+)\]$")  # a LeRobot feature's named components
@@ -60,19 +59,7 @@ def features_record(modalities: Sequence[Any], features: dict[str, Any]) -> dict
 
 def read_summary(run_dir: Path) -> dict[str, Any]:
     """A finished search's summary, checked for what an export reads; a ConfigError names what is wrong."""
-    path = run_dir / SUMMARY_FILE
-    if not run_dir.is_dir():
-        raise ConfigError(f"{run_dir} is not a directory (a search's output directory is)")
-    if not path.is_file():
-        raise ConfigError(f"{run_dir} holds no {SUMMARY_FILE}: it is not a finished search")
-    summary = read_json(path, "a mil_tune search summary")
-    mask = summary.get("mask")
-    if not isinstance(mask, dict):
-        raise ConfigError(f"{path} names no mask: it is not a mil_tune search summary")
-    bad = next((n for n, b in mask.items() if b not in (0, 1) or isinstance(b, bool)), None)
-    if bad is not None:
-        raise ConfigError(f"{path}: the mask's bit for {bad!r} is {mask[bad]!r}, not 0 or 1")
-    return summary
+    return read_summary_file(run_dir, "export")
 
 
 def obs_keys_of(summary: dict[str, Any], read_checkpoint: bool = True) -> list[ObsKey]:

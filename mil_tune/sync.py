@@ -33,6 +33,7 @@ from typing import Any
 from mil_tune.cli import Parser, a_path_of, a_value, guarded
 from mil_tune.errors import ConfigError
 from mil_tune.report import read_json
+from mil_tune.summary_file import SUMMARY_FILE, read_summary_file
 from searchers.plan import NO_VARIANT
 
 FINAL_STATUSES = ("FINISHED", "FAILED")
@@ -74,7 +75,7 @@ def read_run(run_dir: Path) -> tuple[dict[str, Any], dict[str, Any] | None, list
         raise ConfigError(f"{run_dir / RUN_STATE} records no MLflow run: the search never opened one")
     if not all(isinstance(ids[k], str) for k in ("tracking_uri", "experiment_id", "parent_run_id")):
         raise ConfigError(f"{run_dir / RUN_STATE}: its 'mlflow' entry's ids are not strings (damaged?)")
-    summary = read_json(run_dir / "summary.json", "a search summary") if (run_dir / "summary.json").exists() else None
+    summary = read_summary_file(run_dir, "sync") if (run_dir / SUMMARY_FILE).exists() else None
     return state, summary, read_trials(run_dir / TRIALS_FILE)
 
 

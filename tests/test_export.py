@@ -89,14 +89,15 @@ def test_a_run_without_features_in_its_summary_reads_the_chosen_checkpoint(tmp_p
     run.mkdir()
     (run / "summary.json").write_text(json.dumps({
         "mask": {"p": 1, "cam": 0}, "modalities": ["p", "cam"],
-        "trial_table": [{"mask": "11", "checkpoint": None}, {"mask": "10", "checkpoint": str(ckpt)}]}))
+        "trial_table": [{"mask": "11", "repeat": 0, "variant": "none", "checkpoint": None},
+                        {"mask": "10", "repeat": 0, "variant": "none", "checkpoint": str(ckpt)}]}))
     assert main([str(run), "--output", str(tmp_path / "out")]) == 0
     keys = json.loads((tmp_path / "out" / "obs_keys.json").read_text())
     assert keys["keep"] == ["pos"] and keys["drop"] == ["image"]
 
 
 BAD = [("missing", "is not a directory"), ("empty", "holds no summary.json"), ("corrupt", "is not valid JSON"),
-       ("no_mask", "names no mask"), ("no_features", "records no obs keys"),
+       ("no_mask", "has no 'mask'"), ("no_features", "records no obs keys"),
        ("foreign_modality", "name modalities its mask lacks: robot"), ("bit_7", "bit for 'rgb_top' is 7, not 0 or 1")]
 
 
@@ -113,7 +114,7 @@ def test_a_bad_run_dir_is_one_line_exit_2_and_nothing_written(case, message, tmp
     elif case == "no_features":
         _run_dir(run, features=None)
     elif case == "foreign_modality":
-        _run_dir(run, mask={"rgb_top": 0, "rgb_side": 1, "proprio": 1})
+        _run_dir(run, mask={"rgb_top": 0, "rgb_side": 1, "proprio": 1}, modalities=["rgb_top", "rgb_side", "proprio"])
     elif case == "bit_7":
         _run_dir(run, mask={"rgb_top": 7, "rgb_side": 1, "proprio": 1})
     assert main([str(run)]) == 2

@@ -247,7 +247,8 @@ SYNC_BAD = [("missing", "is not a directory"), ("empty", "holds no run.json"), (
             ("no_mlflow", "records no MLflow run"), ("running", "is running (or was killed"),
             ("uri_not_text", "its 'mlflow' entry's ids are not strings"),
             ("store_gone", "mlflow.db does not exist"),  # interrupted: no summary to rebuild a new store from
-            ("store_damaged", "mlflow.db is not a SQLite database")]
+            ("store_damaged", "mlflow.db is not a SQLite database"),
+            ("summary_damaged", "summary.json has no 'task': it is not a whole mil_tune search summary")]
 
 
 @pytest.mark.parametrize("case, message", SYNC_BAD, ids=[b[0] for b in SYNC_BAD])
@@ -259,13 +260,16 @@ def test_sync_of_a_bad_run_dir_is_one_line_exit_2(case, message, tmp_path, capsy
               "running": json.dumps({"status": "running", "mlflow": ids}),
               "uri_not_text": json.dumps({"status": "interrupted", "mlflow": {**ids, "tracking_uri": 5}}),
               "store_gone": json.dumps({"status": "interrupted", "mlflow": own}),
-              "store_damaged": json.dumps({"status": "interrupted", "mlflow": own})}
+              "store_damaged": json.dumps({"status": "interrupted", "mlflow": own}),
+              "summary_damaged": json.dumps({"status": "finished", "mlflow": own})}
     if case != "missing":
         run.mkdir()
     if case in states:
         (run / "run.json").write_text(states[case])
     if case == "store_damaged":
         (run / "mlflow.db").write_bytes(bytes(range(256)) * 16)
+    if case == "summary_damaged":  # read before any store is opened or made
+        (run / "summary.json").write_text(json.dumps({"mask": {"a": 1}, "modalities": ["a"]}))
     before = sorted(p.name for p in run.iterdir()) if run.exists() else []
     assert sync([str(run)]) == 2
     err = capsys.readouterr().err.strip()

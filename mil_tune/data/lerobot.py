@@ -533,6 +533,31 @@ def _videos(name: str, meta: _Meta, feature: str, episode_of: np.ndarray, timest
     return np.stack(list(out)), files
 
 
+def _declared_shape(feature: dict[str, Any]) -> tuple[int, ...] | None:
+    """A feature's `shape` in info.json; None where it gives none a reader can use."""
+    shape = feature.get("shape")
+    if not isinstance(shape, list) or not all(isinstance(d, int) and not isinstance(d, bool) for d in shape):
+        return None
+    return tuple(shape)
+
+
+def _check_declared(name: str, meta: _Meta, feature: str, values: np.ndarray) -> None:
+    """The data agree with the shape info.json declares for `feature`: a numeric row holds prod(shape)
+    values; a frame is height x width, whichever of (H, W, C) and (C, H, W) the shape is written in."""
+    declared = _declared_shape(meta.features[feature])
+    if declared is None:
+        return
+    if values.ndim == 2:
+        agree = values.shape[1] == math.prod(declared)
+        found = f"rows of {values.shape[1]} values"
+    else:
+        agree = len(declared) == 3 and values.shape[1:3] in (declared[:2], declared[1:])
+        found = f"{values.shape[1]}x{values.shape[2]} frames"
+    if not agree:
+        raise DataError(f"{name} split: feature {feature!r} has {found}, but {meta.root / 'meta' / 'info.json'} "
+                        f"declares its shape {list(declared)}")
+
+
 def _obs(name: str, meta: _Meta, keys: list[tuple[ObsKey, list[int] | None]], table: Any) -> tuple[
         dict[str, np.ndarray], list[Path]]:
     """Each obs key's array over the table's rows, and the video files read for them."""
@@ -548,11 +573,14 @@ def _obs(name: str, meta: _Meta, keys: list[tuple[ObsKey, list[int] | None]], ta
         dtype = meta.features[ok.feature].get("dtype")
         if dtype == "video":
             obs[ok.key], files = _videos(name, meta, ok.feature, episode_of, timestamps)
+            _check_declared(name, meta, ok.feature, obs[ok.key])
             videos += files
         elif dtype == "image":
             obs[ok.key] = _images(name, meta.root, table[ok.feature], ok.feature)
+            _check_declared(name, meta, ok.feature, obs[ok.key])
         else:
             values = _numeric(name, table[ok.feature], ok.feature, len(table))
+            _check_declared(name, meta, ok.feature, values)
             if index is not None and max(index) >= values.shape[1]:
                 raise DataError(f"{name} split: {ok.key!r} names component {max(index)} of feature {ok.feature!r}, "
                                 f"whose rows have {values.shape[1]} (its names in meta/info.json list more)")
@@ -589,7 +617,9 @@ def read_lerobot_split(name: str, source: LeRobotSource, keys: Sequence[str]) ->
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
     names = tuple(f"episode_{e}" for e in episodes)
     attrs = {k: meta.info[k] for k in ("codebase_version", "fps", "robot_type") if meta.info.get(k) is not None}
-    return Split(name, source.root, obs, {}, _numeric(name, table[ACTION], ACTION, rows), starts, lengths, attrs,
+    actions = _numeric(name, table[ACTION], ACTION, rows)
+    _check_declared(name, meta, ACTION, actions)
+    return Split(name, source.root, obs, {}, actions, starts, lengths, attrs,
                  demos=names, source=source, files=(source.root / "meta" / "info.json", *data_files, *videos),
                  selection=None if len(episodes) == len(meta.episodes) else names)
 

@@ -253,6 +253,10 @@ def _corrupt_v30(case: str, root: Path, files: dict[str, Path]) -> None:
         "info_feature_not_dict": lambda: _edit_info(root, features={**info["features"], "observation.state": 5}),
         "no_version": lambda: _edit_info(root, codebase_version=None),
         "info_template_not_text": lambda: _edit_info(root, data_path=5),
+        **{f"info_shape_{feature}": (lambda feature=feature, shape=shape: _edit_info(root, features={
+            **info["features"], feature: {**info["features"][feature], "shape": shape}}))
+           for feature, shape in (("observation.state", [5]), ("action", [3]),
+                                  ("observation.images.side", [8, 16, 3]), ("observation.images.top", [3, 16, 8]))},
         "info_template_wide": lambda: _edit_info(root, data_path="data/{chunk_index:>1999999999}.parquet"),
         "info_template_lookup": lambda: _edit_info(root, data_path="data/{chunk_index.real}.parquet"),
         "info_template_long_name": lambda: _edit_info(root, data_path="data/" + "a" * 300 + "{chunk_index}.parquet"),
@@ -312,6 +316,14 @@ CORRUPT = [  # (what is wrong, what the one line says: {info}, {episodes}, {data
     ("info_fps_infinite", "{info}: 'fps' must be a positive number (frames per second), not inf"),
     ("info_feature_not_dict", "{info}: feature 'observation.state' is 5, not a mapping (its dtype, shape and names)"),
     ("no_version", "{info} gives no 'codebase_version'"),
+    # a declared shape the data do not have: a damaged info.json, or data written by another recipe
+    ("info_shape_observation.state", "train split: feature 'observation.state' has rows of 4 values, but {info} "
+                                     "declares its shape [5]"),
+    ("info_shape_action", "train split: feature 'action' has rows of 2 values, but {info} declares its shape [3]"),
+    ("info_shape_observation.images.side", "feature 'observation.images.side' has 16x16 frames, but {info} "
+                                           "declares its shape [8, 16, 3]"),
+    ("info_shape_observation.images.top", "feature 'observation.images.top' has 16x16 frames, but {info} declares "
+                                          "its shape [3, 16, 8]"),
     ("info_template_not_text", "{info}: 'data_path' must be a path template (a string), not 5"),
     ("info_template_wide", "{info}: 'data_path' 'data/{{chunk_index:>1999999999}}.parquet': each field must be a "
                            "plain name with an integer format"),
@@ -398,3 +410,15 @@ def test_a_json_number_too_large_for_a_float_is_no_number():
     from mil_tune.data.lerobot import _is_number
 
     assert _is_number(10) and _is_number(2.5) and not _is_number(10 ** 400) and not _is_number(True)
+
+
+def test_a_frame_shape_may_be_declared_channels_first_or_last(reach: Path, tmp_path: Path) -> None:
+    """LeRobot's own datasets write (H, W, C); older conversions wrote (C, H, W): both are the same frames."""
+    root = tmp_path / "reach"
+    shutil.copytree(reach, root)
+    info = json.loads((root / "meta" / "info.json").read_text())
+    side = {**info["features"]["observation.images.side"], "shape": [3, 16, 16],
+            "names": ["channels", "height", "width"]}
+    _edit_info(root, features={**info["features"], "observation.images.side": side})
+    split = read_lerobot_split("train", LeRobotSource(root), ["observation.images.side"])
+    assert split.obs["observation.images.side"].shape[1:] == (16, 16, 3)
