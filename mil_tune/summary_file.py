@@ -119,7 +119,7 @@ def check_summary(summary: dict[str, Any], path: Path, reader: str) -> dict[str,
     names, mask = summary.get("modalities", list(summary["mask"])), summary["mask"]
     if list(mask) != names:
         raise ConfigError(f"{path}: the mask names {', '.join(mask)}, but the modalities are {', '.join(names)}")
-    for i, step in enumerate(summary.get("mask_history", [])):
+    for i, step in enumerate(summary["mask_history"] if reader == "sync" else []):  # export reads no history
         if len(step["kept"]) != len(names):
             raise ConfigError(f"{path}: mask_history.{i}.kept {step['kept']!r} has {len(step['kept'])} bits for "
                               f"{len(names)} modalities")

@@ -89,6 +89,7 @@ def test_a_damaged_field_is_one_line_naming_it(field, value, reader, message, tm
 def test_fields_a_command_does_not_read_are_not_checked(tmp_path):
     assert check_summary(_with(("timings",), [1, 2]), tmp_path / "s.json", "sync")["timings"] == [1, 2]
     assert check_summary(_with(("task",), 5), tmp_path / "s.json", "export")["task"] == 5  # export reads no task
+    assert check_summary(_with(("mask_history",), None), tmp_path / "s.json", "export")["mask_history"] is None
 
 
 def test_the_file_is_read_from_a_run_directory(tmp_path):
