@@ -172,7 +172,9 @@ def _campaign_state(out: Path, kind: str) -> dict[str, Any]:
     """The saved state of the campaign in `out`, if any; a comparison from before `CAMPAIGN_STATE` kept it in
     compare.json."""
     for path in (out / CAMPAIGN_STATE, out / f"{kind}.json"):
-        state = read_json(path, f"a mil_tune {kind}") if path.exists() else {}
+        state = read_json(path, f"the state of a mil_tune {kind}") if path.exists() else {}
+        if state.get("kind", kind) != kind:  # its parent run, tables and searches are another campaign's
+            raise ConfigError(f"{out} holds a {state['kind']} campaign, not a {kind}; choose another --output")
         if "parent_run_id" in state:
             if not isinstance(state["parent_run_id"], str):
                 raise ConfigError(f"{path} names no MLflow run (parent_run_id: {state['parent_run_id']!r})")
@@ -270,12 +272,13 @@ def open_campaign(kind: str, plan: CampaignPlan, output: str | None = None, quie
 @contextlib.contextmanager
 def _opened(c: Campaign, params: dict[str, Any] | None) -> Iterator[Campaign]:
     """The campaign's directory, Ray and parent run, in a directory this process holds."""
-    from mil_tune.checks import preflight
+    from mil_tune.checks import check_sqlite_store, preflight
     from mil_tune.pipeline.tuner import connect_ray
 
     plan = c.plan
     preflight(plan.experiment, c.out, RunOptions(cache=plan.cache).cache_dir)  # each one line, before Ray
     check_campaign_dir(c.out, c.kind)
+    check_sqlite_store(c.tracking.uri or "", str(c.out), must_exist=False)  # its own store, where it has one
     check_same_experiment(plan.experiment, c.out)
     connect_ray(plan.experiment.resources, c.out)
     c.out.mkdir(parents=True, exist_ok=True)  # only once the input is known to be good

@@ -8,6 +8,7 @@ binds loopback only.
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import ipaddress
 import json
@@ -47,6 +48,25 @@ def check_sqlite_store(uri: str, where: str, must_exist: bool = True) -> None:
     with open(db, "rb") as f:
         if f.read(len(SQLITE_HEADER)) != SQLITE_HEADER:
             raise ConfigError(f"{where}: its MLflow store {db} is not a SQLite database (damaged?)")
+    problem = _sqlite_damage(db)
+    if problem is not None:
+        raise ConfigError(f"{where}: its MLflow store {db} is damaged ({problem}); restore it from a copy, or "
+                          "start a new --output")
+
+
+def _sqlite_damage(db: Path) -> str | None:
+    """SQLite's own quick check of a database file, read-only: what is wrong (a truncated copy, a torn write),
+    or None. A truncated file keeps its header, and MLflow would fail on it with a 90-line traceback."""
+    import sqlite3
+
+    try:
+        with contextlib.closing(sqlite3.connect(f"{db.resolve().as_uri()}?mode=ro", uri=True, timeout=5)) as con:
+            verdict = con.execute("PRAGMA quick_check(1)").fetchone()[0]
+    except sqlite3.OperationalError as e:
+        return None if "locked" in str(e) else str(e)  # a search writing to it now is no damage
+    except sqlite3.DatabaseError as e:
+        return str(e)
+    return None if verdict == "ok" else str(verdict)
 
 
 CONNECT_TIMEOUT_S = 5.0
@@ -321,6 +341,8 @@ def preflight(exp: Experiment, output: Path, cache: Path | None = None) -> None:
     check_output(output)
     if cache is not None:
         check_output(cache, "--cache")
+        if output.resolve().is_relative_to(cache.resolve()):  # a cleaned cache would take the results with it
+            raise ConfigError(f"--output {output} lies in the data cache {cache}: give a folder outside it")
     check_tracking(exp.tracking.uri)
     check_address(exp.resources.address)
     check_local_cpus(exp.resources.address, exp.resources.cpus_per_trial)

@@ -141,3 +141,15 @@ def assert_episodes_apart(task, controller, n: int) -> None:
     whole = task.run_episodes(controller, 3, "test", range(n))
     assert len(whole) == n and whole[n // 2:] == late
     assert len({(e.success, e.ret, e.group, tuple(e.measures.items())) for e in whole}) > 1  # not all alike
+
+
+def truncated_database(path: Path) -> None:
+    """A SQLite file cut after its first pages, as a copy interrupted midway leaves it."""
+    import contextlib
+    import sqlite3
+
+    with contextlib.closing(sqlite3.connect(path)) as con:
+        con.execute("CREATE TABLE runs (id INTEGER PRIMARY KEY, name TEXT)")
+        con.executemany("INSERT INTO runs (name) VALUES (?)", [("x" * 200,) for _ in range(500)])
+        con.commit()
+    path.write_bytes(path.read_bytes()[:8192])

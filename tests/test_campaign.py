@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from mil_tune.campaign import OFFLINE, Campaign, CampaignPlan
-from tests.helpers import experiment, files_of
+from tests.helpers import experiment, files_of, truncated_database
 
 
 def _campaign(tmp_path: Path, **sets: object) -> Campaign:
@@ -43,6 +43,10 @@ def test_an_unreachable_tracking_server_stops_a_campaign_before_it_writes(module
 DAMAGED = [  # (file in the campaign's folder, its text, what the one line says)
     ("campaign.json", "{", "campaign.json is not valid JSON"),
     ("campaign.json", '{"parent_run_id": 7}', "campaign.json names no MLflow run (parent_run_id: 7)"),
+    # another kind of campaign's folder: its parent run would be reopened, and closed as this one ends
+    ("campaign.json", '{"parent_run_id": "p", "task": "toy", "kind": "fidelity"}',
+     "holds a fidelity campaign, not a compare; choose another --output"),
+    ("mlflow.db", "TRUNCATED", "mlflow.db is damaged (database disk image is malformed)"),
     ("seed100/MIL/summary.json", '{"mask": ', "seed100/MIL/summary.json is not valid JSON"),
     ("seed100/MIL/summary.json", "[]", "summary.json is not a search summary"),
 ]
@@ -58,7 +62,10 @@ def test_a_damaged_campaign_folder_is_refused_before_anything_changes(name, text
 
     out = tmp_path / "c"
     (out / name).parent.mkdir(parents=True)
-    (out / name).write_text(text)
+    if text == "TRUNCATED":
+        truncated_database(out / name)
+    else:
+        (out / name).write_text(text)
     if name != "campaign.json":
         (out / "campaign.json").write_text(json.dumps({"parent_run_id": "p", "task": "toy", "kind": "compare"}))
     before = files_of(out)
@@ -67,6 +74,17 @@ def test_a_damaged_campaign_folder_is_refused_before_anything_changes(name, text
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err, err
     assert files_of(out) == before and time.time() - start < 30
+
+
+def test_a_campaign_in_the_data_cache_is_refused(tmp_path, capsys):
+    from mil_tune.compare import main
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    assert main(["--task", "toy", "--output", str(cache / "c"), "--cache", str(cache)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"--output {cache / 'c'} lies in the data cache {cache}" in err, err
+    assert not (cache / "c").exists()
 
 
 def test_a_parent_run_the_store_lacks_is_said_and_replaced(tmp_path, capsys):

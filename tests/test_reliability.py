@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 from mil_tune.run import main
-from tests.helpers import demos, write_config
+from tests.helpers import demos, truncated_database, write_config
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -79,6 +79,7 @@ BAD = [  # (argv or a data case, what the one line says)
     (["--task", "toy", "--tracking-uri", "sqlite:///:memory:"], "name a database file, sqlite:///<path>.db"),
     ("db_folder", "mlflow.db is a folder, not a database file"),
     ("damaged_db", "mlflow.db is not a SQLite database (damaged?)"),
+    ("truncated_db", "mlflow.db is damaged (database disk image is malformed)"),  # its header is intact
     ("long_output", "argument --output: the name aaaaaaaaaaaaaaaaaaaaaaaa...aaaaaaaa (300 bytes) is longer than"),
     ("long_data", "x.yaml: data.train: the name aaaaaaaaaaaaaaaaaaaaaaaa...aaa.hdf5 (305 bytes) is longer than"),
     (["--task", "toy", "--set", "store.path=/tmp/" + "b" * 256], "store.path: the name bbbbbbbbbbbbbbbbbbbbbbbb"),
@@ -138,9 +139,11 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, message, tmp_path
     elif case == "long_data":
         (tmp_path / "x.yaml").write_text(f"data: {{train: {'a' * 300}.hdf5, val: v.hdf5}}\nmodalities: {{a: [x]}}\n")
         argv = ["--config", str(tmp_path / "x.yaml"), *argv]
-    elif case in ("damaged_db", "db_folder"):
+    elif case in ("damaged_db", "db_folder", "truncated_db"):
         if case == "db_folder":
             (tmp_path / "mlflow.db").mkdir()
+        elif case == "truncated_db":
+            truncated_database(tmp_path / "mlflow.db")
         else:
             (tmp_path / "mlflow.db").write_bytes(b"\x00not sqlite" * 300)
         argv = ["--task", "toy", "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}", *argv]
