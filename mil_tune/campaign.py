@@ -187,6 +187,9 @@ def check_campaign_dir(out: Path, kind: str) -> None:
     finished search's summary in it read back (a damaged one is named, and nothing is changed)."""
     if (out / RUN_STATE).exists():
         raise ConfigError(f"{out} holds a single search ({RUN_STATE}), not a {kind}; choose another --output")
+    for path in sorted(out.glob("*")):  # the tables, plots, state and store a campaign writes are files
+        if path.suffix in (".json", ".md", ".yaml", ".db", ".png") and not path.is_file():
+            raise ConfigError(f"{path} is not a file (a {kind} writes its {path.name} there); move it away")
     _campaign_state(out, kind)
     for summary in sorted(out.glob("**/summary.json")):
         read_json(summary, "a search summary")

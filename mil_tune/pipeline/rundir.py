@@ -26,6 +26,11 @@ from mil_tune.report import read_json, write_json
 RUN_STATE = "run.json"
 EXPERIMENT_FILE = "experiment.yaml"
 TRIALS_FILE = "trials.jsonl"
+SEARCH_STATE = "search_state.json"
+# What a search keeps in its directory, by kind: one replaced by the other kind stops a resume at once,
+# not after Ray has started and run.json has been rewritten.
+RUN_FILES = (RUN_STATE, EXPERIMENT_FILE, TRIALS_FILE, SEARCH_STATE, "summary.json", "mlflow.db")
+RUN_FOLDERS = ("tune", "plots", "export", "mlartifacts")
 
 
 @dataclass
@@ -136,12 +141,28 @@ CAMPAIGN_STATE = "campaign.json"
 
 
 def _check_free(path: Path) -> None:
+    """A new search's --output: a new or empty folder (or one a search died in before its run.json)."""
     if path.exists() and not path.is_dir():
         raise ConfigError(f"--output {path} is a file, not a directory")
     if (path / RUN_STATE).exists():
         raise ConfigError(f"{path} already holds a search: pass --resume to continue it, or another --output")
     if (path / CAMPAIGN_STATE).exists():
         raise ConfigError(f"{path} holds a comparison or a study ({CAMPAIGN_STATE}); choose another --output")
+    others = sorted(p.name for p in path.iterdir() if p.name != EXPERIMENT_FILE and not p.name.startswith(".")) \
+        if path.is_dir() else []
+    if others:  # a search writes experiment.yaml, plots/, export/ ...: a user's own files would be overwritten
+        raise ConfigError(f"--output {path} is not empty (it holds {', '.join(others[:3])}"
+                          f"{', ...' if len(others) > 3 else ''}); give a new or empty folder")
+
+
+def check_layout(path: Path) -> None:
+    """Each of a search's files and folders in `path` that exists is of its kind (RUN_FILES, RUN_FOLDERS)."""
+    for name in RUN_FILES:
+        if (path / name).exists() and not (path / name).is_file():
+            raise ConfigError(f"--resume: {path / name} is not a file (a search keeps its {name} there)")
+    for name in RUN_FOLDERS:
+        if (path / name).exists() and not (path / name).is_dir():
+            raise ConfigError(f"--resume: {path / name} is not a folder (a search keeps its {name}/ there)")
 
 
 def default_output(exp: Experiment) -> Path:
@@ -169,6 +190,7 @@ def read_state(path: Path) -> dict[str, Any]:
     state_file = path / RUN_STATE
     if not state_file.exists() or not (path / EXPERIMENT_FILE).exists():
         raise ConfigError(f"--resume: {path} holds no search to resume")
+    check_layout(path)
     state = read_json(state_file, "a mil_tune search")
     if state.get("status") == "finished":
         raise ConfigError(f"the search in {path} already finished; its summary is {path / 'summary.json'}")
@@ -193,5 +215,6 @@ def resume_experiment(path: Path) -> Experiment:
     return load_experiment(file, [("search.decision", "mean")] if legacy else [])
 
 
-__all__ = ["CAMPAIGN_STATE", "EXPERIMENT_FILE", "RUN_STATE", "TRIALS_FILE", "RunDir", "RunOptions", "default_output",
-           "locate_run", "read_state", "read_trials", "resume_experiment"]
+__all__ = ["CAMPAIGN_STATE", "EXPERIMENT_FILE", "RUN_FILES", "RUN_FOLDERS", "RUN_STATE", "SEARCH_STATE", "TRIALS_FILE",
+           "RunDir", "RunOptions", "check_layout", "default_output", "locate_run", "read_state", "read_trials",
+           "resume_experiment"]

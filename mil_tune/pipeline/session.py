@@ -28,7 +28,7 @@ from mil_tune.masks import Mask
 from mil_tune.pipeline import tuner
 from mil_tune.pipeline.prepare import Prepared, prepare
 from mil_tune.pipeline.records import TrialRecords
-from mil_tune.pipeline.rundir import RunDir, RunOptions, locate_run
+from mil_tune.pipeline.rundir import SEARCH_STATE, RunDir, RunOptions, locate_run
 from mil_tune.pipeline.tracking import SearchTracking, check_resumable_store, open_tracking
 from mil_tune.scores import as_loss, fmt_loss
 from searchers import SearchPlan, build_searcher, list_plan
@@ -86,7 +86,7 @@ class SearchSession:
         s = self.experiment.search
         return build_searcher(s.searcher, self.names, seed=self.experiment.seed, rule=s.rule, reuse=s.reuse,
                               repeats=s.repeats, eps=s.eps, max_passes=s.max_passes, num_samples=s.num_samples,
-                              fixed_mask=self.prepared.fixed_mask, state_file=self.run.path / "search_state.json",
+                              fixed_mask=self.prepared.fixed_mask, state_file=self.run.path / SEARCH_STATE,
                               done=self._done(), order=s.order, evidence=s.evidence())
 
     def fit(self, plan: SearchPlan, callbacks: Sequence[Any] = ()) -> bool:

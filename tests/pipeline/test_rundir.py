@@ -84,6 +84,9 @@ DAMAGED = [  # (file, its text, what the one line says)
     ("run.json", '{"attempt": 1, "mlflow": "zzz"}', "records no MLflow ids (mlflow: zzz)"),
     ("run.json", '{"attempt": 1, "cache": 3}', "records no cache folder (cache: 3)"),
     ("run.json", '{"attempt": 1', "run.json is not valid JSON"),
+    # a file a search keeps replaced by a folder, or a folder by a file: refused before Ray, not 16 s into it
+    ("search_state.json/", "", "search_state.json is not a file (a search keeps its search_state.json there)"),
+    ("tune", "a file", "tune is not a folder (a search keeps its tune/ there)"),
 ]
 
 
@@ -95,13 +98,30 @@ def test_a_damaged_run_directory_is_refused_before_anything_changes(name, text, 
 
     run = tmp_path / "run"
     _interrupted(run, experiment("toy"))
-    (run / name).write_text(text, errors="surrogateescape")
+    if name.endswith("/"):
+        (run / name).mkdir()
+    else:
+        (run / name).write_text(text, errors="surrogateescape")
     before = files_of(run)
     assert main(["--resume", "--output", str(run), "--cache", str(tmp_path / "cache")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err, err
     assert files_of(run) == before
     assert not (tmp_path / "cache").exists()
+
+
+def test_a_new_search_is_refused_a_folder_of_other_files(tmp_path, capsys):
+    """A user's own files beside a search's would be overwritten (experiment.yaml) or mixed with it."""
+    from mil_tune.run import main
+
+    mine = tmp_path / "mine"
+    (mine / "sub").mkdir(parents=True)
+    (mine / "notes.txt").write_text("my notes")
+    before = files_of(tmp_path)
+    assert main(["--task", "toy", "--output", str(mine), "--cache", str(tmp_path / "cache")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"--output {mine} is not empty (it holds notes.txt, sub)" in err, err
+    assert files_of(tmp_path) == before
 
 
 def test_a_search_and_a_campaign_do_not_share_a_directory(tmp_path, capsys):
