@@ -9,6 +9,8 @@ leftovers too (`reap`), which covers the case where the watchdog itself was kill
 
     python -m mil_tune.reaper DIR PID  # the watchdog: once stdin closes, reap DIR (sparing PID, the driver,
                                        # which may still be exiting normally)
+    python -m mil_tune.reaper --group PGID  # once stdin closes, end process group PGID (`mil-tune ui`'s
+                                            # MLflow server and its workers)
 """
 
 from __future__ import annotations
@@ -78,12 +80,45 @@ def start_watchdog(root: Path) -> subprocess.Popen:
     return proc
 
 
-def _watch(root: Path, driver: int) -> None:
+def start_group_watchdog(group: int) -> subprocess.Popen:
+    """A watchdog that ends process group `group` once this process ends, however it ends (kill -9 too)."""
+    proc = subprocess.Popen([sys.executable, "-m", "mil_tune.reaper", "--group", str(group)], stdin=subprocess.PIPE,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                            close_fds=True, cwd="/")
+    _WATCHDOGS.append(proc)
+    return proc
+
+
+def end_group(group: int, grace_s: float = 10.0) -> None:
+    """SIGTERM to the group, then SIGKILL to what is left after `grace_s`."""
+    for sig, wait_s in ((signal.SIGTERM, grace_s), (signal.SIGKILL, 0.0)):
+        try:
+            os.killpg(group, sig)
+        except OSError:  # the group is gone
+            return
+        deadline = time.time() + wait_s
+        while time.time() < deadline:
+            try:
+                os.killpg(group, 0)
+            except OSError:
+                return
+            time.sleep(0.2)
+
+
+def _wait_for_driver() -> None:
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)
     sys.stdin.buffer.read()  # EOF: the driver is gone or going, however it ended
+
+
+def _watch(root: Path, driver: int) -> None:
+    _wait_for_driver()
     reap(root, spare=driver)
 
 
 if __name__ == "__main__":
-    _watch(Path(sys.argv[1]), int(sys.argv[2]))
+    if sys.argv[1] == "--group":
+        _wait_for_driver()
+        end_group(int(sys.argv[2]))
+    else:
+        _watch(Path(sys.argv[1]), int(sys.argv[2]))

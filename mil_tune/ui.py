@@ -22,6 +22,7 @@ from pathlib import Path
 
 from mil_tune.checks import check_sqlite_store
 from mil_tune.errors import ConfigError, MilTuneError
+from mil_tune.reaper import start_group_watchdog
 from mil_tune.report import read_json
 
 # A search's files; a campaign's (compare.json: a comparison's before campaign.json).
@@ -146,7 +147,8 @@ def _interrupt(signum: int, frame: object) -> None:
 def main(argv: list[str] | None = None) -> int:
     from mil_tune.cli import Parser, a_value, guarded
 
-    signal.signal(signal.SIGTERM, _interrupt)
+    for sig in (signal.SIGTERM, signal.SIGHUP):  # a closed terminal (SIGHUP) stops the server as Ctrl-C does
+        signal.signal(sig, _interrupt)
     p = Parser(prog="python -m mil_tune.ui", description=(__doc__ or "").splitlines()[0])
     p.add_argument("run", nargs="?", type=a_value,
                    help="a run (or comparison) directory; default: the newest under runs/")
@@ -169,6 +171,7 @@ def serve(run_dir: str | None, preferred_port: int) -> int:
     port = free_port(preferred_port)
     base = f"http://127.0.0.1:{port}"
     proc = start_server(info["tracking_uri"], port)
+    start_group_watchdog(proc.pid)  # the server is a session of its own: a kill -9 of this process ends it too
     try:
         wait_healthy(base, proc)
         table, parent = links(base, info)
