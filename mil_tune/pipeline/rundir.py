@@ -13,6 +13,7 @@ written before the experiment, the data and the cluster have been checked (`RunD
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -78,7 +79,8 @@ class RunDir:
             self.state = {**self.state, "attempt": self.attempt + 1}
         else:
             dump_experiment(experiment, self.path / EXPERIMENT_FILE)
-            self.state = {"attempt": 1, "cache": str(cache_dir)}
+            self.state = {"attempt": 1, "cache": str(cache_dir),
+                          "experiment_sha256": file_digest(self.path / EXPERIMENT_FILE)}
         self.mark("running")
 
     def mark(self, status: str, **extra: Any) -> None:
@@ -201,8 +203,17 @@ def read_state(path: Path) -> dict[str, Any]:
         raise ConfigError(f"--resume: {state_file} records no cache folder (cache: {str(state['cache'])[:60]})")
     if not isinstance(ids, dict) or not all(isinstance(v, str) for v in ids.values()):
         raise ConfigError(f"--resume: {state_file} records no MLflow ids (mlflow: {str(ids)[:60]})")
+    recorded = state.get("experiment_sha256")  # None: a search from before run.json kept it
+    if recorded is not None and recorded != file_digest(path / EXPERIMENT_FILE):
+        raise ConfigError(f"--resume: {path / EXPERIMENT_FILE} was changed after the search began, and its trials "
+                          "were trained under the first one: restore it, or start a new search in another --output")
     read_trials(path / TRIALS_FILE)
     return state
+
+
+def file_digest(path: Path) -> str:
+    """The SHA-256 of a file's bytes, hex."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def resume_experiment(path: Path) -> Experiment:

@@ -110,6 +110,25 @@ def test_a_damaged_run_directory_is_refused_before_anything_changes(name, text, 
     assert not (tmp_path / "cache").exists()
 
 
+def test_an_experiment_file_edited_after_the_search_began_is_refused_on_resume(tmp_path, capsys):
+    """Its trials were trained under the first file: resuming under another (here another seed, so other
+    data) would append new trials to them, and one summary would mix both."""
+    from mil_tune.pipeline.rundir import RunDir
+    from mil_tune.run import main
+
+    run = RunDir(tmp_path / "run", False)
+    run.create(experiment("toy"), tmp_path / "cache")
+    run.mark("interrupted")
+    assert resume_experiment(run.path).seed == 0  # unedited, it resumes
+    text = (run.path / EXPERIMENT_FILE).read_text()
+    (run.path / EXPERIMENT_FILE).write_text(text.replace("\nseed: 0\n", "\nseed: 7\n"))
+    before = files_of(run.path)
+    assert main(["--resume", "--output", str(run.path), "--cache", str(tmp_path / "cache")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "experiment.yaml was changed after the search began" in err, err
+    assert files_of(run.path) == before
+
+
 def test_a_new_search_is_refused_a_folder_of_other_files(tmp_path, capsys):
     """A user's own files beside a search's would be overwritten (experiment.yaml) or mixed with it."""
     from mil_tune.run import main
