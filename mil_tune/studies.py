@@ -373,6 +373,24 @@ def render_redundant(r: dict[str, Any], c: Campaign) -> str:
 
 
 # --- CLI ----------------------------------------------------------------------------------------------
+# The flags each study reads (a flag given to another study is refused, not ignored), and their defaults.
+STUDY_FLAGS = {"fidelity": ("repeats",), "ordering": ("seeds", "orders"), "redundant": ("seeds", "changes")}
+FLAG_DEFAULTS = {"seeds": 2, "repeats": 2, "orders": 4}
+
+
+def _study_flags(args: Any) -> None:
+    """Refuse the flags that `args.study` does not read; fill in the defaults of those it does."""
+    for flag in ("seeds", "repeats", "orders", "changes"):
+        given = getattr(args, flag) not in (None, [])
+        if given and flag not in STUDY_FLAGS[args.study]:
+            name = "--with" if flag == "changes" else f"--{flag}"
+            users = [s for s, flags in STUDY_FLAGS.items() if flag in flags]
+            raise ConfigError(f"{name} is for the {' and '.join(users)} {'study' if len(users) == 1 else 'studies'}"
+                              f"; {args.study} does not read it")
+        if flag in FLAG_DEFAULTS and getattr(args, flag) is None:
+            setattr(args, flag, FLAG_DEFAULTS[flag])
+
+
 # study -> how it runs from the command line's arguments (and the variant's changes, for redundant)
 STUDIES: dict[str, Callable[[Experiment, Any, list[tuple[str, Any]]], dict[str, Any]]] = {
     "fidelity": lambda e, a, changes: fidelity(e, a.output, a.cache, a.repeats, a.quiet),
@@ -392,9 +410,11 @@ def parser() -> Any:
     src = p.add_mutually_exclusive_group()
     src.add_argument("--config", help="an experiment YAML file")
     src.add_argument("--task", choices=builtin_experiments(), help="a built-in experiment: configs/<name>.yaml")
-    p.add_argument("--seeds", type=int, default=2, help="ordering, redundant: seeds 0..N-1 (default 2)")
-    p.add_argument("--repeats", type=int, default=2, help="fidelity: training seeds per mask (default 2)")
-    p.add_argument("--orders", type=int, default=4, help="ordering: random bit orders per seed (default 4)")
+    p.add_argument("--seeds", type=int, help=f"ordering, redundant: seeds 0..N-1 (default {FLAG_DEFAULTS['seeds']})")
+    p.add_argument("--repeats", type=int,
+                   help=f"fidelity: training seeds per mask (default {FLAG_DEFAULTS['repeats']})")
+    p.add_argument("--orders", type=int,
+                   help=f"ordering: random bit orders per seed (default {FLAG_DEFAULTS['orders']})")
     p.add_argument("--with", dest="changes", action="append", default=[], metavar="KEY=VALUE",
                    help="redundant: the variant's experiment changes")
     p.add_argument("--output", type=a_path, help="default runs/<study>-<name>")
@@ -416,6 +436,7 @@ def _run(args: Any) -> int:
     from mil_tune.cli import key_values
     from mil_tune.config import builtin_config, load_experiment
 
+    _study_flags(args)
     for flag in ("seeds", "repeats", "orders"):
         if getattr(args, flag) < 1:
             raise ConfigError(f"--{flag} must be at least 1")

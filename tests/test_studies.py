@@ -84,6 +84,11 @@ def test_studies_refuse_bad_input_and_write_nothing(tmp_path, capsys):
     assert "--repeats 101: at most 100 training seeds per mask" in capsys.readouterr().err
     assert main(["redundant", "--task", "toy", "--with", "search.tie=x", "--output", str(tmp_path / "o")]) == 2
     assert capsys.readouterr().err.startswith("mil_tune: error: the variant (--with): search.tie: ")
+    for study, flag in (("fidelity", ["--orders", "3"]), ("ordering", ["--with", "task.options.n_train=60"]),
+                        ("fidelity", ["--seeds", "3"]), ("redundant", ["--repeats", "3"])):
+        assert main([study, "--task", "toy", *flag, "--output", str(tmp_path / "o")]) == 2  # read by another study
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and f"{flag[0]} is for the " in err and f"; {study} does not read it" in err
     assert not (tmp_path / "o").exists()
 
 

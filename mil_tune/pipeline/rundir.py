@@ -111,10 +111,16 @@ def read_trials(path: Path) -> list[dict[str, Any]]:
         lines = path.read_text().splitlines() if path.exists() else []
     except (OSError, UnicodeDecodeError) as e:
         raise ConfigError(f"{path} cannot be read as text ({' '.join(str(e).split())[:120]})") from None
-    rows = []
+    rows: list[dict[str, Any]] = []
+    line_of: dict[int, int] = {}  # trial index -> the line that recorded it
     for n, line in enumerate(lines, 1):
         if line.strip():
-            rows.append(_trial_row(path, n, line))
+            row = _trial_row(path, n, line)
+            if row["index"] in line_of:  # each trial gets the next index: a repeat is a hand's or a copy's
+                raise ConfigError(f"{path}, line {n}: trial {row['index']} is recorded a second time (line "
+                                  f"{line_of[row['index']]}); delete one of the two")
+            line_of[row["index"]] = n
+            rows.append(row)
     return sorted(rows, key=lambda r: r["index"])
 
 

@@ -75,6 +75,7 @@ DAMAGED = [  # (file, its text, what the one line says)
     ("trials.jsonl", json.dumps({**GOOD_TRIAL, "index": "1"}) + "\n", "line 1: no int 'index'"),
     ("trials.jsonl", json.dumps({**GOOD_TRIAL, "mask": "12"}) + "\n", "line 1: not a trial record (mask '12')"),
     ("trials.jsonl", "[1, 2]\n", "line 1: not a trial record"),
+    ("trials.jsonl", (json.dumps(GOOD_TRIAL) + "\n") * 2, "line 2: trial 1 is recorded a second time (line 1)"),
     ("trials.jsonl", json.dumps({**GOOD_TRIAL, "val_loss": "abc"}) + "\n", "line 1: val_loss 'abc' is not a number"),
     ("trials.jsonl", json.dumps({**GOOD_TRIAL, "val_loss": True}) + "\n", "line 1: val_loss 'True' is not a number"),
     ("run.json", "[]", "run.json is not a mil_tune search"),
