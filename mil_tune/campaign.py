@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import re
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -24,6 +25,7 @@ from pydantic import ValidationError
 from mil_tune.config import Experiment, TrackingSpec, dump_experiment, explain
 from mil_tune.errors import ConfigError
 from mil_tune.locks import exclusive
+from mil_tune.methods import SEED_RANGES, seed_ranges_text
 from mil_tune.pipeline.rundir import CAMPAIGN_STATE, RUN_STATE, RunOptions, resume_experiment
 from mil_tune.report import read_json, write_json
 from mil_tune.tasks import Metric, Task
@@ -190,6 +192,9 @@ def check_campaign_dir(out: Path, kind: str) -> None:
     for path in sorted(out.glob("*")):  # the tables, plots, state and store a campaign writes are files
         if path.suffix in (".json", ".md", ".yaml", ".db", ".png") and not path.is_file():
             raise ConfigError(f"{path} is not a file (a {kind} writes its {path.name} there); move it away")
+        if re.fullmatch(r"seed\d+", path.name) and not path.is_dir():
+            raise ConfigError(f"{path} is not a folder (a {kind} keeps the searches of {path.name} there); "
+                              "move it away")
     _campaign_state(out, kind)
     for summary in sorted(out.glob("**/summary.json")):
         read_json(summary, "a search summary")
@@ -240,10 +245,15 @@ def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
     return {k: v for key, sub in tree.items() for k, v in _flat(sub, f"{prefix}{key}.").items()}
 
 
+# What a rerun may change in a campaign folder: more seeds, methods or searchers extend it. Everything else
+# (compare.mask_average too: MaskAverage's finished searches averaged the folder's masks) must match.
+EXTENDS = ("compare.seeds.", "compare.first_seed.", "compare.methods.", "compare.searchers.")
+
+
 def check_same_experiment(exp: Experiment, out: Path) -> None:
     """A campaign folder reads its finished runs back, so it must hold the same experiment: a folder made
-    with another one (a changed rule, loss, option) is refused, naming the first key that differs. The
-    `compare` section may change (more seeds or methods extend a campaign)."""
+    with another one (a changed rule, loss, option, averaged masks) is refused, naming the first key that
+    differs, and so is one of another seed range (one table reports one range)."""
     from mil_tune.config import read_yaml, to_plain
 
     path = out / "experiment.yaml"
@@ -251,9 +261,20 @@ def check_same_experiment(exp: Experiment, out: Path) -> None:
         return
     old, new = _flat(read_yaml(path)), _flat(_yaml_roundtrip(to_plain(exp)))
     for key in sorted(set(old) | set(new)):
-        if not key.startswith("compare.") and old.get(key) != new.get(key):
+        if key not in EXTENDS and old.get(key) != new.get(key):
             raise ConfigError(f"{out} holds a campaign of another experiment ({key.rstrip('.')}: "
                               f"{old.get(key)!r} there, {new.get(key)!r} now); choose another --output")
+    was, now = seed_range(old.get("compare.first_seed.")), seed_range(exp.compare.first_seed)
+    if was is not None and was != now:
+        raise ConfigError(f"{out} holds a campaign on {was} seeds; this one is on {now} seeds "
+                          f"({seed_ranges_text()}): choose another --output")
+
+
+def seed_range(seed: Any) -> str | None:
+    """The name of the range (SEED_RANGES) a seed lies in; None for no seed."""
+    if not isinstance(seed, int) or isinstance(seed, bool):
+        return None
+    return next((name for name, (lo, hi) in SEED_RANGES.items() if lo <= seed < hi), None)
 
 
 def _yaml_roundtrip(tree: Any) -> Any:

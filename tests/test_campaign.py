@@ -47,6 +47,7 @@ DAMAGED = [  # (file in the campaign's folder, its text, what the one line says)
     ("campaign.json", '{"parent_run_id": "p", "task": "toy", "kind": "fidelity"}',
      "holds a fidelity campaign, not a compare; choose another --output"),
     ("comparison.json/x", "", "comparison.json is not a file (a compare writes its comparison.json there)"),
+    ("seed100", "a file", "seed100 is not a folder (a compare keeps the searches of seed100 there)"),
     ("mlflow.db", "TRUNCATED", "mlflow.db is damaged (database disk image is malformed)"),
     ("seed100/MIL/summary.json", '{"mask": ', "seed100/MIL/summary.json is not valid JSON"),
     ("seed100/MIL/summary.json", "[]", "summary.json is not a search summary"),

@@ -141,6 +141,11 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     assert main([*args, "--set", "search.rule=random"]) == 2
     assert "holds a campaign of another experiment (search.rule: 'gauss_southwell' there, 'random' now)" \
         in capsys.readouterr().err
+    # So would other averaged masks (MaskAverage's finished search averaged these), and another seed range.
+    assert main([*args, "--set", 'compare.mask_average=["0000"]']) == 2
+    assert "(compare.mask_average: None there, ['0000'] now)" in capsys.readouterr().err
+    assert main([*args, "--first-seed", "1"]) == 2
+    assert "holds a campaign on report seeds; this one is on design seeds" in capsys.readouterr().err
     # Carried to another machine as its finished searches' records only (bench/keep_finished.py: no policies, no
     # MLflow store), the comparison renders again, Fig. 5's test results included, and trains or tests nothing.
     mil = json.loads((out / "seed100" / "MIL" / "summary.json").read_text())
