@@ -77,8 +77,8 @@ DAMAGED = [  # (field, value it is given, reader, what the line says)
 ]
 
 
-@pytest.mark.parametrize("field, value, reader, message", DAMAGED, ids=[".".join(map(str, d[0])) + f"={d[1]!r}"
-                                                                          for d in DAMAGED])
+@pytest.mark.parametrize("field, value, reader, message", DAMAGED,  # ids the same in every xdist worker
+                         ids=[f"{'.'.join(map(str, d[0]))}-{i}" for i, d in enumerate(DAMAGED)])
 def test_a_damaged_field_is_one_line_naming_it(field, value, reader, message, tmp_path):
     with pytest.raises(ConfigError) as caught:
         check_summary(_with(field, value), tmp_path / "summary.json", reader)
