@@ -123,6 +123,9 @@ def check_summary(summary: dict[str, Any], path: Path, reader: str) -> dict[str,
         if len(step["kept"]) != len(names):
             raise ConfigError(f"{path}: mask_history.{i}.kept {step['kept']!r} has {len(step['kept'])} bits for "
                               f"{len(names)} modalities")
+        if step.get("evidence", "untested") != "untested" and step.get("closest") is not None and "seeds" not in step:
+            raise ConfigError(f"{path} has no 'mask_history.{i}.seeds': a tested step records its seeds "
+                              "(is it damaged?)")
     return summary
 
 

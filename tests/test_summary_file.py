@@ -65,6 +65,7 @@ DAMAGED = [  # (field, value it is given, reader, what the line says)
     (("mask",), [1, 0], "export", "mask: Input should be a valid dictionary"),
     (("mask_history", 0, "kept"), "1", "sync", "mask_history.0.kept '1' has 1 bits for 2 modalities"),
     (("mask_history", 0, "kept"), "1x", "sync", "mask_history.0.kept: String should match pattern"),
+    (("mask_history", 0, "seeds"), DELETE, "sync", "has no 'mask_history.0.seeds': a tested step records its seeds"),
     (("mask_history", 0, "evidence"), "maybe", "sync", "mask_history.0.evidence: Input should be 'decided'"),
     (("mask_history", 0, "closest", "ci"), [0.1], "sync", "mask_history.0.closest.ci: List should have at least 2"),
     (("val_loss",), "low", "sync", "val_loss: Input should be a valid"),
