@@ -292,10 +292,10 @@ def test_resume_with_its_mlflow_store_damaged_or_replaced_is_one_line_before_ray
     assert sorted(p.relative_to(out) for p in out.rglob("*")) == before  # no attempt begun, nothing written
 
 
-@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGHUP, signal.SIGKILL], ids=["ctrl-c", "hangup", "kill-9"])
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGHUP], ids=["ctrl-c", "hangup"])
 def test_ui_serves_the_search_on_loopback(toy_search, stop):
-    """`python -m mil_tune.ui RUN_DIR`: a real MLflow server on 127.0.0.1; the link's run is served. However
-    the ui ends (Ctrl-C, a closed terminal, kill -9), its server ends with it."""
+    """`python -m mil_tune.ui RUN_DIR`: a real MLflow server on 127.0.0.1; the link's run is served. Ended by
+    Ctrl-C or a closed terminal, the ui stops its server (after a kill -9, its watchdog: tests/test_reaper.py)."""
     import re
     import urllib.request
 
@@ -319,14 +319,7 @@ def test_ui_serves_the_search_on_loopback(toy_search, stop):
     finally:
         proc.send_signal(stop)
         code = proc.wait(timeout=30)
-    assert code == (-signal.SIGKILL if stop == signal.SIGKILL else 0)
-    deadline = time.time() + 30  # after a kill -9 the watchdog ends the server: SIGTERM, as Ctrl-C does
-    while time.time() < deadline:
-        try:
-            urllib.request.urlopen(f"{base}/health", timeout=3).close()
-        except OSError:
-            break
-        time.sleep(0.5)
+    assert code == 0
     with pytest.raises(OSError):  # the server went with it
         urllib.request.urlopen(f"{base}/health", timeout=3)
 
