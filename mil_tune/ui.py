@@ -56,11 +56,26 @@ def tracking_of(run: Path) -> dict[str, str]:
                 info = state["mlflow"]
                 if not isinstance(info, dict) or not isinstance(info.get("tracking_uri"), str):
                     raise ConfigError(f"{f}: its 'mlflow' entry names no tracking_uri")
+                info = {**info, "tracking_uri": _store_of(run, info["tracking_uri"])}
                 check_sqlite_store(info["tracking_uri"], str(run))
                 return info
             if "parent_run_id" in state:  # a comparison
                 return _campaign_tracking(run, str(state["parent_run_id"]))
     raise ConfigError(f"{run} records no MLflow run")
+
+
+def _store_of(run: Path, recorded: str) -> str:
+    """The store `--resume` would use: a search whose experiment names no tracking.uri keeps its SQLite store
+    beside itself, so a copied or moved folder is served from its own mlflow.db, not from the original's."""
+    from mil_tune.config import read_yaml
+
+    experiment = run / "experiment.yaml"
+    if not recorded.startswith("sqlite:///") or not experiment.is_file():
+        return recorded
+    tracking = read_yaml(experiment).get("tracking")
+    if isinstance(tracking, dict) and tracking.get("uri"):
+        return recorded
+    return f"sqlite:///{run.resolve() / 'mlflow.db'}"
 
 
 def _campaign_tracking(run: Path, parent: str) -> dict[str, str]:

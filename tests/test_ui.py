@@ -30,3 +30,24 @@ def test_a_damaged_run_directory_is_one_line_and_creates_nothing(name, text, mes
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("mil_tune: error: ") and message in err, err
     assert sorted(p.name for p in run.rglob("*")) == before  # no store, no folder made in its place
+
+
+def test_a_copied_search_is_served_from_its_own_store(tmp_path):
+    """run.json names the store where the search ran; a copy (or a moved folder) of a search that kept its
+    store beside itself has its own, as `--resume` reads it."""
+    import contextlib
+    import sqlite3
+
+    copy, original = tmp_path / "copy", tmp_path / "original"
+    for folder in (copy, original):
+        folder.mkdir()
+        with contextlib.closing(sqlite3.connect(folder / "mlflow.db")) as con:
+            con.execute("CREATE TABLE t (x)")
+    ids = {"tracking_uri": f"sqlite:///{tmp_path / 'original' / 'mlflow.db'}", "experiment_id": "1",
+           "parent_run_id": "abc"}
+    (copy / "run.json").write_text(json.dumps({"mlflow": ids}))
+    (copy / "experiment.yaml").write_text("task: {name: toy}\ntracking: {uri: null}\n")
+    assert ui.tracking_of(copy) == {**ids, "tracking_uri": f"sqlite:///{copy / 'mlflow.db'}"}
+    # a store the experiment names is where it says, whoever copied the folder
+    (copy / "experiment.yaml").write_text(f"task: {{name: toy}}\ntracking: {{uri: '{ids['tracking_uri']}'}}\n")
+    assert ui.tracking_of(copy) == ids
