@@ -15,6 +15,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, StrictFloat, StrictInt, StrictStr, TypeAdapter, ValidationError
 from typing_extensions import NotRequired, TypedDict  # pydantic reads typing's TypedDict only from Python 3.12
 
+from mil_tune.data.spec import Kind
 from mil_tune.errors import ConfigError
 from mil_tune.report import read_json
 
@@ -126,7 +127,20 @@ def check_summary(summary: dict[str, Any], path: Path, reader: str) -> dict[str,
         if step.get("evidence", "untested") != "untested" and step.get("closest") is not None and "seeds" not in step:
             raise ConfigError(f"{path} has no 'mask_history.{i}.seeds': a tested step records its seeds "
                               "(is it damaged?)")
+    for key, record in (summary.get("features") or {}).items():
+        _check_feature(path, key, record)
     return summary
+
+
+def _check_feature(path: Path, key: str, record: dict[str, Any]) -> None:
+    """A feature's kind is one the encoders know, and its shape fits it: a vector, or an image's 2 or 3 dims."""
+    kinds = [k.value for k in Kind]
+    if record["kind"] not in kinds:
+        raise ConfigError(f"{path}: features.{key}.kind is {record['kind']!r}, not one of {', '.join(kinds)}")
+    dims = (1,) if record["kind"] == Kind.LOW_DIM.value else (2, 3)
+    if len(record["shape"]) not in dims:
+        raise ConfigError(f"{path}: features.{key}.shape {record['shape']} does not fit a {record['kind']} key "
+                          f"({' or '.join(map(str, dims))} dimensions)")
 
 
 def read_summary_file(run_dir: Path, reader: str) -> dict[str, Any]:

@@ -74,6 +74,8 @@ DAMAGED = [  # (field, value it is given, reader, what the line says)
     (("trial_table", 0, "repeat"), None, "export", "trial_table.0.repeat: Input should be a valid integer"),
     (("trial_table", 0, "checkpoint"), 5, "sync", "trial_table.0.checkpoint: Input should be a valid string"),
     (("features", "pos", "shape"), [2, "x"], "export", "features.pos.shape.1: Input should be a valid integer"),
+    (("features", "pos", "kind"), "lidar", "export", "features.pos.kind is 'lidar', not one of low_dim, rgb, depth"),
+    (("features", "pos", "shape"), [2, 2], "export", "features.pos.shape [2, 2] does not fit a low_dim key (1 dim"),
     (("features", "pos"), "low_dim", "export", "features.pos: Input should be a valid dictionary"),
 ]
 
