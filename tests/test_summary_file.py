@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -102,3 +103,43 @@ def test_the_file_is_read_from_a_run_directory(tmp_path):
     assert read_summary_file(tmp_path, "sync") == SUMMARY
     with pytest.raises(ConfigError, match="is not a directory"):
         read_summary_file(Path(tmp_path / "summary.json"), "sync")
+
+
+def _paths(tree: Any, path: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    """Every field of `tree` (a list by its first item), as a path."""
+    out = [path] if path else []
+    if isinstance(tree, dict):
+        return out + [p for k, v in tree.items() for p in _paths(v, (*path, k))]
+    if isinstance(tree, list) and tree:
+        return out + _paths(tree[0], (*path, 0))
+    return out
+
+
+ODD = [DELETE, None, "x", 5, -1, 1.5, [], {}, [1], {"a": 1}, True, float("nan"), "0000x"]
+
+
+def test_every_field_damaged_any_way_is_refused_or_read_never_a_traceback(tmp_path):
+    """A fuzz over SUMMARY: each field deleted or given each odd value. export either writes its files or
+    refuses with one line (exit 2) and writes nothing; a summary that sync's check passes is one that its
+    outcome metrics and chosen checkpoint read."""
+    from mil_tune.export import main as export
+    from mil_tune.sync import _chosen_checkpoint
+    from mil_tune.tracking import outcome_metrics
+
+    run = tmp_path / "run"
+    run.mkdir()
+    for field in _paths(SUMMARY):
+        for value in ODD:
+            damaged = _with(field, value)
+            (run / "summary.json").write_text(json.dumps(damaged))
+            out = tmp_path / "export"
+            code = export([str(run), "--output", str(out)])
+            assert code == 0 or (code == 2 and not out.exists()), (field, value)
+            if out.exists():
+                shutil.rmtree(out)
+            try:
+                checked = check_summary(damaged, run / "summary.json", "sync")
+            except ConfigError:
+                continue
+            outcome_metrics(checked)
+            _chosen_checkpoint(checked)
