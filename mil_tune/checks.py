@@ -28,6 +28,12 @@ if TYPE_CHECKING:
     from mil_tune.config import Experiment
 
 
+def default_tracking_uri(output: Path) -> str:
+    """A search's or campaign's own store: a SQLite file beside it (MLflow 3's file store is in maintenance
+    mode; a SQLite file serves the UI)."""
+    return f"sqlite:///{Path(output).resolve() / 'mlflow.db'}"
+
+
 def sqlite_file(uri: str) -> Path | None:
     """The database file of a `sqlite:///<file>` tracking URI; None for any other URI."""
     return Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
@@ -375,4 +381,5 @@ def _check_fits(kind: str, field: str, wanted: float, cluster: dict[str, float],
 
 __all__ = ["NAME_MAX", "RAY_CONNECT_ENV", "check_address", "check_cpus", "check_folder", "check_gpus",
            "check_local_cpus", "check_local_gpus", "check_output", "check_path_fits", "check_sqlite_store",
-           "check_tracking", "is_loopback", "overlong_name", "overlong_problem", "preflight", "ray_environment"]
+           "check_tracking", "default_tracking_uri", "is_loopback", "overlong_name", "overlong_problem", "preflight",
+           "ray_environment"]

@@ -30,12 +30,11 @@ from typing import Any
 import yaml
 
 from mil_tune.cli import Parser, a_path_of, guarded
-from mil_tune.data.spec import Kind
+from mil_tune.data.spec import KIND_NAMES
 from mil_tune.errors import ConfigError
 from mil_tune.summary_file import read_summary_file
 
 EXPORT_DIR = "export"
-KINDS = tuple(k.value for k in Kind)  # robomimic names its obs modalities as our kinds
 LEROBOT_STATE = "observation.state"
 COMPONENTS = re.compile(r"^(observation\.[^\[\]]+)\[([^\[\]]+)\]$")  # a LeRobot feature's named components
 
@@ -55,11 +54,6 @@ def features_record(modalities: Sequence[Any], features: dict[str, Any]) -> dict
     `mil_tune.data` modalities and features in, {key: {modality, kind, shape}} out."""
     return {k: {"modality": m.name, "kind": features[k].kind.value, "shape": list(features[k].shape)}
             for m in modalities for k in m.keys}
-
-
-def read_summary(run_dir: Path) -> dict[str, Any]:
-    """A finished search's summary, checked for what an export reads; a ConfigError names what is wrong."""
-    return read_summary_file(run_dir, "export")
 
 
 def obs_keys_of(summary: dict[str, Any], read_checkpoint: bool = True) -> list[ObsKey]:
@@ -104,7 +98,8 @@ def keys_document(summary: dict[str, Any], keys: Sequence[ObsKey]) -> dict[str, 
 
 def robomimic_fragment(kept: Sequence[ObsKey]) -> dict[str, Any]:
     """robomimic's `observation.modalities.obs`: the kept keys by kind (merge it into a robomimic config)."""
-    return {"observation": {"modalities": {"obs": {kind: [k.key for k in kept if k.kind == kind] for kind in KINDS}}}}
+    by_kind = {kind: [k.key for k in kept if k.kind == kind] for kind in KIND_NAMES}
+    return {"observation": {"modalities": {"obs": by_kind}}}
 
 
 def _lerobot_state(key: str) -> tuple[str, list[str] | None]:
@@ -177,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> int:
         run_dir = args.run_dir.resolve()
-        summary = read_summary(run_dir)
+        summary = read_summary_file(run_dir, "export")  # checked for what an export reads
         docs = export_documents(summary)
         paths = write_documents(docs, args.output.resolve() if args.output else run_dir / EXPORT_DIR)
         keep = docs["obs_keys.json"]["keep"]

@@ -70,23 +70,24 @@ def reap(root: Path, spare: int | None = None, rounds: int = 5) -> int:
 _WATCHDOGS: list[subprocess.Popen] = []  # held for the driver's life: their stdin closes only when it ends
 
 
-def start_watchdog(root: Path) -> subprocess.Popen:
-    """The watchdog of `root`, in its own session (out of reach of Ctrl-C and of the driver's group)."""
-    proc = subprocess.Popen([sys.executable, "-m", "mil_tune.reaper", str(root), str(os.getpid())],
-                            stdin=subprocess.PIPE,
+def _start(*args: str) -> subprocess.Popen:
+    """`python -m mil_tune.reaper ARGS`, in its own session (out of reach of Ctrl-C and of the driver's
+    group), held until this process ends: its stdin closes then."""
+    proc = subprocess.Popen([sys.executable, "-m", "mil_tune.reaper", *args], stdin=subprocess.PIPE,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
                             close_fds=True, cwd="/")
     _WATCHDOGS.append(proc)
     return proc
+
+
+def start_watchdog(root: Path) -> subprocess.Popen:
+    """The watchdog of `root`: it reaps every process using it once this process ends."""
+    return _start(str(root), str(os.getpid()))
 
 
 def start_group_watchdog(group: int) -> subprocess.Popen:
     """A watchdog that ends process group `group` once this process ends, however it ends (kill -9 too)."""
-    proc = subprocess.Popen([sys.executable, "-m", "mil_tune.reaper", "--group", str(group)], stdin=subprocess.PIPE,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-                            close_fds=True, cwd="/")
-    _WATCHDOGS.append(proc)
-    return proc
+    return _start("--group", str(group))
 
 
 def end_group(group: int, grace_s: float = 10.0) -> None:

@@ -1,8 +1,8 @@
 """summary.json as the commands that read a finished search (`export`, `sync`) read it: the fields they
 use, with their types, checked once when the file is read.
 
-A summary that was edited by hand, or damaged, is then one line naming the field ("summary.json: mask.goal:
-Input should be 0 or 1"), before anything is written or logged, instead of a KeyError or TypeError deep in
+A summary that was edited by hand, or damaged, is then one line naming the field ("summary.json: the mask's
+bit for 'goal' is 2, not 0 or 1"), before anything is written or logged, instead of a KeyError or TypeError deep in
 the command. Fields a command does not read are not checked, and summaries of older searches (without
 `features`, `evidence` or `trial_table`) still read.
 """
@@ -15,7 +15,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, StrictFloat, StrictInt, StrictStr, TypeAdapter, ValidationError
 from typing_extensions import NotRequired, TypedDict  # pydantic reads typing's TypedDict only from Python 3.12
 
-from mil_tune.data.spec import Kind
+from mil_tune.data.spec import KIND_NAMES, Kind
 from mil_tune.errors import ConfigError
 from mil_tune.report import read_json
 
@@ -134,9 +134,8 @@ def check_summary(summary: dict[str, Any], path: Path, reader: str) -> dict[str,
 
 def _check_feature(path: Path, key: str, record: dict[str, Any]) -> None:
     """A feature's kind is one the encoders know, and its shape fits it: a vector, or an image's 2 or 3 dims."""
-    kinds = [k.value for k in Kind]
-    if record["kind"] not in kinds:
-        raise ConfigError(f"{path}: features.{key}.kind is {record['kind']!r}, not one of {', '.join(kinds)}")
+    if record["kind"] not in KIND_NAMES:
+        raise ConfigError(f"{path}: features.{key}.kind is {record['kind']!r}, not one of {', '.join(KIND_NAMES)}")
     dims = (1,) if record["kind"] == Kind.LOW_DIM.value else (2, 3)
     if len(record["shape"]) not in dims:
         raise ConfigError(f"{path}: features.{key}.shape {record['shape']} does not fit a {record['kind']} key "

@@ -28,7 +28,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from ray.tune import Callback
 
-from mil_tune.checks import sqlite_file
+from mil_tune.checks import default_tracking_uri, sqlite_file
 from mil_tune.cli import signals_held
 from mil_tune.store import file_digest
 from searchers.plan import NO_VARIANT
@@ -197,11 +197,6 @@ def seed_sqlite_store(uri: str, templates: Path) -> None:
     partial = target.with_name(f"{target.name}.{uuid.uuid4().hex[:8]}")
     shutil.copyfile(template, partial)
     os.replace(partial, target)
-
-
-def default_tracking_uri(output: Path) -> str:
-    # MLflow 3's file store is in maintenance mode; a SQLite file beside the run serves the UI.
-    return f"sqlite:///{Path(output).resolve() / 'mlflow.db'}"
 
 
 def experiment_id(client: MlflowClient | BufferedClient, name: str, artifacts: Path | None = None) -> str:

@@ -20,7 +20,7 @@ import time
 import urllib.request
 from pathlib import Path
 
-from mil_tune.checks import check_sqlite_store
+from mil_tune.checks import check_sqlite_store, default_tracking_uri
 from mil_tune.errors import ConfigError, MilTuneError
 from mil_tune.reaper import start_group_watchdog
 from mil_tune.report import read_json
@@ -75,14 +75,12 @@ def _store_of(run: Path, recorded: str) -> str:
     tracking = read_yaml(experiment).get("tracking")
     if isinstance(tracking, dict) and tracking.get("uri"):
         return recorded
-    return f"sqlite:///{run.resolve() / 'mlflow.db'}"
+    return default_tracking_uri(run)
 
 
 def _campaign_tracking(run: Path, parent: str) -> dict[str, str]:
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
-
-    from mil_tune.tracking import default_tracking_uri
 
     uri = default_tracking_uri(run)
     check_sqlite_store(uri, str(run))

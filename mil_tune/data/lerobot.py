@@ -572,19 +572,19 @@ def _obs(name: str, meta: _Meta, keys: list[tuple[ObsKey, list[int] | None]], ta
     for ok, index in keys:
         dtype = meta.features[ok.feature].get("dtype")
         if dtype == "video":
-            obs[ok.key], files = _videos(name, meta, ok.feature, episode_of, timestamps)
-            _check_declared(name, meta, ok.feature, obs[ok.key])
+            values, files = _videos(name, meta, ok.feature, episode_of, timestamps)
             videos += files
         elif dtype == "image":
-            obs[ok.key] = _images(name, meta.root, table[ok.feature], ok.feature)
-            _check_declared(name, meta, ok.feature, obs[ok.key])
+            values = _images(name, meta.root, table[ok.feature], ok.feature)
         else:
             values = _numeric(name, table[ok.feature], ok.feature, len(table))
-            _check_declared(name, meta, ok.feature, values)
-            if index is not None and max(index) >= values.shape[1]:
+        _check_declared(name, meta, ok.feature, values)
+        if index is not None:  # components of a vector (_resolve_keys refuses them for images)
+            if max(index) >= values.shape[1]:
                 raise DataError(f"{name} split: {ok.key!r} names component {max(index)} of feature {ok.feature!r}, "
                                 f"whose rows have {values.shape[1]} (its names in meta/info.json list more)")
-            obs[ok.key] = values if index is None else values[:, index]
+            values = values[:, index]
+        obs[ok.key] = values
     return obs, videos
 
 

@@ -33,6 +33,9 @@ class Kind(str, enum.Enum):
     DEPTH = "depth"
 
 
+KIND_NAMES = tuple(k.value for k in Kind)  # as files spell them: robomimic's obs modalities, summary.json
+
+
 @dataclass(frozen=True)
 class Feature:
     """One obs key: its kind and per-step shape (images HWC)."""
