@@ -23,7 +23,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from mil_tune.config import Experiment, TrackingSpec, dump_experiment, explain
-from mil_tune.errors import ConfigError
+from mil_tune.errors import ConfigError, MilTuneError
 from mil_tune.locks import exclusive
 from mil_tune.methods import SEED_RANGES, seed_ranges_text
 from mil_tune.pipeline.rundir import CAMPAIGN_STATE, RUN_STATE, RunOptions, resume_experiment
@@ -42,6 +42,25 @@ class CampaignPlan:
     names: list[str]
     metric: Metric
     cache: str | None = None
+
+    def check_search(self, kind: str, **changes: Any) -> Experiment:
+        """The experiment of one of the campaign's searches, refused in one line before anything is written
+        where it does not fit: its search, and a loss of its own against the data (MIL-aug's labelled val
+        demos: the task's options, or your own val file, read now)."""
+        from mil_tune.pipeline.prepare import data_config, load, resolve
+
+        exp = search_variant(self.experiment, kind, **changes)
+        if exp.validation.loss == self.experiment.validation.loss:
+            return exp
+        cache_dir = RunOptions(cache=self.cache).cache_dir
+        try:
+            if self.task is not None:
+                resolve(exp, data_config(exp, self.task, cache_dir), self.task)
+            else:
+                load(exp, None, cache_dir, progress=False)
+        except MilTuneError as e:  # a ConfigError or a DataError, said as the search's
+            raise type(e)(f"{kind}: {e}") from None
+        return exp
 
 
 def plan_campaign(exp: Experiment, cache: str | None = None) -> CampaignPlan:

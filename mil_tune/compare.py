@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from mil_tune.campaign import Campaign, open_campaign, plan_campaign, search_variant, spread
+from mil_tune.campaign import Campaign, open_campaign, plan_campaign, spread
 from mil_tune.config import Experiment
 from mil_tune.methods import MIL, Method, baseline_trainings, check_methods
 from mil_tune.report import read_json, write_json
@@ -343,8 +343,8 @@ def run_compare(exp: Experiment, output: str | None = None, cache: str | None = 
     plan = plan_campaign(exp, cache)
     exp = plan.experiment
     methods = check_methods(plan.names, exp, has_env=plan.task is not None)
-    for _, changes in search_changes(methods, exp.compare.searchers, exp):
-        search_variant(exp, "compare", **changes)  # a search that does not fit is said before Ray starts
+    for name, changes in search_changes(methods, exp.compare.searchers, exp):
+        plan.check_search(name, **changes)  # a search that does not fit is said before Ray starts
     params = {"seeds": exp.compare.seeds, "first_seed": exp.compare.first_seed,
               "methods": ",".join(m.name for m in methods), "searchers": ",".join(exp.compare.searchers)}
     with open_campaign("compare", plan, output, quiet, params) as c:

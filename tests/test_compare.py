@@ -214,6 +214,35 @@ def test_compare_own_data_refuses_online_methods(capsys, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize(("module", "argv", "problem"), [
+    ("compare", ["--task", "toy", "--methods", "MIL-aug"],
+     "MIL-aug: validation.loss 'dynamics_aug' compares each rollout with a successful and a failed val trajectory "
+     "from its start, and task 'toy' makes failed val trajectories only with task.val_augment > 0 (it is 0)"),
+    ("run", ["--task", "trap", "--validation", "dynamics_aug"],
+     "validation.loss 'dynamics_aug' compares each rollout with a successful and a failed val trajectory from its "
+     "start, and task 'trap' makes no failed val trajectories"),
+], ids=["compare-toy", "run-trap"])
+def test_mil_aug_on_a_task_without_failed_val_demos_is_refused_before_synthesis(module, argv, problem, capsys,
+                                                                               tmp_path):
+    import importlib
+
+    argv += ["--output", str(tmp_path / "out"), "--cache", str(tmp_path / "c")]
+    assert importlib.import_module(f"mil_tune.{module}").main(argv) == 2
+    assert capsys.readouterr().err.strip() == f"mil_tune: error: {problem}"
+    assert not (tmp_path / "out").exists() and not (tmp_path / "c").exists()
+
+
+def test_mil_aug_on_your_own_data_without_success_labels_is_refused_before_anything_starts(capsys, tmp_path):
+    from tests.helpers import demos, write_config
+
+    path = write_config(tmp_path / "d", test=demos(2, seed=3), compare={"methods": ["MIL", "MIL-aug"]},
+                        validation={"state_keys": ["eef_pos"]})
+    assert main(["--config", str(path), "--output", str(tmp_path / "out"), "--cache", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("mil_tune: error: MIL-aug: ") and "'success'" in err, err
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("module", ["run", "compare"])
 def test_a_task_option_on_your_own_data_is_one_clear_line(module, capsys, tmp_path):
     import importlib

@@ -77,6 +77,10 @@ def _validation(v: ValidationSpec, cfg: DataConfig, task: Task | None) -> Valida
     for k in v.score_keys:
         if k not in keys:
             raise ConfigError(f"validation.score_keys: {k!r} is not a state key (state_keys: {', '.join(keys)})")
+    problem = task.failed_val_problem() if task is not None and v.kind.needs_labels else None
+    if problem is not None:
+        raise ConfigError(f"validation.loss {v.loss!r} compares each rollout with a successful and a failed val "
+                          f"trajectory from its start, and {problem}")
     return dataclasses.replace(v, state_keys=tuple(keys))
 
 

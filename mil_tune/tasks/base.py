@@ -156,6 +156,9 @@ class Task(abc.ABC):
     pool_start: ClassVar[Literal["fork", "spawn"]] = "fork"  # "spawn" where this process may have rendered
     pool_chunksize: ClassVar[int] = 1  # demo jobs per worker hand-out: more where a demo is quick
     simulators: ClassVar[tuple[Simulator, ...]] = ()  # what it imports; checked when the task is built
+    # The option counting the noisy val replays, labelled success or failure, that MIL-aug's loss compares
+    # each rollout with; None where the task makes no failed val trajectories.
+    failure_replays_option: ClassVar[str | None] = None
     # Set where episode i depends on i alone (its start from its own draws, a full reset): `run_episodes`
     # then takes any chunk of a test, so chunks run on several workers and merge to the same result.
     episodes_apart: ClassVar[bool] = False
@@ -174,6 +177,16 @@ class Task(abc.ABC):
             key = ".".join(str(k) for k in err["loc"])
             raise ConfigError(f"task {self.name!r} option {key}: {err['msg']} (got {err.get('input')!r})") from None
         require(self.name, self.simulators)  # a missing one: one line naming its install, not an ImportError later
+
+    def failed_val_problem(self) -> str | None:
+        """Why the val split these options synthesize holds no failed trajectory (None where it will): a loss
+        on success/failure-labelled demos is refused on it before any synthesis, not after."""
+        option = self.failure_replays_option
+        if option is None:
+            return f"task {self.name!r} makes no failed val trajectories"
+        if getattr(self.options, option) == 0:
+            return f"task {self.name!r} makes failed val trajectories only with task.{option} > 0 (it is 0)"
+        return None
 
     @abc.abstractmethod
     def data_config(self, root: Path) -> DataConfig:

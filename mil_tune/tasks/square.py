@@ -238,6 +238,7 @@ class Square(Task):
     # (losses.rollout), and a recorded velocity tells the policy what the demo did next: with positions only,
     # the rollout loss ranked the masks that read the velocities first (seed 1: 100011, 0 % at test).
     state_keys = LOW_DIM_KEYS
+    failure_replays_option = "val_augment"
 
     def data_config(self, root: Path) -> DataConfig:
         return DataConfig(

@@ -52,6 +52,7 @@ class ToyReach(Task):
     episodes_apart = True
     Options = ToyOptions
     state_keys = ("pos", "vel")
+    failure_replays_option = "val_augment"
     options: ToyOptions
 
     def data_config(self, root: Path) -> DataConfig:
