@@ -253,8 +253,9 @@ def test_corrupt_data_through_the_cli(tmp_path):
                                         "HDF5 file"]
 
 
-def test_resume_in_process_keeps_decisions(ray_session, cache_dir, tmp_path, toy_search):
-    """A search stopped after some trials (here: its trial records cut short) resumes in this process."""
+def test_resume_in_process_keeps_decisions(ray_session, cache_dir, tmp_path, toy_search, capsys):
+    """A search stopped after some trials (here: its trial records cut short) resumes in this process, and
+    says that it trains again what search_state.json's decisions were made from."""
     from mil_tune.pipeline import RunOptions, resume_experiment, run_search
 
     out = tmp_path / "copy"
@@ -270,6 +271,9 @@ def test_resume_in_process_keeps_decisions(ray_session, cache_dir, tmp_path, toy
     # The same trainings; within a step they run concurrently, so their order is the workers' (not compared).
     assert sorted(t["mask"] for t in s["trial_table"]) == sorted(t["mask"] for t in toy_search["trial_table"])
     assert {t["attempt"] for t in s["trial_table"][3:]} == {state["attempt"] + 1}
+    counted = json.loads((Path(toy_search["output"]) / "search_state.json").read_text())["trainings"]
+    assert (f"mil_tune: warning: {out / 'trials.jsonl'} holds 3 trials, but search_state.json counts {counted} "
+            "trainings") in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("store", ["garbage", "empty", "another"])

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -205,6 +206,11 @@ def read_state(path: Path) -> dict[str, Any]:
     attempt, ids = state.get("attempt", 1), state.get("mlflow", {})
     if not isinstance(attempt, int) or isinstance(attempt, bool) or attempt < 1:
         raise ConfigError(f"--resume: {state_file} records no attempt number (attempt: {attempt!r})")
+    later = max((int(m[1]) for p in (path / "tune").glob("attempt-*")
+                 if (m := re.fullmatch(r"attempt-([0-9]+)", p.name))), default=0)
+    if later > attempt:  # the next attempt would open an earlier attempt's Tune experiment as its own
+        raise ConfigError(f"--resume: {state_file} records attempt {attempt}, but {path / 'tune'} holds attempt "
+                          f"{later}: run.json was replaced or edited")
     if not isinstance(state.get("cache", ""), str):
         raise ConfigError(f"--resume: {state_file} records no cache folder (cache: {str(state['cache'])[:60]})")
     if not isinstance(ids, dict) or not all(isinstance(v, str) for v in ids.values()):
@@ -215,6 +221,21 @@ def read_state(path: Path) -> dict[str, Any]:
                           "were trained under the first one: restore it, or start a new search in another --output")
     read_trials(path / TRIALS_FILE)
     return state
+
+
+def lost_trials(path: Path) -> str | None:
+    """What a resume would train again because trials.jsonl lacks trials that the decisions of
+    search_state.json were made from (an emptied or older trials.jsonl), said as a line; None where it has
+    them all. The search replays what trials.jsonl holds, so the rest train again (or come from the store)."""
+    try:
+        counted = json.loads((path / SEARCH_STATE).read_text()).get("trainings")
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+        return None  # no decisions recorded to compare with (another searcher, or never written)
+    held = len(read_trials(path / TRIALS_FILE))
+    if not isinstance(counted, int) or isinstance(counted, bool) or counted <= held:
+        return None
+    return (f"{path / TRIALS_FILE} holds {held} trials, but {SEARCH_STATE} counts {counted} trainings: the "
+            f"search replays the {held} and trains the rest again (from the training store where it has them)")
 
 
 def file_digest(path: Path) -> str:
@@ -233,5 +254,5 @@ def resume_experiment(path: Path) -> Experiment:
 
 
 __all__ = ["CAMPAIGN_STATE", "EXPERIMENT_FILE", "RUN_FILES", "RUN_FOLDERS", "RUN_STATE", "SEARCH_STATE", "TRIALS_FILE",
-           "RunDir", "RunOptions", "check_layout", "default_output", "locate_run", "read_state", "read_trials",
-           "resume_experiment"]
+           "RunDir", "RunOptions", "check_layout", "default_output", "locate_run", "lost_trials", "read_state",
+           "read_trials", "resume_experiment"]

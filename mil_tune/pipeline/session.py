@@ -28,7 +28,7 @@ from mil_tune.masks import Mask
 from mil_tune.pipeline import tuner
 from mil_tune.pipeline.prepare import Prepared, prepare
 from mil_tune.pipeline.records import TrialRecords
-from mil_tune.pipeline.rundir import SEARCH_STATE, RunDir, RunOptions, locate_run
+from mil_tune.pipeline.rundir import SEARCH_STATE, RunDir, RunOptions, locate_run, lost_trials
 from mil_tune.pipeline.tracking import SearchTracking, check_resumable_store, open_tracking
 from mil_tune.scores import as_loss, fmt_loss
 from searchers import SearchPlan, build_searcher, list_plan
@@ -174,6 +174,9 @@ def _opened(exp: Experiment, opts: RunOptions, run: RunDir, started: float,
     prepared = prepare(exp, opts.cache_dir, progress=not opts.quiet)
     if run.resume:
         run.check_trials(prepared.names)  # before Ray starts and the attempt is counted
+        lost = lost_trials(run.path)
+        if lost is not None:
+            print(f"mil_tune: warning: {lost}", file=sys.stderr, flush=True)
     timings = {"data_s": lap()}
     tuner.connect_ray(prepared.experiment.resources, run.path)  # a local Ray starts only now
     timings["ray_start_s"] = round(joined + lap(), 3)

@@ -88,6 +88,7 @@ DAMAGED = [  # (file, its text, what the one line says)
     # a file a search keeps replaced by a folder, or a folder by a file: refused before Ray, not 16 s into it
     ("search_state.json/", "", "search_state.json is not a file (a search keeps its search_state.json there)"),
     ("tune", "a file", "tune is not a folder (a search keeps its tune/ there)"),
+    ("tune/attempt-3/", "", "records attempt 1, but"),  # an older run.json: its next attempt exists already
 ]
 
 
@@ -100,7 +101,7 @@ def test_a_damaged_run_directory_is_refused_before_anything_changes(name, text, 
     run = tmp_path / "run"
     _interrupted(run, experiment("toy"))
     if name.endswith("/"):
-        (run / name).mkdir()
+        (run / name).mkdir(parents=True)
     else:
         (run / name).write_text(text, errors="surrogateescape")
     before = files_of(run)
@@ -172,3 +173,22 @@ def test_resuming_another_experiments_trials_is_refused(cache_dir, tmp_path, cap
     err = capsys.readouterr().err.strip()
     assert "trial 1 has the 4-bit mask 1100, but the experiment has 3 modalities" in err and len(err.splitlines()) == 1
     assert files_of(run) == before
+
+
+@pytest.mark.parametrize("state, said", [({"trainings": 3}, True), ({"trainings": 2}, False), ({}, False),
+                                         ({"trainings": "3"}, False), (None, False)],
+                         ids=["lost", "all-held", "no-count", "not-a-count", "no-state"])
+def test_a_trials_file_shorter_than_the_decisions_is_said(state, said, tmp_path):
+    """search_state.json's decisions were made from more trials than trials.jsonl holds (an emptied or older
+    copy): the resume replays what it holds and trains the rest again, so it says so; else nothing."""
+    from mil_tune.pipeline.rundir import lost_trials
+
+    (tmp_path / "trials.jsonl").write_text((json.dumps(GOOD_TRIAL) + "\n")
+                                           + json.dumps({**GOOD_TRIAL, "index": 2}) + "\n")
+    if state is not None:
+        (tmp_path / "search_state.json").write_text(json.dumps(state))
+    line = lost_trials(tmp_path)
+    assert (line is not None) == said
+    assert not said or line == (f"{tmp_path / 'trials.jsonl'} holds 2 trials, but search_state.json counts 3 "
+                                "trainings: the search replays the 2 and trains the rest again (from the training "
+                                "store where it has them)")
