@@ -487,6 +487,14 @@ def _images(name: str, root: Path, column: Any, feature: str) -> np.ndarray:
     return np.stack(frames)
 
 
+def _check_rate(name: str, path: Path, rate: Any, fps: float) -> None:
+    """A video at another rate than info.json's fps: a slower one lacks frames, and a faster one would match
+    each row to a frame up to half a frame off, without a word."""
+    if rate is not None and abs(float(rate) - fps) > 0.01 * fps:
+        raise DataError(f"{name} split: video {path} runs at {float(rate):g} fps, but info.json's fps is {fps:g}: "
+                        "its frames would not be the rows' (re-encode it, or correct info.json)")
+
+
 def _decode(name: str, path: Path, wanted: set[int], fps: float) -> dict[int, np.ndarray]:
     """The frames of a video whose numbers (time x fps, rounded) are in `wanted`, as uint8 HxWx3."""
     import av
@@ -497,6 +505,7 @@ def _decode(name: str, path: Path, wanted: set[int], fps: float) -> dict[int, np
     try:
         with av.open(str(path)) as container:
             stream = container.streams.video[0]
+            _check_rate(name, path, stream.average_rate, fps)
             for frame in container.decode(stream):
                 if frame.pts is None or stream.time_base is None:
                     continue

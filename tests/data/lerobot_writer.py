@@ -145,15 +145,24 @@ def as_v21(v30: Path, dest: Path) -> Path:
     return dest
 
 
-def _encode(path: Path, frames: list[np.ndarray]) -> None:
+def reencode(path: Path, rate: int) -> None:
+    """The video at `path` with the same frames at `rate` fps (another rate than its info.json's)."""
+    import av
+
+    with av.open(str(path)) as src:
+        frames = [f.to_ndarray(format="rgb24") for f in src.decode(src.streams.video[0])]
+    _encode(path, frames, rate)
+
+
+def _encode(path: Path, frames: list[np.ndarray], rate: int = FPS) -> None:
     from fractions import Fraction
 
     import av
 
     with av.open(str(path), "w") as out:
-        stream = out.add_stream("mpeg4", rate=FPS)
+        stream = out.add_stream("mpeg4", rate=rate)
         stream.width, stream.height, stream.pix_fmt = frames[0].shape[1], frames[0].shape[0], "yuv420p"
-        stream.time_base = Fraction(1, FPS)
+        stream.time_base = Fraction(1, rate)
         for i, image in enumerate(frames):
             frame = av.VideoFrame.from_ndarray(image, format="rgb24")
             frame.pts = i

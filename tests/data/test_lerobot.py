@@ -21,7 +21,7 @@ from mil_tune.data import LeRobotSource
 from mil_tune.data.lerobot import lerobot_episodes, parse_obs_key, read_lerobot_split
 from mil_tune.errors import ConfigError, DataError
 from mil_tune.run import main
-from tests.data.lerobot_writer import SHIFT_FROM, as_v21, reach_episode, write_reach
+from tests.data.lerobot_writer import FPS, SHIFT_FROM, as_v21, reach_episode, reencode, write_reach
 from tests.data.readme import LEROBOT, readme_yaml
 from tests.helpers import dataset_of, search
 
@@ -283,6 +283,8 @@ def _corrupt_v30(case: str, root: Path, files: dict[str, Path]) -> None:
         "missing_video": lambda: files["video"].unlink(),
         "data_file_fifo": lambda: _fifo_in_place_of(files["data"]),
         "video_fifo": lambda: _fifo_in_place_of(files["video"]),
+        "video_faster": lambda: reencode(files["video"], 2 * FPS),
+        "video_slower": lambda: reencode(files["video"], FPS // 2),
         "image_path_fifo": lambda: (_fifo_in_place_of(root / "side.png"), _edit_table(files["data"], _set_column(
             "observation.images.side", lambda v: [{"bytes": None, "path": "side.png"}] * len(v)))),
     }
@@ -355,6 +357,10 @@ CORRUPT = [  # (what is wrong, what the one line says: {info}, {episodes}, {data
     # a FIFO passes exists(), and opening one blocks until a writer comes: it must be refused, not read
     ("data_file_fifo", "LeRobot data file {data} is not a regular file (a FIFO, socket or device)"),
     ("video_fifo", "video {video} is not a regular file (a FIFO, socket or device)"),
+    # a faster video would match rows to frames half a frame off without a word; a slower one lacks frames
+    ("video_faster", f"video {{video}} runs at {2 * FPS} fps, but info.json's fps is {FPS}: its frames would not "
+                     "be the rows'"),
+    ("video_slower", f"video {{video}} runs at {FPS // 2} fps, but info.json's fps is {FPS}"),
     ("image_path_fifo", "feature 'observation.images.side': image {root}/side.png is not a regular file"),
     ("v21_row_not_json", "{jsonl} line 3 is not an episode's row (not JSON: "),
     ("v21_row_not_object", "{jsonl} line 3 is not an episode's row (a JSON object with its episode_index and length)"),
