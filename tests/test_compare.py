@@ -146,8 +146,13 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     assert "(compare.mask_average: None there, ['0000'] now)" in capsys.readouterr().err
     assert main([*args, "--first-seed", "1"]) == 2
     assert "holds a campaign on report seeds; this one is on design seeds" in capsys.readouterr().err
-    # Carried to another machine as its finished searches' records only (bench/keep_finished.py: no policies, no
-    # MLflow store), the comparison renders again, Fig. 5's test results included, and trains or tests nothing.
+    _carried_as_records_renders_again(out, args, result, tmp_path)
+
+
+def _carried_as_records_renders_again(out: Path, args: list[str], result: dict, tmp_path: Path) -> None:
+    """Carried to another machine as its finished searches' records only (bench/keep_finished.py: no policies,
+    no MLflow store), the comparison renders again, Fig. 5's test results included, and trains or tests
+    nothing."""
     mil = json.loads((out / "seed100" / "MIL" / "summary.json").read_text())
     by_step = json.loads((out / "seed100" / "MIL" / TEST_BY_STEP).read_text())["test_by_step"]
     assert len(by_step) == len(mil["mask_history"]) and all(v is not None for v in by_step)
