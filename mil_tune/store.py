@@ -129,11 +129,13 @@ class PolicyStore:
         try:
             manifest = json.loads(self._read(self._path(key, MANIFEST)))
             for name, digest in manifest["files"].items():
+                if not isinstance(name, str) or name in ("", ".", "..") or Path(name).name != name or "\\" in name:
+                    raise ValueError(f"its manifest names {str(name)[:60]!r}, not a file of the entry")
                 data = self._read(self._path(key, name))
                 if hashlib.sha256(data).hexdigest() != digest:
                     raise ValueError(f"{name} does not match its checksum")
                 (into / name).write_bytes(data)
-            return Stored(into, dict(manifest["fit"]))
+            return Stored(into, checked_fit_record(manifest["fit"]))
         except (OSError, ValueError, KeyError, TypeError, RecursionError) as e:
             self.discard(key, str(e))
             return None
@@ -212,9 +214,37 @@ def fit_record(fit: Any) -> dict[str, Any]:
             "history": [dataclasses.asdict(h) | {"val_loss": None} for h in fit.history]}
 
 
+FIT_COUNTS = ("epochs", "best_epoch", "samples")
+FIT_NUMBERS = ("best_holdout", "train_s")
+EPOCH_FIELDS = {"epoch": int, "best_epoch": int, "train_loss": float, "holdout_loss": float, "best_holdout": float,
+                "val_loss": float}
+
+
+def _is_number(value: Any, kind: type) -> bool:
+    return isinstance(value, (int, float) if kind is float else int) and not isinstance(value, bool)
+
+
+def checked_fit_record(fit: Any) -> dict[str, Any]:
+    """`fit_record`'s dict as an entry's manifest holds it, field by field; a ValueError naming the first that
+    is not what `fit_record` writes (the entry is then corrupt: removed and trained again, never scored)."""
+    if not isinstance(fit, dict):
+        raise ValueError(f"its fit record is a {type(fit).__name__}, not a mapping")
+    for name in (*FIT_COUNTS, *FIT_NUMBERS):
+        if not _is_number(fit.get(name), int if name in FIT_COUNTS else float):
+            raise ValueError(f"its fit record's {name!r} is {str(fit.get(name))[:40]!r}, not a number")
+    history = fit.get("history")
+    if not isinstance(history, list) or not all(isinstance(h, dict) and set(h) == set(EPOCH_FIELDS) for h in history):
+        raise ValueError("its fit record's 'history' is not a list of epochs")
+    for h in history:
+        for name, kind in EPOCH_FIELDS.items():
+            if not (_is_number(h[name], kind) or (name == "val_loss" and h[name] is None)):
+                raise ValueError(f"its fit record's epoch {name!r} is {str(h[name])[:40]!r}, not a number")
+    return dict(fit)
+
+
 def scratch_dir() -> tempfile.TemporaryDirectory[str]:
     return tempfile.TemporaryDirectory(prefix="mil_tune-store-")
 
 
-__all__ = ["TEST_RESULTS", "PolicyStore", "StoreSpec", "Stored", "data_key", "file_digest", "fit_record", "scratch_dir",
-           "store_key", "test_key"]
+__all__ = ["TEST_RESULTS", "PolicyStore", "StoreSpec", "Stored", "checked_fit_record", "data_key", "file_digest",
+           "fit_record", "scratch_dir", "store_key", "test_key"]

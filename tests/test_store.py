@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import pytest
@@ -10,6 +11,8 @@ import torch
 from mil_tune.store import MANIFEST, PolicyStore, file_digest, store_key
 from tests.helpers import search
 
+EPOCH = {"epoch": 1, "train_loss": 0.5, "holdout_loss": 0.4, "best_holdout": 0.4, "best_epoch": 1, "val_loss": None}
+FIT = {"epochs": 3, "best_epoch": 1, "best_holdout": 0.4, "samples": 120, "train_s": 1.5, "history": [EPOCH]}
 TOY_FAST = {"train__max_epochs": 12, "evaluation__episodes": 10, "store__enabled": True}
 RANDOM3 = {"search__searcher": "random", "search__num_samples": 3}
 
@@ -25,12 +28,12 @@ def test_an_entry_round_trips_and_a_second_writer_is_harmless(tmp_path):
     store = PolicyStore.open(tmp_path / "store")
     key = store_key("data", (1, 0), "none", 7)
     assert store.get(key, tmp_path) is None and len(store) == 0
-    store.put(key, _files(tmp_path), {"epochs": 3})
-    store.put(key, _files(tmp_path, b"other"), {"epochs": 9})  # same key, same training: the first one stays
+    store.put(key, _files(tmp_path), FIT)
+    store.put(key, _files(tmp_path, b"other"), {**FIT, "epochs": 9})  # same key, same training: the first one stays
     out = tmp_path / "out"
     out.mkdir()
     hit = store.get(key, out)
-    assert hit is not None and hit.fit == {"epochs": 3} and (out / "policy.pt").read_bytes() == b"weights"
+    assert hit is not None and hit.fit == FIT and (out / "policy.pt").read_bytes() == b"weights"
     assert len(store) == 1 and not [p for p in (tmp_path / "store").iterdir() if p.name.endswith(".partial")]
 
 
@@ -44,10 +47,48 @@ def test_keys_differ_in_every_part():
 def test_a_corrupt_entry_is_reported_removed_and_missed(tmp_path, capsys):
     store = PolicyStore.open(tmp_path / "store")
     key = store_key("data", (1,), "none", 0)
-    store.put(key, _files(tmp_path), {"epochs": 3})
+    store.put(key, _files(tmp_path), FIT)
     (tmp_path / "store" / key / "policy.pt").write_bytes(b"weightz")  # flipped bytes on disk
     assert store.get(key, tmp_path) is None
     assert "corrupt" in capsys.readouterr().err and not (tmp_path / "store" / key).exists()
+
+
+BAD_FITS = {"empty": {}, "epochs-text": {**FIT, "epochs": "many"}, "not-a-mapping": [3],
+            "epochs-true": {**FIT, "epochs": True}, "history-text": {**FIT, "history": "long"},
+            "epoch-field-missing": {**FIT, "history": [{"epoch": 1}]},
+            "epoch-loss-text": {**FIT, "history": [{**EPOCH, "train_loss": "low"}]}}
+
+
+@pytest.mark.parametrize("fit", BAD_FITS.values(), ids=list(BAD_FITS))
+def test_an_entry_whose_fit_record_is_damaged_is_corrupt_not_a_failed_training(fit, tmp_path, capsys):
+    """Its files match their checksums, but its fit record is not what `fit_record` writes: it used to reach
+    the trainable, which failed on it, so the stored mask counted as a failed training (an inf loss)."""
+    store = PolicyStore.open(tmp_path / "store")
+    key = store_key("data", (1,), "none", 0)
+    store.put(key, _files(tmp_path), FIT)
+    manifest = json.loads((tmp_path / "store" / key / MANIFEST).read_text())
+    (tmp_path / "store" / key / MANIFEST).write_text(json.dumps({**manifest, "fit": fit}))
+    out = tmp_path / "out"
+    out.mkdir()
+    assert store.get(key, out) is None
+    assert "its fit record" in capsys.readouterr().err and not (tmp_path / "store" / key).exists()
+
+
+@pytest.mark.parametrize("name", ["../payload", "/tmp/payload", "sub/policy.pt", "..", ""])
+def test_a_manifest_naming_a_file_outside_its_entry_writes_nothing_outside(name, tmp_path, capsys):
+    """File names come from the manifest, which anyone who writes to a shared store can forge (checksums
+    included): each must be a plain name in the entry, or the copy would land outside the scratch folder."""
+    store = PolicyStore.open(tmp_path / "store")
+    key = store_key("data", (1,), "none", 0)
+    store.put(key, _files(tmp_path), FIT)
+    (tmp_path / "store" / "payload").write_bytes(b"forged")
+    digest = hashlib.sha256(b"forged").hexdigest()
+    (tmp_path / "store" / key / MANIFEST).write_text(json.dumps({"files": {name: digest}, "fit": FIT}))
+    into = tmp_path / "scratch" / "inner"
+    into.mkdir(parents=True)
+    assert store.get(key, into) is None
+    assert "not a file of the entry" in capsys.readouterr().err
+    assert list((tmp_path / "scratch").rglob("*")) == [into]
 
 
 def test_an_unfinished_entry_is_not_there(tmp_path):
@@ -57,10 +98,10 @@ def test_an_unfinished_entry_is_not_there(tmp_path):
     (tmp_path / "store" / key).mkdir()
     (tmp_path / "store" / key / "policy.pt").write_bytes(b"half")
     assert store.get(key, tmp_path) is None
-    store.put(key, _files(tmp_path), {"epochs": 3})  # a writer that finishes replaces what was left
+    store.put(key, _files(tmp_path), FIT)  # a writer that finishes replaces what was left
     out = tmp_path / "out"
     out.mkdir()
-    assert (hit := store.get(key, out)) is not None and hit.fit == {"epochs": 3}
+    assert (hit := store.get(key, out)) is not None and hit.fit == FIT
     (tmp_path / "store" / key / MANIFEST).write_text("{not json")
     assert store.get(key, tmp_path) is None and not (tmp_path / "store" / key).exists()
 
