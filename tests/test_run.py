@@ -265,8 +265,10 @@ def test_resume_in_process_keeps_decisions(ray_session, cache_dir, tmp_path, toy
     (out / "trials.jsonl").write_text("\n".join(lines[:3]) + "\n")
     state = json.loads((out / "run.json").read_text())
     (out / "run.json").write_text(json.dumps({"status": "interrupted", "attempt": state["attempt"]}))
+    on_ctrl_c = signal.getsignal(signal.SIGINT)
     s = run_search(resume_experiment(out), RunOptions(output=str(out), cache=str(cache_dir), resume=True,
                                                       quiet=True))
+    assert signal.getsignal(signal.SIGINT) is on_ctrl_c  # not Tune's, which ignores Ctrl-C during the test
     assert s["mask_history"] == toy_search["mask_history"]
     # The same trainings; within a step they run concurrently, so their order is the workers' (not compared).
     assert sorted(t["mask"] for t in s["trial_table"]) == sorted(t["mask"] for t in toy_search["trial_table"])

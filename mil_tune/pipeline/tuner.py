@@ -10,7 +10,9 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import signal
 import sys
+import threading
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -132,7 +134,12 @@ def fit(prepared: Prepared, run: RunDir, plan: SearchPlan, callbacks: Sequence[A
                                   callbacks=list(callbacks),
                                   failure_config=tune.FailureConfig(max_failures=MAX_FAILURES, fail_fast=False),
                                   checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
-    grid = tuner.fit()
+    on_ctrl_c = signal.getsignal(signal.SIGINT)
+    try:
+        grid = tuner.fit()
+    finally:  # Tune leaves its own Ctrl-C handler behind, which ignored Ctrl-C during the test that follows
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, on_ctrl_c)
     results = [grid[i] for i in range(len(grid))]  # a ResultGrid is indexed, not iterable to a type checker
     unfinished = any(r.error is None and not (r.metrics or {}).get("done") for r in results)
     return not unfinished and plan.complete(len(results))
