@@ -41,7 +41,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
 RERUN = "rerun the same command to continue"
 
 
-_terminated: list[int] = []  # the SIGTERM that interrupted the command, if one did
+_terminated: list[int] = []  # the SIGTERM (or SIGHUP) that interrupted the command, if one did
+# Stops that are Ctrl-C to a command: a scheduler's SIGTERM, and the SIGHUP of a closed terminal (which
+# killed a search at once, its run left "running" and its MLflow runs RUNNING until a --resume).
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
 
 
 def _sigterm_as_ctrl_c(signum: int, frame: Any) -> None:
@@ -60,7 +63,7 @@ def signals_held() -> Iterator[None]:
         yield
         return
     caught: list[int] = []
-    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, *STOP_SIGNALS)}
     for s in before:
         signal.signal(s, lambda signum, frame: caught.append(signum))
     try:
@@ -74,24 +77,28 @@ def signals_held() -> Iterator[None]:
 
 @contextlib.contextmanager
 def sigterm_kept() -> Iterator[None]:
-    """Around `ray.init`, which sets its own SIGTERM handler (exit at once): SIGTERM stays what it was."""
+    """Around `ray.init`, which sets its own SIGTERM handler (exit at once): SIGTERM and SIGHUP stay what they
+    were."""
     main = threading.current_thread() is threading.main_thread()
-    before = signal.getsignal(signal.SIGTERM) if main else None
+    before = {s: signal.getsignal(s) for s in STOP_SIGNALS} if main else {}
     try:
         yield
     finally:
-        if main and before is not None:
-            signal.signal(signal.SIGTERM, before)
+        for stop, handler in before.items():
+            if handler is not None:
+                signal.signal(stop, handler)
 
 
 def guarded(body: Callable[[], int], on_interrupt: str = RERUN, interrupt_code: int = 130) -> int:
     """Run `body`; a MilTuneError is one line on stderr and exit 2, Ctrl-C a hint and `interrupt_code`.
-    SIGTERM (a scheduler's stop, `timeout`, `kill`) is Ctrl-C: the search stops recorded as interrupted and
-    resumable, with no MLflow run left RUNNING (left to Ray, the driver would die at once). A failure of
-    Ray itself (a worker that cannot start on an overloaded node, a lost object) is one line and exit 1:
-    the finished work is recorded, so the same command continues."""
-    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
-        signal.signal(signal.SIGTERM, _sigterm_as_ctrl_c)  # not over a command's own (ui's)
+    SIGTERM (a scheduler's stop, `timeout`, `kill`) and SIGHUP (a closed terminal) are Ctrl-C: the search
+    stops recorded as interrupted and resumable, with no MLflow run left RUNNING (left to Ray, the driver
+    would die at once). A failure of Ray itself (a worker that cannot start on an overloaded node, a lost
+    object) is one line and exit 1: the finished work is recorded, so the same command continues."""
+    if threading.current_thread() is threading.main_thread():
+        for stop in STOP_SIGNALS:
+            if signal.getsignal(stop) == signal.SIG_DFL:  # not over a command's own (ui's)
+                signal.signal(stop, _sigterm_as_ctrl_c)
     try:
         return body()
     except MilTuneError as e:
@@ -119,7 +126,7 @@ def _exit_if_terminated() -> None:
     if _terminated:
         sys.stdout.flush()
         sys.stderr.flush()
-        os._exit(128 + signal.SIGTERM)
+        os._exit(128 + _terminated[0])
 
 
 def _first_line(e: BaseException, limit: int = 200) -> str:

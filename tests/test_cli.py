@@ -242,3 +242,22 @@ def test_a_signal_inside_a_held_block_acts_once_the_block_ends():
     finally:
         signal.signal(signal.SIGTERM, before)
         signal.signal(signal.SIGINT, before_int)
+
+
+@pytest.mark.parametrize("stop", ["SIGTERM", "SIGHUP"])
+def test_a_scheduler_s_stop_or_a_closed_terminal_is_ctrl_c(stop):
+    """SIGHUP (the terminal closed) used to kill a search at once, its run.json left "running" and its MLflow
+    runs RUNNING; like SIGTERM it now stops the command as Ctrl-C does: the hint, exit 128 + the signal."""
+    import signal
+    import subprocess
+    import sys
+
+    code = ("import sys, time\nfrom mil_tune import cli\n"
+            "def body():\n    print('ready', flush=True)\n    time.sleep(60)\n    return 0\n"
+            "sys.exit(cli.guarded(body))\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+    proc.send_signal(getattr(signal, stop))
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 128 + getattr(signal, stop)
+    assert err.strip() == f"mil_tune: interrupted; {cli.RERUN}"
