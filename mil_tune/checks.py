@@ -353,8 +353,22 @@ def preflight(exp: Experiment, output: Path, cache: Path | None = None) -> None:
     check_address(exp.resources.address)
     check_local_cpus(exp.resources.address, exp.resources.cpus_per_trial)
     check_local_gpus(exp.resources.address, exp.resources.gpus_per_trial)
-    check_folder(exp.store.path if exp.store.enabled else None, "store.path")
+    _check_store(exp, cache)
     check_folder(exp.resources.storage, "resources.storage")
+
+
+def _check_store(exp: Experiment, cache: Path | None) -> None:
+    """The training store can be written, its test results' folder too: where it could not, every trial's
+    policy was thrown away after its training, and the final test failed with a traceback."""
+    if not exp.store.enabled:
+        return
+    if exp.store.path is not None:
+        check_folder(exp.store.path, "store.path")
+    elif exp.resources.storage is None and cache is not None:  # the default: `policies` in the data cache
+        from mil_tune.store import TEST_RESULTS
+
+        for folder in (cache / "policies", cache / "policies" / TEST_RESULTS):
+            check_output(folder, "the training store (store.path's default)")
 
 
 def check_local_cpus(address: str | None, wanted: float) -> None:

@@ -103,6 +103,9 @@ BAD = [  # (argv or a data case, what the one line says)
     ("output_file", "is a file, not a directory"),
     ("output_under_file", "cannot be created"),
     ("store_file", "store.path"),
+    # the default store, `policies` in the cache: every policy trained was thrown away, or the test failed
+    ("default_store_file", "the training store (store.path's default) {cache}/policies is a file"),
+    ("default_store_tests_file", "the training store (store.path's default) {cache}/policies/tests is a file"),
     (["--task", "toy", "--set", "resources.storage=/proc/mil_tune"], "resources.storage /proc/mil_tune: /proc is not"),
     (["--task", "toy", "--set", "store.path=foo://x"], "store.path foo://x: Unrecognized filesystem type in URI"),
     ("wide", "the exhaustive searcher would train every one of the 131,072 masks of 17 modalities"),
@@ -147,6 +150,11 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, message, tmp_path
         else:
             (tmp_path / "mlflow.db").write_bytes(b"\x00not sqlite" * 300)
         argv = ["--task", "toy", "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}", *argv]
+    elif case.startswith("default_store"):
+        blocked = tmp_path / "cache" / "policies" / ("tests" if case.endswith("tests_file") else "")
+        blocked.parent.mkdir(parents=True)
+        blocked.write_text("a file")
+        argv = ["--task", "toy", *argv]
     elif case == "store_file":
         (tmp_path / "f").write_text("a file")
         argv = ["--task", "toy", "--set", f"store.path={tmp_path / 'f'}", *argv]
@@ -158,6 +166,7 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, message, tmp_path
     except SystemExit as e:  # a flag's own check, argparse's: one line and exit 2 too
         code = e.code
     err = capsys.readouterr().err.strip()
+    message = message.replace("{cache}", str(tmp_path / "cache"))
     assert code == 2 and len(err.splitlines()) == 1 and message in err, err
     assert time.time() - start < 30
     if case == "long_output":  # a name the file system refuses: no call on it answers, so look at its folder
