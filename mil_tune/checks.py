@@ -38,6 +38,30 @@ def sqlite_file(uri: str) -> Path | None:
     """The database file of a `sqlite:///<file>` tracking URI; None for any other URI."""
     return Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
 
+def store_template(templates: Path) -> Path:
+    """The empty MLflow store of this MLflow version, kept under `templates` (the data cache), that every new
+    SQLite store starts as a copy of (`tracking.seed_sqlite_store`)."""
+    from importlib.metadata import version
+
+    return templates / f"mlflow-{version('mlflow')}-empty.db"
+
+
+SQLITE_PATH_MAX = 480  # SQLite opens no file whose path reaches 512 bytes; less its journal's and copies' suffixes
+
+
+def check_sqlite_path(db: Path, what: str) -> None:
+    """A SQLite store's path that SQLite can open and a `sqlite:///` URI keeps whole: a longer one made MLflow
+    retry for 100 s and fail with a traceback; '?' began the URI's query and '%' an escape, so the store went
+    to another file than the one named."""
+    text = str(db.resolve())
+    if "?" in text or "%" in text:
+        raise ConfigError(f"{what}: the path of its MLflow store {text} has a '?' or '%', which a sqlite:/// URI "
+                          "reads as a query or an escape: choose a path without them")
+    if len(os.fsencode(text)) > SQLITE_PATH_MAX:
+        raise ConfigError(f"{what}: the path of its MLflow store is {len(os.fsencode(text))} bytes; SQLite opens "
+                          f"paths of up to {SQLITE_PATH_MAX} here: choose a shorter one")
+
+
 SQLITE_HEADER = b"SQLite format 3\x00"  # the first 16 bytes of every SQLite database file
 
 
@@ -238,6 +262,7 @@ def check_tracking(uri: str | None) -> None:
         check_path_fits(db or uri, "tracking.uri")
         if db is None or not db.name or db.name == ":memory:":  # an in-memory store vanishes with the process
             raise ConfigError(f"tracking.uri {uri!r}: name a database file, sqlite:///<path>.db")
+        check_sqlite_path(db, "tracking.uri")
         if not db.parent.is_dir():  # MLflow would create it, so a typo makes folders
             raise ConfigError(f"tracking.uri {uri}: the folder {db.parent} does not exist")
         check_output(db.parent, "tracking.uri's folder")  # MLflow writes its database there
@@ -350,6 +375,13 @@ def preflight(exp: Experiment, output: Path, cache: Path | None = None) -> None:
         if output.resolve().is_relative_to(cache.resolve()):  # a cleaned cache would take the results with it
             raise ConfigError(f"--output {output} lies in the data cache {cache}: give a folder outside it")
     check_tracking(exp.tracking.uri)
+    if exp.tracking.uri is None:
+        check_sqlite_path(output / "mlflow.db", "--output")
+    if cache is not None:
+        check_sqlite_path(store_template(cache), "--cache")
+    if cache is not None and store_template(cache).is_dir():
+        raise ConfigError(f"--cache {cache}: {store_template(cache)} is a folder where mil_tune keeps its empty "
+                          "MLflow store; remove it")
     check_address(exp.resources.address)
     check_local_cpus(exp.resources.address, exp.resources.cpus_per_trial)
     check_local_gpus(exp.resources.address, exp.resources.gpus_per_trial)
@@ -394,6 +426,6 @@ def _check_fits(kind: str, field: str, wanted: float, cluster: dict[str, float],
 
 
 __all__ = ["NAME_MAX", "RAY_CONNECT_ENV", "check_address", "check_cpus", "check_folder", "check_gpus",
-           "check_local_cpus", "check_local_gpus", "check_output", "check_path_fits", "check_sqlite_store",
-           "check_tracking", "default_tracking_uri", "is_loopback", "overlong_name", "overlong_problem", "preflight",
-           "ray_environment"]
+           "check_local_cpus", "check_local_gpus", "check_output", "check_path_fits", "check_sqlite_path",
+           "check_sqlite_store", "check_tracking", "default_tracking_uri", "is_loopback", "overlong_name",
+           "overlong_problem", "preflight", "ray_environment", "sqlite_file", "store_template"]

@@ -31,9 +31,9 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
-from pydantic import AfterValidator, Field, TypeAdapter, ValidationError, model_validator
+from pydantic import AfterValidator, Field, TypeAdapter, ValidationError, field_validator, model_validator
 
-from mil_tune.checks import check_path_fits, file_problem, resolved_path
+from mil_tune.checks import check_path_fits, file_problem, resolved_path, sqlite_file
 from mil_tune.data import Hdf5Source, Kind, LeRobotSource, SplitSource
 from mil_tune.errors import ConfigError
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, Seed, spec, to_plain
@@ -168,6 +168,16 @@ class TrackingSpec:
     experiment: str | None = None
     system_metrics: bool = False
     wait_for_server_s: NonNegFloat = 30.0
+
+    @field_validator("uri")
+    @classmethod
+    def _sqlite_file_absolute(cls, uri: str | None) -> str | None:
+        """A relative SQLite file is the working directory's, as `--output` is, recorded so: left relative, a
+        later `sync` or `ui` from another folder created an empty store there."""
+        db = sqlite_file(uri) if uri else None
+        if db is None or db.is_absolute() or not db.name or db.name == ":memory:":
+            return uri
+        return f"sqlite:///{resolved_path(db, 'tracking.uri')}"
 
     @model_validator(mode="after")
     def _monitor_installed(self) -> TrackingSpec:

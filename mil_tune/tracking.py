@@ -28,8 +28,9 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from ray.tune import Callback
 
-from mil_tune.checks import default_tracking_uri, sqlite_file
+from mil_tune.checks import check_sqlite_store, default_tracking_uri, sqlite_file, store_template
 from mil_tune.cli import signals_held
+from mil_tune.errors import ConfigError
 from mil_tune.store import file_digest
 from searchers.plan import NO_VARIANT
 
@@ -182,12 +183,16 @@ def seed_sqlite_store(uri: str, templates: Path) -> None:
     Both files are written whole and renamed into place, so concurrent searches never see half of one."""
     import shutil
 
-    import mlflow
-
     target = sqlite_file(uri)
     if target is None or target.exists():
         return
-    template = templates / f"mlflow-{mlflow.__version__}-empty.db"
+    template = store_template(templates)
+    try:  # a damaged template (a torn copy, a full disk) would be every later store's damage: make it anew
+        check_sqlite_store(f"sqlite:///{template}", "the cache's empty store", must_exist=False)
+    except ConfigError:
+        if template.is_dir():
+            raise
+        template.unlink()
     if not template.exists():
         templates.mkdir(parents=True, exist_ok=True)
         scratch = template.with_name(f"{template.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}")

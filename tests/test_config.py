@@ -445,3 +445,12 @@ def test_a_data_path_that_is_a_symlink_loop_is_one_line(tmp_path):
     (tmp_path / "loop.hdf5").symlink_to(tmp_path / "loop.hdf5")
     path = _write(tmp_path, "data: {train: loop.hdf5, val: loop.hdf5}\nmodalities: {p: [x]}\n")
     assert _error(path).endswith("loop.hdf5 is a symlink loop")
+
+
+def test_a_relative_sqlite_tracking_file_is_recorded_as_the_working_directory_s(tmp_path, monkeypatch):
+    """Left relative in experiment.yaml, a later `sync` or `ui` run from another folder made an empty store
+    there and logged into it."""
+    monkeypatch.chdir(tmp_path)
+    exp = load_experiment(TOY, [("tracking.uri", "sqlite:///stores/mil.db")])
+    assert exp.tracking.uri == f"sqlite:///{tmp_path.resolve() / 'stores' / 'mil.db'}"
+    assert load_experiment(TOY, [("tracking.uri", "http://127.0.0.1:5000")]).tracking.uri == "http://127.0.0.1:5000"

@@ -104,6 +104,10 @@ BAD = [  # (argv or a data case, what the one line says)
     ("output_under_file", "cannot be created"),
     ("store_file", "store.path"),
     # the default store, `policies` in the cache: every policy trained was thrown away, or the test failed
+    # a sqlite:/// URI reads '?' as its query and '%' as an escape: the store went to another file
+    ("output_query", "--output: the path of its MLflow store {out}?x=1/mlflow.db has a '?' or '%'"),
+    ("output_escape", "--output: the path of its MLflow store {out}%41/mlflow.db has a '?' or '%'"),
+    ("output_sqlite_long", "--output: the path of its MLflow store is "),  # MLflow retried 100 s, then a traceback
     ("default_store_file", "the training store (store.path's default) {cache}/policies is a file"),
     ("default_store_tests_file", "the training store (store.path's default) {cache}/policies/tests is a file"),
     (["--task", "toy", "--set", "resources.storage=/proc/mil_tune"], "resources.storage /proc/mil_tune: /proc is not"),
@@ -136,6 +140,10 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, message, tmp_path
         (tmp_path / "f").write_text("a file")
         out = tmp_path / "f" if case == "output_file" else tmp_path / "f" / "run"
         argv = ["--task", "toy", "--output", str(out), "--cache", str(tmp_path / "cache")]
+    elif case in ("output_query", "output_escape", "output_sqlite_long"):
+        out = {"output_query": Path(f"{out}?x=1"), "output_escape": Path(f"{out}%41"),
+               "output_sqlite_long": out.joinpath(*["d" * 200] * 3)}[case]
+        argv = ["--task", "toy", "--output", str(out), "--cache", str(tmp_path / "cache")]
     elif case == "long_output":
         out = tmp_path / ("a" * 300)
         argv = ["--task", "toy", "--output", str(out), "--cache", str(tmp_path / "cache")]
@@ -166,7 +174,7 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, message, tmp_path
     except SystemExit as e:  # a flag's own check, argparse's: one line and exit 2 too
         code = e.code
     err = capsys.readouterr().err.strip()
-    message = message.replace("{cache}", str(tmp_path / "cache"))
+    message = message.replace("{cache}", str(tmp_path / "cache")).replace("{out}", str(tmp_path / "out"))
     assert code == 2 and len(err.splitlines()) == 1 and message in err, err
     assert time.time() - start < 30
     if case == "long_output":  # a name the file system refuses: no call on it answers, so look at its folder

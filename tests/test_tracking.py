@@ -9,6 +9,8 @@ import sys
 import types
 from pathlib import Path
 
+import pytest
+
 from mil_tune.pipeline.tracking import SearchTracking, system_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -101,6 +103,29 @@ def test_a_new_sqlite_store_is_a_copy_of_one_template_per_mlflow_version(tmp_pat
     assert second.read_bytes() == before
     seed_sqlite_store("http://127.0.0.1:5000", tmp_path / "unused")  # a server's store is the server's business
     assert not (tmp_path / "unused").exists()
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage"])
+def test_a_damaged_template_is_made_anew_not_copied_into_every_new_store(damage, tmp_path):
+    """A torn template (a full disk, a kill during its copy) broke every later search on the cache with a
+    99-line SQLAlchemy traceback; it holds nothing but MLflow's empty tables, so it is made again."""
+    from mlflow.tracking import MlflowClient
+
+    from mil_tune.checks import store_template
+    from mil_tune.tracking import seed_sqlite_store
+    from tests.helpers import truncated_database
+
+    templates = tmp_path / "cache"
+    seed_sqlite_store(f"sqlite:///{tmp_path / 'a.db'}", templates)
+    template = store_template(templates)
+    template.unlink()
+    if damage == "truncated":
+        truncated_database(template)
+    else:
+        template.write_bytes(b"\x00garbage" * 300)
+    seed_sqlite_store(f"sqlite:///{tmp_path / 'b.db'}", templates)
+    client = MlflowClient(f"sqlite:///{tmp_path / 'b.db'}")
+    assert client.get_experiment_by_name("x") is None and client.create_experiment("x")
 
 
 def test_a_stopped_search_ends_the_trial_runs_its_stop_left_unknown(tmp_path):
