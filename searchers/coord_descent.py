@@ -304,7 +304,8 @@ class CoordinateDescentSearcher(Searcher):
     Each suggested config is ``{"mask": {modality: 0|1}, "repeat": r}``; the two masks of a comparison
     (or all flips, under Gauss-Southwell) are suggested together, so run with
     ``TuneConfig(max_concurrent_trials=k)``. Failed trials count as an infinite loss. `told` replays losses
-    already known (a resumed search): masks whose loss is known are not trained again.
+    already known (a resumed search): masks whose loss is known are not trained again, and where one is
+    missing (a failed trial, which a resume trains again) the losses after it answer once it is told.
 
     >>> searcher = CoordinateDescentSearcher(["proprio", "goal", "goal_copy"], metric="val_loss", mode="min")
     >>> tuner = tune.Tuner(trainable, tune_config=tune.TuneConfig(search_alg=searcher,
@@ -336,16 +337,22 @@ class CoordinateDescentSearcher(Searcher):
                                       evidence=None if evidence is None else Evidence(**evidence))
         self.told: list[tuple[Mask, int, float]] = []
         self.queue: deque[tuple[Mask, int]] = deque()
-        known: dict[tuple[Mask, int], deque[float]] = defaultdict(deque)
+        # Told losses the algorithm has not asked for yet: where a trial before them is missing (one that
+        # failed trains again on resume), they answer its asks once it gets there, rather than training again.
+        self.known: dict[tuple[Mask, int], deque[float]] = defaultdict(deque)
         for mask, repeat, loss in told:
-            known[(tuple(mask), int(repeat))].append(as_loss(loss))
+            self.known[(tuple(mask), int(repeat))].append(as_loss(loss))
+        self._ask()
+        self._write_state()
+
+    def _ask(self) -> None:
+        """What the algorithm asks for: answered from the known losses where it was told before, else queued."""
         while batch := self.algo.ask():
             for mask, repeat in batch:
-                if known[(mask, repeat)]:
-                    self._tell(mask, repeat, known[(mask, repeat)].popleft())
+                if self.known[(mask, repeat)]:
+                    self._tell(mask, repeat, self.known[(mask, repeat)].popleft())
                 else:
                     self.queue.append((mask, repeat))
-        self._write_state()
 
     def _tell(self, mask: Mask, repeat: int, loss: float) -> None:
         self.told.append((mask, repeat, loss))
@@ -353,7 +360,7 @@ class CoordinateDescentSearcher(Searcher):
 
     # Ray's Searcher.suggest is annotated dict | None, yet Searcher.FINISHED (a str) is how a searcher says it is done
     def suggest(self, trial_id: str) -> dict[str, Any] | str | None:  # type: ignore[override]
-        self.queue.extend(self.algo.ask())
+        self._ask()
         if not self.queue:
             return Searcher.FINISHED if self.algo.finished and not self.live else None
         mask, repeat = self.queue.popleft()
@@ -383,7 +390,8 @@ class CoordinateDescentSearcher(Searcher):
     def get_state(self) -> dict[str, Any]:
         return {"names": self.names, "settings": self.settings, "metric": self.metric, "mode": self.mode,
                 "state_file": self.state_file,
-                "told": [[mask_str(m), r, finite_or_none(x)] for m, r, x in self.told],
+                "told": [[mask_str(m), r, finite_or_none(x)] for m, r, x in self.told]
+                + [[mask_str(m), r, finite_or_none(x)] for (m, r), xs in self.known.items() for x in xs],
                 "live": {tid: [mask_str(m), r] for tid, (m, r) in self.live.items()}}
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -394,7 +402,7 @@ class CoordinateDescentSearcher(Searcher):
         self._rebuild([(_bits(m), int(r), as_loss(x)) for m, r, x in state["told"]])
         # Trials that were running when the state was saved are re-run by Tune under their old ids.
         self.live = {tid: (_bits(m), int(r)) for tid, (m, r) in state["live"].items()}
-        self.queue.extend(self.algo.ask())
+        self._ask()
         for key in self.live.values():
             if key in self.queue:
                 self.queue.remove(key)

@@ -278,6 +278,28 @@ def test_resume_in_process_keeps_decisions(ray_session, cache_dir, tmp_path, toy
             "trainings") in capsys.readouterr().err
 
 
+def test_a_trial_that_failed_trains_again_on_resume(ray_session, cache_dir, tmp_path, toy_search, capsys):
+    """A trial that failed for a reason of the machine (a full disk, a store it could not write) used to be
+    replayed as an infinite loss by every resume, so the search could never decide on its mask again."""
+    from mil_tune.pipeline import RunOptions, resume_experiment, run_search
+
+    out = tmp_path / "copy"
+    shutil.copytree(toy_search["output"], out, ignore=shutil.ignore_patterns("summary.json", "mlflow.db",
+                                                                              "mlartifacts"))
+    rows = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    rows[1] = {**rows[1], "error": "OSError: [Errno 28] No space left on device", "val_loss": None, "trained": False}
+    (out / "trials.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    state = json.loads((out / "run.json").read_text())
+    (out / "run.json").write_text(json.dumps({"status": "interrupted", "attempt": state["attempt"]}))
+    s = run_search(resume_experiment(out), RunOptions(output=str(out), cache=str(cache_dir), resume=True,
+                                                      quiet=True))
+    assert f"1 trials that failed before train again (trial {rows[1]['index']}: OSError" in capsys.readouterr().err
+    assert s["mask_history"] == toy_search["mask_history"]  # decided on the loss, not on an inf
+    # only the failed trial trains again: the trials after it answer the search's asks as they were told
+    again = [(t["mask"], t["repeat"], t["val_loss"] is not None) for t in s["trial_table"][len(rows):]]
+    assert again == [(rows[1]["mask"], rows[1]["repeat"], True)]
+
+
 @pytest.mark.parametrize("store", ["garbage", "empty", "another"])
 def test_resume_with_its_mlflow_store_damaged_or_replaced_is_one_line_before_ray(store, toy_search, tmp_path,
                                                                                   capsys):

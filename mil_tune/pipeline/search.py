@@ -43,12 +43,18 @@ class Outcome:
     history: list[dict[str, Any]]
 
 
+def retried(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The trials less the failed ones that a resume trained again (the same mask, repeat and variant)."""
+    later = {(t["mask"], t["repeat"], t["variant"]) for t in trials if t.get("error") is None}
+    return [t for t in trials if t.get("error") is None or (t["mask"], t["repeat"], t["variant"]) not in later]
+
+
 def decide(plan: SearchPlan, trials: list[dict[str, Any]], names: list[str]) -> Outcome:
     own = plan.outcome()
     if own is not None:
         mask, loss, history = own
         return Outcome(mask_str([mask[n] for n in names]), loss, history)
-    final, loss, history = best_by_mean([t for t in trials if t["variant"] == NO_VARIANT])
+    final, loss, history = best_by_mean([t for t in retried(trials) if t["variant"] == NO_VARIANT])
     if final is None:
         raise MilTuneError("no trial finished")
     return Outcome(final, loss, history)

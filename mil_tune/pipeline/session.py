@@ -75,8 +75,10 @@ class SearchSession:
             print(("  " if self.opts.quiet else "") + message, flush=True)
 
     def _done(self) -> list[tuple[Mask, int, str, float]]:
+        """The trials a resumed plan replays: a trial that failed (a full disk, a store it could not write, a
+        lost node) trains again rather than counting as an infinite loss for ever."""
         return [(tuple(int(c) for c in t["mask"]), t["repeat"], t["variant"], as_loss(t["val_loss"]))
-                for t in self.run.trials()]
+                for t in self.run.trials() if t.get("error") is None]
 
     def plan(self, trainings: Sequence[tuple[Mask, int, str]] | None = None) -> SearchPlan:
         """The experiment's searcher, or explicit `trainings` (mask, repeat, variant); either way, trials
@@ -177,6 +179,10 @@ def _opened(exp: Experiment, opts: RunOptions, run: RunDir, started: float,
         lost = lost_trials(run.path)
         if lost is not None:
             print(f"mil_tune: warning: {lost}", file=sys.stderr, flush=True)
+        failed = [t for t in run.trials() if t.get("error") is not None]
+        if failed:
+            print(f"mil_tune: {len(failed)} trials that failed before train again (trial {failed[0]['index']}: "
+                  f"{str(failed[0]['error'])[:120]})", file=sys.stderr, flush=True)
     timings = {"data_s": lap()}
     tuner.connect_ray(prepared.experiment.resources, run.path)  # a local Ray starts only now
     timings["ray_start_s"] = round(joined + lap(), 3)

@@ -237,6 +237,22 @@ def test_replaying_told_losses_rebuilds_every_decision():
         assert again.algo.trainings == full.algo.trainings
 
 
+def test_a_replay_with_a_trial_missing_asks_for_that_one_alone():
+    """A failed trial trains again on resume (it is not replayed): the told losses after it answer the
+    search's asks once it is told, so only it trains, and every decision is the one first made."""
+    loss = lambda m: TOY[m]  # noqa: E731
+    full = CoordinateDescentSearcher(list("pgcd"), metric="val_loss", mode="min")
+    _drive_searcher(full, loss)
+    gap = 1
+    again = CoordinateDescentSearcher(list("pgcd"), metric="val_loss", mode="min",
+                                      told=full.told[:gap] + full.told[gap + 1:])
+    asked = again.suggest("retry")
+    assert asked["mask"] == dict(zip("pgcd", full.told[gap][0])) and again.suggest("more") is None
+    again.on_trial_complete("retry", {"val_loss": full.told[gap][2]})
+    assert again.suggest("after") == CoordinateDescentSearcher.FINISHED
+    assert again.summary()["mask_history"] == full.summary()["mask_history"]
+
+
 def test_replay_without_reuse_consumes_repeated_trainings_in_order():
     calls = itertools.count()
     full = CoordinateDescent(2, reuse=False, max_passes=3)
