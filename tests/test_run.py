@@ -16,7 +16,7 @@ import yaml
 from mlflow.tracking import MlflowClient
 
 from mil_tune.run import main
-from tests.helpers import search
+from tests.helpers import files_of, search
 
 ROOT = Path(__file__).resolve().parents[1]
 ORACLE = {"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0}
@@ -276,6 +276,22 @@ def test_resume_in_process_keeps_decisions(ray_session, cache_dir, tmp_path, toy
     counted = json.loads((Path(toy_search["output"]) / "search_state.json").read_text())["trainings"]
     assert (f"mil_tune: warning: {out / 'trials.jsonl'} holds 3 trials, but search_state.json counts {counted} "
             "trainings") in capsys.readouterr().err
+
+
+def test_a_resume_on_other_data_is_refused_before_ray_starts(toy_search, cache_dir, tmp_path, capsys):
+    """A resume on another cache, or one whose split files were replaced, would have trained the rest of the
+    search on other data (the helper's case: train.hdf5 replaced by val.hdf5, 0 % at test, exit 0)."""
+    out = tmp_path / "copy"
+    shutil.copytree(toy_search["output"], out, ignore=shutil.ignore_patterns("summary.json", "mlartifacts"))
+    state = json.loads((out / "run.json").read_text())
+    assert set(state["data_digests"]) == {"train", "val"}  # what the search began on, by content
+    (out / "run.json").write_text(json.dumps({**state, "status": "interrupted",
+                                              "data_digests": {**state["data_digests"], "train": "0" * 16}}))
+    before = files_of(out)
+    assert main(["--resume", "--output", str(out), "--cache", str(cache_dir)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--resume: the train split is not the data the search in" in err, err
+    assert files_of(out) == before
 
 
 def test_a_trial_that_failed_trains_again_on_resume(ray_session, cache_dir, tmp_path, toy_search, capsys):

@@ -69,7 +69,7 @@ class RunDir:
     def tune_dir(self) -> Path:
         return self.path / "tune"
 
-    def create(self, experiment: Experiment, cache_dir: Path) -> None:
+    def create(self, experiment: Experiment, cache_dir: Path, data_digests: dict[str, str] | None = None) -> None:
         """Make the directory and record the experiment and its data cache (its training store's default home,
         which `--resume` goes on with): the first write of a search."""
         try:
@@ -81,7 +81,8 @@ class RunDir:
         else:
             dump_experiment(experiment, self.path / EXPERIMENT_FILE)
             self.state = {"attempt": 1, "cache": str(cache_dir),
-                          "experiment_sha256": file_digest(self.path / EXPERIMENT_FILE)}
+                          "experiment_sha256": file_digest(self.path / EXPERIMENT_FILE),
+                          **({"data_digests": data_digests} if data_digests else {})}
         self.mark("running")
 
     def mark(self, status: str, **extra: Any) -> None:
@@ -91,6 +92,19 @@ class RunDir:
     def trials(self) -> list[dict[str, Any]]:
         """Every finished trial of every attempt, in trial order."""
         return read_trials(self.trials_file)
+
+    def check_data(self, digests: dict[str, str]) -> None:
+        """The splits are the ones the search began on (by content): a resume on another cache, or one whose
+        files were replaced, would train the rest of the search on other data. Runs from before run.json
+        recorded them skip the check."""
+        recorded = self.state.get("data_digests")
+        if not self.resume or not isinstance(recorded, dict):
+            return
+        for split, digest in digests.items():
+            if recorded.get(split, digest) != digest:
+                raise ConfigError(f"--resume: the {split} split is not the data the search in {self.path} began "
+                                  f"on (content {digest}, recorded {recorded[split]}): resume with the --cache it "
+                                  "started with, or start a new search")
 
     def check_trials(self, names: list[str]) -> None:
         """The recorded trials are of these modalities: an experiment.yaml swapped for another one's would

@@ -174,8 +174,10 @@ def _opened(exp: Experiment, opts: RunOptions, run: RunDir, started: float,
         tuner.connect_ray(exp.resources, run.path)
         joined = lap()
     prepared = prepare(exp, opts.cache_dir, progress=not opts.quiet)
+    digests = {split: prepared.dataset.splits[split].content_digest() for split in ("train", "val")}
     if run.resume:
         run.check_trials(prepared.names)  # before Ray starts and the attempt is counted
+        run.check_data(digests)
         lost = lost_trials(run.path)
         if lost is not None:
             print(f"mil_tune: warning: {lost}", file=sys.stderr, flush=True)
@@ -186,7 +188,7 @@ def _opened(exp: Experiment, opts: RunOptions, run: RunDir, started: float,
     timings = {"data_s": lap()}
     tuner.connect_ray(prepared.experiment.resources, run.path)  # a local Ray starts only now
     timings["ray_start_s"] = round(joined + lap(), 3)
-    run.create(prepared.experiment, opts.cache_dir)
+    run.create(prepared.experiment, opts.cache_dir, digests)
     tracking = open_tracking(prepared, run, opts.cache_dir, nested_in)
     run.mark("running", mlflow=tracking.info)
     timings["mlflow_open_s"] = lap()
