@@ -103,6 +103,7 @@ class PolicyStore:
         self.uri = uri
         self.fs, self.root = pafs.FileSystem.from_uri(uri if "://" in uri else str(Path(uri).resolve()))
         self.fs.create_dir(self.root, recursive=True)
+        self.discarded: list[str] = []  # what `discard` said, for a trial to say it where stderr is not seen
 
     @classmethod
     def open(cls, uri: str | Path) -> PolicyStore:
@@ -142,8 +143,8 @@ class PolicyStore:
 
     def discard(self, key: str, why: str) -> None:
         """Remove the corrupt entry `key`, saying so on stderr: its caller trains it again."""
-        print(f"mil_tune: training store: entry {key} is corrupt ({why}); removing it and training again",
-              file=sys.stderr, flush=True)
+        self.discarded.append(f"training store: entry {key} is corrupt ({why}); removed and trained again")
+        print(f"mil_tune: {self.discarded[-1]}", file=sys.stderr, flush=True)
         self.fs.delete_dir_contents(self._path(key), missing_dir_ok=True)
         self.fs.delete_dir(self._path(key))
 

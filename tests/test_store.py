@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -195,3 +196,7 @@ def test_an_entry_that_matches_its_checksums_but_does_not_load_is_trained_again(
     assert again["trainings"] == 1 and again["from_store"] == 0 and not again["failed_trials"]
     original = next(t for t in first["trial_table"] if t["mask"] == mask)
     assert again["val_loss"] == original["val_loss"]  # the same seed, trained again: the same policy
+    # said in the trial's record and console line: the store's own line is printed in a Ray worker, unseen
+    record = json.loads((Path(again["output"]) / "trials.jsonl").read_text().splitlines()[0])
+    assert record["store_note"].startswith("training store: entry ") and "its policy does not load" in \
+        record["store_note"]

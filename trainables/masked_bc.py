@@ -125,6 +125,7 @@ class Trained:
     seconds: float
     from_store: bool = False  # the policy was trained before, by this or another search, and re-scored
     score_s: float = 0.0  # of `seconds`, in the validation loss
+    store_note: str | None = None  # why its stored entry was discarded (corrupt), said in the trial's line
 
 
 def _stored(context: SearchContext, key: str, seed: int, device: torch.device) -> Trained | None:
@@ -172,8 +173,11 @@ def train_one(context: SearchContext, mask: Mask, repeat: int = 0, variant: str 
         raise ValueError(f"unknown training variant {variant!r}; choose one of {', '.join(VARIANTS)}")
     seed = context.training_seed(repeat)
     key = store_key(context.data_key, mask, variant, seed) if context.store_uri is not None else None
+    store = context.store()
+    discarded = len(store.discarded) if store is not None else 0
     if key is not None and (hit := _stored(context, key, seed, device)) is not None:
         return hit
+    note = store.discarded[-1] if store is not None and len(store.discarded) > discarded else None
     torch.manual_seed(seed)
     policy = build_policy(context, mask, variant)
     train_cfg = train_config_of(context.train, variant)
@@ -193,7 +197,8 @@ def train_one(context: SearchContext, mask: Mask, repeat: int = 0, variant: str 
         result.val_loss = score(result.policy)
     if key is not None:
         _keep(context, key, result)
-    return Trained(result.policy, result, as_loss(result.val_loss), time.perf_counter() - t0, score_s=spent[0])
+    return Trained(result.policy, result, as_loss(result.val_loss), time.perf_counter() - t0, score_s=spent[0],
+                   store_note=note)
 
 
 def _train(config: dict[str, Any], context: SearchContext, base: dict[str, Any]) -> None:
@@ -221,7 +226,7 @@ def _train(config: dict[str, Any], context: SearchContext, base: dict[str, Any])
     final = {**base, "epoch": result.epochs - 1, "best_epoch": result.best_epoch,
              "best_holdout": result.best_holdout, METRIC: trained.val_loss, "trained": True, "done": True,
              "train_samples_per_s": result.samples / max(result.train_s, 1e-9), "history": history,
-             "device": str(device), "from_store": trained.from_store,
+             "device": str(device), "from_store": trained.from_store, "store_note": trained.store_note,
              "timings": {"entered": base["entered"], "total_s": trained.seconds, "fit_s": result.train_s,
                          "score_s": trained.score_s}}
     if base["variant"] == CONTINUOUS:

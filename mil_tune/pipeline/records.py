@@ -68,6 +68,7 @@ def _record(trial: Any, index: int, attempt: int, names: Sequence[str], started:
             "node": r.get("node"), "device": r.get("device"), "retries": int(trial.num_failures),
             "train_samples_per_s": r.get("train_samples_per_s"), "continuous_mask": r.get("continuous_mask"),
             "from_store": bool(r.get("from_store", False)), "timings": _timings(r.get("timings"), started),
+            "store_note": r.get("store_note"),
             "history": r.get("history") if r.get("done") else None}  # per-epoch losses: what mil_tune.sync logs
 
 
@@ -152,7 +153,8 @@ def _line(row: dict[str, Any], elapsed: float) -> str:
     if row["error"]:
         return f"{head}  FAILED (counted as an infinite loss): {row['error']}"
     source = "from the store" if row.get("from_store") else f"{row['epochs']} epochs"
-    return f"{head}  val_loss {fmt_loss(row['val_loss'], 5)}  ({source})"
+    note = f"; {row['store_note']}" if row.get("store_note") else ""  # a worker's stderr is not the console's
+    return f"{head}  val_loss {fmt_loss(row['val_loss'], 5)}  ({source}{note})"
 
 
 def best_by_mean(trials: Sequence[dict[str, Any]]) -> tuple[str | None, float | None, list[dict[str, Any]]]:
