@@ -36,7 +36,14 @@ def exclusive(path: Path, what: str = "--output") -> Iterator[None]:
     if path in _HELD:
         yield
         return
-    fd = os.open(lock_file(path), os.O_RDWR | os.O_CREAT, 0o600)
+    lock, temp = lock_file(path), ray_dir(path)
+    if temp.exists() and not temp.is_dir():  # a shared /tmp: the names are predictable
+        raise ConfigError(f"{what} {path}: {temp}, where its Ray keeps its files, is not a folder; remove it")
+    try:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o600)
+    except OSError as e:
+        raise ConfigError(f"{what} {path}: its lock file {lock} cannot be opened ({e.strerror}); remove it if "
+                          "it is not a file") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

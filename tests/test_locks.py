@@ -69,3 +69,25 @@ def test_a_comparison_in_a_held_directory_is_refused(holder, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "is in use by another mil_tune process" in err[0], err
     assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+@pytest.mark.parametrize("blocked", ["lock-folder", "ray-dir-file"])
+def test_a_lock_or_ray_folder_name_taken_in_tmp_is_one_line(blocked, tmp_path, capsys):
+    """Their names in /tmp are predictable: another user's folder where the lock file goes, or a file where
+    Ray's folder goes, used to be an IsADirectoryError or NotADirectoryError traceback."""
+    import shutil
+
+    from mil_tune.locks import lock_file
+    from mil_tune.reaper import ray_dir
+    from mil_tune.run import main
+
+    out = tmp_path / "out"
+    taken = lock_file(out.resolve()) if blocked == "lock-folder" else ray_dir(out.resolve())
+    taken.mkdir() if blocked == "lock-folder" else taken.write_text("someone else's")
+    try:
+        assert main(["--task", "toy", "--output", str(out), "--cache", str(tmp_path / "cache")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and str(taken) in err[0], err
+        assert not out.exists()
+    finally:
+        shutil.rmtree(taken) if taken.is_dir() else taken.unlink()
