@@ -31,6 +31,7 @@ from pydantic import TypeAdapter, ValidationError
 
 from mil_tune.data import DataConfig, Demo, write_split
 from mil_tune.errors import ConfigError
+from mil_tune.store import file_digest
 from mil_tune.tasks.simulators import Simulator, require
 
 T = TypeVar("T")
@@ -276,7 +277,11 @@ class Task(abc.ABC):
     def prepare(self, cache: Path, seed: int, progress: bool = True) -> DataConfig:
         """The task's data for `seed`, synthesized once into `cache` and reused afterwards."""
         root = self.data_root(cache, seed)
-        if not (root / "COMPLETE").exists():
+        changed = changed_file(root)
+        if changed is not None:  # a copy over a split (val.hdf5 as train.hdf5) was read as the data
+            print(f"mil_tune: {root / changed} is not the file synthesized there; synthesizing the {self.name} "
+                  "data again", file=sys.stderr, flush=True)
+        if changed is not None or not (root / "COMPLETE").exists():
             if progress:
                 print(f"  synthesizing {self.name} data (seed {seed}) into {root}", flush=True)
             tmp = root.with_name(f".{root.name}.{os.getpid()}.tmp")
@@ -284,14 +289,31 @@ class Task(abc.ABC):
             tmp.mkdir(parents=True)
             try:
                 self.synthesize(tmp, seed, progress=progress)
+                files = {p.name: file_digest(p) for p in self.split_paths(tmp).values()}
                 (tmp / "COMPLETE").write_text(json.dumps(
-                    {"task": self.name, "seed": seed, "options": dataclasses.asdict(self.options)}, indent=1,
-                    default=str))
+                    {"task": self.name, "seed": seed, "options": dataclasses.asdict(self.options), "files": files},
+                    indent=1, default=str))
                 shutil.rmtree(root, ignore_errors=True)
                 os.replace(tmp, root)
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
         return self.data_config(root)
+
+
+def changed_file(root: Path) -> str | None:
+    """The first split file of a synthesized data folder whose content is not what its COMPLETE record says
+    was written (None where all are, and for a folder synthesized before the record kept digests)."""
+    try:
+        files = json.loads((root / "COMPLETE").read_text()).get("files")
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+        return None
+    if not isinstance(files, dict):
+        return None
+    for name, digest in files.items():
+        path = root / str(name)
+        if Path(str(name)).name != name or not path.is_file() or file_digest(path) != digest:
+            return str(name)
+    return None
 
 
 @dataclass(frozen=True)
