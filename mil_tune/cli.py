@@ -89,7 +89,7 @@ def sigterm_kept() -> Iterator[None]:
                 signal.signal(stop, handler)
 
 
-def guarded(body: Callable[[], int], on_interrupt: str = RERUN, interrupt_code: int = 130) -> int:
+def guarded(body: Callable[[], int], on_interrupt: str | Callable[[], str] = RERUN, interrupt_code: int = 130) -> int:
     """Run `body`; a MilTuneError is one line on stderr and exit 2, Ctrl-C a hint and `interrupt_code`.
     SIGTERM (a scheduler's stop, `timeout`, `kill`) and SIGHUP (a closed terminal) are Ctrl-C: the search
     stops recorded as interrupted and resumable, with no MLflow run left RUNNING (left to Ray, the driver
@@ -107,15 +107,17 @@ def guarded(body: Callable[[], int], on_interrupt: str = RERUN, interrupt_code: 
     except Exception as e:
         if not type(e).__module__.startswith("ray."):  # told by module: importing Ray here costs seconds
             raise
+        hint = on_interrupt if isinstance(on_interrupt, str) else on_interrupt()
         if _terminated:  # a group SIGTERM took Ray's processes first: the stop, not a failure of Ray
-            print(f"mil_tune: interrupted; {on_interrupt or RERUN}", file=sys.stderr)
+            print(f"mil_tune: interrupted; {hint or RERUN}", file=sys.stderr)
             _exit_if_terminated()
-        print(f"mil_tune: error: Ray failed ({type(e).__name__}: {_first_line(e)}); {on_interrupt or RERUN}",
+        print(f"mil_tune: error: Ray failed ({type(e).__name__}: {_first_line(e)}); {hint or RERUN}",
               file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        if on_interrupt:
-            print(f"mil_tune: interrupted; {on_interrupt}", file=sys.stderr)
+        hint = on_interrupt if isinstance(on_interrupt, str) else on_interrupt()
+        if hint:
+            print(f"mil_tune: interrupted; {hint}", file=sys.stderr)
         _exit_if_terminated()
         return interrupt_code
 

@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from mil_tune.cli import Parser, a_path
+from mil_tune.cli import RERUN, Parser, a_path
 from mil_tune.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -102,8 +103,6 @@ def overrides(args: argparse.Namespace) -> list[tuple[str, Any]]:
 
 def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptions]:
     """The experiment and run options the command line asks for."""
-    from pathlib import Path
-
     from mil_tune.config import builtin_config, check_task_options, load_experiment
     from mil_tune.pipeline import RunOptions, resume_experiment
     from mil_tune.pipeline.rundir import RUN_STATE
@@ -131,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     from mil_tune.cli import guarded
 
     args = parser().parse_args(argv)
+    where: list[Path] = []  # the run directory, once known
 
     def body() -> int:
         from mil_tune.checks import preflight, ray_environment
@@ -138,13 +138,21 @@ def main(argv: list[str] | None = None) -> int:
 
         exp, opts = experiment_from_args(args)
         ray_environment(exp.resources.address)  # before ray is imported
-        # before what imports Ray and MLflow: bad input in seconds
-        preflight(exp, locate_run(exp, opts).path, opts.cache_dir)
+        where.append(locate_run(exp, opts).path)
+        preflight(exp, where[0], opts.cache_dir)  # before what imports Ray and MLflow: bad input in seconds
         from mil_tune.pipeline import run_search
 
         return 0 if run_search(exp, opts) is not None else 130  # interrupted: resumable
 
-    return guarded(body, "finished trials are kept. Continue with --resume --output DIR")
+    def hint() -> str:
+        """Stopped before the search began (synthesis, Ray's start), there is nothing to resume."""
+        from mil_tune.pipeline.rundir import RUN_STATE
+
+        if where and (where[0] / RUN_STATE).exists():
+            return f"finished trials are kept. Continue with --resume --output {where[0]}"
+        return f"nothing was trained yet; {RERUN}"
+
+    return guarded(body, hint)
 
 
 if __name__ == "__main__":

@@ -399,3 +399,18 @@ def test_a_symlink_loop_is_one_line_and_exit_2(flag, capsys, tmp_path):
     assert main(["--task", "toy", *[x for kv in paths.items() for x in kv]]) == 2
     assert capsys.readouterr().err.strip() == f"mil_tune: error: {flag}: {tmp_path / 'loop'} is a symlink loop"
     assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+def test_ctrl_c_before_the_search_began_says_there_is_nothing_to_resume(tmp_path, capsys, monkeypatch):
+    """Stopped during synthesis or Ray's start, the hint used to be `--resume --output DIR`, which then said
+    the folder held no search to resume."""
+    import mil_tune.pipeline
+
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(mil_tune.pipeline, "run_search", stopped)
+    out = tmp_path / "out"
+    assert main(["--task", "toy", "--output", str(out), "--cache", str(tmp_path / "cache")]) == 130
+    assert capsys.readouterr().err.strip() == "mil_tune: interrupted; nothing was trained yet; rerun the same " \
+                                              "command to continue"
