@@ -99,6 +99,22 @@ def _sqlite_damage(db: Path) -> str | None:
     return None if verdict == "ok" else str(verdict)
 
 
+def _check_writable_now(db: Path) -> None:
+    """A store another process holds in a long transaction: MLflow would wait 30 s on it and end in a 99-line
+    traceback. A write lock taken and given back at once (other searches' writes last milliseconds)."""
+    import sqlite3
+
+    try:
+        with contextlib.closing(sqlite3.connect(db, timeout=LOCK_WAIT_S, isolation_level=None)) as con:
+            con.execute("BEGIN IMMEDIATE")
+            con.execute("ROLLBACK")
+    except sqlite3.OperationalError as e:
+        if "locked" in str(e):  # a read-only copy (ui on a mounted run) is no one's lock: left to the reader
+            raise ConfigError(f"tracking.uri: the MLflow store {db} is locked by another process (a write held "
+                              f"over {LOCK_WAIT_S:g} s); let it finish, or log to another store") from None
+
+
+LOCK_WAIT_S = 5.0
 CONNECT_TIMEOUT_S = 5.0
 REMOTE_TIMEOUT_S = 15.0  # a bucket's region lookup and first listing
 # Ray's own connection settings, read when ray is imported: a reachable port that is not a Ray head then
@@ -268,6 +284,7 @@ def check_tracking(uri: str | None) -> None:
         check_output(db.parent, "tracking.uri's folder")  # MLflow writes its database there
         if db.exists() and (not db.is_file() or db.stat().st_size):  # an empty file MLflow fills as a new store
             check_sqlite_store(uri, "tracking.uri")
+            _check_writable_now(db)
         return
     if scheme in ("databricks", "databricks-uc"):
         return

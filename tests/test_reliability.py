@@ -457,3 +457,25 @@ def test_buffered_tracking_names_what_a_dead_server_did_not_take():
 
 
 # A real MLflow server stopped mid-search, and the sync that logs what it missed: tests/test_sync.py.
+
+
+def test_a_tracking_store_another_process_holds_locked_is_one_line(tmp_path, capsys):
+    """MLflow waited 30 s on the lock and ended in a 99-line traceback, run.json left "running"."""
+    import sqlite3
+
+    from mil_tune.run import main
+
+    db = tmp_path / "shared.db"
+    holder = sqlite3.connect(db, isolation_level=None)
+    holder.execute("CREATE TABLE t (x INTEGER)")
+    holder.execute("BEGIN EXCLUSIVE")  # another process's long write
+    try:
+        out = tmp_path / "out"
+        code = main(["--task", "toy", "--tracking-uri", f"sqlite:///{db}", "--output", str(out),
+                     "--cache", str(tmp_path / "cache")])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and f"the MLflow store {db} is locked by another process" in err[0], err
+        assert not out.exists()
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
