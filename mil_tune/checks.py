@@ -38,6 +38,12 @@ def sqlite_file(uri: str) -> Path | None:
     """The database file of a `sqlite:///<file>` tracking URI; None for any other URI."""
     return Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
 
+def is_plain_name(name: object) -> bool:
+    """A file name inside its folder, as a file someone else wrote may give one: no separator, and not '',
+    '.' or '..' (which would name the folder itself or the one above it)."""
+    return isinstance(name, str) and name not in ("", ".", "..") and "/" not in name and "\\" not in name
+
+
 def store_template(templates: Path) -> Path:
     """The empty MLflow store of this MLflow version, kept under `templates` (the data cache), that every new
     SQLite store starts as a copy of (`tracking.seed_sqlite_store`)."""
@@ -395,10 +401,11 @@ def preflight(exp: Experiment, output: Path, cache: Path | None = None) -> None:
     if exp.tracking.uri is None:
         check_sqlite_path(output / "mlflow.db", "--output")
     if cache is not None:
-        check_sqlite_path(store_template(cache), "--cache")
-    if cache is not None and store_template(cache).is_dir():
-        raise ConfigError(f"--cache {cache}: {store_template(cache)} is a folder where mil_tune keeps its empty "
-                          "MLflow store; remove it")
+        template = store_template(cache)
+        check_sqlite_path(template, "--cache")
+        if template.is_dir():
+            raise ConfigError(f"--cache {cache}: {template} is a folder where mil_tune keeps its empty MLflow "
+                              "store; remove it")
     check_address(exp.resources.address)
     check_local_cpus(exp.resources.address, exp.resources.cpus_per_trial)
     check_local_gpus(exp.resources.address, exp.resources.gpus_per_trial)
@@ -444,5 +451,5 @@ def _check_fits(kind: str, field: str, wanted: float, cluster: dict[str, float],
 
 __all__ = ["NAME_MAX", "RAY_CONNECT_ENV", "check_address", "check_cpus", "check_folder", "check_gpus",
            "check_local_cpus", "check_local_gpus", "check_output", "check_path_fits", "check_sqlite_path",
-           "check_sqlite_store", "check_tracking", "default_tracking_uri", "is_loopback", "overlong_name",
-           "overlong_problem", "preflight", "ray_environment", "sqlite_file", "store_template"]
+           "check_sqlite_store", "check_tracking", "default_tracking_uri", "is_loopback", "is_plain_name",
+           "overlong_name", "overlong_problem", "preflight", "ray_environment", "sqlite_file", "store_template"]

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mil_tune.checks import is_plain_name
 from mil_tune.fields import spec, to_plain
 
 MANIFEST = "manifest.json"
@@ -130,7 +131,7 @@ class PolicyStore:
         try:
             manifest = json.loads(self._read(self._path(key, MANIFEST)))
             for name, digest in manifest["files"].items():
-                if not isinstance(name, str) or name in ("", ".", "..") or Path(name).name != name or "\\" in name:
+                if not is_plain_name(name):
                     raise ValueError(f"its manifest names {str(name)[:60]!r}, not a file of the entry")
                 data = self._read(self._path(key, name))
                 if hashlib.sha256(data).hexdigest() != digest:

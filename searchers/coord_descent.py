@@ -345,6 +345,10 @@ class CoordinateDescentSearcher(Searcher):
         self._ask()
         self._write_state()
 
+    def _unasked(self) -> list[tuple[Mask, int, float]]:
+        """The known losses the algorithm has not asked for yet: state too, so a restore keeps them."""
+        return [(m, r, x) for (m, r), xs in self.known.items() for x in xs]
+
     def _ask(self) -> None:
         """What the algorithm asks for: answered from the known losses where it was told before, else queued."""
         while batch := self.algo.ask():
@@ -390,8 +394,7 @@ class CoordinateDescentSearcher(Searcher):
     def get_state(self) -> dict[str, Any]:
         return {"names": self.names, "settings": self.settings, "metric": self.metric, "mode": self.mode,
                 "state_file": self.state_file,
-                "told": [[mask_str(m), r, finite_or_none(x)] for m, r, x in self.told]
-                + [[mask_str(m), r, finite_or_none(x)] for (m, r), xs in self.known.items() for x in xs],
+                "told": [[mask_str(m), r, finite_or_none(x)] for m, r, x in [*self.told, *self._unasked()]],
                 "live": {tid: [mask_str(m), r] for tid, (m, r) in self.live.items()}}
 
     def set_state(self, state: dict[str, Any]) -> None:

@@ -143,6 +143,18 @@ def _announce(session: SearchSession) -> None:
                     f"{fmt_loss(p.forward_error, 3)} of the change variance")
 
 
+def _say_what_trains_again(run: RunDir) -> None:
+    """A resume's lines on stderr: trials the decisions counted that trials.jsonl lacks, and failed trials,
+    both of which train again."""
+    lost = lost_trials(run.path)
+    if lost is not None:
+        print(f"mil_tune: warning: {lost}", file=sys.stderr, flush=True)
+    failed = [t for t in run.trials() if t.get("error") is not None]
+    if failed:
+        print(f"mil_tune: {len(failed)} trials that failed before train again (trial {failed[0]['index']}: "
+              f"{str(failed[0]['error'])[:120]})", file=sys.stderr, flush=True)
+
+
 @contextlib.contextmanager
 def open_session(exp: Experiment, opts: RunOptions, nested_in: str | None = None) -> Iterator[SearchSession]:
     """Open the phases that precede the Tuner, and close what they opened when the block ends."""
@@ -178,13 +190,7 @@ def _opened(exp: Experiment, opts: RunOptions, run: RunDir, started: float,
     if run.resume:
         run.check_trials(prepared.names)  # before Ray starts and the attempt is counted
         run.check_data(digests)
-        lost = lost_trials(run.path)
-        if lost is not None:
-            print(f"mil_tune: warning: {lost}", file=sys.stderr, flush=True)
-        failed = [t for t in run.trials() if t.get("error") is not None]
-        if failed:
-            print(f"mil_tune: {len(failed)} trials that failed before train again (trial {failed[0]['index']}: "
-                  f"{str(failed[0]['error'])[:120]})", file=sys.stderr, flush=True)
+        _say_what_trains_again(run)
     timings = {"data_s": lap()}
     tuner.connect_ray(prepared.experiment.resources, run.path)  # a local Ray starts only now
     timings["ray_start_s"] = round(joined + lap(), 3)

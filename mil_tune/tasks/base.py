@@ -29,6 +29,7 @@ from typing import Any, ClassVar, Literal, Protocol, TypeVar
 import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
+from mil_tune.checks import is_plain_name
 from mil_tune.data import DataConfig, Demo, write_split
 from mil_tune.errors import ConfigError
 from mil_tune.store import file_digest
@@ -310,8 +311,7 @@ def changed_file(root: Path) -> str | None:
     if not isinstance(files, dict):
         return None
     for name, digest in files.items():
-        path = root / str(name)
-        if Path(str(name)).name != name or not path.is_file() or file_digest(path) != digest:
+        if not is_plain_name(name) or not (root / name).is_file() or file_digest(root / name) != digest:
             return str(name)
     return None
 
