@@ -61,7 +61,9 @@ def write_split(path: str | Path, demos: Iterable[Demo], attrs: Mapping[str, Any
                 filter_keys: Mapping[str, Sequence[str]] | None = None) -> Path:
     """Write demos to `path` through a temporary file, so a crash never leaves a half-written split.
 
-    Demos are named demo_0, demo_1, ...; `filter_keys` (name -> demo names) become robomimic's
+    The file is built in memory and written by Python: HDF5 writing into a full disk segfaults, where a
+    plain write raises an OSError (ENOSPC) the caller can report. The bytes are those of a file written
+    in place. Demos are named demo_0, demo_1, ...; `filter_keys` (name -> demo names) become robomimic's
     ``mask/<name>`` arrays of bytes.
     """
     path = Path(path)
@@ -69,7 +71,7 @@ def write_split(path: str | Path, demos: Iterable[Demo], attrs: Mapping[str, Any
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     total = 0
     try:
-        with h5py.File(tmp, "w") as f:
+        with h5py.File(tmp.name, "w", driver="core", backing_store=False) as f:
             data = f.create_group("data")
             for i, demo in enumerate(demos):
                 g = data.create_group(f"demo_{i}")
@@ -93,6 +95,10 @@ def write_split(path: str | Path, demos: Iterable[Demo], attrs: Mapping[str, Any
                 data.attrs[k] = v
             for key, names in (filter_keys or {}).items():
                 f.create_dataset(f"mask/{key}", data=np.array([n.encode() for n in names], dtype="S"))
+            f.flush()
+            image = f.id.get_file_image()
+        with open(tmp, "wb") as out:
+            out.write(image)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

@@ -13,7 +13,10 @@ Everything else about the experiment (policy, training, validation, search) live
 from __future__ import annotations
 
 import abc
+import contextlib
 import dataclasses
+import fcntl
+import glob
 import hashlib
 import json
 import multiprocessing as mp
@@ -285,20 +288,63 @@ class Task(abc.ABC):
         if changed is not None or not (root / "COMPLETE").exists():
             if progress:
                 print(f"  synthesizing {self.name} data (seed {seed}) into {root}", flush=True)
-            tmp = root.with_name(f".{root.name}.{os.getpid()}.tmp")
-            shutil.rmtree(tmp, ignore_errors=True)
-            tmp.mkdir(parents=True)
+            remove_stale_scratch(root)
             try:
-                self.synthesize(tmp, seed, progress=progress)
-                files = {p.name: file_digest(p) for p in self.split_paths(tmp).values()}
-                (tmp / "COMPLETE").write_text(json.dumps(
-                    {"task": self.name, "seed": seed, "options": dataclasses.asdict(self.options), "files": files},
-                    indent=1, default=str))
-                shutil.rmtree(root, ignore_errors=True)
-                os.replace(tmp, root)
-            finally:
-                shutil.rmtree(tmp, ignore_errors=True)
+                self._synthesize_into(root, seed, progress)
+            except OSError as e:  # a full disk, a read-only cache: nothing of this synthesis is left behind
+                raise ConfigError(f"cannot write the {self.name} data into {root.parent}: "
+                                  f"{e.strerror or e}; free space there or pass another --cache") from None
         return self.data_config(root)
+
+    def _synthesize_into(self, root: Path, seed: int, progress: bool) -> None:
+        """Synthesize in a scratch folder beside `root`, record each split's digest, then move it in place."""
+        with scratch_folder(root) as tmp:
+            self.synthesize(tmp, seed, progress=progress)
+            files = {p.name: file_digest(p) for p in self.split_paths(tmp).values()}
+            (tmp / "COMPLETE").write_text(json.dumps(
+                {"task": self.name, "seed": seed, "options": dataclasses.asdict(self.options), "files": files},
+                indent=1, default=str))
+            shutil.rmtree(root, ignore_errors=True)
+            os.replace(tmp, root)
+
+
+@contextlib.contextmanager
+def scratch_folder(root: Path) -> Iterator[Path]:
+    """A new folder `.<root>.<pid>.tmp` beside `root`, locked (flock) while this process writes it, and
+    removed afterwards unless it was moved. The lock is what `remove_stale_scratch` asks: the kernel drops
+    it however the writer ends, kill -9 included. The folder is locked before it gets its scratch name, so
+    no cleanup ever sees it unlocked."""
+    tmp = root.with_name(f".{root.name}.{os.getpid()}.tmp")
+    new = tmp.with_suffix(".new")
+    for old in (tmp, new):
+        shutil.rmtree(old, ignore_errors=True)
+    new.mkdir(parents=True)
+    fd = os.open(new, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        os.replace(new, tmp)
+        yield tmp
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.rmtree(new, ignore_errors=True)
+        os.close(fd)
+
+
+def remove_stale_scratch(root: Path) -> None:
+    """Remove the scratch folders of `root` whose writer has died (kill -9, a crash): a full one would
+    keep the disk full for ever. A folder another process is writing is locked, and left alone."""
+    for tmp in root.parent.glob(f".{glob.escape(root.name)}.*.tmp"):
+        try:
+            fd = os.open(tmp, os.O_RDONLY | os.O_DIRECTORY)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            shutil.rmtree(tmp, ignore_errors=True)
+        except BlockingIOError:
+            pass
+        finally:
+            os.close(fd)
 
 
 def changed_file(root: Path) -> str | None:

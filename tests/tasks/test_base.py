@@ -215,3 +215,52 @@ def test_a_split_changed_in_the_cache_is_synthesized_again_not_read(damage, tmp_
     assert split_digests(again.splits["train"].parent) == made
     task.prepare(tmp_path, 0, progress=False)
     assert capsys.readouterr().err == ""  # made again, it is the record's
+
+
+# A write past RLIMIT_FSIZE fails with EFBIG as one into a full disk fails with ENOSPC; HDF5 segfaulted on both
+CANNOT_WRITE = """
+import resource, signal, sys
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
+from mil_tune.cli import main
+sys.exit(main(["run", "--task", "toy", "--cache", sys.argv[1], "--output", sys.argv[2]]))
+"""
+
+
+def test_a_synthesis_that_cannot_write_is_one_line_and_leaves_nothing(tmp_path):
+    """A full disk during synthesis segfaulted in HDF5 (rc -11) and left its scratch folder behind, keeping
+    the disk full: the file is built in memory and written by Python, whose OSError is one line."""
+    import subprocess
+    import sys
+
+    cache, out = tmp_path / "cache", tmp_path / "out"
+    done = subprocess.run([sys.executable, "-c", CANNOT_WRITE, str(cache), str(out)], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert done.stderr.strip() == (f"mil_tune: error: cannot write the toy data into {cache}: File too large; "
+                                   "free space there or pass another --cache")
+    assert list(cache.iterdir()) == [] and not out.exists()
+
+
+def test_a_dead_writers_scratch_folder_is_removed_and_a_live_ones_kept(tmp_path):
+    """A writer killed mid-synthesis (kill -9) left its `.<data>.<pid>.tmp` folder for ever. A writer holds
+    a lock on its folder while it writes; the next synthesis removes the unlocked ones."""
+    import fcntl
+    import os
+
+    from mil_tune.tasks import get_task
+
+    task = get_task("toy", n_train=5, n_val=2, n_test=2)
+    root = task.data_root(tmp_path, 0)
+    dead, live = (root.with_name(f".{root.name}.{pid}.tmp") for pid in (4194301, 4194302))
+    for folder in (dead, live):
+        folder.mkdir(parents=True)
+        (folder / "train.hdf5").write_bytes(b"x" * 100)
+    fd = os.open(live, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)  # another process's lock: flock is per open file, not per process
+        task.prepare(tmp_path, 0, progress=False)
+    finally:
+        os.close(fd)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, root.name])
+    assert (live / "train.hdf5").exists() and (root / "COMPLETE").exists()
