@@ -26,7 +26,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from mil_tune.errors import MilTuneError
+from mil_tune.errors import MilTuneError, disk_full
 
 # command -> (the module whose main(argv) runs it, what it does)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -94,7 +94,8 @@ def guarded(body: Callable[[], int], on_interrupt: str | Callable[[], str] = RER
     SIGTERM (a scheduler's stop, `timeout`, `kill`) and SIGHUP (a closed terminal) are Ctrl-C: the search
     stops recorded as interrupted and resumable, with no MLflow run left RUNNING (left to Ray, the driver
     would die at once). A failure of Ray itself (a worker that cannot start on an overloaded node, a lost
-    object) is one line and exit 1: the finished work is recorded, so the same command continues."""
+    object) is one line and exit 1: the finished work is recorded, so the same command continues. A full disk
+    (or quota), wherever it is met, is one line and exit 2, with the same hint."""
     if threading.current_thread() is threading.main_thread():
         for stop in STOP_SIGNALS:
             if signal.getsignal(stop) == signal.SIG_DFL:  # not over a command's own (ui's)
@@ -105,6 +106,11 @@ def guarded(body: Callable[[], int], on_interrupt: str | Callable[[], str] = RER
         print(f"mil_tune: error: {e}", file=sys.stderr)
         return 2
     except Exception as e:
+        full = disk_full(e)
+        if full is not None:  # what a search had finished is recorded, as after Ctrl-C
+            hint = on_interrupt if isinstance(on_interrupt, str) else on_interrupt()
+            print(f"mil_tune: error: the disk is full ({full}); free space, then: {hint or RERUN}", file=sys.stderr)
+            return 2
         if not type(e).__module__.startswith("ray."):  # told by module: importing Ray here costs seconds
             raise
         hint = on_interrupt if isinstance(on_interrupt, str) else on_interrupt()

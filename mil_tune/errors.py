@@ -1,6 +1,11 @@
-"""The one exception type a user sees as a single line (the CLI prints it and exits with code 2)."""
+"""The one exception type a user sees as a single line (the CLI prints it and exits with code 2), and the
+one failure of the machine that is reported the same way: a full disk."""
 
 from __future__ import annotations
+
+import errno
+import os
+import re
 
 
 class MilTuneError(Exception):
@@ -13,3 +18,41 @@ class DataError(MilTuneError):
 
 class ConfigError(MilTuneError):
     """A config file, mask or command-line option is wrong."""
+
+
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+# Ray's and MLflow's wrappers carry the OSError as text: a trial's error report, SQLite's own message
+_DISK_FULL_TEXT = re.compile(r"\[Errno (?:28|122)\]|No space left on device|Disk quota exceeded|"
+                             r"database or disk is full")
+
+
+def disk_full(e: BaseException | str | None) -> str | None:
+    """What a full disk (or an exceeded quota) said, where that is what `e` (an exception, or a trial's error
+    report) or one of its causes reports; None for every other failure.
+
+        >>> disk_full(OSError(errno.ENOSPC, "No space left on device", "/runs/x/trials.jsonl"))
+        'No space left on device (/runs/x/trials.jsonl)'
+    """
+    if isinstance(e, str):
+        return _disk_full_text(e)
+    seen: set[int] = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno in DISK_FULL:
+            return f"{e.strerror}" + (f" ({e.filename})" if e.filename else "")
+        said = _disk_full_text(str(e))
+        if said is not None:
+            return said
+        e = e.__cause__ or e.__context__
+    return None
+
+
+def _disk_full_text(text: str) -> str | None:
+    found = _DISK_FULL_TEXT.search(text)
+    if found is None:
+        return None
+    quota = "122" in found.group() or "quota" in found.group()
+    return os.strerror(errno.EDQUOT if quota else errno.ENOSPC)
+
+
+__all__ = ["DISK_FULL", "ConfigError", "DataError", "MilTuneError", "disk_full"]

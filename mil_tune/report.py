@@ -44,8 +44,11 @@ def write_json(path: Path, obj: Any) -> Path:
     """Atomically: a crash leaves the old file or the new one, never half of one."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_default))
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(obj, indent=2, default=_default))
+        os.replace(tmp, path)
+    finally:  # a failed write (a full disk) leaves no half file behind
+        tmp.unlink(missing_ok=True)
     return path
 
 

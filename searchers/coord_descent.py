@@ -43,6 +43,7 @@ import numpy as np
 from ray.tune.search import Searcher
 
 from mil_tune.masks import Mask, flip, mask_str
+from mil_tune.report import write_json
 from mil_tune.scores import as_loss, finite_or_none
 from mil_tune.stats import NoisePool, PairedDifference, paired_difference, pooled_difference
 from searchers.plan import Evidence, SearchPlan, SearchSettings
@@ -388,7 +389,7 @@ class CoordinateDescentSearcher(Searcher):
     def _write_state(self) -> None:
         """Decisions so far, for the run's report and for anyone watching a long search."""
         if self.state_file is not None:
-            _write_json(self.state_file, self.summary())
+            write_json(Path(self.state_file), self.summary())
 
     # --- save/restore (Tune's searcher checkpoint): the told losses, as JSON ------------------------------
     def get_state(self) -> dict[str, Any]:
@@ -411,7 +412,7 @@ class CoordinateDescentSearcher(Searcher):
                 self.queue.remove(key)
 
     def save(self, checkpoint_path: str) -> None:
-        _write_json(checkpoint_path, self.get_state())
+        write_json(Path(checkpoint_path), self.get_state())
 
     def restore(self, checkpoint_path: str) -> None:
         with open(checkpoint_path) as f:
@@ -445,13 +446,6 @@ def plan_coord_descent(names: list[str], s: SearchSettings) -> CoordinateDescent
 
 def _bits(mask: str) -> Mask:
     return tuple(int(c) for c in mask)
-
-
-def _write_json(path: str, obj: Any) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
-    os.replace(tmp, path)
 
 
 __all__ = ["CoordinateDescent", "CoordinateDescentPlan", "CoordinateDescentSearcher", "Evidence", "Step",

@@ -209,6 +209,29 @@ def test_a_failure_of_ray_itself_is_one_line_exit_1_and_says_how_to_continue(cap
     assert err.endswith(f"...); {cli.RERUN}") and len(err) < 300
 
 
+@pytest.mark.parametrize("raised", ["os", "wrapped", "ray-text"])
+def test_a_full_disk_anywhere_is_one_line_exit_2_and_says_how_to_continue(raised, capsys):
+    """A disk that fills mid-search ended in a traceback (exit 1) or in "Ray failed": it is one line, exit 2,
+    and the interrupt's hint, since what was finished is recorded."""
+    import errno
+
+    from ray.tune.error import TuneError
+
+    def body() -> int:
+        full = OSError(errno.ENOSPC, "No space left on device", "/runs/x/trials.jsonl")
+        if raised == "os":
+            raise full
+        if raised == "wrapped":
+            raise TuneError("the trial runner failed") from full
+        raise TuneError("OSError: [Errno 28] Error writing bytes to file. Detail: [errno 28]")
+
+    assert cli.guarded(body, on_interrupt="Continue with --resume --output /runs/x") == 2
+    err = capsys.readouterr().err.strip()
+    where = " (/runs/x/trials.jsonl)" if raised != "ray-text" else ""
+    assert err == (f"mil_tune: error: the disk is full (No space left on device{where}); free space, then: "
+                   "Continue with --resume --output /runs/x")
+
+
 def test_an_error_of_mil_tune_itself_is_not_taken_for_ray_s():
     def body() -> int:
         raise ZeroDivisionError("a bug is a traceback, not a line that hides it")

@@ -7,8 +7,10 @@ never trained again) and its report reads them, whatever Tune's own files say.
 
 from __future__ import annotations
 
+import errno
 import json
 import math
+import os
 import re
 import time
 from collections.abc import Callable, Sequence
@@ -18,6 +20,7 @@ from urllib.parse import urlparse
 
 from ray.tune import Callback
 
+from mil_tune.errors import disk_full
 from mil_tune.scores import as_loss, finite_or_none, fmt_loss
 from searchers.plan import NO_VARIANT
 
@@ -32,6 +35,24 @@ def error_line(text: str | None) -> str | None:
     lines = [x for x in lines if x and not x.startswith(("Failure #", "Traceback", "File ", "^"))]
     errors = [x for x in lines if re.match(r"^[\w.]+(Error|Exception|Interrupt)\b", x)]
     return (errors[-1] if errors else lines[-1] if lines else "unknown error")[:500]
+
+
+def append_line(path: Path, line: str) -> None:
+    """Append one line whole, or nothing: a write cut short (a full disk) is cut off again, so the file never
+    ends in half a record that a resume would refuse."""
+    data = (line + "\n").encode()
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+    try:
+        end = os.lseek(fd, 0, os.SEEK_END)
+        try:
+            written = 0
+            while written < len(data):  # unbuffered: what os.write returns is what is on disk
+                written += os.write(fd, data[written:])
+        except OSError:
+            os.ftruncate(fd, end)
+            raise
+    finally:
+        os.close(fd)
 
 
 def checkpoint_uri(checkpoint: Any, storage: str | None) -> str:
@@ -99,8 +120,7 @@ class TrialRecords(Callback):
         row = _record(trial, index, self.attempt, self.names, started, self.storage, self.clock_origin)
         if error is not None:
             row.update(error=error, trained=False, val_loss=None, checkpoint=None)
-        with open(self.path, "a") as f:
-            f.write(json.dumps(row) + "\n")
+        append_line(self.path, json.dumps(row))
         if self.show is not None:
             self.show(_line(row, time.time() - self.start))
             self._show_decisions()
@@ -109,7 +129,11 @@ class TrialRecords(Callback):
         self._finish(trial)
 
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        self._finish(trial, error_line(trial.get_error()) or "the trial failed")
+        error = error_line(trial.get_error()) or "the trial failed"
+        self._finish(trial, error)
+        full = disk_full(error)
+        if full is not None:  # every later trial would fail the same way: stop the search at its first
+            raise OSError(errno.ENOSPC, f"{full}; a trial failed: {error}")
 
     def _show_decisions(self) -> None:
         if self.decisions is None or self.show is None:
@@ -174,4 +198,4 @@ def best_by_mean(trials: Sequence[dict[str, Any]]) -> tuple[str | None, float | 
     return history[-1]["kept"], history[-1]["loss"], history
 
 
-__all__ = ["TrialRecords", "best_by_mean", "error_line", "evidence_text", "step_line"]
+__all__ = ["TrialRecords", "append_line", "best_by_mean", "error_line", "evidence_text", "step_line"]

@@ -1,6 +1,10 @@
-"""The comparison searchers' decision from recorded trials, and Ray's error reports as one line."""
+"""The comparison searchers' decision from recorded trials, Ray's error reports as one line, and trial records
+written whole or not at all."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
 
 from mil_tune.pipeline.records import best_by_mean, error_line
 
@@ -30,3 +34,54 @@ def test_error_line_is_the_exception_not_rays_banner():
             "ValueError: bad shape (3, 4)\n")
     assert error_line(text) == "ValueError: bad shape (3, 4)"
     assert error_line(None) is None
+
+
+# A file size limit cuts a write short as a full disk does: part of it lands, then the write fails
+APPEND_PAST_THE_LIMIT = """
+import resource, signal, sys
+from pathlib import Path
+from mil_tune.pipeline.records import append_line
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+path = Path(sys.argv[1])
+resource.setrlimit(resource.RLIMIT_FSIZE, (path.stat().st_size + 100, resource.RLIM_INFINITY))
+try:
+    append_line(path, "x" * 1000)
+except OSError as e:
+    print(e.strerror)
+"""
+
+
+def test_a_record_cut_short_is_cut_off_whole(tmp_path):
+    """trials.jsonl ended in half a record after a full disk, which the resume refused line by line."""
+    path = tmp_path / "trials.jsonl"
+    path.write_text('{"index": 1}\n')
+    done = subprocess.run([sys.executable, "-c", APPEND_PAST_THE_LIMIT, str(path)], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "File too large"
+    assert path.read_text() == '{"index": 1}\n'
+
+
+def _failed_trial(error: str):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(trial_id="t1", last_result={}, config={"mask": {"a": 1, "b": 0}}, checkpoint=None,
+                           num_failures=1, get_error=lambda: error)
+
+
+def test_a_trial_failed_by_a_full_disk_is_recorded_and_stops_the_search(tmp_path):
+    """Every later trial would fail the same way (and Tune retries each): the first such failure ends the
+    search, recorded, where the rest of it used to fail trial by trial."""
+    import errno
+
+    import pytest
+
+    from mil_tune.pipeline.records import TrialRecords
+
+    records = TrialRecords(tmp_path / "trials.jsonl", ["a", "b"], attempt=1, first_index=1)
+    records.on_trial_error(0, [], _failed_trial("Traceback ...\nValueError: bad shape (3, 4)\n"))
+    with pytest.raises(OSError) as stopped:
+        records.on_trial_error(0, [], _failed_trial("Traceback ...\nOSError: [Errno 28] Error writing bytes\n"))
+    assert stopped.value.errno == errno.ENOSPC
+    rows = (tmp_path / "trials.jsonl").read_text().splitlines()
+    assert len(rows) == 2 and "Errno 28" in rows[1]
