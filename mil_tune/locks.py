@@ -29,6 +29,31 @@ def lock_file(path: Path) -> Path:
     return temp.with_name(f"{temp.name}.lock")
 
 
+def holder(path: Path) -> str | None:
+    """The pid of the other mil_tune process holding `path` now, or None where none does (this process's own
+    hold included). It asks the lock and gives it back at once."""
+    path = Path(path).resolve()
+    if path in _HELD:
+        return None
+    try:
+        fd = os.open(lock_file(path), os.O_RDWR)
+    except OSError:  # no lock file: nobody ever held it
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return os.pread(fd, 16, 0).decode(errors="replace").strip() or "unknown"
+    finally:
+        os.close(fd)  # closing the descriptor releases a lock it took
+    return None
+
+
+def in_use(path: Path, what: str, pid: str) -> ConfigError:
+    """The one line for a directory that process `pid` holds."""
+    return ConfigError(f"{what} {path} is in use by another mil_tune process (pid {pid}); let it finish or stop "
+                       "it, then run again")
+
+
 @contextlib.contextmanager
 def exclusive(path: Path, what: str = "--output") -> Iterator[None]:
     """Hold `path` for this process, or say in one line which process holds it."""
@@ -48,9 +73,7 @@ def exclusive(path: Path, what: str = "--output") -> Iterator[None]:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.pread(fd, 16, 0).decode(errors="replace").strip() or "unknown"
-            raise ConfigError(f"{what} {path} is in use by another mil_tune process (pid {holder}); let it "
-                              "finish or stop it, then run again") from None
+            raise in_use(path, what, os.pread(fd, 16, 0).decode(errors="replace").strip() or "unknown") from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, str(os.getpid()).encode(), 0)
         _HELD.add(path)
@@ -62,4 +85,4 @@ def exclusive(path: Path, what: str = "--output") -> Iterator[None]:
         os.close(fd)  # closing the descriptor releases the lock
 
 
-__all__ = ["exclusive", "lock_file"]
+__all__ = ["exclusive", "holder", "in_use", "lock_file"]

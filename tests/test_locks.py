@@ -61,6 +61,24 @@ def test_a_search_in_a_held_directory_is_one_line_exit_2_and_writes_nothing(hold
     assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
 
 
+def test_a_new_search_where_one_is_running_says_it_is_in_use_not_pass_resume(holder, tmp_path, capsys):
+    """With run.json there, a second start said "already holds a search: pass --resume", and --resume then
+    said the folder was in use: it says so at once. A folder no process holds still gets the resume hint."""
+    from mil_tune.locks import holder as holder_of
+    from mil_tune.run import main
+
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "run.json").write_text("{}")
+    assert holder_of(tmp_path / "out") == str(holder.pid) and holder_of(tmp_path / "other") is None
+    assert main(["--task", "toy", "--output", str(tmp_path / "out"), "--cache", str(tmp_path / "cache")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"is in use by another mil_tune process (pid {holder.pid})" in err[0], err
+    holder.communicate("", timeout=30)
+    assert holder_of(tmp_path / "out") is None
+    assert main(["--task", "toy", "--output", str(tmp_path / "out"), "--cache", str(tmp_path / "cache")]) == 2
+    assert "already holds a search: pass --resume" in capsys.readouterr().err
+
+
 def test_a_comparison_in_a_held_directory_is_refused(holder, tmp_path, capsys):
     from mil_tune.compare import main
 

@@ -23,6 +23,7 @@ from typing import Any
 from mil_tune.checks import resolved_path
 from mil_tune.config import Experiment, dump_experiment, load_experiment, read_yaml
 from mil_tune.errors import ConfigError
+from mil_tune.locks import holder, in_use
 from mil_tune.report import read_json, write_json
 
 RUN_STATE = "run.json"
@@ -168,6 +169,9 @@ def _check_free(path: Path) -> None:
     if path.exists() and not path.is_dir():
         raise ConfigError(f"--output {path} is a file, not a directory")
     if (path / RUN_STATE).exists():
+        pid = holder(path)
+        if pid is not None:  # --resume would be refused too: say what is the matter now
+            raise in_use(path, "--output", pid)
         raise ConfigError(f"{path} already holds a search: pass --resume to continue it, or another --output")
     if (path / CAMPAIGN_STATE).exists():
         raise ConfigError(f"{path} holds a comparison or a study ({CAMPAIGN_STATE}); choose another --output")
