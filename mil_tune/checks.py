@@ -13,6 +13,7 @@ import glob
 import ipaddress
 import json
 import os
+import shutil
 import socket
 import sys
 import tempfile
@@ -188,6 +189,22 @@ def check_output(path: Path, what: str = "--output") -> None:
             pass
     except OSError as e:
         raise ConfigError(f"{what} {path}: {ancestor} is not writable ({e.strerror})") from None
+    low = disk_nearly_full(ancestor)
+    if low is not None:
+        raise ConfigError(f"{what} {path}: {low}; free space there, or choose another folder")
+
+
+LOW_DISK_BYTES = 1 << 20  # under this, the next checkpoint or trial record would not fit
+
+
+def disk_nearly_full(path: Path) -> str | None:
+    """"the disk holding PATH has N KiB free" where that is under LOW_DISK_BYTES; None where there is room
+    (or the disk cannot be asked)."""
+    try:
+        free = shutil.disk_usage(path).free
+    except OSError:
+        return None
+    return f"the disk holding {path} has {free // 1024} KiB free" if free < LOW_DISK_BYTES else None
 
 
 def check_folder(path: str | None, what: str) -> None:

@@ -30,7 +30,7 @@ from ray.tune import Callback
 
 from mil_tune.checks import check_sqlite_store, default_tracking_uri, sqlite_file, store_template
 from mil_tune.cli import signals_held
-from mil_tune.errors import ConfigError
+from mil_tune.errors import ConfigError, disk_full
 from mil_tune.store import file_digest
 from searchers.plan import NO_VARIANT
 
@@ -68,6 +68,7 @@ class BufferedClient:
         self.dropped: list[str] = []  # writes the server refused (not a connection problem)
         self.down_until = 0.0
         self.write_s = 0.0  # time spent sending writes: what MLflow costs the search's driver
+        self.disk_full = False  # the store's disk is full: `flush` does not wait for it (a resume sends it)
 
     def __getattr__(self, name: str) -> Any:
         if name in self.WRITES:
@@ -124,16 +125,20 @@ class BufferedClient:
             except MlflowException as e:
                 if _transient(e):
                     self.down_until = time.time() + self.retry_every_s
+                    self.disk_full = disk_full(e) is not None
                     return
                 self.dropped.append(f"{method} {self.names.get(str(args[0]), args[0])}: {str(e)[:200]}")
             self.queue.popleft()
 
     def flush(self, timeout_s: float = 30.0) -> list[str]:
-        """Try for up to `timeout_s` to send the queue; the runs whose writes are still not on the server."""
+        """Try for up to `timeout_s` to send the queue; the runs whose writes are still not on the server.
+        A store whose disk is full is tried once: its writes wait for the resume, not for seconds here."""
         deadline = time.time() + timeout_s
         while self.queue and time.time() < deadline:
             self.down_until = min(self.down_until, time.time())
             self.pump()
+            if self.queue and self.disk_full:
+                break
             if self.queue:
                 time.sleep(min(1.0, max(0.0, deadline - time.time())))
         return self.unlogged()

@@ -443,6 +443,30 @@ def test_ctrl_c_sigterm_kill_9_then_resume_keeps_every_finished_trial_and_closes
     assert processes_using(ray_dir(out)) == []
 
 
+@pytest.mark.parametrize("full", ["--output", "--cache"])
+def test_a_disk_nearly_full_is_refused_before_anything_starts(full, tmp_path, capsys, monkeypatch):
+    """A search started with under 1 MiB free would fail its first trial's checkpoint, and its MLflow store."""
+    import shutil
+    from types import SimpleNamespace
+
+    from mil_tune.run import main
+
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    usage = shutil.disk_usage
+    low = {"--output": tmp_path, "--cache": cache}[full]
+    cache.mkdir()
+
+    def disk_usage(path):
+        return SimpleNamespace(free=100 << 10) if Path(path) == low else usage(path)
+
+    monkeypatch.setattr(shutil, "disk_usage", disk_usage)
+    assert main(["--task", "toy", "--output", str(out), "--cache", str(cache)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"mil_tune: error: {full} {out if full == '--output' else cache}: the disk holding {low} has "
+                   "100 KiB free; free space there, or choose another folder"]
+    assert not out.exists() and list(cache.iterdir()) == []
+
+
 def test_buffered_tracking_names_what_a_dead_server_did_not_take():
     from mil_tune.tracking import BufferedClient
 

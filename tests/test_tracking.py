@@ -147,3 +147,29 @@ def test_a_stopped_search_ends_the_trial_runs_its_stop_left_unknown(tmp_path):
     SearchTracking(client, uri, exp, parent, children, status="KILLED").close()
     status = {r.info.run_id: r.info.status for r in MlflowClient(uri).search_runs([exp])}
     assert status == {parent: "KILLED", known: "KILLED", orphan: "KILLED", other: "RUNNING"}
+
+
+def test_a_tracking_store_on_a_full_disk_is_tried_once_at_the_end_not_waited_for(tmp_path):
+    """Closing a search on a full disk retried MLflow's SQLite writes every second for 10 s, each retry a
+    200-line SQLAlchemy traceback: a full store is tried once, and its writes wait for the resume."""
+    import sqlite3
+
+    from mlflow.exceptions import MlflowException
+
+    from mil_tune.tracking import BufferedClient
+
+    class FullStore:
+        calls = 0
+
+        def log_batch(self, *args, **kwargs):
+            FullStore.calls += 1
+            try:
+                raise sqlite3.OperationalError("database or disk is full")
+            except sqlite3.OperationalError as e:
+                raise MlflowException("(sqlite3.OperationalError) database or disk is full") from e
+
+    client = BufferedClient(f"sqlite:///{tmp_path / 'mlflow.db'}", retry_every_s=0.0)
+    client.raw = FullStore()
+    client.log_batch("run-1", metrics=[])
+    assert client.flush(timeout_s=5.0) == ["run-1"]
+    assert FullStore.calls == 2  # the write itself, and the flush's one try

@@ -20,6 +20,7 @@ from urllib.parse import urlparse
 
 from ray.tune import Callback
 
+from mil_tune.checks import disk_nearly_full
 from mil_tune.errors import disk_full
 from mil_tune.scores import as_loss, finite_or_none, fmt_loss
 from searchers.plan import NO_VARIANT
@@ -131,9 +132,19 @@ class TrialRecords(Callback):
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         error = error_line(trial.get_error()) or "the trial failed"
         self._finish(trial, error)
-        full = disk_full(error)
-        if full is not None:  # every later trial would fail the same way: stop the search at its first
-            raise OSError(errno.ENOSPC, f"{full}; a trial failed: {error}")
+        _stop_if_disk_full(error)
+
+    def on_step_end(self, iteration: int, trials: list, **info: Any) -> None:
+        """A run folder's disk that is (nearly) full fails every trial at its end, each after its retries,
+        and often the error reports too, so no trial says why: the search stops at the step it fills."""
+        low = disk_nearly_full(self.path.parent)
+        if low is not None:
+            raise OSError(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)}: {low}")
+
+    def on_trial_recover(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        """A trial that failed and is to be retried (its worker died, or its checkpoint could not be
+        written); unrecorded, it trains again on resume."""
+        _stop_if_disk_full(error_line(trial.get_error()) or "")
 
     def _show_decisions(self) -> None:
         if self.decisions is None or self.show is None:
@@ -142,6 +153,13 @@ class TrialRecords(Callback):
         for step in steps[self.steps_shown:]:
             self.show(step_line(step))
         self.steps_shown = len(steps)
+
+
+def _stop_if_disk_full(error: str) -> None:
+    """Every later trial, and each retry, would fail the same way: the search stops at the first."""
+    full = disk_full(error)
+    if full is not None:
+        raise OSError(errno.ENOSPC, f"{full}; a trial failed: {error}")
 
 
 def step_line(step: dict[str, Any]) -> str:

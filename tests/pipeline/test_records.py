@@ -85,3 +85,33 @@ def test_a_trial_failed_by_a_full_disk_is_recorded_and_stops_the_search(tmp_path
     assert stopped.value.errno == errno.ENOSPC
     rows = (tmp_path / "trials.jsonl").read_text().splitlines()
     assert len(rows) == 2 and "Errno 28" in rows[1]
+    with pytest.raises(OSError):  # a failure Tune would retry: the retry would fail too
+        records.on_trial_recover(0, [], _failed_trial("OSError: [Errno 28] Error writing bytes\n"))
+    records.on_trial_recover(0, [], _failed_trial("ray.exceptions.ActorDiedError: the worker died\n"))
+    assert len((tmp_path / "trials.jsonl").read_text().splitlines()) == 2  # a retried trial is not finished
+
+
+def _disk_with(free: int):
+    from types import SimpleNamespace
+
+    return lambda path: SimpleNamespace(total=1 << 30, used=(1 << 30) - free, free=free)  # shutil.disk_usage's
+
+
+def test_a_run_folder_whose_disk_fills_stops_the_search_at_that_step(tmp_path, monkeypatch):
+    """On a full disk each trial failed at its end, after its retries, and the error reports could not be
+    written either, so the search went on failing trial after trial (56 s for toy on a 4 MB disk, 2,500 lines
+    of tracebacks): a step that ends with under 1 MiB free on the run folder's disk stops it."""
+    import errno
+    import shutil
+
+    import pytest
+
+    from mil_tune.pipeline.records import TrialRecords
+
+    records = TrialRecords(tmp_path / "trials.jsonl", ["a", "b"], attempt=1, first_index=1)
+    monkeypatch.setattr(shutil, "disk_usage", _disk_with(2 << 20))
+    records.on_step_end(0, [])
+    monkeypatch.setattr(shutil, "disk_usage", _disk_with(300 << 10))
+    with pytest.raises(OSError) as stopped:
+        records.on_step_end(0, [])
+    assert stopped.value.errno == errno.ENOSPC and f"the disk holding {tmp_path} has 300 KiB free" in str(stopped.value)
