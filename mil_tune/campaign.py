@@ -27,7 +27,7 @@ from mil_tune.errors import ConfigError, MilTuneError
 from mil_tune.locks import exclusive
 from mil_tune.methods import SEED_RANGES, seed_ranges_text
 from mil_tune.pipeline.rundir import CAMPAIGN_STATE, RUN_STATE, RunOptions, resume_experiment
-from mil_tune.report import read_json, write_json
+from mil_tune.report import counted, read_json, write_json
 from mil_tune.tasks import Metric, Task
 
 OFFLINE = Metric("offline_action_loss", higher_is_better=False, label="offline test action loss", percent=False)
@@ -116,9 +116,9 @@ class Campaign:
         return dataclasses.replace(t, uri=t.uri or default_tracking_uri(self.out),
                                    experiment=t.experiment or f"mil_tune-{self.kind}-{self.experiment.source}")
 
-    def options(self, out: Path, resume: bool = False) -> RunOptions:
-        return RunOptions(output=str(out), cache=self.plan.cache, resume=resume, quiet=True, trial_lines=not self.quiet,
-                          in_campaign=True)
+    def options(self, out: Path, resume: bool = False, extend: bool = False) -> RunOptions:
+        return RunOptions(output=str(out), cache=self.plan.cache, resume=resume or extend, quiet=True,
+                          trial_lines=not self.quiet, in_campaign=True, extend=extend)
 
     def search_experiment(self, seed: int, **changes: Any) -> Experiment:
         """The campaign's experiment for one search: its seed, this campaign's MLflow store, and changes to
@@ -131,15 +131,22 @@ class Campaign:
             print(f"[{time.time() - self.started:7.1f}s] {what}", flush=True)
 
     def reuse_or_run(self, out: Path, run: Callable[[], dict[str, Any] | None],
-                     resume: Callable[[], dict[str, Any] | None] | None = None) -> dict[str, Any]:
+                     resume: Callable[[], dict[str, Any] | None] | None = None,
+                     extend: Callable[[], dict[str, Any] | None] | None = None,
+                     trainings: Sequence[tuple[str, int, str]] = ()) -> dict[str, Any]:
         """A finished run directory is read back, an interrupted one resumed (by `resume` where the run is not
-        a search, such as a seed's baselines), a missing one run."""
+        a search, such as a seed's baselines), a missing one run. A finished one that lacks some of
+        `trainings` (mask, repeat, variant), since methods or repeats were added, is given them by `extend`."""
         from mil_tune.pipeline import run_search
 
         if (out / "summary.json").exists():
-            self.say("  finished before: read back")
-            return read_json(out / "summary.json", "a search summary")
-        if (out / "run.json").exists() and (out / "experiment.yaml").exists():
+            lacking = trainings_lacking(out, trainings)
+            if not lacking or extend is None:
+                self.say("  finished before: read back")
+                return read_json(out / "summary.json", "a search summary")
+            self.say(f"  finished before, without {counted(lacking, 'training')} now asked for: trains them")
+            summary = extend()
+        elif (out / "run.json").exists() and (out / "experiment.yaml").exists():
             self.say("  interrupted before: resumed")
             summary = resume() if resume else run_search(resume_experiment(out), self.options(out, resume=True))
         else:
@@ -164,6 +171,16 @@ class Campaign:
         if not self.quiet:
             print(markdown)
             print(f"written: {self.out / f'{stem}.md'}, {self.out / f'{stem}.json'}")
+
+
+def trainings_lacking(out: Path, trainings: Sequence[tuple[str, int, str]]) -> int:
+    """How many of `trainings` (mask, repeat, variant) the finished run in `out` has no trial of."""
+    if not trainings:
+        return 0
+    rows = read_json(out / "summary.json", "a search summary").get("trial_table")
+    held = {(t.get("mask"), t.get("repeat", 0), t.get("variant")) for t in rows if isinstance(t, dict)} \
+        if isinstance(rows, list) else set()
+    return sum(key not in held for key in trainings)
 
 
 def search_variant(exp: Experiment, kind: str, **changes: Any) -> Experiment:

@@ -26,6 +26,7 @@ import numpy as np
 
 from mil_tune.campaign import Campaign, open_campaign, plan_campaign, spread
 from mil_tune.config import Experiment
+from mil_tune.masks import mask_str
 from mil_tune.methods import MIL, Method, baseline_trainings, check_methods
 from mil_tune.report import read_json, write_json
 from mil_tune.tasks import Metric
@@ -49,12 +50,14 @@ def test_each(prepared: Any, trials: Sequence[dict[str, Any]], metric: Metric) -
     return [by_index.get(t["index"]) for t in trials]
 
 
-def run_baselines(exp: Experiment, out: Path, trainings: list, c: Campaign, resume: bool = False) -> dict[str, Any]:
+def run_baselines(exp: Experiment, out: Path, trainings: list, c: Campaign, resume: bool = False,
+                  extend: bool = False) -> dict[str, Any]:
     """The fixed-mask baselines of one seed: one session of concurrent trials, then every policy tested.
-    `resume`: an interrupted baselines run goes on with the trainings it lacks."""
+    `resume`: an interrupted baselines run goes on with the trainings it lacks; `extend`: a finished one does
+    (methods were added to the comparison)."""
     from mil_tune.pipeline import open_session
 
-    with open_session(exp, c.options(out, resume=resume), c.parent) as s:
+    with open_session(exp, c.options(out, resume=resume, extend=extend), c.parent) as s:
         if not s.fit(s.plan([(mask, 0, variant) for mask, variant in trainings])):
             raise KeyboardInterrupt
         trials = s.trials()
@@ -131,7 +134,9 @@ def _baselines(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> N
     c.say(f"seed {seed}: baselines ({len(trainings)} trainings: {', '.join(uses)})")
     base, out = c.search_experiment(seed), c.out / f"seed{seed}" / "baselines"
     s = c.reuse_or_run(out, lambda: run_baselines(base, out, trainings, c),
-                       resume=lambda: run_baselines(base, out, trainings, c, resume=True))
+                       resume=lambda: run_baselines(base, out, trainings, c, resume=True),
+                       extend=lambda: run_baselines(base, out, trainings, c, extend=True),  # methods added
+                       trainings=[(mask_str(mask), 0, variant) for mask, variant in trainings])
     rows = {(t["mask"], t["variant"]): t for t in s["trial_table"]}
     for name, idx in uses.items():
         picked = [rows.get(("".join(map(str, trainings[i][0])), trainings[i][1])) for i in idx]

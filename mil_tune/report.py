@@ -40,6 +40,11 @@ def read_json(path: Path, what: str) -> dict[str, Any]:
     return data
 
 
+def counted(n: int, noun: str) -> str:
+    """'1 step', '3 steps': a count and its noun, for the console."""
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
 def write_json(path: Path, obj: Any) -> Path:
     """Atomically: a crash leaves the old file or the new one, never half of one."""
     path = Path(path)

@@ -29,6 +29,7 @@ import numpy as np
 from mil_tune.campaign import Campaign, open_campaign, plan_campaign, search_variant, spread
 from mil_tune.config import Experiment
 from mil_tune.errors import ConfigError
+from mil_tune.masks import Mask, mask_str
 from mil_tune.methods import REPORT_SEEDS_FROM
 from mil_tune.report import write_json
 from searchers.plan import MAX_REPEATS, NO_VARIANT
@@ -101,15 +102,21 @@ def _losses_of(session: Any, trials: list[dict[str, Any]], metric_key: str) -> l
     return names
 
 
-def _train_every_mask(c: Campaign, repeats: int, out: Path, resume: bool = False) -> dict[str, Any]:
+def _every_mask(c: Campaign, repeats: int) -> list[tuple[Mask, int, str]]:
+    """The fidelity study's trainings: every non-empty mask on `repeats` training seeds."""
+    masks = [m for m in itertools.product((0, 1), repeat=len(c.names)) if any(m)]
+    return [(m, r, NO_VARIANT) for m in masks for r in range(repeats)]
+
+
+def _train_every_mask(c: Campaign, repeats: int, out: Path, resume: bool = False,
+                      extend: bool = False) -> dict[str, Any]:
     """Every non-empty mask on `repeats` seeds, each policy scored by every loss (`resume`: an interrupted
-    run goes on with the trainings it lacks)."""
+    run goes on with the trainings it lacks; `extend`: a finished one does, `--repeats` raised)."""
     from mil_tune.pipeline import open_session
 
-    masks = [m for m in itertools.product((0, 1), repeat=len(c.names)) if any(m)]
     exp = c.search_experiment(c.experiment.seed, searcher="exhaustive", repeats=repeats)
-    with open_session(exp, c.options(out, resume=resume), c.parent) as s:
-        if not s.fit(s.plan([(m, r, NO_VARIANT) for m in masks for r in range(repeats)])):
+    with open_session(exp, c.options(out, resume=resume, extend=extend), c.parent) as s:
+        if not s.fit(s.plan(_every_mask(c, repeats))):
             raise KeyboardInterrupt
         trials = s.trials()
         c.say(f"{len(trials)} trainings done; scoring every policy by every loss")
@@ -218,7 +225,9 @@ def fidelity(exp: Experiment, output: str | None, cache: str | None, repeats: in
     with open_campaign("fidelity", plan, output, quiet, {"repeats": repeats}) as c:
         masks = c.out / "masks"
         s = c.reuse_or_run(masks, lambda: _train_every_mask(c, repeats, masks),
-                           resume=lambda: _train_every_mask(c, repeats, masks, resume=True))
+                           resume=lambda: _train_every_mask(c, repeats, masks, resume=True),
+                           extend=lambda: _train_every_mask(c, repeats, masks, extend=True),
+                           trainings=[(mask_str(m), r, v) for m, r, v in _every_mask(c, repeats)])
         result = fidelity_table(s["trial_table"], c.metric.higher_is_better, s.get("losses"),
                                 reference=c.experiment.validation.loss)
         c.publish("fidelity", result, render_fidelity(result, c),

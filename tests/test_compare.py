@@ -352,6 +352,15 @@ def test_an_interrupted_baselines_run_goes_on_as_baselines(ray_session, cache_di
     assert sorted(map(key, again["trial_table"])) == sorted(map(key, first["trial_table"]))
     assert all(t["test"] is not None for t in again["trial_table"])
     assert len(json.loads((out / "comparison.json").read_text())["methods"]["BC-NoMask"]["per_seed"]) == 1
+    # A method added to the finished comparison trains its baseline and joins the table (it was read back
+    # without it: no row, exit 0); the trainings it had are not trained again.
+    methods = args.index("--methods") + 1
+    assert main([*args[:methods], "BC-NoMask,OracleMask,MaskDropout", *args[methods + 1:]]) == 0
+    extended = json.loads((base / "summary.json").read_text())
+    assert sorted(map(key, extended["trial_table"])) == sorted([*map(key, again["trial_table"]), ("1111", 0, "dropout")])
+    assert {t["trial_id"] for t in again["trial_table"]} < {t["trial_id"] for t in extended["trial_table"]}
+    dropout = json.loads((out / "comparison.json").read_text())["methods"]["MaskDropout"]
+    assert dropout["n"] == 1 and dropout["per_seed"][0] is not None
 
 
 def test_fig5_results_with_a_policy_gone_are_not_kept(tmp_path):

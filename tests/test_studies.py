@@ -52,6 +52,12 @@ def test_fidelity_on_toy(ray_session, cache_dir, tmp_path, capsys):
     assert again["masks"] == r["masks"] and set(again["losses"]) == set(r["losses"])
     # The rerun reopens the study's MLflow run: its id is kept apart from the table the study publishes.
     assert json.loads((out / "campaign.json").read_text())["parent_run_id"] == parent
+    # More repeats train the second seed of every mask (they were read back as one: exit 0, repeats: 1).
+    more = args.index("--repeats") + 1
+    assert main([*args[:more], "2", *args[more + 1:]]) == 0
+    trials = json.loads((masks / "summary.json").read_text())["trial_table"]
+    assert sorted((t["mask"], t["repeat"]) for t in trials) == sorted((m, seed) for m in r["masks"] for seed in (0, 1))
+    assert "repeats: 2" in (masks / "experiment.yaml").read_text()
 
 
 def test_ordering_and_redundant_on_toy(ray_session, cache_dir, tmp_path):

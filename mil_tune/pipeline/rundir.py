@@ -46,6 +46,7 @@ class RunOptions:
     quiet: bool = False
     trial_lines: bool = False  # quiet, but each trial's, step's and test's line still shown, indented (a campaign's)
     in_campaign: bool = False  # one search of a campaign: its command, not `run --resume`, continues it
+    extend: bool = False  # resume a finished run too: a comparison's baselines, given the trainings of added methods
 
     @property
     def cache_dir(self) -> Path:
@@ -57,6 +58,7 @@ class RunDir:
     path: Path
     resume: bool
     state: dict[str, Any] = field(default_factory=dict)
+    extend: bool = False  # a finished run given more trainings, under the experiment as it now is
 
     @property
     def attempt(self) -> int:
@@ -79,6 +81,9 @@ class RunDir:
             raise ConfigError(f"cannot create the output directory {self.path}: {e.strerror}") from None
         if self.resume:
             self.state = {**self.state, "attempt": self.attempt + 1}
+            if self.extend:  # its trainings so far are the same under it (a study's added repeats)
+                dump_experiment(experiment, self.path / EXPERIMENT_FILE)
+                self.state["experiment_sha256"] = file_digest(self.path / EXPERIMENT_FILE)
         else:
             dump_experiment(experiment, self.path / EXPERIMENT_FILE)
             self.state = {"attempt": 1, "cache": str(cache_dir),
@@ -200,7 +205,7 @@ def locate_run(exp: Experiment, opts: RunOptions) -> RunDir:
     """Where this run goes (nothing is written): a fresh directory, or the interrupted search to continue."""
     if opts.resume:
         path = resolved_path(opts.output, "--output") if opts.output else default_output(exp)
-        return RunDir(path, True, read_state(path))
+        return RunDir(path, True, read_state(path, finished_ok=opts.extend), extend=opts.extend)
     if opts.output:
         path = resolved_path(opts.output, "--output")
         _check_free(path)
@@ -212,14 +217,15 @@ def locate_run(exp: Experiment, opts: RunOptions) -> RunDir:
     return RunDir(path, False)
 
 
-def read_state(path: Path) -> dict[str, Any]:
-    """The state of the search to resume in `path`, refusing a finished or foreign one."""
+def read_state(path: Path, finished_ok: bool = False) -> dict[str, Any]:
+    """The state of the search to resume in `path`, refusing a foreign one, and a finished one unless
+    `finished_ok`."""
     state_file = path / RUN_STATE
     if not state_file.exists() or not (path / EXPERIMENT_FILE).exists():
         raise ConfigError(f"--resume: {path} holds no search to resume")
     check_layout(path)
     state = read_json(state_file, "a mil_tune search")
-    if state.get("status") == "finished":
+    if state.get("status") == "finished" and not finished_ok:
         raise ConfigError(f"the search in {path} already finished; its summary is {path / 'summary.json'}")
     attempt, ids = state.get("attempt", 1), state.get("mlflow", {})
     if not isinstance(attempt, int) or isinstance(attempt, bool) or attempt < 1:

@@ -20,7 +20,7 @@ from mil_tune.pipeline.evaluate import test_mask
 from mil_tune.pipeline.records import best_by_mean
 from mil_tune.pipeline.rundir import RunOptions
 from mil_tune.pipeline.session import SearchSession, open_session
-from mil_tune.report import plot_mask_history, plot_trial_losses, write_json
+from mil_tune.report import counted, plot_mask_history, plot_trial_losses, write_json
 from mil_tune.scores import fmt_loss
 from searchers import SearchPlan
 from searchers.plan import NO_VARIANT
@@ -238,7 +238,7 @@ def decisions_line(s: dict[str, Any]) -> str:
     e, d = s["evidence"], s["decision"]
     tested = d["decision"] in TESTED_DECISIONS
     if not tested and d["repeats"] == 1:
-        return f"decisions: {e['steps']} steps, one training seed per mask (untested, as in Algorithm 1)"
+        return f"decisions: {counted(e['steps'], 'step')}, one training seed per mask (untested, as in Algorithm 1)"
     level = f" at {100 * d['confidence']:.0f}% confidence" if tested else ""
     tie = f"; ties keep {TIE_RULES[d['tie']]}" if e["tie"] and tested else ""
     return f"decisions: {e['decided']} of {e['steps']} significant{level} ({e['tie']} not separated){tie}"
