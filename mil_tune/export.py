@@ -155,12 +155,14 @@ def write_documents(docs: dict[str, Any], out: Path) -> list[Path]:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise ConfigError(f"cannot create {out}: {e.strerror}") from None
-    paths = []
-    for name, doc in docs.items():
-        text = yaml.safe_dump(doc, sort_keys=False) if name.endswith(".yaml") else json.dumps(doc, indent=2) + "\n"
-        (out / name).write_text(text)
-        paths.append(out / name)
-    return paths
+    texts = {name: yaml.safe_dump(doc, sort_keys=False) if name.endswith(".yaml") else json.dumps(doc, indent=2) + "\n"
+             for name, doc in docs.items()}
+    for name, text in texts.items():
+        try:
+            (out / name).write_text(text)
+        except OSError as e:  # a read-only run folder: the export goes elsewhere
+            raise ConfigError(f"cannot write {out / name}: {e.strerror}; pass --output DIR") from None
+    return [out / name for name in texts]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -55,6 +55,17 @@ def test_export_writes_the_kept_keys_for_robomimic_and_lerobot(tmp_path, capsys)
     assert printed.startswith("mask 0111: keep side_image, side_depth, eef_pos, gripper, observation.velocity")
 
 
+def test_an_export_that_cannot_be_written_is_one_line(tmp_path, capsys):
+    """A read-only run folder ended in an OSError traceback. (Root writes anywhere, so a folder where a file
+    goes stands in for it: the write fails the same way.)"""
+    run = _run_dir(tmp_path / "run")
+    (run / "export" / "obs_keys.yaml").mkdir(parents=True)
+    assert main([str(run)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"mil_tune: error: cannot write {run / 'export' / 'obs_keys.yaml'}: Is a directory; pass "
+                   "--output DIR"]
+
+
 def test_own_low_dim_keys_become_lerobots_one_state_vector(tmp_path):
     kept = [ObsKey("eef_pos", "proprio", "low_dim", (3,)), ObsKey("gripper", "proprio", "low_dim", (2,)),
             ObsKey("observation.images.top", "cam", "rgb", (24, 32, 3))]

@@ -410,7 +410,24 @@ def _resolve_keys(name: str, meta: _Meta, keys: Sequence[str]) -> list[tuple[Obs
             raise DataError(f"{name} split: obs key {key!r}: {unknown[0]!r} is not a name of {ok.feature!r} "
                             f"(its names: {', '.join(components)})")
         out.append((ok, [components.index(n) for n in ok.names]))
+    _check_apart(name, out)
     return out
+
+
+def _check_apart(name: str, keys: Sequence[tuple[ObsKey, list[int] | None]]) -> None:
+    """No two obs keys read the same component of a feature (a feature whole reads all of them): masking one
+    of the two would not hide it, and the export would count it twice."""
+    taken: dict[str, dict[int | None, str]] = {}  # feature -> component index (None: whole) -> the key
+    for ok, index in keys:
+        held = taken.setdefault(ok.feature, {})
+        if index is None:
+            clash = next(iter(held.values()), None)
+        else:
+            clash = held.get(None) or next((held[i] for i in index if i in held), None)
+        if clash is not None:
+            raise DataError(f"{name} split: obs keys {clash!r} and {ok.key!r} both read components of "
+                            f"{ok.feature!r}: masking one would not hide them; give each component to one key")
+        held.update((i, ok.key) for i in ([None] if index is None else index))
 
 
 def _frames_table(name: str, meta: _Meta, episodes: list[int], columns: dict[str, str | None]) -> tuple[

@@ -165,6 +165,10 @@ BAD = [  # (what is wrong, what the one line says)
     ("no_action", "has no 'action' feature"),
     ("bad_range", "data.val: episodes '6:2': expected a list of indices or 'start:stop'"),
     ("filter_key_on_lerobot", "data.val: filter_key names demos of a robomimic HDF5 file"),
+    # masking one of two keys that share a component did not hide it, and the export counted it twice
+    ("whole_and_components", "obs keys 'observation.state[x,y]' and 'observation.state' both read components of "
+                             "'observation.state': masking one would not hide them"),
+    ("shared_component", "obs keys 'observation.state[x,y]' and 'observation.state[y,goal_x]' both read"),
 ]
 
 
@@ -190,6 +194,8 @@ def _bad_case(case: str, copy_of, root: Path) -> Path:
         else:
             info = json.loads((dataset / "meta" / "info.json").read_text())
             _edit_info(dataset, features={k: v for k, v in info["features"].items() if k != "action"})
+    elif case in ("whole_and_components", "shared_component"):
+        mods["goal"] = ["observation.state" if case == "whole_and_components" else "observation.state[y,goal_x]"]
     elif case == "bad_range":
         data["val"]["episodes"] = "6:2"
     elif case == "filter_key_on_lerobot":
