@@ -149,20 +149,24 @@ def sync_children(client: Any, exp_id: str, parent: str, trials: Sequence[dict[s
             sync_trial(client, exp_id, parent, record, by_trial.get(record["trial_id"]), names, tags, tally)
 
 
-def _chosen_checkpoint(summary: dict[str, Any]) -> str | None:
-    """The checkpoint of the chosen mask's first repeat, as the search logged its model from."""
+def _chosen_checkpoint(summary: dict[str, Any], run_dir: Path) -> str | None:
+    """The checkpoint of the chosen mask's first repeat, as the search logged its model from (under `run_dir`
+    where the folder was moved or copied)."""
     from mil_tune.pipeline.evaluate import policies_of
+    from mil_tune.pipeline.rundir import local_checkpoint
 
     ckpts = policies_of(summary.get("trial_table") or [], "".join(str(b) for b in summary["mask"].values()))
-    return ckpts[0] if ckpts else None
+    return local_checkpoint(ckpts[0], run_dir) if ckpts else None
 
 
-def sync_model(client: Any, uri: str, exp_id: str, parent: str, summary: dict[str, Any], tally: Tally) -> None:
+def sync_model(client: Any, uri: str, exp_id: str, parent: str, summary: dict[str, Any], tally: Tally,
+               run_dir: Path) -> None:
     """The chosen policy's model: kept if the summary's model, or a READY model of the parent run, is on the
     server; logged from its checkpoint otherwise (the summary then names it)."""
     from mlflow.exceptions import MlflowException
 
     from mil_tune.mlflow_model import log_policy_model
+    from mil_tune.policy.checkpoint import POLICY_FILE
 
     known = summary["mlflow"].get("model_id")
     if known:
@@ -176,9 +180,12 @@ def sync_model(client: Any, uri: str, exp_id: str, parent: str, summary: dict[st
     if ready:
         summary["mlflow"]["model_id"] = ready[0].model_id
         return
-    checkpoint = _chosen_checkpoint(summary)
+    checkpoint = _chosen_checkpoint(summary, run_dir)
     if checkpoint is None:
         tally.notes.append("no checkpoint of the chosen mask: no model logged")
+        return
+    if "://" not in checkpoint and not (Path(checkpoint) / POLICY_FILE).is_file():  # tune/ deleted, not copied
+        tally.notes.append(f"the chosen mask's checkpoint {checkpoint} is gone: no model logged")
         return
     with _policy_dir(checkpoint) as policy_dir:
         summary["mlflow"]["model_id"] = tally.model = log_policy_model(client, uri, exp_id, parent, policy_dir)
@@ -301,7 +308,7 @@ def sync_run_dir(run_dir: Path, uri: str | None = None) -> Tally:
         own_server = ids["tracking_uri"] == state["mlflow"]["tracking_uri"]
         # The summary names the search's own server's runs and model: another server's are not written into it.
         sync_model(client, ids["tracking_uri"], exp_id, parent.info.run_id,
-                   summary if own_server else copy.deepcopy(summary), tally)
+                   summary if own_server else copy.deepcopy(summary), tally, run_dir)
         stale = {k: summary["mlflow"].pop(k) for k in ("unlogged", "unlogged_counts", "model_error")
                  if k in summary["mlflow"] and own_server}
         if own_server and (stale or tally.model):

@@ -357,7 +357,8 @@ def test_an_interrupted_baselines_run_goes_on_as_baselines(ray_session, cache_di
     methods = args.index("--methods") + 1
     assert main([*args[:methods], "BC-NoMask,OracleMask,MaskDropout", *args[methods + 1:]]) == 0
     extended = json.loads((base / "summary.json").read_text())
-    assert sorted(map(key, extended["trial_table"])) == sorted([*map(key, again["trial_table"]), ("1111", 0, "dropout")])
+    added = ("1111", 0, "dropout")
+    assert sorted(map(key, extended["trial_table"])) == sorted([*map(key, again["trial_table"]), added])
     assert {t["trial_id"] for t in again["trial_table"]} < {t["trial_id"] for t in extended["trial_table"]}
     dropout = json.loads((out / "comparison.json").read_text())["methods"]["MaskDropout"]
     assert dropout["n"] == 1 and dropout["per_seed"][0] is not None

@@ -189,6 +189,26 @@ def test_a_search_whose_server_went_away_says_so_and_sync_logs_the_rest_once(ray
     finally:
         server.close()
     _sync_to_another_store(out, summary, tmp_path / "other.db", capsys)
+    _sync_a_moved_folder(out, tmp_path, capsys)
+
+
+def _sync_a_moved_folder(out: Path, tmp_path: Path, capsys) -> None:
+    """A run folder moved elsewhere logs its model from its own checkpoints (the records name the old
+    folder's); with its tune/ deleted, sync logs the rest, says the checkpoint is gone and closes the parent,
+    where it ended in a FileNotFoundError traceback and left the parent RUNNING."""
+    import shutil
+
+    moved = tmp_path / "moved"
+    out.rename(moved)
+    for store, gone in ((tmp_path / "third.db", False), (tmp_path / "fourth.db", True)):
+        if gone:
+            shutil.rmtree(moved / "tune")
+        assert sync([str(moved), "--tracking-uri", f"sqlite:///{store}"]) == 0
+        logged = capsys.readouterr().out
+        assert ("is gone: no model logged" in logged) == gone and ("the chosen policy's model" in logged) != gone
+        client = MlflowClient(f"sqlite:///{store}")
+        runs = client.search_runs([e.experiment_id for e in client.search_experiments()], "")
+        assert runs and {r.info.status for r in runs} == {"FINISHED"}
 
 
 def _sync_logs_the_rest_once(out: Path, summary: dict, counts: dict, client: MlflowClient, capsys) -> None:

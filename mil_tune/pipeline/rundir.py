@@ -33,7 +33,8 @@ SEARCH_STATE = "search_state.json"
 # What a search keeps in its directory, by kind: one replaced by the other kind stops a resume at once,
 # not after Ray has started and run.json has been rewritten.
 RUN_FILES = (RUN_STATE, EXPERIMENT_FILE, TRIALS_FILE, SEARCH_STATE, "summary.json", "mlflow.db")
-RUN_FOLDERS = ("tune", "plots", "export", "mlartifacts")
+TUNE_DIR = "tune"  # Tune's experiments, one per attempt (tune/attempt-N), where no resources.storage is set
+RUN_FOLDERS = (TUNE_DIR, "plots", "export", "mlartifacts")
 
 
 @dataclass
@@ -70,7 +71,7 @@ class RunDir:
 
     @property
     def tune_dir(self) -> Path:
-        return self.path / "tune"
+        return self.path / TUNE_DIR
 
     def create(self, experiment: Experiment, cache_dir: Path, data_digests: dict[str, str] | None = None) -> None:
         """Make the directory and record the experiment and its data cache (its training store's default home,
@@ -125,6 +126,18 @@ class RunDir:
 TRIAL_FIELDS = {"index": int, "mask": str, "repeat": int, "variant": str}
 
 
+def local_checkpoint(checkpoint: Any, run_dir: Path) -> Any:
+    """A trial's checkpoint as recorded, or the same checkpoint under `run_dir` where the folder was moved or
+    copied since (the record names another folder's tune/attempt-N/...). Remote ones stay as they are."""
+    if not isinstance(checkpoint, str) or "://" in checkpoint:
+        return checkpoint
+    parts = Path(checkpoint).parts
+    if TUNE_DIR not in parts:
+        return checkpoint
+    here = run_dir.joinpath(*parts[len(parts) - 1 - parts[::-1].index(TUNE_DIR):])
+    return str(here) if here.exists() else checkpoint
+
+
 def read_trials(path: Path) -> list[dict[str, Any]]:
     """The trials recorded in `path` (trials.jsonl), in trial order; a ConfigError naming the first line that
     is not one (truncated, not JSON, a field missing), before anything is started or written."""
@@ -141,7 +154,7 @@ def read_trials(path: Path) -> list[dict[str, Any]]:
                 raise ConfigError(f"{path}, line {n}: trial {row['index']} is recorded a second time (line "
                                   f"{line_of[row['index']]}); delete one of the two")
             line_of[row["index"]] = n
-            rows.append(row)
+            rows.append({**row, "checkpoint": local_checkpoint(row.get("checkpoint"), path.parent)})
     return sorted(rows, key=lambda r: r["index"])
 
 
@@ -230,7 +243,7 @@ def read_state(path: Path, finished_ok: bool = False) -> dict[str, Any]:
     attempt, ids = state.get("attempt", 1), state.get("mlflow", {})
     if not isinstance(attempt, int) or isinstance(attempt, bool) or attempt < 1:
         raise ConfigError(f"--resume: {state_file} records no attempt number (attempt: {attempt!r})")
-    later = max((int(m[1]) for p in (path / "tune").glob("attempt-*")
+    later = max((int(m[1]) for p in (path / TUNE_DIR).glob("attempt-*")
                  if (m := re.fullmatch(r"attempt-([0-9]+)", p.name))), default=0)
     if later > attempt:  # the next attempt would open an earlier attempt's Tune experiment as its own
         raise ConfigError(f"--resume: {state_file} records attempt {attempt}, but {path / 'tune'} holds attempt "

@@ -192,3 +192,22 @@ def test_a_trials_file_shorter_than_the_decisions_is_said(state, said, tmp_path)
     assert not said or line == (f"{tmp_path / 'trials.jsonl'} holds 2 trials, but search_state.json counts 3 "
                                 "trainings: the search replays the 2 and trains the rest again (from the training "
                                 "store where it has them)")
+
+
+def test_a_moved_run_folder_reads_its_own_checkpoints(tmp_path):
+    """trials.jsonl records absolute checkpoint paths: a folder moved or copied read the old folder's (or
+    failed once it was gone). A checkpoint in this folder's tune/ is read from there; others stay."""
+    from mil_tune.pipeline.rundir import read_trials
+
+    run = tmp_path / "moved"
+    here = run / "tune" / "attempt-1" / "train_mask_1" / "checkpoint_000000"
+    here.mkdir(parents=True)
+    old = str(tmp_path / "old" / "tune" / "attempt-1" / "train_mask_1" / "checkpoint_000000")
+    rows = [{"index": 1, "mask": "11", "repeat": 0, "variant": "none", "val_loss": 0.1, "checkpoint": old},
+            {"index": 2, "mask": "10", "repeat": 0, "variant": "none", "val_loss": 0.2,
+             "checkpoint": str(tmp_path / "old" / "tune" / "attempt-1" / "train_mask_2" / "checkpoint_000000")},
+            {"index": 3, "mask": "01", "repeat": 0, "variant": "none", "val_loss": 0.3,
+             "checkpoint": "s3://bucket/runs/x-attempt-1/train_mask_3/checkpoint_000000"}]
+    (run / "trials.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert [t["checkpoint"] for t in read_trials(run / "trials.jsonl")] == [
+        str(here), rows[1]["checkpoint"], rows[2]["checkpoint"]]
