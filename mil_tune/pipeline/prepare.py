@@ -148,12 +148,14 @@ def prepare(exp: Experiment, cache: Path, progress: bool = True) -> Prepared:
     the registry, with what it declares it needs."""
     from mil_tune.dynamics import fit_forward_model
     from mil_tune.policy import Normalizer
+    from mil_tune.validation.rollouts import check_rollout_steps
 
     task = make_task(exp)
     exp, dataset = load(exp, task, cache, progress)
     v = exp.validation
     forward, err = None, None
     if v.kind.needs_forward_model:
+        check_rollout_steps(dataset.val, v.kind.name)
         forward, err = fit_forward_model([dataset.train, dataset.val], v.state_keys, exp.seed)
     scorer = v.build_loss().build(ScoringInputs(dataset.val, forward, task))
     context = SearchContext(dataset=dataset, policy=exp.policy, train=exp.train, scorer=scorer, seed=exp.seed,

@@ -11,6 +11,7 @@ import torch
 
 from mil_tune.data import Split
 from mil_tune.dynamics import ForwardModel
+from mil_tune.errors import DataError
 from mil_tune.policy import MaskedPolicy
 
 
@@ -19,6 +20,14 @@ def padded_rows(split: Split) -> tuple[np.ndarray, np.ndarray]:
     t = np.arange(int(split.lengths.max()))
     rows = split.starts[:, None] + np.minimum(t[None], split.lengths[:, None] - 1)
     return rows, t[None] < split.lengths[:, None]
+
+
+def check_rollout_steps(val: Split, loss: str) -> None:
+    """Some val demo has a step after its start: a rollout is scored on the steps that follow it, so on
+    one-step demos every mask scored 0 and the search kept the first mask it tried."""
+    if int(val.lengths.max(initial=0)) < 2:
+        raise DataError(f"validation loss {loss!r}: every demo of the val split ({val.path}) has one step, so no "
+                        "rollout has a step to score; give val demos of 2 steps or more, or use the action loss")
 
 
 def windows(split: Split, length: int) -> tuple[np.ndarray, np.ndarray]:

@@ -220,3 +220,21 @@ def test_forward_model_stays_in_the_box_of_its_data(augmented):
     assert torch.isfinite(out).all()
     assert (out <= model.s_max + model.MARGIN * span + 1e-6).all()
     assert (out >= model.s_min - model.MARGIN * span - 1e-6).all()
+
+
+@pytest.mark.parametrize("loss", ["dynamics", "dynamics_aug"])
+def test_a_rollout_loss_on_one_step_val_demos_is_refused_before_anything_starts(loss, tmp_path, capsys):
+    """A rollout is scored on the steps after its start: on one-step val demos every mask scored 0, and the
+    search kept the first mask it tried (exit 0)."""
+    from mil_tune.run import main
+    from tests.helpers import demos, write_config
+
+    val = demos(3, t=1, seed=2)
+    for demo in val:
+        demo.attrs["success"] = 1
+    path = write_config(tmp_path / "data", val=val, validation={"loss": loss, "state_keys": ["eef_pos"]})
+    out = tmp_path / "out"
+    assert main(["--config", str(path), "--output", str(out), "--cache", str(tmp_path / "cache")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"validation loss {loss!r}: every demo of the val split" in err[0], err
+    assert "has one step, so no rollout has a step to score" in err[0] and not out.exists()
