@@ -199,6 +199,12 @@ def _steps(node: Any, where: str) -> np.ndarray:
     return v
 
 
+def _obs_steps(node: Any, where: str) -> np.ndarray:
+    """An obs key's rows: a scalar per step, (T,), is read as a vector of one, (T, 1)."""
+    v = _steps(_numeric(node, where), where)
+    return v[:, None] if v.ndim == 1 else v
+
+
 def _int_attr(g: Any, key: str, where: str) -> int | None:
     """A demo's integer attribute (robomimic's `num_samples`, mil_tune's `success`, `augmented`); None where
     absent. A string, an array or a fraction is refused by name rather than cast."""
@@ -227,13 +233,13 @@ def _read_demo(where: str, g: Any, parts: _Parts) -> None:
     for k, out in parts.obs.items():
         if "obs" not in g or k not in g["obs"]:
             raise DataError(f"{where} lacks obs key {k!r}")
-        v = _steps(_numeric(g["obs"][k], f"{where}/obs/{k}"), f"{where}/obs/{k}")
+        v = _obs_steps(g["obs"][k], f"{where}/obs/{k}")
         if len(v) != len(a):
             raise DataError(f"{where}/obs/{k} has {len(v)} steps but actions has {len(a)}")
         out.append(v)
     for k, out in parts.next_obs.items():
         if "next_obs" in g and k in g["next_obs"]:
-            nxt = _steps(_numeric(g["next_obs"][k], f"{where}/next_obs/{k}"), f"{where}/next_obs/{k}")
+            nxt = _obs_steps(g["next_obs"][k], f"{where}/next_obs/{k}")
             if len(nxt) != len(a):
                 raise DataError(f"{where}/next_obs/{k} has {len(nxt)} steps but actions has {len(a)}")
             out.append(nxt)

@@ -49,6 +49,23 @@ def test_kinds_are_inferred_from_shape_and_dtype(tmp_path):
     assert load_dataset(cfg).features["side_image"].kind is Kind.RGB
 
 
+def test_a_scalar_per_step_is_a_vector_of_one(tmp_path):
+    """An obs of shape (T,) was "cannot infer the kind ... declare it under 'kinds:'", and declared low_dim it
+    was "has per-step shape ()": a dead end. It is a one-component vector, as LeRobot's shape [1] is."""
+    def with_scalar(n: int, seed: int) -> list[Demo]:
+        out = demos(n, seed=seed)
+        for d in out:
+            d.obs["force"] = np.linspace(0.0, 1.0, len(d.actions), dtype=np.float32)
+        return out
+
+    cfg = data_config_of(write_config(tmp_path, train=with_scalar(3, 1), val=with_scalar(2, 2),
+                                      modalities={"proprio": ["eef_pos"], "touch": ["force"]}))
+    ds = load_dataset(cfg)
+    assert ds.features["force"].kind is Kind.LOW_DIM and ds.features["force"].shape == (1,)
+    assert ds.train.obs["force"].shape == (len(ds.train), 1)
+    assert ds.train.obs["force"][:6, 0].tolist() == np.linspace(0.0, 1.0, 6, dtype=np.float32).tolist()
+
+
 def test_write_is_atomic_no_temp_left(tmp_path):
     write_split(tmp_path / "x.hdf5", demos(2))
     assert [p.name for p in tmp_path.iterdir()] == ["x.hdf5"]
