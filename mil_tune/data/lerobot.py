@@ -358,13 +358,19 @@ def _meta(name: str, source: LeRobotSource) -> _Meta:
 def _select(name: str, source: LeRobotSource, meta: _Meta) -> list[int]:
     """The split's episode indices, sorted; each must be one of the dataset's."""
     have = sorted(meta.episodes)
+    span = f"{have[0]}-{have[-1]}" if have and have == list(range(have[0], have[-1] + 1)) else ", ".join(map(str, have))
     if source.episodes is not None:
         chosen = sorted(set(source.episodes))
+        twice = sorted({e for e in source.episodes if source.episodes.count(e) > 1})
+        if twice:  # read once each, the list would silently weigh nothing twice: a typo, most likely
+            raise DataError(f"{name} split: episodes lists episode {twice[0]} more than once; list each once")
     else:
         chosen = [e for e in have if e >= source.first and (source.stop is None or e < source.stop)]
+        if source.stop is not None and have and source.stop - 1 > have[-1]:  # a range past the end: clipped
+            raise DataError(f"{name} split: episodes '{source.first}:{source.stop}' runs past {source.root}'s "
+                            f"last episode (its episodes: {span}); write '{source.first}:' for the rest")
     missing = [e for e in chosen if e not in meta.episodes]
     if missing:
-        span = f"{have[0]}-{have[-1]}" if have == list(range(have[0], have[-1] + 1)) else ", ".join(map(str, have))
         raise DataError(f"{name} split: {source.root} has no episode {missing[0]} (its episodes: {span})")
     if not chosen:
         raise DataError(f"{name} split: no episodes selected from {source.root} (empty split)")

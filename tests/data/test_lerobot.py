@@ -169,6 +169,9 @@ BAD = [  # (what is wrong, what the one line says)
     ("whole_and_components", "obs keys 'observation.state[x,y]' and 'observation.state' both read components of "
                              "'observation.state': masking one would not hide them"),
     ("shared_component", "obs keys 'observation.state[x,y]' and 'observation.state[y,goal_x]' both read"),
+    # read as [6, 7] and '6:' without a word
+    ("repeated_episode", "val split: episodes lists episode 7 more than once; list each once"),
+    ("range_past_end", "val split: episodes '6:100' runs past"),
 ]
 
 
@@ -196,6 +199,8 @@ def _bad_case(case: str, copy_of, root: Path) -> Path:
             _edit_info(dataset, features={k: v for k, v in info["features"].items() if k != "action"})
     elif case in ("whole_and_components", "shared_component"):
         mods["goal"] = ["observation.state" if case == "whole_and_components" else "observation.state[y,goal_x]"]
+    elif case in ("repeated_episode", "range_past_end"):
+        data["val"]["episodes"] = [6, 7, 7] if case == "repeated_episode" else "6:100"
     elif case == "bad_range":
         data["val"]["episodes"] = "6:2"
     elif case == "filter_key_on_lerobot":
