@@ -142,4 +142,4 @@ def test_every_field_damaged_any_way_is_refused_or_read_never_a_traceback(tmp_pa
             except ConfigError:
                 continue
             outcome_metrics(checked)
-            _chosen_checkpoint(checked)
+            _chosen_checkpoint(checked, run)
