@@ -291,6 +291,11 @@ def check_demos_agree(name: str, obs: Mapping[str, Sequence[np.ndarray]], action
 def _to_split(name: str, source: Hdf5Source, demos: list[str], parts: _Parts, attrs: dict[str, Any]) -> Split:
     """The gathered demos as one Split: arrays concatenated, boundaries, labels and robomimic's fields."""
     check_demos_agree(name, parts.obs, parts.actions)
+    for k, present in parts.next_obs.items():
+        if 0 < len(present) < len(demos):  # ignored, the next step's obs would stand in for the rest silently
+            raise DataError(f"{name} split: {source.path}: next_obs/{k} is in {len(present)} of its {len(demos)} "
+                            "demos; give it in every demo (the forward model's next states) or in none (each "
+                            "next step's obs stand in)")
     if parts.has_next:
         check_demos_agree(name, parts.next_obs, parts.actions)
         for k in set(parts.next_obs) & set(parts.obs):

@@ -43,6 +43,15 @@ def test_a_next_obs_of_another_length_than_its_demo_is_refused(tmp_path):
         load_dataset(data_config_of(path), state_keys=["eef_pos"])
 
 
+def test_a_next_obs_in_some_demos_only_is_refused(tmp_path):
+    """It was ignored without a word: the next step's obs stood in for every demo's next state."""
+    path = write_config(tmp_path)
+    with h5py.File(tmp_path / "demos" / "val.hdf5", "a") as f:
+        f["data/demo_1/next_obs/eef_pos"] = np.zeros((6, 3), np.float32)
+    with pytest.raises(MilTuneError, match=r"val split: .*val.hdf5: next_obs/eef_pos is in 1 of its 3 demos; give it"):
+        load_dataset(data_config_of(path), state_keys=["eef_pos"])
+
+
 def test_kinds_are_inferred_from_shape_and_dtype(tmp_path):
     cfg = data_config_of(write_config(tmp_path, train=demos(3, image=True), val=demos(2, image=True),
                                       modalities={"proprio": ["eef_pos"], "rgb": ["side_image"]}))
