@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mil_tune.data.hdf5 import hdf5_demo_names, read_hdf5_split
+from mil_tune.data.hdf5 import hdf5_demo_identities, read_hdf5_split
 from mil_tune.data.spec import (
     DataConfig,
     Feature,
@@ -63,7 +63,7 @@ def demo_identities(name: str, source: SplitSource) -> set[tuple[str, str]]:
         from mil_tune.data.lerobot import lerobot_episodes
 
         return {(str(src.root.resolve()), f"episode_{i}") for i in lerobot_episodes(name, src)}
-    return {(str(src.path.resolve()), d) for d in hdf5_demo_names(name, src)}
+    return hdf5_demo_identities(name, src)
 
 
 def check_held_out(splits: Mapping[str, SplitSource]) -> None:

@@ -168,6 +168,26 @@ def hdf5_demo_names(name: str, source: Hdf5Source, keep_augmented: bool = True) 
     return demos
 
 
+def hdf5_demo_identities(name: str, source: Hdf5Source) -> set[tuple[str, str]]:
+    """Each demo a split takes as (file, resolved; name there): a demo that is a soft or external link is
+    the demo it links to, so a link to a train demo does not pass as a held-out one."""
+    demos = hdf5_demo_names(name, source)
+    here = str(source.path.resolve())
+    out = set()
+    with _open(name, source.path) as f:
+        for d in demos:
+            link = f["data"].get(d, getlink=True)
+            if isinstance(link, h5py.ExternalLink):
+                target = (str((source.path.parent / link.filename).resolve()), link.path)
+            elif isinstance(link, h5py.SoftLink):
+                target = (here, link.path)
+            else:
+                target = (here, d)
+            file, path = target
+            out.add((file, path.removeprefix("/").removeprefix("data/")))
+    return out
+
+
 @dataclass
 class _Parts:
     """One split's per-demo arrays, gathered demo by demo before they are concatenated."""
@@ -335,4 +355,5 @@ def read_hdf5_split(name: str, source: Hdf5Source, keys: Sequence[str], state_ke
     return _to_split(name, source, demos, parts, attrs)
 
 
-__all__ = ["Demo", "check_demos_agree", "hdf5_demo_names", "read_hdf5_split", "write_split"]
+__all__ = ["Demo", "check_demos_agree", "hdf5_demo_identities", "hdf5_demo_names", "read_hdf5_split",
+           "write_split"]
