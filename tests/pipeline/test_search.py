@@ -27,3 +27,5 @@ def test_no_tie_no_tie_clause_and_one_draw_says_untested():
         "decisions: 3 of 3 significant at 90% confidence (0 not separated)"
     assert decisions_line(_summary({"decision": "mean", "repeats": 1})) == \
         "decisions: 3 steps, one training seed per mask (untested, as in Algorithm 1)"
+    assert decisions_line(_summary({"decision": "mean", "repeats": 1}, decided=1, tie=0)) == \
+        "decisions: 1 step, one training seed per mask (untested, as in Algorithm 1)"  # was "1 steps"
