@@ -140,10 +140,11 @@ class Campaign:
         from mil_tune.pipeline import run_search
 
         if (out / "summary.json").exists():
-            lacking = trainings_lacking(out, trainings)
+            finished = read_json(out / "summary.json", "a search summary")
+            lacking = trainings_lacking(finished, trainings)
             if not lacking or extend is None:
                 self.say("  finished before: read back")
-                return read_json(out / "summary.json", "a search summary")
+                return finished
             self.say(f"  finished before, without {counted(lacking, 'training')} now asked for: trains them")
             summary = extend()
         elif (out / "run.json").exists() and (out / "experiment.yaml").exists():
@@ -173,11 +174,9 @@ class Campaign:
             print(f"written: {self.out / f'{stem}.md'}, {self.out / f'{stem}.json'}")
 
 
-def trainings_lacking(out: Path, trainings: Sequence[tuple[str, int, str]]) -> int:
-    """How many of `trainings` (mask, repeat, variant) the finished run in `out` has no trial of."""
-    if not trainings:
-        return 0
-    rows = read_json(out / "summary.json", "a search summary").get("trial_table")
+def trainings_lacking(summary: dict[str, Any], trainings: Sequence[tuple[str, int, str]]) -> int:
+    """How many of `trainings` (mask, repeat, variant) a finished run's summary has no trial of."""
+    rows = summary.get("trial_table")
     held = {(t.get("mask"), t.get("repeat", 0), t.get("variant")) for t in rows if isinstance(t, dict)} \
         if isinstance(rows, list) else set()
     return sum(key not in held for key in trainings)

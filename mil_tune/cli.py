@@ -108,12 +108,12 @@ def guarded(body: Callable[[], int], on_interrupt: str | Callable[[], str] = RER
     except Exception as e:
         full = disk_full(e)
         if full is not None:  # what a search had finished is recorded, as after Ctrl-C
-            hint = on_interrupt if isinstance(on_interrupt, str) else on_interrupt()
+            hint = _hint(on_interrupt)
             print(f"mil_tune: error: the disk is full ({full}); free space, then: {hint or RERUN}", file=sys.stderr)
             return 2
         if not type(e).__module__.startswith("ray."):  # told by module: importing Ray here costs seconds
             raise
-        hint = on_interrupt if isinstance(on_interrupt, str) else on_interrupt()
+        hint = _hint(on_interrupt)
         if _terminated:  # a group SIGTERM took Ray's processes first: the stop, not a failure of Ray
             print(f"mil_tune: interrupted; {hint or RERUN}", file=sys.stderr)
             _exit_if_terminated()
@@ -121,11 +121,16 @@ def guarded(body: Callable[[], int], on_interrupt: str | Callable[[], str] = RER
               file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        hint = on_interrupt if isinstance(on_interrupt, str) else on_interrupt()
+        hint = _hint(on_interrupt)
         if hint:
             print(f"mil_tune: interrupted; {hint}", file=sys.stderr)
         _exit_if_terminated()
         return interrupt_code
+
+
+def _hint(on_interrupt: str | Callable[[], str]) -> str:
+    """What to do next, said where the command stopped: a callable hint is asked only then."""
+    return on_interrupt if isinstance(on_interrupt, str) else on_interrupt()
 
 
 def _exit_if_terminated() -> None:

@@ -139,7 +139,7 @@ def _baselines(methods: list[Method], seed: int, c: Campaign, tally: Tally) -> N
                        trainings=[(mask_str(mask), 0, variant) for mask, variant in trainings])
     rows = {(t["mask"], t["variant"]): t for t in s["trial_table"]}
     for name, idx in uses.items():
-        picked = [rows.get(("".join(map(str, trainings[i][0])), trainings[i][1])) for i in idx]
+        picked = [rows.get((mask_str(trainings[i][0]), trainings[i][1])) for i in idx]
         values = [t["test"] for t in picked if t is not None and t.get("test") is not None]
         tally.methods[name]["per_seed"].append(float(np.mean(values)) if values else None)
         tally.methods[name]["episodes"].append(len(values) * c.experiment.evaluation.episodes)

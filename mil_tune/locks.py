@@ -42,10 +42,15 @@ def holder(path: Path) -> str | None:
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
-        return os.pread(fd, 16, 0).decode(errors="replace").strip() or "unknown"
+        return _recorded_pid(fd)
     finally:
         os.close(fd)  # closing the descriptor releases a lock it took
     return None
+
+
+def _recorded_pid(fd: int) -> str:
+    """The pid the holder wrote into the lock file (see `exclusive`)."""
+    return os.pread(fd, 16, 0).decode(errors="replace").strip() or "unknown"
 
 
 def in_use(path: Path, what: str, pid: str) -> ConfigError:
@@ -73,7 +78,7 @@ def exclusive(path: Path, what: str = "--output") -> Iterator[None]:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise in_use(path, what, os.pread(fd, 16, 0).decode(errors="replace").strip() or "unknown") from None
+            raise in_use(path, what, _recorded_pid(fd)) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, str(os.getpid()).encode(), 0)
         _HELD.add(path)

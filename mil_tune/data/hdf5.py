@@ -178,12 +178,9 @@ def hdf5_demo_identities(name: str, source: Hdf5Source) -> set[tuple[str, str]]:
         for d in demos:
             link = f["data"].get(d, getlink=True)
             if isinstance(link, h5py.ExternalLink):
-                target = (str((source.path.parent / link.filename).resolve()), link.path)
-            elif isinstance(link, h5py.SoftLink):
-                target = (here, link.path)
+                file, path = str((source.path.parent / link.filename).resolve()), link.path
             else:
-                target = (here, d)
-            file, path = target
+                file, path = here, link.path if isinstance(link, h5py.SoftLink) else d
             out.add((file, path.removeprefix("/").removeprefix("data/")))
     return out
 

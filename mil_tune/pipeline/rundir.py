@@ -129,7 +129,7 @@ TRIAL_FIELDS = {"index": int, "mask": str, "repeat": int, "variant": str}
 def local_checkpoint(checkpoint: Any, run_dir: Path) -> Any:
     """A trial's checkpoint as recorded, or the same checkpoint under `run_dir` where the folder was moved or
     copied since (the record names another folder's tune/attempt-N/...). Remote ones stay as they are."""
-    if not isinstance(checkpoint, str) or "://" in checkpoint:
+    if not isinstance(checkpoint, str) or "://" in checkpoint or Path(checkpoint).is_relative_to(run_dir):
         return checkpoint
     parts = Path(checkpoint).parts
     if TUNE_DIR not in parts:
