@@ -24,6 +24,7 @@ from pydantic import ValidationError
 
 from mil_tune.config import Experiment, TrackingSpec, dump_experiment, explain
 from mil_tune.errors import ConfigError, MilTuneError
+from mil_tune.fields import is_json
 from mil_tune.locks import exclusive
 from mil_tune.methods import SEED_RANGES, seed_ranges_text
 from mil_tune.pipeline.rundir import CAMPAIGN_STATE, RUN_STATE, RunOptions, resume_experiment
@@ -307,7 +308,7 @@ def check_same_experiment(exp: Experiment, out: Path) -> None:
 
 def seed_range(seed: Any) -> str | None:
     """The name of the range (SEED_RANGES) a seed lies in; None for no seed."""
-    if not isinstance(seed, int) or isinstance(seed, bool):
+    if not is_json(seed, int):
         return None
     return next((name for name, (lo, hi) in SEED_RANGES.items() if lo <= seed < hi), None)
 

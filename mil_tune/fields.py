@@ -57,5 +57,12 @@ def to_plain(obj: Any) -> Any:
     return obj
 
 
+def is_json(value: Any, kind: type) -> bool:
+    """Whether a value read from JSON or YAML is a `kind`: a boolean is no number (Python's bool is an int),
+    and an integer is a float (a file may hold 2 where a float is meant)."""
+    if isinstance(value, bool):
+        return kind is bool
+    return isinstance(value, (int, float) if kind is float else kind)
 
-__all__ = ["Fraction", "NonNegFloat", "NonNegInt", "PosFloat", "PosInt", "field_names", "spec", "to_plain"]
+
+__all__ = ["Fraction", "NonNegFloat", "NonNegInt", "PosFloat", "PosInt", "field_names", "is_json", "spec", "to_plain"]

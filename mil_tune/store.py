@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from mil_tune.checks import is_plain_name
-from mil_tune.fields import spec, to_plain
+from mil_tune.fields import is_json, spec, to_plain
 
 MANIFEST = "manifest.json"
 STORE_VERSION = 1  # bump when what an entry holds changes: older entries are then not found
@@ -222,24 +222,20 @@ EPOCH_FIELDS = {"epoch": int, "best_epoch": int, "train_loss": float, "holdout_l
                 "val_loss": float}
 
 
-def _is_number(value: Any, kind: type) -> bool:
-    return isinstance(value, (int, float) if kind is float else int) and not isinstance(value, bool)
-
-
 def checked_fit_record(fit: Any) -> dict[str, Any]:
     """`fit_record`'s dict as an entry's manifest holds it, field by field; a ValueError naming the first that
     is not what `fit_record` writes (the entry is then corrupt: removed and trained again, never scored)."""
     if not isinstance(fit, dict):
         raise ValueError(f"its fit record is a {type(fit).__name__}, not a mapping")
     for name in (*FIT_COUNTS, *FIT_NUMBERS):
-        if not _is_number(fit.get(name), int if name in FIT_COUNTS else float):
+        if not is_json(fit.get(name), int if name in FIT_COUNTS else float):
             raise ValueError(f"its fit record's {name!r} is {str(fit.get(name))[:40]!r}, not a number")
     history = fit.get("history")
     if not isinstance(history, list) or not all(isinstance(h, dict) and set(h) == set(EPOCH_FIELDS) for h in history):
         raise ValueError("its fit record's 'history' is not a list of epochs")
     for h in history:
         for name, kind in EPOCH_FIELDS.items():
-            if not (_is_number(h[name], kind) or (name == "val_loss" and h[name] is None)):
+            if not (is_json(h[name], kind) or (name == "val_loss" and h[name] is None)):
                 raise ValueError(f"its fit record's epoch {name!r} is {str(h[name])[:40]!r}, not a number")
     return dict(fit)
 

@@ -41,6 +41,7 @@ from mil_tune.checks import NAME_MAX, file_problem, overlong_name
 from mil_tune.data.spec import LeRobotSource
 from mil_tune.data.split import Split, beyond_float32
 from mil_tune.errors import DataError
+from mil_tune.fields import is_json
 
 ACTION = "action"
 VISUAL = ("image", "video")  # feature dtypes read as uint8 HxWx3 frames (rgb)
@@ -165,9 +166,9 @@ def _read_info(name: str, root: Path) -> dict[str, Any]:
     return info
 
 
-def _is_number(value: Any) -> bool:
+def _is_finite(value: Any) -> bool:
     """A finite JSON number (not a boolean) that a float holds: JSON's integers have no bound."""
-    if not isinstance(value, (int, float)) or isinstance(value, bool):
+    if not is_json(value, float):
         return False
     try:
         return math.isfinite(value)
@@ -180,10 +181,10 @@ def _check_info_fields(name: str, path: Path, info: dict[str, Any]) -> None:
     fps = info.get("fps")
     if fps is None:
         raise DataError(f"{name} split: {path} gives no positive 'fps'")
-    if not _is_number(fps) or fps <= 0:
+    if not _is_finite(fps) or fps <= 0:
         raise DataError(f"{name} split: {path}: 'fps' must be a positive number (frames per second), not {fps!r}")
     size = info.get("chunks_size")
-    if _is_v2(info) and size is not None and not (_is_number(size) and float(size).is_integer() and size > 0):
+    if _is_v2(info) and size is not None and not (_is_finite(size) and float(size).is_integer() and size > 0):
         raise DataError(f"{name} split: {path}: 'chunks_size' must be a positive whole number (episodes per chunk "
                         f"folder), not {size!r}")
     for key in ("data_path", "video_path"):
@@ -299,7 +300,7 @@ def _whole(name: str, where: str, row: dict[str, Any], key: str) -> int:
     if key not in row:
         raise DataError(f"{name} split: {where} is not an episode's row (no {key!r})")
     value = row[key]
-    if not (_is_number(value) and float(value).is_integer()):
+    if not (_is_finite(value) and float(value).is_integer()):
         raise DataError(f"{name} split: {where} is not an episode's row ({key!r} is {value!r}, not a whole number)")
     return int(value)
 
@@ -568,7 +569,7 @@ def _videos(name: str, meta: _Meta, feature: str, episode_of: np.ndarray, timest
 def _declared_shape(feature: dict[str, Any]) -> tuple[int, ...] | None:
     """A feature's `shape` in info.json; None where it gives none a reader can use."""
     shape = feature.get("shape")
-    if not isinstance(shape, list) or not all(isinstance(d, int) and not isinstance(d, bool) for d in shape):
+    if not isinstance(shape, list) or not all(is_json(d, int) for d in shape):
         return None
     return tuple(shape)
 

@@ -23,6 +23,7 @@ from typing import Any
 from mil_tune.checks import resolved_path
 from mil_tune.config import Experiment, dump_experiment, load_experiment, read_yaml
 from mil_tune.errors import ConfigError
+from mil_tune.fields import is_json
 from mil_tune.locks import holder, in_use
 from mil_tune.report import read_json, write_json
 
@@ -167,12 +168,12 @@ def _trial_row(path: Path, n: int, line: str) -> dict[str, Any]:
     if not isinstance(row, dict):
         raise ConfigError(f"{path}, line {n}: not a trial record; {fix}")
     for key, kind in TRIAL_FIELDS.items():
-        if not isinstance(row.get(key), kind) or isinstance(row.get(key), bool):
+        if not is_json(row.get(key), kind):
             raise ConfigError(f"{path}, line {n}: no {kind.__name__} {key!r}; {fix}")
     if not row["mask"] or set(row["mask"]) - {"0", "1"} or "val_loss" not in row:
         raise ConfigError(f"{path}, line {n}: not a trial record (mask {row['mask']!r}); {fix}")
     loss = row["val_loss"]
-    if loss is not None and (not isinstance(loss, (int, float)) or isinstance(loss, bool)):
+    if loss is not None and not is_json(loss, float):
         raise ConfigError(f"{path}, line {n}: val_loss {str(loss)[:40]!r} is not a number; {fix}")
     return row
 
@@ -241,7 +242,7 @@ def read_state(path: Path, finished_ok: bool = False) -> dict[str, Any]:
     if state.get("status") == "finished" and not finished_ok:
         raise ConfigError(f"the search in {path} already finished; its summary is {path / 'summary.json'}")
     attempt, ids = state.get("attempt", 1), state.get("mlflow", {})
-    if not isinstance(attempt, int) or isinstance(attempt, bool) or attempt < 1:
+    if not is_json(attempt, int) or attempt < 1:
         raise ConfigError(f"--resume: {state_file} records no attempt number (attempt: {attempt!r})")
     later = max((int(m[1]) for p in (path / TUNE_DIR).glob("attempt-*")
                  if (m := re.fullmatch(r"attempt-([0-9]+)", p.name))), default=0)
@@ -269,7 +270,7 @@ def lost_trials(path: Path) -> str | None:
     except (OSError, UnicodeDecodeError, ValueError, AttributeError):
         return None  # no decisions recorded to compare with (another searcher, or never written)
     held = len(read_trials(path / TRIALS_FILE))
-    if not isinstance(counted, int) or isinstance(counted, bool) or counted <= held:
+    if not is_json(counted, int) or counted <= held:
         return None
     return (f"{path / TRIALS_FILE} holds {held} trials, but {SEARCH_STATE} counts {counted} trainings: the "
             f"search replays the {held} and trains the rest again (from the training store where it has them)")

@@ -424,9 +424,9 @@ def test_rows_of_different_lengths_are_refused_even_where_their_total_divides_ev
 
 
 def test_a_json_number_too_large_for_a_float_is_no_number():
-    from mil_tune.data.lerobot import _is_number
+    from mil_tune.data.lerobot import _is_finite
 
-    assert _is_number(10) and _is_number(2.5) and not _is_number(10 ** 400) and not _is_number(True)
+    assert _is_finite(10) and _is_finite(2.5) and not _is_finite(10 ** 400) and not _is_finite(True)
 
 
 def test_a_frame_shape_may_be_declared_channels_first_or_last(reach: Path, tmp_path: Path) -> None:
