@@ -55,14 +55,15 @@ def as_source(source: SplitSource) -> Hdf5Source | LeRobotSource:
     return Hdf5Source(source) if isinstance(source, Path) else source
 
 
-def demo_identities(name: str, source: SplitSource) -> set[tuple[str, str]]:
-    """Each demo a split takes, as (its file or dataset, resolved; its name there), read without loading
-    any array. Also checks that the filter key or the episodes exist (one DataError naming what is there)."""
+def demo_identities(name: str, source: SplitSource) -> dict[tuple[str, str], str]:
+    """Each demo a split takes, keyed by what it is (its file or dataset, resolved, and the demo there), with
+    its name in this split; read without loading any array. Also checks that the filter key or the episodes
+    exist (one DataError naming what is there)."""
     src = as_source(source)
     if isinstance(src, LeRobotSource):
         from mil_tune.data.lerobot import lerobot_episodes
 
-        return {(str(src.root.resolve()), f"episode_{i}") for i in lerobot_episodes(name, src)}
+        return {(str(src.root.resolve()), f"episode_{i}"): f"episode_{i}" for i in lerobot_episodes(name, src)}
     return hdf5_demo_identities(name, src)
 
 
@@ -74,9 +75,9 @@ def check_held_out(splits: Mapping[str, SplitSource]) -> None:
         for other in earlier:
             if later not in ids or other not in ids:
                 continue
-            shared = ids[later] & ids[other]
+            shared = ids[later].keys() & ids[other].keys()
             if shared:
-                example = min(shared)[1]
+                example = ids[later][min(shared)]
                 elsewhere = ("other episodes (or another LeRobot dataset)" if isinstance(as_source(splits[later]),
                              LeRobotSource) else "other demos (another file or filter key)")
                 raise DataError(f"the {later} split shares {len(shared)} of its {len(ids[later])} demos with the "

@@ -168,20 +168,21 @@ def hdf5_demo_names(name: str, source: Hdf5Source, keep_augmented: bool = True) 
     return demos
 
 
-def hdf5_demo_identities(name: str, source: Hdf5Source) -> set[tuple[str, str]]:
-    """Each demo a split takes as (file, resolved; name there): a demo that is a soft or external link is
-    the demo it links to, so a link to a train demo does not pass as a held-out one."""
+def hdf5_demo_identities(name: str, source: Hdf5Source) -> dict[tuple[str, str], str]:
+    """Each demo a split takes, keyed by the HDF5 object it is (its file, resolved, and its address there),
+    with the name the split gives it: a demo that is a link to a train demo (hard, soft or external) is
+    that demo, so it does not pass as a held-out one."""
     demos = hdf5_demo_names(name, source)
-    here = str(source.path.resolve())
-    out = set()
+    out = {}
     with _open(name, source.path) as f:
         for d in demos:
-            link = f["data"].get(d, getlink=True)
-            if isinstance(link, h5py.ExternalLink):
-                file, path = str((source.path.parent / link.filename).resolve()), link.path
-            else:
-                file, path = here, link.path if isinstance(link, h5py.SoftLink) else d
-            out.add((file, path.removeprefix("/").removeprefix("data/")))
+            try:
+                node = f["data"][d]
+                key = (str(Path(node.file.filename).resolve()), str(h5py.h5o.get_info(node.id).addr))
+            except (OSError, KeyError, RuntimeError) as e:
+                raise DataError(f"{name} split: {source.path}: demo {d!r} cannot be opened (a link to nothing?): "
+                                f"{type(e).__name__}: {e}") from None
+            out.setdefault(key, d)
     return out
 
 

@@ -53,9 +53,9 @@ def test_a_next_obs_in_some_demos_only_is_refused(tmp_path):
 
 
 def test_a_val_demo_that_links_to_a_train_demo_is_not_held_out(tmp_path):
-    """The held-out check compares (file, demo name): a val demo that was an HDF5 link to a train demo (an
-    external link to another file, or a soft link in the same file) passed it, and the validation loss scored
-    policies on a demo they were trained on."""
+    """The held-out check compared (file, demo name): a val demo that was an HDF5 link to a train demo (an
+    external link to another file, a soft link or a hard link in the same file) passed it, and the validation
+    loss scored policies on a demo they were trained on."""
     import yaml
 
     from mil_tune.data import Hdf5Source
@@ -65,17 +65,28 @@ def test_a_val_demo_that_links_to_a_train_demo_is_not_held_out(tmp_path):
     train, val = tmp_path / "demos" / "train.hdf5", tmp_path / "demos" / "val.hdf5"
     with h5py.File(val, "a") as f:
         f["data/demo_9"] = h5py.ExternalLink("train.hdf5", "/data/demo_2")
-    with pytest.raises(DataError, match=r"the val split shares 1 of its 4 demos with the train split \(e.g. 'demo_2'"):
+    with pytest.raises(DataError, match=r"the val split shares 1 of its 4 demos with the train split \(e.g. 'demo_9'"):
         load_dataset(data_config_of(path))
-    write_split(train, demos(6, seed=1), filter_keys={"train": ["demo_0", "demo_1"], "valid": ["demo_2", "demo_9"]})
-    with h5py.File(train, "a") as f:
-        f["data/demo_9"] = h5py.SoftLink("/data/demo_0")
-    assert hdf5_demo_identities("val", Hdf5Source(train, "valid")) == {(str(train.resolve()), "demo_2"),
-                                                                       (str(train.resolve()), "demo_0")}
     config = yaml.safe_load(path.read_text())
     path.write_text(yaml.safe_dump({**config, "data": {"train": {"file": "demos/train.hdf5", "filter_key": "train"},
                                                        "val": {"file": "demos/train.hdf5", "filter_key": "valid"}}}))
-    with pytest.raises(DataError, match=r"the val split shares 1 of its 2 demos with the train split \(e.g. 'demo_0'"):
+    for link in ("soft", "hard"):
+        write_split(train, demos(6, seed=1), filter_keys={"train": ["demo_0", "demo_1"], "valid": ["demo_2", "demo_9"]})
+        with h5py.File(train, "a") as f:
+            f["data/demo_9"] = h5py.SoftLink("/data/demo_0") if link == "soft" else f["data/demo_0"]
+        train_ids = hdf5_demo_identities("train", Hdf5Source(train, "train"))
+        val_ids = hdf5_demo_identities("val", Hdf5Source(train, "valid"))
+        assert sorted(val_ids.values()) == ["demo_2", "demo_9"]
+        assert {train_ids[k] for k in val_ids.keys() & train_ids.keys()} == {"demo_0"}, link
+        with pytest.raises(DataError, match=r"val split shares 1 of its 2 demos with the train split \(e.g. 'demo_9'"):
+            load_dataset(data_config_of(path))
+
+
+def test_a_demo_that_links_to_nothing_is_one_line(tmp_path):
+    path = write_config(tmp_path)
+    with h5py.File(tmp_path / "demos" / "val.hdf5", "a") as f:
+        f["data/demo_9"] = h5py.SoftLink("/data/gone")
+    with pytest.raises(DataError, match=r"val split: .*val.hdf5: demo 'demo_9' cannot be opened \(a link to nothing"):
         load_dataset(data_config_of(path))
 
 
