@@ -173,7 +173,7 @@ def hdf5_demo_identities(name: str, source: Hdf5Source) -> dict[tuple[str, str],
     with the name the split gives it: a demo that is a link to a train demo (hard, soft or external) is
     that demo, so it does not pass as a held-out one."""
     demos = hdf5_demo_names(name, source)
-    out = {}
+    out: dict[tuple[str, str], str] = {}
     with _open(name, source.path) as f:
         for d in demos:
             try:

@@ -213,9 +213,7 @@ def print_summary(s: dict[str, Any]) -> None:
               f"  -> {'found' if s['found_oracle'] else 'not found'}")
     if s.get("evidence"):
         print(decisions_line(s))
-    stored = f" ({s['from_store']} from the training store)" if s.get("from_store") else ""
-    print(f"validation loss {fmt_loss(s['val_loss'])}; {s['trials']} trials, {s['trainings']} trainings{stored}, "
-          f"{s['wall_s']:.1f} s")
+    print(loss_line(s))
     t = s["test"]
     repeats = f" x {len(t['per_repeat'])} policies" if t and len(t.get("per_repeat", [])) > 1 else ""
     if t and t.get("from_store"):
@@ -234,6 +232,16 @@ def print_summary(s: dict[str, Any]) -> None:
         print(f"summary: {s['output']}/summary.json\n{line}")
 
 
+def loss_line(s: dict[str, Any]) -> str:
+    """The chosen mask's validation loss and the search's cost. The loss is the mean its last step compared,
+    which may cover fewer seeds than the mask has policies (the test scores them all), so it says how many."""
+    last = s["mask_history"][-1] if s.get("mask_history") else {}
+    over = f" (mean of its last step's {counted(last['seeds'], 'seed')})" if last.get("seeds", 1) > 1 else ""
+    stored = f" ({s['from_store']} from the training store)" if s.get("from_store") else ""
+    return (f"validation loss {fmt_loss(s['val_loss'])}{over}; {s['trials']} trials, {s['trainings']} "
+            f"trainings{stored}, {s['wall_s']:.1f} s")
+
+
 def decisions_line(s: dict[str, Any]) -> str:
     e, d = s["evidence"], s["decision"]
     tested = d["decision"] in TESTED_DECISIONS
@@ -244,5 +252,5 @@ def decisions_line(s: dict[str, Any]) -> str:
     return f"decisions: {e['decided']} of {e['steps']} significant{level} ({e['tie']} not separated){tie}"
 
 
-__all__ = ["Outcome", "build_summary", "decide", "decisions_line", "print_summary", "report", "run_search",
+__all__ = ["Outcome", "build_summary", "decide", "decisions_line", "loss_line", "print_summary", "report", "run_search",
            "unlogged_line"]
