@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +64,7 @@ class Split:
     source: SplitSource | None = None  # where it was read from
     files: tuple[Path, ...] = ()  # the files read: its content digest
     selection: tuple[str, ...] | None = None  # the demos taken, where not every demo of `files`
+    _digest: str | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def num_demos(self) -> int:
@@ -90,14 +91,18 @@ class Split:
         """The split's identity (16 hex digits) in the training store and in MLflow: a whole HDF5 file's is
         its file's digest, as before filter keys existed (stored trainings stay valid); a selection of demos
         (a filter key, LeRobot episodes) or a multi-file source hashes the files' digests with the demos
-        taken, so two filter keys of one file never share trainings."""
+        taken, so two filter keys of one file never share trainings. Hashed once per split: a search asks
+        for it three times (the store key, the run folder, MLflow), and an own dataset may be gigabytes."""
         from mil_tune.store import file_digest
 
-        files = self.files or (self.path,)
-        if len(files) == 1 and self.selection is None:
-            return file_digest(files[0])
-        blob = json.dumps({"files": [file_digest(f) for f in files], "demos": list(self.selection or ())})
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+        if self._digest is None:
+            files = self.files or (self.path,)
+            if len(files) == 1 and self.selection is None:
+                self._digest = file_digest(files[0])
+            else:
+                blob = json.dumps({"files": [file_digest(f) for f in files], "demos": list(self.selection or ())})
+                self._digest = hashlib.sha256(blob.encode()).hexdigest()[:16]
+        return self._digest
 
 
 __all__ = ["Split"]
