@@ -54,6 +54,50 @@ def _sigterm_as_ctrl_c(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
+class ClosedPipeSafe:
+    """A console stream that outlives its reader: once a pipe's reader is gone (`| head`, a `tee` that died),
+    the rest of the output goes to /dev/null and the command carries on. A BrokenPipeError raised in a Tune
+    callback's print failed every trial and left the run marked running."""
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return int(self.stream.write(text))
+        except BrokenPipeError:
+            self._to_devnull()
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self.stream.flush()
+        except BrokenPipeError:
+            self._to_devnull()
+
+    def _to_devnull(self) -> None:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, self.stream.fileno())  # the text still buffered is flushed there
+        finally:
+            os.close(devnull)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.stream, name)
+
+
+@contextlib.contextmanager
+def closed_pipes_survived() -> Iterator[None]:
+    """stdout and stderr as `ClosedPipeSafe` streams for the block (as they are, where they already are)."""
+    saved = sys.stdout, sys.stderr
+    safe = [s if isinstance(s, ClosedPipeSafe) else ClosedPipeSafe(s) for s in saved]
+    sys.stdout, sys.stderr = safe
+    try:
+        yield
+    finally:
+        sys.stdout, sys.stderr = saved
+
+
 @contextlib.contextmanager
 def signals_held() -> Iterator[None]:
     """Ctrl-C and SIGTERM wait for the block to end, then act as they would have. Around a write to a local
@@ -100,6 +144,12 @@ def guarded(body: Callable[[], int], on_interrupt: str | Callable[[], str] = RER
         for stop in STOP_SIGNALS:
             if signal.getsignal(stop) == signal.SIG_DFL:  # not over a command's own (ui's)
                 signal.signal(stop, _sigterm_as_ctrl_c)
+    with closed_pipes_survived():  # its own lines too: the error line on a stderr whose reader is gone
+        return _answered(body, on_interrupt, interrupt_code)
+
+
+def _answered(body: Callable[[], int], on_interrupt: str | Callable[[], str], interrupt_code: int) -> int:
+    """`guarded`'s answers: `body`'s exit code, or the one line and the code of what stopped it."""
     try:
         return body()
     except MilTuneError as e:

@@ -284,3 +284,38 @@ def test_a_scheduler_s_stop_or_a_closed_terminal_is_ctrl_c(stop):
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 128 + getattr(signal, stop)
     assert err.strip() == f"mil_tune: interrupted; {cli.RERUN}"
+
+
+CLOSED_READER = """
+import sys
+from pathlib import Path
+from mil_tune.cli import guarded
+from mil_tune.errors import ConfigError
+
+def body():
+    for i in range(20000):  # 200 kB: more than a pipe holds, so a write meets the closed reader
+        print(f"line {i}", file=getattr(sys, sys.argv[2]), flush=True)
+    Path(sys.argv[1]).write_text("carried on")
+    raise ConfigError("the last line")
+
+sys.exit(guarded(body))
+"""
+
+
+@pytest.mark.parametrize("stream", ["stdout", "stderr"])
+def test_a_console_reader_that_goes_away_does_not_stop_the_command(stream, tmp_path):
+    """`mil-tune run ... | head -2`: the next progress line raised BrokenPipeError inside a Tune callback,
+    every trial failed with it, and the run stayed marked running. The command now carries on unread."""
+    done = tmp_path / "done"
+    proc = subprocess.Popen([sys.executable, "-c", CLOSED_READER, str(done), stream], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    pipe, other = (proc.stdout, proc.stderr) if stream == "stdout" else (proc.stderr, proc.stdout)
+    assert pipe.readline() == b"line 0\n"
+    pipe.close()
+    unread = other.read()
+    assert proc.wait(timeout=60) == 2
+    assert done.read_text() == "carried on"
+    if stream == "stdout":  # the error line still reaches a stderr that is read
+        assert unread == b"mil_tune: error: the last line\n"
+    else:
+        assert unread == b""
