@@ -284,6 +284,10 @@ SPLIT_NAMES = ("train", "val", "test")  # what `data` may name: test is optional
 
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")  # the experiment's name becomes a folder's: runs/<name>-...
 MODALITY_PATTERN = re.compile(r"[A-Za-z0-9_.\-:/]+")  # a mask bit's name: in mask strings and MLflow keys
+# MLflow's keys hold 250 characters, its experiment names 500: a name inside a key (`final_mask.<modality>`,
+# `kinds.<obs key>`) leaves room for the key's prefix, and the experiment's name for its folder's suffix.
+MAX_NAME_CHARS = 200
+MAX_MLFLOW_EXPERIMENT_CHARS = 500
 
 
 def _check_source(exp: Experiment) -> None:
@@ -292,21 +296,38 @@ def _check_source(exp: Experiment) -> None:
     if (exp.task is None) == (exp.data is None):
         raise ValueError("an experiment needs either 'task' (a built-in task) or 'data' (your HDF5 splits)")
     if exp.name is not None and not NAME_PATTERN.fullmatch(exp.name):
-        raise ValueError(f"name {exp.name!r}: a name is letters, digits, '_', '.' and '-', starting with a letter or "
-                         "digit (it names the run's folder)")
+        raise ValueError(f"name {exp.name[:60]!r}: a name is ASCII letters, digits, '_', '.' and '-', starting with "
+                         "a letter or digit (it names the run's folder)")
+    _check_lengths(exp)
     if exp.task is not None and (exp.modalities or exp.kinds):
         raise ValueError("'modalities' and 'kinds' describe your own data; a task defines its own")
     if exp.data is not None and not exp.modalities:
         raise ValueError("'data' needs 'modalities: {name: [obs keys]}'")
     bad = next((m for m in exp.modalities or {} if not MODALITY_PATTERN.fullmatch(m)), None)
     if bad is not None:  # '=' and ',' split a mask string; MLflow's keys take no other characters
-        raise ValueError(f"modalities: {bad!r}: a modality name is letters, digits, '_', '.', '-', ':' and '/'")
+        raise ValueError(f"modalities: {bad[:60]!r}: a modality name is ASCII letters, digits, '_', '.', '-', ':' "
+                         "and '/'")
     unknown = sorted(set(exp.data or {}) - set(SPLIT_NAMES))
     if unknown:
         raise ValueError(f"data: unknown split {', '.join(map(repr, unknown))}; a split is one of "
                          f"{', '.join(SPLIT_NAMES)}")
     if exp.train.min_epochs > exp.train.max_epochs:
         raise ValueError(f"train.min_epochs {exp.train.min_epochs} is above train.max_epochs {exp.train.max_epochs}")
+
+
+def _check_lengths(exp: Experiment) -> None:
+    """Names that MLflow would refuse, each refused here: a key too long for MLflow dropped every param of
+    the batch it was in, and an experiment name too long failed the search after its folder was written."""
+    named = [("name", exp.name), *(("modalities", m) for m in exp.modalities or {}),
+             *(("kinds", k) for k in exp.kinds)]
+    long = next(((where, n) for where, n in named if n is not None and len(n) > MAX_NAME_CHARS), None)
+    if long is not None:
+        raise ValueError(f"{long[0]}: {long[1][:40]!r}... has {len(long[1])} characters; at most {MAX_NAME_CHARS} "
+                         "(MLflow's keys hold 250)")
+    experiment = exp.tracking.experiment
+    if experiment is not None and len(experiment) > MAX_MLFLOW_EXPERIMENT_CHARS:
+        raise ValueError(f"tracking.experiment has {len(experiment)} characters; MLflow takes at most "
+                         f"{MAX_MLFLOW_EXPERIMENT_CHARS}")
 
 
 def _check_compare(c: CompareSpec) -> None:

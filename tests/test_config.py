@@ -437,8 +437,17 @@ def test_a_comparison_reports_one_range_of_seeds(first, seeds, ranges):
 @pytest.mark.parametrize("name", ["a=b", "c,d", "", "two words", "é"])
 def test_a_modality_name_that_a_mask_string_or_mlflow_cannot_carry_is_refused(name):
     own = [("task", None), ("data", {"train": "a.hdf5", "val": "b.hdf5"}), ("modalities", {name: ["x"], "ok": ["y"]})]
-    assert _error(TOY, own) == (f"command line: modalities: {name!r}: a modality name is letters, digits, '_', '.', "
-                                "'-', ':' and '/'")
+    assert _error(TOY, own) == (f"command line: modalities: {name!r}: a modality name is ASCII letters, digits, '_', "
+                                "'.', '-', ':' and '/'")
+
+
+def test_a_modality_name_too_long_for_mlflow_s_keys_is_refused():
+    """A 300-character modality name made `final_mask.<name>` too long a key: MLflow refused the batch, every
+    param of the search was dropped without a word, and `sync` then ended in a traceback."""
+    own = [("task", None), ("data", {"train": "a.hdf5", "val": "b.hdf5"}), ("modalities", {"m" * 300: ["x"]})]
+    assert _error(TOY, own) == (f"command line: modalities: {'m' * 40!r}... has 300 characters; at most 200 "
+                                "(MLflow's keys hold 250)")
+    assert _error(TOY, [*own[:2], ("modalities", {"m" * 200: ["x"]})]).endswith("a.hdf5 is missing")  # read on
 
 
 def test_a_data_path_that_is_a_symlink_loop_is_one_line(tmp_path):

@@ -115,7 +115,10 @@ BAD = [  # (argv or a data case, what the one line says)
     ("wide", "the exhaustive searcher would train every one of the 131,072 masks of 17 modalities"),
     (["--task", "toy", "--searcher", "fixed", "--mask", "proprio=1,proprio=0,goal=1,goal_copy=1,distractor=1"],
      "mask names modality 'proprio' twice"),
-    (["--task", "toy", "--set", "name=../../evil"], "name '../../evil': a name is letters, digits"),
+    (["--task", "toy", "--set", "name=../../evil"], "name '../../evil': a name is ASCII letters, digits"),
+    # MLflow refused them after the run folder was written: a traceback, then a folder only --resume opened
+    (["--task", "toy", "--set", "name=" + "a" * 600], "name: 'aaaa" + "a" * 36 + "'... has 600 characters; at most"),
+    (["--task", "toy", "--experiment", "e" * 600], "tracking.experiment has 600 characters; MLflow takes at most 500"),
     (["--task", "toy", "--searcher", "random", "--num-samples", "17"],
      "search.num_samples 17: 4 modalities have only 16 distinct masks"),
 ]

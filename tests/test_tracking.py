@@ -173,3 +173,29 @@ def test_a_tracking_store_on_a_full_disk_is_tried_once_at_the_end_not_waited_for
     client.log_batch("run-1", metrics=[])
     assert client.flush(timeout_s=5.0) == ["run-1"]
     assert FullStore.calls == 2  # the write itself, and the flush's one try
+
+
+def test_writes_the_server_refuses_are_in_the_summary_and_said(tmp_path):
+    """A write MLflow refuses (not a connection problem) was dropped without a word: a search whose every
+    param was refused ended with exit 0 and a summary that listed nothing as unlogged."""
+    from mlflow.entities import Param
+
+    from mil_tune.pipeline.search import publish, refused_line
+    from mil_tune.tracking import BufferedClient, MlflowTrialRuns
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = BufferedClient(uri)
+    exp = client.create_experiment("x")
+    parent = client.create_run(exp, run_name="parent").info.run_id
+    client.log_batch(parent, params=[Param("seed", "0")])
+    client.log_batch(parent, params=[Param("seed", "1")])  # MLflow: "Changing param values is not allowed"
+    tracking = SearchTracking(client, uri, exp, parent, MlflowTrialRuns(uri, exp, parent, ["a"]).use(client))
+    session = types.SimpleNamespace(run=types.SimpleNamespace(path=tmp_path), tracking=tracking)
+    summary = {"mlflow": {"tracking_uri": uri}}
+    publish(session, summary, has_policy=False)
+    written = json.loads((tmp_path / "summary.json").read_text())["mlflow"]
+    assert written["refused"]["count"] == 1 and "log_batch parent" in written["refused"]["first"][0]
+    assert "unlogged" not in written
+    line = refused_line(summary)
+    assert line is not None and line.startswith(f"mlflow: {uri} refused 1 write, not logged (the first: ")
+    assert refused_line({"mlflow": {"tracking_uri": uri}}) is None

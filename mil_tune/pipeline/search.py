@@ -130,7 +130,7 @@ def publish(session: SearchSession, summary: dict[str, Any], has_policy: bool) -
     """summary.json, written once with every phase's time and logged as the parent run's file. Writes the
     tracking server could not take are waited for a while (`tracking.wait_for_server_s`); what is still not
     logged then is counted in the summary (`mlflow.unlogged`, `mlflow.unlogged_counts`), which is written
-    again, for the console and `mil_tune.sync`."""
+    again, for the console and `mil_tune.sync`; so are the writes the server refused (`mlflow.refused`)."""
     out, t = session.run.path, session.tracking
     write_json(out / "summary.json", summary)
     t.client.log_artifact(t.parent_id, str(out / "summary.json"))
@@ -141,6 +141,9 @@ def publish(session: SearchSession, summary: dict[str, Any], has_policy: bool) -
     if unlogged:
         summary["mlflow"]["unlogged"] = unlogged
         summary["mlflow"]["unlogged_counts"] = {**t.client.pending(), "model": int(model_missing)}
+    if t.client.dropped:
+        summary["mlflow"]["refused"] = {"count": len(t.client.dropped), "first": t.client.dropped[:5]}
+    if unlogged or t.client.dropped:
         write_json(out / "summary.json", summary)
 
 
@@ -158,6 +161,16 @@ def _log_model(session: SearchSession, summary: dict[str, Any], checkpoint: str)
                                                              policy_dir)
     except Exception as e:  # tracking must not fail a search whose answer is on disk
         summary["mlflow"]["model_error"] = f"{type(e).__name__}: {str(e)[:300]}"
+
+
+def refused_line(s: dict[str, Any]) -> str | None:
+    """The writes the tracking server refused (not a connection problem: `sync` would send them again to the
+    same refusal), in one line; None if it refused none."""
+    refused = s["mlflow"].get("refused")
+    if not refused:
+        return None
+    return (f"mlflow: {s['mlflow']['tracking_uri']} refused {counted(refused['count'], 'write')}, not logged (the "
+            f"first: {refused['first'][0]}); summary.json has the whole search")
 
 
 def unlogged_line(s: dict[str, Any]) -> str | None:
@@ -201,6 +214,8 @@ def run_search(exp: Any, opts: RunOptions, nested_in: str | None = None,
     if not opts.quiet:
         print_summary(summary)
     elif (line := unlogged_line(summary)) is not None:
+        print(f"mil_tune: {line}", file=sys.stderr, flush=True)
+    if (line := refused_line(summary)) is not None:
         print(f"mil_tune: {line}", file=sys.stderr, flush=True)
     return summary
 
@@ -252,5 +267,5 @@ def decisions_line(s: dict[str, Any]) -> str:
     return f"decisions: {e['decided']} of {e['steps']} significant{level} ({e['tie']} not separated){tie}"
 
 
-__all__ = ["Outcome", "build_summary", "decide", "decisions_line", "loss_line", "print_summary", "report", "run_search",
-           "unlogged_line"]
+__all__ = ["Outcome", "build_summary", "decide", "decisions_line", "loss_line", "print_summary", "refused_line",
+           "report", "run_search", "unlogged_line"]
