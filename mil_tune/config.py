@@ -389,6 +389,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     try:  # parsed once: the node tree gives the values and how each mask was written
         root = loader.get_single_node()
         _check_expansion(root, path)
+        twice = _repeated_key(root)  # before construction, which writes a merge key's (<<) pairs into the tree
         raw = loader.construct_document(root) if root is not None else None
     except yaml.YAMLError as e:
         raise ConfigError(f"config {path} is not valid YAML: {' '.join(str(e).split())}") from None
@@ -400,7 +401,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
         raw = {}
     if not isinstance(raw, dict):
         raise ConfigError(f"config {path} must be a mapping of sections, not {type(raw).__name__}")
-    if (twice := _repeated_key(root)) is not None:  # YAML keeps the last silently: a section would vanish
+    if twice is not None:  # YAML keeps the last silently: a section would vanish
         raise ConfigError(f"config {path}: key {twice!r} is given twice")
     for key, written in _mask_texts(root).items():
         set_key(raw, key, written)
@@ -429,7 +430,23 @@ def _check_expansion(root: yaml.Node | None, path: Path) -> None:
         return sizes[id(node)]
 
     if root is not None and size(root) > MAX_CONFIG_NODES:
-        raise ConfigError(f"config {path} expands to more than {MAX_CONFIG_NODES} values through YAML aliases")
+        how = " through YAML aliases" if _has_alias(root) else ""
+        raise ConfigError(f"config {path} expands to more than {MAX_CONFIG_NODES} values{how}; an experiment has "
+                          "hundreds")
+
+
+def _has_alias(root: yaml.Node) -> bool:
+    """Whether a node appears twice in the tree (what an alias makes)."""
+    seen: set[int] = set()
+    stack = [root]
+    while stack:
+        node = stack.pop()
+        if id(node) in seen:
+            return True
+        seen.add(id(node))
+        stack += (node.value if isinstance(node, yaml.SequenceNode) else
+                  [n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode) else [])
+    return False
 
 
 def _repeated_key(node: yaml.Node | None, where: str = "") -> str | None:

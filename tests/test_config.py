@@ -382,6 +382,22 @@ def test_a_key_given_twice_is_refused_not_the_last_one_kept(tmp_path):
     assert _error(path) == f"config {path}: key 'search.eps' is given twice"
 
 
+def test_a_key_over_a_yaml_merge_is_an_override_not_a_repeat(tmp_path):
+    """`<<: *defaults` then a key of its own is YAML's "defaults, then override": it was refused as a key
+    given twice, because the merged pairs had been written into the tree before the check read it."""
+    path = _write(tmp_path, "task: {name: toy}\nx-defaults: &d {rule: cyclic, max_passes: 2}\n"
+                            "search:\n  <<: *d\n  max_passes: 3\n", "merge.yaml")
+    raw = read_yaml(path)
+    assert raw["search"] == {"rule": "cyclic", "max_passes": 3}
+    path = _write(tmp_path, "search:\n  <<: {rule: cyclic}\n  eps: 1\n  eps: 2\n", "merge_twice.yaml")
+    assert _error(path) == f"config {path}: key 'search.eps' is given twice"
+
+
+def test_a_huge_list_is_not_blamed_on_aliases(tmp_path):
+    path = _write(tmp_path, "task: {name: toy}\nlots: [" + ", ".join(["1"] * 100_001) + "]\n")
+    assert _error(path) == f"config {path} expands to more than 100000 values; an experiment has hundreds"
+
+
 def test_an_unknown_split_and_a_repeated_method_are_refused():
     assert "data: unknown split 'holdout'; a split is one of train, val, test" in _error(
         TOY, [("task", None), ("data", {"train": "a.hdf5", "holdout": "b.hdf5"}), ("modalities", {"p": ["x"]})])
