@@ -89,6 +89,10 @@ class BufferedClient:
     def healthy(self) -> bool:
         return not self.queue and time.time() >= self.down_until
 
+    def away(self) -> bool:
+        """The server did not answer the last try, less than `retry_every_s` ago."""
+        return time.time() < self.down_until
+
     def _write(self, method: str, args: tuple, kw: dict) -> None:
         if method == "set_terminated" and "end_time" not in kw:
             kw = {**kw, "end_time": int(time.time() * 1000)}

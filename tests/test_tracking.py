@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 import types
 from pathlib import Path
 
@@ -199,3 +200,22 @@ def test_writes_the_server_refuses_are_in_the_summary_and_said(tmp_path):
     line = refused_line(summary)
     assert line is not None and line.startswith(f"mlflow: {uri} refused 1 write, not logged (the first: ")
     assert refused_line({"mlflow": {"tracking_uri": uri}}) is None
+
+
+def test_closing_a_search_says_it_waits_for_a_server_that_is_away(tmp_path, capsys):
+    """A SIGTERM with the server down took 10 s to exit, with nothing said while it waited."""
+    from mil_tune.tracking import BufferedClient, MlflowTrialRuns
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = BufferedClient(uri, retry_every_s=60)
+    exp = client.create_experiment("x")
+    parent = client.create_run(exp, run_name="parent").info.run_id
+    tracking = SearchTracking(client, uri, exp, parent, MlflowTrialRuns(uri, exp, parent, ["a"]).use(client),
+                              status="KILLED", wait_s=0.5)
+    tracking.close()
+    assert capsys.readouterr().err == ""  # the server answers: nothing to say
+    client.down_until = time.time() + 60  # found away on the last try
+    client.log_batch(parent, metrics=[])
+    tracking.close()
+    assert capsys.readouterr().err == (f"mil_tune: MLflow at {uri} does not answer: waiting up to 0.5 s to send what "
+                                       "is queued (mil_tune.sync sends the rest later)\n")

@@ -4,6 +4,7 @@ and the one place that closes them, whatever way the search ends."""
 from __future__ import annotations
 
 import json
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -75,7 +76,11 @@ class SearchTracking:
             self.monitor = None
         self.trial_runs.close_all("KILLED")
         close_parent(self.client, self.parent_id, self.status)
-        self.client.flush(min(self.wait_s, 10.0))
+        wait_s = min(self.wait_s, 10.0)
+        if self.client.queue and self.client.away() and wait_s > 0:  # else a stop looks like a hang
+            print(f"mil_tune: MLflow at {self.uri} does not answer: waiting up to {wait_s:.3g} s to send what is "
+                  "queued (mil_tune.sync sends the rest later)", file=sys.stderr, flush=True)
+        self.client.flush(wait_s)
         if self.status != "FINISHED":
             self._end_orphans()
 
