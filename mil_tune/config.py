@@ -35,7 +35,7 @@ from pydantic import AfterValidator, Field, TypeAdapter, ValidationError, field_
 
 from mil_tune.checks import check_path_fits, file_problem, resolved_path, sqlite_file
 from mil_tune.data import Hdf5Source, Kind, LeRobotSource, SplitSource
-from mil_tune.errors import ConfigError
+from mil_tune.errors import ConfigError, quoted
 from mil_tune.fields import NonNegFloat, NonNegInt, PosFloat, PosInt, Seed, spec, to_plain
 from mil_tune.masks import MaskField
 from mil_tune.methods import SEED_RANGES, CompareSpec, seed_ranges_text
@@ -663,8 +663,9 @@ def explain(err: ValidationError, source: str, overridden: set[str] = frozenset(
         named = any(re.search(rf"(?<![\w.]){re.escape(k)}(?![\w.])", msg) for k in overridden)
         return ConfigError(f"{'command line' if named else source}: {msg}")
     got = e.get("input")
-    shown_input = "" if isinstance(got, (dict, list)) else f" (got {got!r})"
+    shown_input = "" if isinstance(got, (dict, list)) else f" (got {quoted(got)})"
     return ConfigError(f"{source}: {dotted}: {msg}{shown_input}")
+
 
 
 # --- writing -------------------------------------------------------------------------------------------

@@ -55,4 +55,10 @@ def _disk_full_text(text: str) -> str | None:
     return os.strerror(errno.EDQUOT if quota else errno.ENOSPC)
 
 
-__all__ = ["DISK_FULL", "ConfigError", "DataError", "MilTuneError", "disk_full"]
+def quoted(value: object, limit: int = 80) -> str:
+    """A value as an error line quotes it: its repr, cut to `limit` characters (a line, not a megabyte)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit - 20]}...{text[-12:]} ({len(text)} characters)"
+
+
+__all__ = ["DISK_FULL", "ConfigError", "DataError", "MilTuneError", "disk_full", "quoted"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from mil_tune.errors import ConfigError
+from mil_tune.errors import ConfigError, quoted
 
 Mask = tuple[int, ...]
 MaskSpec = str | Mapping[str, Any]  # "proprio=1,goal=0", "10", or {proprio: 1, goal: 0}
@@ -30,13 +30,16 @@ def _pairs(spec: str, names: Sequence[str]) -> dict[str, Any]:
     spec = spec.strip()
     if "=" not in spec and len(spec) == len(names) and set(spec) <= {"0", "1"}:
         return dict(zip(names, spec))  # a bit string in the modalities' order
+    if "=" not in spec and "," not in spec and spec and set(spec) <= {"0", "1"}:
+        raise ConfigError(f"mask {quoted(spec)} has {len(spec)} bits for {len(names)} modalities "
+                          f"({', '.join(names)})")
     pairs: dict[str, Any] = {}
     for part in filter(None, (p.strip() for p in spec.split(","))):
         name, sep, bit = part.partition("=")
         if not sep:
-            raise ConfigError(f"mask entry {part!r} is not NAME=0|1")
+            raise ConfigError(f"mask entry {quoted(part)} is not NAME=0|1")
         if name.strip() in pairs:
-            raise ConfigError(f"mask names modality {name.strip()!r} twice")
+            raise ConfigError(f"mask names modality {quoted(name.strip())} twice")
         pairs[name.strip()] = bit.strip()
     return pairs
 
@@ -49,7 +52,7 @@ def parse_mask(spec: MaskSpec, names: Sequence[str]) -> Mask:
     pairs = _pairs(spec, names) if isinstance(spec, str) else dict(spec)
     unknown = [n for n in pairs if n not in names]
     if unknown:
-        raise ConfigError(f"mask names unknown modality {unknown[0]!r}; modalities are {', '.join(names)}")
+        raise ConfigError(f"mask names unknown modality {quoted(unknown[0])}; modalities are {', '.join(names)}")
     missing = [n for n in names if n not in pairs]
     if missing:
         raise ConfigError(f"mask does not name modality {missing[0]!r}; it needs all of {', '.join(names)}")
@@ -57,7 +60,7 @@ def parse_mask(spec: MaskSpec, names: Sequence[str]) -> Mask:
     for n in names:
         v = pairs[n]
         if isinstance(v, bool) or str(v).strip() not in ("0", "1"):
-            raise ConfigError(f"mask bit for {n!r} is {v!r}, not 0 or 1")
+            raise ConfigError(f"mask bit for {n!r} is {quoted(v)}, not 0 or 1")
         bits.append(int(str(v).strip()))
     return tuple(bits)
 

@@ -86,7 +86,7 @@ def plot_mask_history(history: Sequence[dict[str, Any]], names: Sequence[str], p
             if b in names:
                 ax_mask.add_patch(plt.Rectangle((s - 0.5, names.index(b) - 0.5), 1, 1, fill=False, lw=1.5,
                                                 ec="tab:orange"))
-    ax_mask.set_yticks(range(len(names)), names)
+    ax_mask.set_yticks(range(len(names)), [n if len(n) <= 40 else f"{n[:37]}..." for n in names])  # fits the figure
     ax_mask.set_title(title or "mask kept after each outer step (orange: bit considered)")
     for s, step in enumerate(history):  # the masks tried and not kept
         others = [t["loss"] for t in step.get("tried", []) if t["mask"] != step["kept"] and t["loss"] is not None]
@@ -123,11 +123,11 @@ def plot_trial_losses(trials: Sequence[dict[str, Any]], path: Path) -> Path | No
     items = sorted(by_mask.items(), key=lambda kv: np.mean(kv[1]))
     fig, ax = plt.subplots(figsize=(6, 0.35 * len(items) + 1.2))
     ax.barh(range(len(items)), [np.mean(v) for _, v in items], color="tab:blue",
-            xerr=[np.std(v) if len(v) > 1 else 0 for _, v in items])
+            xerr=[np.std(v, ddof=1) if len(v) > 1 else 0 for _, v in items])  # sample std, as every table
     ax.set_yticks(range(len(items)), [m for m, _ in items])
     ax.invert_yaxis()
     ax.set_xscale("log" if all(np.mean(v) > 0 for _, v in items) else "linear")
-    ax.set_xlabel("validation loss (mean over repeats)")
+    ax.set_xlabel("validation loss (mean over repeats, ± sample std)")
     ax.set_title("masks trained")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

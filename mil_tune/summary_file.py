@@ -113,6 +113,9 @@ def _problem(path: Path, error: Any) -> str:
 def check_summary(summary: dict[str, Any], path: Path, reader: str) -> dict[str, Any]:
     """`summary` (read from `path`) if it has every field that `reader` (a command in READERS) reads, of
     its type, and a mask naming exactly its modalities; else one ConfigError naming the first that does not."""
+    if "trial_table" in summary and "mask" not in summary:  # compare's fixed-mask session: no mask of its own
+        raise ConfigError(f"{path.parent} is a comparison's baselines (trainings of fixed masks, no search); "
+                          f"{reader} reads a search's folder, such as {path.parent.parent / 'MIL'}")
     try:
         READERS[reader].validate_python(summary, strict=True)
     except ValidationError as e:

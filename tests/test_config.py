@@ -382,6 +382,12 @@ def test_a_key_given_twice_is_refused_not_the_last_one_kept(tmp_path):
     assert _error(path) == f"config {path}: key 'search.eps' is given twice"
 
 
+def test_an_error_quotes_a_long_value_cut_to_a_line():
+    """A 3 MB value was echoed whole: a one-line error of 3 MB."""
+    msg = _error(TOY, [("search.rule", "y" * 5000)])
+    assert len(msg) < 250 and msg.endswith("yyy' (5002 characters))"), msg
+
+
 def test_a_key_over_a_yaml_merge_is_an_override_not_a_repeat(tmp_path):
     """`<<: *defaults` then a key of its own is YAML's "defaults, then override": it was refused as a key
     given twice, because the merged pairs had been written into the tree before the check read it."""

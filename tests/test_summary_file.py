@@ -105,6 +105,16 @@ def test_the_file_is_read_from_a_run_directory(tmp_path):
         read_summary_file(Path(tmp_path / "summary.json"), "sync")
 
 
+@pytest.mark.parametrize("reader", ["export", "sync"])
+def test_a_comparisons_baselines_folder_is_named_for_what_it_is_not_called_damaged(reader):
+    """`export cmp/seed100/baselines` said its intact summary.json had no 'mask' (is it damaged?)."""
+    folder = Path(__file__).resolve().parents[1] / "docs" / "runs" / "compare-toy" / "seed100" / "baselines"
+    with pytest.raises(ConfigError) as e:
+        read_summary_file(folder, reader)
+    assert str(e.value) == (f"{folder} is a comparison's baselines (trainings of fixed masks, no search); {reader} "
+                            f"reads a search's folder, such as {folder.parent / 'MIL'}")
+
+
 def _paths(tree: Any, path: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
     """Every field of `tree` (a list by its first item), as a path."""
     out = [path] if path else []

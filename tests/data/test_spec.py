@@ -25,6 +25,9 @@ def test_parse_mask_forms():
     ("proprio=1,goal=2,goal_copy=1", "not 0 or 1"),
     ("proprio", "is not NAME=0|1"),
     ("1012", "is not NAME=0|1"),
+    ("1011", r"mask '1011' has 4 bits for 3 modalities \(proprio, goal, goal_copy\)"),  # was "not NAME=0\|1"
+    ("1" * 5000, r"mask '1111.*1' \(5002 characters\) has 5000 bits for 3"),  # a line, not the 5000 bits
+    ("proprio=1,goal=0,goal_copy=1,proprio=0", "names modality 'proprio' twice"),
     ({"proprio": True, "goal": 0, "goal_copy": 1}, "not 0 or 1"),
 ])
 def test_bad_masks(spec, message):
