@@ -1,4 +1,4 @@
-"""One mil_tune process per output directory.
+"""One mil_tune process per output directory, and one at a time at work that two would do twice.
 
 A second search (or comparison, or study) started on a directory that another process is using would reap
 that process's Ray (both key their Ray's temp dir by the directory) and interleave their records. Each holds
@@ -8,6 +8,12 @@ a refused start writes nothing there.
 
     with exclusive(Path("runs/bookshelf-coord_descent-seed0"), "--output"):
         ...  # no other mil_tune process can hold this directory now
+
+Two searches that share a cache would each synthesize its data and train the same policies; `turn` makes
+the second wait for the first's, which it then reads:
+
+    with turn(cache / ".toy-1a2b3c.lock"):
+        ...  # synthesize unless it is there now
 """
 
 from __future__ import annotations
@@ -90,4 +96,25 @@ def exclusive(path: Path, what: str = "--output") -> Iterator[None]:
         os.close(fd)  # closing the descriptor releases the lock
 
 
-__all__ = ["exclusive", "holder", "in_use", "lock_file"]
+@contextlib.contextmanager
+def turn(lock: Path) -> Iterator[None]:
+    """Hold the lock file `lock`, waiting while another process holds it; the file is made for the hold and
+    removed after it. Around work whose result the waiter then finds done (a task's synthesis, a training
+    that the store keeps); the kernel drops the lock however its holder ends, so no one waits for the dead."""
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        with contextlib.suppress(FileNotFoundError):
+            if os.stat(lock).st_ino == os.fstat(fd).st_ino:
+                break  # else its holder removed the file while this process waited: lock the one there now
+        os.close(fd)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(lock)  # while held: a process waiting on this file then finds it gone and tries anew
+        os.close(fd)
+
+
+__all__ = ["exclusive", "holder", "in_use", "lock_file", "turn"]

@@ -24,6 +24,7 @@ often MIL's), and a test of 50 simulated episodes costs minutes.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -37,10 +38,12 @@ from typing import Any
 
 from mil_tune.checks import is_plain_name
 from mil_tune.fields import is_json, spec, to_plain
+from mil_tune.locks import turn
 
 MANIFEST = "manifest.json"
 STORE_VERSION = 1  # bump when what an entry holds changes: older entries are then not found
 TEST_RESULTS = "tests"  # the store's folder of closed-loop test results, one JSON file per (policy, test)
+CLAIMS = ".claims"  # lock files of the trainings under way (a dot folder: no entry)
 
 
 @spec
@@ -148,6 +151,16 @@ class PolicyStore:
         print(f"mil_tune: {self.discarded[-1]}", file=sys.stderr, flush=True)
         self.fs.delete_dir_contents(self._path(key), missing_dir_ok=True)
         self.fs.delete_dir(self._path(key))
+
+    def claim(self, key: str) -> contextlib.AbstractContextManager[None]:
+        """This process's turn to train `key`. On a local store a process that is training it is waited for,
+        and its entry is then there to read: two searches sharing a cache trained the same policies twice.
+        An object store has no lock to wait on; two writers of one key are harmless there (`put`)."""
+        from pyarrow import fs as pafs
+
+        if not isinstance(self.fs, pafs.LocalFileSystem):
+            return contextlib.nullcontext()
+        return turn(Path(self._path(CLAIMS, f"{key}.lock")))
 
     def put(self, key: str, files: Path, fit: dict[str, Any]) -> None:
         """Store the files of folder `files` and the fit record under `key`. The entry appears whole: its

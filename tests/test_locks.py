@@ -109,3 +109,38 @@ def test_a_lock_or_ray_folder_name_taken_in_tmp_is_one_line(blocked, tmp_path, c
         assert not out.exists()
     finally:
         shutil.rmtree(taken) if taken.is_dir() else taken.unlink()
+
+
+def test_a_turn_waits_for_its_holder_and_leaves_no_file(tmp_path):
+    """`turn` (a task's synthesis, a training the store keeps): a second taker waits while the first holds
+    it, gets it once the first is done (the file the first removed is made anew), and no file stays."""
+    import threading
+
+    from mil_tune.locks import turn
+
+    lock, order = tmp_path / "cache" / ".data.lock", []
+    first_in, first_may_leave = threading.Event(), threading.Event()
+
+    def first() -> None:
+        with turn(lock):
+            order.append("first in")
+            first_in.set()
+            first_may_leave.wait(60)
+            order.append("first out")
+
+    def second() -> None:
+        first_in.wait(60)
+        with turn(lock):
+            order.append("second in")
+
+    threads = [threading.Thread(target=first), threading.Thread(target=second)]
+    for t in threads:
+        t.start()
+    first_in.wait(60)
+    threads[1].join(timeout=0.5)
+    assert threads[1].is_alive() and order == ["first in"]  # waiting: the first holds it
+    first_may_leave.set()
+    for t in threads:
+        t.join(timeout=60)
+    assert order == ["first in", "first out", "second in"]
+    assert not lock.exists()

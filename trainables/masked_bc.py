@@ -172,12 +172,23 @@ def train_one(context: SearchContext, mask: Mask, repeat: int = 0, variant: str 
     if variant not in VARIANTS:
         raise ValueError(f"unknown training variant {variant!r}; choose one of {', '.join(VARIANTS)}")
     seed = context.training_seed(repeat)
-    key = store_key(context.data_key, mask, variant, seed) if context.store_uri is not None else None
     store = context.store()
-    discarded = len(store.discarded) if store is not None else 0
-    if key is not None and (hit := _stored(context, key, seed, device)) is not None:
-        return hit
-    note = store.discarded[-1] if store is not None and len(store.discarded) > discarded else None
+    if store is None:
+        return _trained(context, mask, variant, seed, device, on_epoch, t0)
+    key = store_key(context.data_key, mask, variant, seed)
+    with store.claim(key):  # another search training this key is waited for: its entry is then read
+        discarded = len(store.discarded)
+        if (hit := _stored(context, key, seed, device)) is not None:
+            return hit
+        trained = _trained(context, mask, variant, seed, device, on_epoch, t0)
+        _keep(context, key, trained.fit)
+    trained.store_note = store.discarded[-1] if len(store.discarded) > discarded else None
+    return trained
+
+
+def _trained(context: SearchContext, mask: Mask, variant: str, seed: int, device: torch.device,
+             on_epoch: Callable[[EpochLog], None] | None, t0: float) -> Trained:
+    """`mask` trained with `seed` and scored; `t0`: when the trial's work began."""
     torch.manual_seed(seed)
     policy = build_policy(context, mask, variant)
     train_cfg = train_config_of(context.train, variant)
@@ -195,10 +206,7 @@ def train_one(context: SearchContext, mask: Mask, repeat: int = 0, variant: str 
                  device=device)
     if per_epoch_val is None:  # a costly loss (rollouts in a simulator) is measured once, on the early-stopped policy
         result.val_loss = score(result.policy)
-    if key is not None:
-        _keep(context, key, result)
-    return Trained(result.policy, result, as_loss(result.val_loss), time.perf_counter() - t0, score_s=spent[0],
-                   store_note=note)
+    return Trained(result.policy, result, as_loss(result.val_loss), time.perf_counter() - t0, score_s=spent[0])
 
 
 def _train(config: dict[str, Any], context: SearchContext, base: dict[str, Any]) -> None:

@@ -35,6 +35,7 @@ from pydantic import TypeAdapter, ValidationError
 from mil_tune.checks import is_plain_name
 from mil_tune.data import DataConfig, Demo, write_split
 from mil_tune.errors import ConfigError
+from mil_tune.locks import turn
 from mil_tune.store import file_digest
 from mil_tune.tasks.simulators import Simulator, require
 
@@ -279,8 +280,20 @@ class Task(abc.ABC):
         return Path(cache).resolve() / f"{self.name}-{self.fingerprint(seed)}"
 
     def prepare(self, cache: Path, seed: int, progress: bool = True) -> DataConfig:
-        """The task's data for `seed`, synthesized once into `cache` and reused afterwards."""
+        """The task's data for `seed`, synthesized once into `cache` and reused afterwards. A second process
+        that asks while the first synthesizes waits for it (`locks.turn`), then reads its data."""
         root = self.data_root(cache, seed)
+        if (root / "COMPLETE").exists() and changed_file(root) is None:
+            return self.data_config(root)  # no lock: a cache that is there may be read-only
+        try:
+            with turn(root.with_name(f".{root.name}.lock")):
+                self._synthesize_unless_there(root, seed, progress)
+        except OSError as e:  # a full disk, a read-only cache: nothing of this synthesis is left behind
+            raise ConfigError(f"cannot write the {self.name} data into {root.parent}: "
+                              f"{e.strerror or e}; free space there or pass another --cache") from None
+        return self.data_config(root)
+
+    def _synthesize_unless_there(self, root: Path, seed: int, progress: bool) -> None:
         changed = changed_file(root)
         if changed is not None:  # a copy over a split (val.hdf5 as train.hdf5) was read as the data
             print(f"mil_tune: {root / changed} is not the file synthesized there; synthesizing the {self.name} "
@@ -289,12 +302,7 @@ class Task(abc.ABC):
             if progress:
                 print(f"  synthesizing {self.name} data (seed {seed}) into {root}", flush=True)
             remove_stale_scratch(root)
-            try:
-                self._synthesize_into(root, seed, progress)
-            except OSError as e:  # a full disk, a read-only cache: nothing of this synthesis is left behind
-                raise ConfigError(f"cannot write the {self.name} data into {root.parent}: "
-                                  f"{e.strerror or e}; free space there or pass another --cache") from None
-        return self.data_config(root)
+            self._synthesize_into(root, seed, progress)
 
     def _synthesize_into(self, root: Path, seed: int, progress: bool) -> None:
         """Synthesize in a scratch folder beside `root`, record each split's digest, then move it in place."""

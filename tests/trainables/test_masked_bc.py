@@ -161,3 +161,21 @@ def test_a_rollout_loss_scored_once_equals_the_loss_scored_at_every_improvement(
     assert all(log.val_loss is None for log in logs)
     sa, sb = once.policy.state_dict(), every.policy.state_dict()
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_two_searches_sharing_a_store_train_a_policy_once(context, all_on, tmp_path):
+    """Two runs started together on one cache each trained every policy (24 and 23 trainings, the same
+    numbers): the second to ask for a key now waits for the first's training and reads it from the store."""
+    import threading
+
+    shared = dataclasses.replace(context, store_uri=str(tmp_path / "policies"))
+    results: list = []
+    workers = [threading.Thread(target=lambda: results.append(train_one(shared, all_on, repeat=0)))
+               for _ in range(2)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join(timeout=300)
+    assert sorted(r.from_store for r in results) == [False, True]
+    assert results[0].val_loss == results[1].val_loss
+    assert not list((tmp_path / "policies" / ".claims").iterdir())  # no lock file left behind
