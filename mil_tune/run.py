@@ -101,6 +101,11 @@ def overrides(args: argparse.Namespace) -> list[tuple[str, Any]]:
     return out + key_values(args.task_option, "--task-option", "task.options.") + key_values(args.sets, "--set")
 
 
+# What a resume may change: where Ray runs, and where MLflow records the rest of the search (its first store
+# gone for good; `mil-tune sync` then logs the earlier attempts' trials to the new one).
+RESUME_KEYS = ("resources.address", "tracking.uri")
+
+
 def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptions]:
     """The experiment and run options the command line asks for."""
     from mil_tune.config import builtin_config, check_task_options, load_experiment
@@ -114,13 +119,15 @@ def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptio
     if args.resume:
         if not args.output:
             raise ConfigError("--resume needs --output DIR (the interrupted search's run directory)")
-        if args.config or args.task or any(k != "resources.address" for k, _ in changes):
+        if args.config or args.task or any(k not in RESUME_KEYS for k, _ in changes):
             raise ConfigError("--resume continues the search as its experiment.yaml says; pass only --output "
-                              "(and --address, --cache, --quiet)")
+                              "(and --address, --tracking-uri, --cache, --quiet)")
         exp = resume_experiment(Path(args.output).resolve())
         if args.cache is None:  # the cache it started with (run.json, checked just above by resume_experiment)
             opts.cache = read_json(Path(args.output).resolve() / RUN_STATE, "a mil_tune search").get("cache")
-        return (load_experiment(Path(args.output).resolve() / "experiment.yaml", changes) if changes else exp), opts
+        resumed = load_experiment(Path(args.output).resolve() / "experiment.yaml", changes) if changes else exp
+        opts.retrack = resumed.tracking.uri != exp.tracking.uri
+        return resumed, opts
     path = args.config or builtin_config(args.task or DEFAULT_TASK)
     check_task_options(path, args.task_option)
     return load_experiment(path, changes), opts
@@ -139,10 +146,17 @@ def main(argv: list[str] | None = None) -> int:
         exp, opts = experiment_from_args(args)
         ray_environment(exp.resources.address)  # before ray is imported
         where.append(locate_run(exp, opts).path)
+        if args.resume and not opts.retrack:
+            _check_server_to_resume(exp.tracking.uri)
         preflight(exp, where[0], opts.cache_dir)  # before what imports Ray and MLflow: bad input in seconds
         from mil_tune.pipeline import run_search
 
-        return 0 if run_search(exp, opts) is not None else 130  # interrupted: resumable
+        summary = run_search(exp, opts)
+        if summary is None:
+            return 130  # interrupted: resumable
+        if opts.retrack:
+            _log_earlier_attempts(where[0], summary["mlflow"]["tracking_uri"])
+        return 0
 
     def hint() -> str:
         """Stopped before the search began (synthesis, Ray's start), there is nothing to resume."""
@@ -153,6 +167,31 @@ def main(argv: list[str] | None = None) -> int:
         return f"nothing was trained yet; {RERUN}"
 
     return guarded(body, hint)
+
+
+def _check_server_to_resume(uri: str | None) -> None:
+    """The server a search logs to answers, or the line says how to resume without it (gone for good)."""
+    from mil_tune.checks import check_tracking
+    from mil_tune.pipeline.rundir import RETRACK_HINT
+
+    if uri is not None and uri.startswith(("http://", "https://")):
+        try:
+            check_tracking(uri)
+        except ConfigError as e:
+            raise ConfigError(f"{e}; start it again, or {RETRACK_HINT}") from None
+
+
+def _log_earlier_attempts(run_dir: Path, uri: str) -> None:
+    """A search resumed into another MLflow store logged only its last attempt there: `sync` logs the trials
+    of the earlier ones from the run directory. The search has finished either way."""
+    from mil_tune.errors import MilTuneError
+    from mil_tune.sync import sync_run_dir
+
+    try:
+        print(f"mil_tune: the earlier attempts' trials: {sync_run_dir(run_dir).line(uri, run_dir)}", flush=True)
+    except MilTuneError as e:
+        print(f"mil_tune: the earlier attempts' trials are not in {uri} ({e}); log them with: mil-tune sync "
+              f"{run_dir}", file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":

@@ -259,16 +259,21 @@ def find_parent(client: Any, ids: dict[str, str], run_dir: Path, summary: dict[s
 def rebuild_parent(client: Any, ids: dict[str, str], run_dir: Path, summary: dict[str, Any]) -> str:
     """A parent run for the search on a server that lacks it: in the experiment a search would log to, with
     the experiment's params and file, tagged with the search's own parent id so a second sync finds it."""
-    from mil_tune.checks import sqlite_file
     from mil_tune.config import load_experiment, to_plain
     from mil_tune.pipeline.rundir import EXPERIMENT_FILE
     from mil_tune.pipeline.tracking import flat_params
-    from mil_tune.tracking import RUN_DIR_TAG, experiment_id, open_parent, parent_run_name, source_tags
+    from mil_tune.tracking import (
+        RUN_DIR_TAG,
+        artifacts_beside,
+        experiment_id,
+        open_parent,
+        parent_run_name,
+        source_tags,
+    )
 
     exp = load_experiment(run_dir / EXPERIMENT_FILE)
-    db = sqlite_file(ids["tracking_uri"])
-    artifacts = db.parent / "mlartifacts" if db is not None else None  # beside the store, as a search's are
-    exp_id = experiment_id(client, exp.tracking.experiment or f"mil_tune-{summary['task']}", artifacts)
+    exp_id = experiment_id(client, exp.tracking.experiment or f"mil_tune-{summary['task']}",
+                           artifacts_beside(ids["tracking_uri"]))
     tags = {**source_tags(), RUN_DIR_TAG: str(run_dir), SOURCE_RUN_TAG: ids["parent_run_id"],
             "searcher": str(summary["searcher"]), "task": str(summary["task"]), "output": str(run_dir),
             "mlflow.note.content": f"mil_tune search, rebuilt by mil_tune.sync from {run_dir}"}

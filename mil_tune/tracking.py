@@ -213,6 +213,15 @@ def seed_sqlite_store(uri: str, templates: Path) -> None:
     os.replace(partial, target)
 
 
+def artifacts_beside(uri: str) -> Path | None:
+    """Where a SQLite store's artifacts go: `mlartifacts` beside its file (MLflow's default is ./mlruns in
+    whatever folder the command ran from); None for a server, which has its own."""
+    from mil_tune.checks import sqlite_file
+
+    db = sqlite_file(uri)
+    return db.parent / "mlartifacts" if db is not None else None
+
+
 def experiment_id(client: MlflowClient | BufferedClient, name: str, artifacts: Path | None = None) -> str:
     """The experiment's id, created on first use (artifacts beside the SQLite store, not in the cwd)."""
     exp = client.get_experiment_by_name(name)
@@ -423,7 +432,8 @@ def reopen_parent(client: MlflowClient | BufferedClient, run_id: str) -> None:
     client.set_tag(run_id, "resumed", "true")
 
 
-__all__ = ["EPOCH_METRICS", "RUN_DIR_TAG", "BufferedClient", "MlflowTrialRuns", "as_metric", "close_parent",
+__all__ = ["EPOCH_METRICS", "RUN_DIR_TAG", "BufferedClient", "MlflowTrialRuns", "artifacts_beside", "as_metric",
+           "close_parent",
            "close_stale_children", "dataset_inputs", "default_tracking_uri", "epoch_metrics", "experiment_id",
            "file_digest", "log_flat", "log_search", "open_parent", "outcome_metrics", "parent_run_name",
            "reopen_parent", "seed_sqlite_store", "source_tags", "trial_identity"]

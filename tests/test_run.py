@@ -316,6 +316,34 @@ def test_a_trial_that_failed_trains_again_on_resume(ray_session, cache_dir, tmp_
     assert again == [(rows[1]["mask"], rows[1]["repeat"], True)]
 
 
+def test_a_resume_whose_mlflow_store_is_gone_goes_on_in_another(ray_session, cache_dir, tmp_path, toy_search,
+                                                                  capsys, monkeypatch):
+    """With its store or server gone for good, a search could never be resumed ("pass only --output"): it
+    now resumes into another (`--tracking-uri`), under a new parent run there, and the trials of its earlier
+    attempt are logged there too, from the run directory."""
+    out, new = tmp_path / "copy", tmp_path / "elsewhere.db"
+    shutil.copytree(toy_search["output"], out, ignore=shutil.ignore_patterns("summary.json", "mlflow.db",
+                                                                              "mlartifacts"))
+    lines = (out / "trials.jsonl").read_text().splitlines()
+    (out / "trials.jsonl").write_text("\n".join(lines[:3]) + "\n")
+    state = json.loads((out / "run.json").read_text())
+    (out / "run.json").write_text(json.dumps({**state, "status": "interrupted"}))
+    assert main(["--resume", "--output", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "mlflow.db does not exist; resume into another store or server with --tracking-uri URI" in err, err
+    monkeypatch.chdir((tmp_path / "cwd").mkdir() or tmp_path / "cwd")
+    assert main(["--resume", "--output", str(out), "--quiet", "--tracking-uri", f"sqlite:///{new}"]) == 0
+    assert (tmp_path / "mlartifacts").is_dir() and not list((tmp_path / "cwd").iterdir())  # was ./mlruns
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mask_history"] == toy_search["mask_history"]
+    runs = MlflowClient(f"sqlite:///{new}").search_runs(
+        [summary["mlflow"]["experiment_id"]], f"tags.mlflow.parentRunId = '{summary['mlflow']['parent_run_id']}'")
+    assert sorted(r.data.params["trial_id"] for r in runs) == sorted(t["trial_id"] for t in summary["trial_table"])
+    assert {r.info.status for r in runs} == {"FINISHED"}
+    assert json.loads((out / "run.json").read_text())["mlflow"]["tracking_uri"] == f"sqlite:///{new}"
+    assert yaml.safe_load((out / "experiment.yaml").read_text())["tracking"]["uri"] == f"sqlite:///{new}"
+
+
 @pytest.mark.parametrize("store", ["garbage", "empty", "another"])
 def test_resume_with_its_mlflow_store_damaged_or_replaced_is_one_line_before_ray(store, toy_search, tmp_path,
                                                                                   capsys):

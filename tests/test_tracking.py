@@ -52,6 +52,10 @@ class Closed:
 
     def __init__(self) -> None:
         self.calls: list[str] = []
+        self.queue: list = []  # nothing waits to be sent
+
+    def away(self) -> bool:
+        return False
 
     def close_all(self, status: str) -> None:
         self.calls.append(f"children {status}")
@@ -186,7 +190,7 @@ def test_writes_the_server_refuses_are_in_the_summary_and_said(tmp_path):
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     client = BufferedClient(uri)
-    exp = client.create_experiment("x")
+    exp = client.create_experiment("x", artifact_location=(tmp_path / "artifacts").as_uri())
     parent = client.create_run(exp, run_name="parent").info.run_id
     client.log_batch(parent, params=[Param("seed", "0")])
     client.log_batch(parent, params=[Param("seed", "1")])  # MLflow: "Changing param values is not allowed"
@@ -208,7 +212,7 @@ def test_closing_a_search_says_it_waits_for_a_server_that_is_away(tmp_path, caps
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     client = BufferedClient(uri, retry_every_s=60)
-    exp = client.create_experiment("x")
+    exp = client.create_experiment("x", artifact_location=(tmp_path / "artifacts").as_uri())
     parent = client.create_run(exp, run_name="parent").info.run_id
     tracking = SearchTracking(client, uri, exp, parent, MlflowTrialRuns(uri, exp, parent, ["a"]).use(client),
                               status="KILLED", wait_s=0.5)

@@ -38,6 +38,10 @@ TUNE_DIR = "tune"  # Tune's experiments, one per attempt (tune/attempt-N), where
 RUN_FOLDERS = (TUNE_DIR, "plots", "export", "mlartifacts")
 
 
+# What a resume whose MLflow store or server is gone for good can do instead
+RETRACK_HINT = "resume into another store or server with --tracking-uri URI (the earlier trials are logged there)"
+
+
 @dataclass
 class RunOptions:
     """How to run an experiment (not what it is): where its files go, and whether to continue one."""
@@ -49,6 +53,7 @@ class RunOptions:
     trial_lines: bool = False  # quiet, but each trial's, step's and test's line still shown, indented (a campaign's)
     in_campaign: bool = False  # one search of a campaign: its command, not `run --resume`, continues it
     extend: bool = False  # resume a finished run too: a comparison's baselines, given the trainings of added methods
+    retrack: bool = False  # resume logging to another MLflow store or server (`--resume --tracking-uri`)
 
     @property
     def cache_dir(self) -> Path:
@@ -61,6 +66,7 @@ class RunDir:
     resume: bool
     state: dict[str, Any] = field(default_factory=dict)
     extend: bool = False  # a finished run given more trainings, under the experiment as it now is
+    retrack: bool = False  # resumed into another MLflow store: a new parent run there, the experiment rewritten
 
     @property
     def attempt(self) -> int:
@@ -83,7 +89,7 @@ class RunDir:
             raise ConfigError(f"cannot create the output directory {self.path}: {e.strerror}") from None
         if self.resume:
             self.state = {**self.state, "attempt": self.attempt + 1}
-            if self.extend:  # its trainings so far are the same under it (a study's added repeats)
+            if self.extend or self.retrack:  # its trainings so far are the same under it
                 dump_experiment(experiment, self.path / EXPERIMENT_FILE)
                 self.state["experiment_sha256"] = file_digest(self.path / EXPERIMENT_FILE)
         else:
@@ -219,7 +225,7 @@ def locate_run(exp: Experiment, opts: RunOptions) -> RunDir:
     """Where this run goes (nothing is written): a fresh directory, or the interrupted search to continue."""
     if opts.resume:
         path = resolved_path(opts.output, "--output") if opts.output else default_output(exp)
-        return RunDir(path, True, read_state(path, finished_ok=opts.extend), extend=opts.extend)
+        return RunDir(path, True, read_state(path, finished_ok=opts.extend), extend=opts.extend, retrack=opts.retrack)
     if opts.output:
         path = resolved_path(opts.output, "--output")
         _check_free(path)
@@ -291,6 +297,6 @@ def resume_experiment(path: Path) -> Experiment:
     return load_experiment(file, [("search.decision", "mean")] if legacy else [])
 
 
-__all__ = ["CAMPAIGN_STATE", "EXPERIMENT_FILE", "RUN_FILES", "RUN_FOLDERS", "RUN_STATE", "SEARCH_STATE", "TRIALS_FILE",
-           "RunDir", "RunOptions", "check_layout", "default_output", "locate_run", "lost_trials", "read_state",
-           "read_trials", "resume_experiment"]
+__all__ = ["CAMPAIGN_STATE", "EXPERIMENT_FILE", "RETRACK_HINT", "RUN_FILES", "RUN_FOLDERS", "RUN_STATE",
+           "SEARCH_STATE", "TRIALS_FILE", "RunDir", "RunOptions", "check_layout", "default_output", "locate_run",
+           "lost_trials", "read_state", "read_trials", "resume_experiment"]

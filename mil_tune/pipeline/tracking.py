@@ -13,11 +13,12 @@ from typing import Any
 from mil_tune.config import Experiment, to_plain
 from mil_tune.errors import ConfigError
 from mil_tune.pipeline.prepare import Prepared
-from mil_tune.pipeline.rundir import EXPERIMENT_FILE, RunDir
+from mil_tune.pipeline.rundir import EXPERIMENT_FILE, RETRACK_HINT, RunDir
 from mil_tune.tracking import (
     RUN_DIR_TAG,
     BufferedClient,
     MlflowTrialRuns,
+    artifacts_beside,
     close_parent,
     close_stale_children,
     dataset_inputs,
@@ -125,14 +126,17 @@ def check_resumable_store(exp: Experiment, run: RunDir) -> None:
     parent = (run.state.get("mlflow") or {}).get("parent_run_id")
     uri = exp.tracking.uri or default_tracking_uri(run.path)
     db = sqlite_file(uri)
-    if not parent or db is None:
+    if not parent or db is None or run.retrack:  # retrack: a store of its own, checked as any new one is
         return
-    check_sqlite_store(uri, f"--resume {run.path}")  # an emptied file is no database either
+    try:
+        check_sqlite_store(uri, f"--resume {run.path}")  # an emptied file is no database either
+    except ConfigError as e:
+        raise ConfigError(f"{e}; {RETRACK_HINT}") from None
     try:
         MlflowClient(uri).get_run(parent)
     except MlflowException:
         raise ConfigError(f"--resume {run.path}: its MLflow store {db} no longer holds the search's run {parent} "
-                          "(replaced?); put the store back to resume") from None
+                          f"(replaced?); put the store back to resume, or {RETRACK_HINT}") from None
 
 
 def open_tracking(prepared: Prepared, run: RunDir, cache: Path, nested_in: str | None = None) -> SearchTracking:
@@ -143,16 +147,16 @@ def open_tracking(prepared: Prepared, run: RunDir, cache: Path, nested_in: str |
     client = BufferedClient(uri, templates=cache)
     tags = {**source_tags(), RUN_DIR_TAG: str(run.path)}
     saved = run.state.get("mlflow")
-    if run.resume and saved:
+    if run.resume and saved and not run.retrack:
         exp_id, parent = saved["experiment_id"], saved["parent_run_id"]
         reopen_parent(client, parent)
         close_stale_children(client, exp_id, parent)
     else:
         name = exp.tracking.experiment or f"mil_tune-{exp.source}"
-        exp_id = experiment_id(client, name, None if exp.tracking.uri else run.path / "mlartifacts")
+        exp_id = experiment_id(client, name, artifacts_beside(uri))
         parent = _new_parent(client, prepared, exp_id, nested_in, run, tags)
     inputs = dataset_inputs(prepared.dataset.splits, exp.source)
-    if not (run.resume and saved):
+    if not (run.resume and saved and not run.retrack):
         client.log_inputs(parent, datasets=list(inputs.values()))
     trial_runs = MlflowTrialRuns(uri, exp_id, parent, prepared.names, [inputs[s] for s in ("train", "val")], tags)
     return SearchTracking(client, uri, exp_id, parent, trial_runs.use(client), inputs=inputs,
