@@ -125,7 +125,7 @@ def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptio
         exp = resume_experiment(Path(args.output).resolve())
         if args.cache is None:  # the cache it started with (run.json, checked just above by resume_experiment)
             opts.cache = read_json(Path(args.output).resolve() / RUN_STATE, "a mil_tune search").get("cache")
-        resumed = load_experiment(Path(args.output).resolve() / "experiment.yaml", changes) if changes else exp
+        resumed = resume_experiment(Path(args.output).resolve(), changes) if changes else exp
         opts.retrack = resumed.tracking.uri != exp.tracking.uri
         return resumed, opts
     path = args.config or builtin_config(args.task or DEFAULT_TASK)

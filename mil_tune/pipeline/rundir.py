@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -287,14 +288,15 @@ def file_digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def resume_experiment(path: Path) -> Experiment:
-    """The experiment an interrupted search in `path` was started with. A run written before `search.decision`
-    existed decided each step on one seed per mask, and resumes that way, not under today's default."""
+def resume_experiment(path: Path, changes: Sequence[tuple[str, Any]] = ()) -> Experiment:
+    """The experiment an interrupted search in `path` was started with, with `changes` (a resume's flags). A
+    run written before `search.decision` existed decided each step on one seed per mask, and resumes that
+    way, not under today's default."""
     read_state(path)
     file = path / EXPERIMENT_FILE
     search = read_yaml(file).get("search")
     legacy = isinstance(search, dict) and "decision" not in search
-    return load_experiment(file, [("search.decision", "mean")] if legacy else [])
+    return load_experiment(file, [*([("search.decision", "mean")] if legacy else []), *changes])
 
 
 __all__ = ["CAMPAIGN_STATE", "EXPERIMENT_FILE", "RETRACK_HINT", "RUN_FILES", "RUN_FOLDERS", "RUN_STATE",

@@ -37,6 +37,11 @@ def test_a_run_written_before_decisions_resumes_on_one_seed_per_mask(tmp_path):
     (run / EXPERIMENT_FILE).write_text(yaml.safe_dump(saved, sort_keys=False))
     assert experiment("toy").search.decision == "sequential"  # the default it must not pick up
     assert resume_experiment(run).search.decision == "mean"
+    from mil_tune.run import experiment_from_args, parser  # a resume's flags (--tracking-uri) used to drop it
+
+    resumed, opts = experiment_from_args(parser().parse_args(
+        ["--resume", "--output", str(run), "--tracking-uri", f"sqlite:///{tmp_path / 'new.db'}"]))
+    assert resumed.search.decision == "mean" and opts.retrack
 
 
 def test_resume_goes_on_with_the_cache_the_search_started_with(tmp_path, monkeypatch):
