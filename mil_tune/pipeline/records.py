@@ -117,7 +117,9 @@ class TrialRecords(Callback):
             self.next_index += 1
 
     def _finish(self, trial: Any, error: str | None = None) -> None:
-        index, started = self.index.pop(trial.trial_id, (self.next_index, time.time()))
+        if trial.trial_id not in self.index:  # never seen to start (a head lost mid-trial): a number of its own
+            self.on_trial_start(0, [], trial)
+        index, started = self.index.pop(trial.trial_id)
         row = _record(trial, index, self.attempt, self.names, started, self.storage, self.clock_origin)
         if error is not None:
             row.update(error=error, trained=False, val_loss=None, checkpoint=None)

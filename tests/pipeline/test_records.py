@@ -3,6 +3,7 @@ written whole or not at all."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -62,11 +63,23 @@ def test_a_record_cut_short_is_cut_off_whole(tmp_path):
     assert path.read_text() == '{"index": 1}\n'
 
 
-def _failed_trial(error: str):
+def _failed_trial(error: str, trial_id: str = "t1"):
     from types import SimpleNamespace
 
-    return SimpleNamespace(trial_id="t1", last_result={}, config={"mask": {"a": 1, "b": 0}}, checkpoint=None,
+    return SimpleNamespace(trial_id=trial_id, last_result={}, config={"mask": {"a": 1, "b": 0}}, checkpoint=None,
                            num_failures=1, get_error=lambda: error)
+
+
+def test_trials_that_fail_unseen_get_a_number_each(tmp_path):
+    """A Ray head lost mid-search failed two in-flight trials that the records had not seen start: both were
+    written as trial 7, and every --resume then refused the folder ("recorded a second time")."""
+    from mil_tune.pipeline.records import TrialRecords
+
+    records = TrialRecords(tmp_path / "trials.jsonl", ["a", "b"], attempt=1, first_index=7)
+    for trial_id in ("7041b332", "1dfac59c"):
+        records.on_trial_error(0, [], _failed_trial("ray.exceptions.ActorUnavailableError: lost\n", trial_id))
+    rows = [json.loads(line) for line in (tmp_path / "trials.jsonl").read_text().splitlines()]
+    assert [(r["index"], r["trial_id"]) for r in rows] == [(7, "7041b332"), (8, "1dfac59c")]
 
 
 def test_a_trial_failed_by_a_full_disk_is_recorded_and_stops_the_search(tmp_path):
