@@ -288,7 +288,8 @@ VARIANT_SECTIONS = ("task", "data", "modalities", "kinds", "oracle_mask", "polic
 
 def _check_variant(changes: list[tuple[str, Any]]) -> None:
     if not changes:
-        raise ConfigError("redundant: pass the variant with --with KEY=VALUE (e.g. task.options.redundant=sincos)")
+        raise ConfigError("redundant: pass the variant with --with KEY=VALUE, a change of the task's options or data "
+                          "(Reacher's: --config configs/reacher_setting1.yaml --with task.options.redundant=sincos)")
     for key, _ in changes:
         if key.split(".")[0] not in VARIANT_SECTIONS:
             raise ConfigError(f"--with {key}: a variant changes {', '.join(VARIANT_SECTIONS)}; set the study's "

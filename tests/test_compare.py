@@ -222,7 +222,8 @@ def test_compare_own_data_refuses_online_methods(capsys, tmp_path):
 @pytest.mark.parametrize(("module", "argv", "problem"), [
     ("compare", ["--task", "toy", "--methods", "MIL-aug"],
      "MIL-aug: validation.loss 'dynamics_aug' compares each rollout with a successful and a failed val trajectory "
-     "from its start, and task 'toy' makes failed val trajectories only with task.val_augment > 0 (it is 0)"),
+     "from its start, and task 'toy' makes failed val trajectories only with task.options.val_augment > 0 (it is 0; "
+     "--set task.options.val_augment=N)"),
     ("run", ["--task", "trap", "--validation", "dynamics_aug"],
      "validation.loss 'dynamics_aug' compares each rollout with a successful and a failed val trajectory from its "
      "start, and task 'trap' makes no failed val trajectories"),

@@ -191,7 +191,8 @@ class Task(abc.ABC):
         if option is None:
             return f"task {self.name!r} makes no failed val trajectories"
         if getattr(self.options, option) == 0:
-            return f"task {self.name!r} makes failed val trajectories only with task.{option} > 0 (it is 0)"
+            return (f"task {self.name!r} makes failed val trajectories only with task.options.{option} > 0 (it is "
+                    f"0; --set task.options.{option}=N)")
         return None
 
     @abc.abstractmethod
