@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -236,6 +237,18 @@ def fidelity(exp: Experiment, output: str | None, cache: str | None, repeats: in
 
 
 # --- ordering -----------------------------------------------------------------------------------------
+def distinct_orders(names: Sequence[str], seed: int, count: int) -> list[tuple[str, ...]]:
+    """`count` different visiting orders of `names` for `seed`, drawn in turn; a draw already taken is drawn
+    again (the same order twice repeated a search and counted it twice in the spread)."""
+    rng = np.random.default_rng([seed, 1234])
+    out: list[tuple[str, ...]] = []
+    while len(out) < count:
+        order = tuple(names[j] for j in rng.permutation(len(names)))
+        if order not in out:
+            out.append(order)
+    return out
+
+
 def ordering(exp: Experiment, output: str | None, cache: str | None, seeds: int, orders: int,
              quiet: bool) -> dict[str, Any]:
     from mil_tune.pipeline import run_search
@@ -243,12 +256,13 @@ def ordering(exp: Experiment, output: str | None, cache: str | None, seeds: int,
     plan = plan_campaign(exp, cache)
     search_variant(plan.experiment, "ordering", searcher=COORD_DESCENT, rule="cyclic",
                    order=tuple(plan.names))  # a search that does not fit is said before anything is written
+    if orders > math.factorial(len(plan.names)):
+        raise ConfigError(f"--orders {orders}: {len(plan.names)} modalities have only "
+                          f"{math.factorial(len(plan.names))} bit orders")
     rows = []
     with open_campaign("ordering", plan, output, quiet, {"seeds": seeds, "orders": orders}) as c:
         for seed in range(seeds):
-            rng = np.random.default_rng([seed, 1234])
-            for k in range(orders):
-                order = tuple(c.names[j] for j in rng.permutation(len(c.names)))
+            for k, order in enumerate(distinct_orders(c.names, seed, orders)):
                 e = c.search_experiment(seed, searcher=COORD_DESCENT, rule="cyclic", order=order)
                 d = c.out / f"seed{seed}" / f"order{k}"
                 c.say(f"seed {seed}, order {k + 1}/{orders}: {' '.join(order)}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import pytest
@@ -143,3 +144,24 @@ def test_a_variants_data_paths_are_relative_to_the_experiment_file(tmp_path):
     assert _data_paths_resolved(changes, tmp_path) == [
         ("data.train", str(tmp_path / "demos" / "b.hdf5")), ("data.val.file", str(tmp_path / "v.hdf5")),
         ("data.val.filter_key", "good"), ("data.test", "/abs/t.hdf5"), ("train.lr", 0.1)]
+
+
+def test_ordering_draws_different_orders_and_no_more_than_there_are(tmp_path, capsys):
+    """Seed 3 drew toy's order (3, 2, 0, 1) twice among its 4, so one search ran twice and counted twice in
+    the spread; and --orders 100000 started 100,000 searches per seed for 24 orders."""
+    import numpy as np
+
+    from mil_tune.studies import distinct_orders
+
+    names = ["a", "b", "c", "d"]
+    rng = np.random.default_rng([3, 1234])
+    draws = [tuple(names[j] for j in rng.permutation(4)) for _ in range(4)]
+    assert len(set(draws)) < 4  # the independent draws repeat one
+    orders = distinct_orders(names, 3, 4)
+    assert len(set(orders)) == 4 and orders[:2] == draws[:2]  # the same draws up to the repeat
+    assert sorted(distinct_orders(names, 0, 24)) == sorted(itertools.permutations(names))
+    out = tmp_path / "o"
+    argv = ["ordering", "--task", "toy", "--orders", "25", "--output", str(out), "--cache", str(tmp_path / "c")]
+    assert main(argv) == 2
+    assert capsys.readouterr().err.strip() == "mil_tune: error: --orders 25: 4 modalities have only 24 bit orders"
+    assert not out.exists()
