@@ -229,7 +229,8 @@ def fidelity(exp: Experiment, output: str | None, cache: str | None, repeats: in
                            resume=lambda: _train_every_mask(c, repeats, masks, resume=True),
                            extend=lambda: _train_every_mask(c, repeats, masks, extend=True),
                            trainings=[(mask_str(m), r, v) for m, r, v in _every_mask(c, repeats)])
-        result = fidelity_table(s["trial_table"], c.metric.higher_is_better, s.get("losses"),
+        asked = [t for t in s["trial_table"] if t["repeat"] < repeats]  # a folder trained with more keeps them
+        result = fidelity_table(asked, c.metric.higher_is_better, s.get("losses"),
                                 reference=c.experiment.validation.loss)
         c.publish("fidelity", result, render_fidelity(result, c),
                   {f"{k}.spearman": v["spearman"] for k, v in result["losses"].items()}, [_plot_fidelity(result, c)])

@@ -59,6 +59,10 @@ def test_fidelity_on_toy(ray_session, cache_dir, tmp_path, capsys):
     trials = json.loads((masks / "summary.json").read_text())["trial_table"]
     assert sorted((t["mask"], t["repeat"]) for t in trials) == sorted((m, seed) for m in r["masks"] for seed in (0, 1))
     assert "repeats: 2" in (masks / "experiment.yaml").read_text()
+    # Fewer repeats again read the first seed of every mask only: the table mixed 2-seed and 1-seed means.
+    two = json.loads((out / "fidelity.json").read_text())["per_mask"]
+    assert main(args) == 0
+    assert json.loads((out / "fidelity.json").read_text())["per_mask"] == r["per_mask"] != two
 
 
 def test_ordering_and_redundant_on_toy(ray_session, cache_dir, tmp_path):
