@@ -197,6 +197,8 @@ def method_rows(tally: Tally, metric: Metric) -> dict[str, dict[str, Any]]:
         if metric.key == "success_rate":
             row["per_seed_ci"] = [None if v is None or not n else list(wilson_interval(round(v * n), n))
                                   for v, n in zip(r["per_seed"], r["episodes"])]
+            if row["ci"] is not None:  # few seeds: the t-interval runs past what a rate can be
+                row["ci"] = [max(0.0, row["ci"][0]), min(1.0, row["ci"][1])]
         pairs = [(a, b) for a, b in zip(mil, r["per_seed"]) if a is not None and b is not None]
         if m != MIL and len(pairs) >= 2:
             d = paired_difference([a for a, _ in pairs], [b for _, b in pairs], 0.95)
@@ -268,8 +270,9 @@ def render_markdown(r: dict[str, Any]) -> str:
              f"{metric.label} of each method ({'higher' if metric.higher_is_better else 'lower'} is better); "
              f"masks are bits in the order `{' '.join(r['modalities'])}`"
              + (f" (oracle `{r['oracle_mask']}`)." if r["oracle_mask"] else ".") + " ± is the sample std over "
-             "seeds, CI the 95 % t-interval of the mean. MIL minus each method: paired t-test over the seeds "
-             "both ran, p Holm-corrected across the methods.", "",
+             "seeds, CI the 95 % t-interval of the mean" + (" (cut to 0–100 %)" if metric.key == "success_rate"
+                                                               else "") + ". MIL minus each method: paired "
+             "t-test over the seeds both ran, p Holm-corrected across the methods.", "",
              f"| method | mean ± std | 95 % CI | per seed{episode_ci} | masks | MIL − method | p (paired t) | "
              "p (Holm) | significant at 0.05 |", "|---|---|---|---|---|---|---|---|---|"]
     lines += [_method_line(m, row, metric) for m, row in r["methods"].items() if row["mean"] is not None]

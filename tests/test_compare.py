@@ -325,6 +325,18 @@ def test_method_rows_pair_by_seed_and_correct_for_the_methods():
     assert "vs_MIL" not in rows["MIL"] and rows["OracleMask"]["per_seed_ci"][3] is None
 
 
+def test_a_success_rates_interval_stays_within_0_and_100_percent():
+    """Two seeds at 0 % and 100 % gave MIL "51.7 ± 68.4 | [-562.5, 665.8]": a rate's t-interval is cut."""
+    from mil_tune.compare import Tally, method_rows
+    from mil_tune.tasks import Metric
+
+    t = Tally.empty(["MIL"], [])
+    t.methods["MIL"].update(per_seed=[0.0, 1.0], episodes=[10, 10])
+    assert method_rows(t, Metric())["MIL"]["ci"] == [0.0, 1.0]
+    reward = Metric(key="reward", label="test reward", higher_is_better=True)
+    assert method_rows(t, reward)["MIL"]["ci"][0] < -1  # an unbounded metric keeps its interval
+
+
 def test_an_interrupted_baselines_run_goes_on_as_baselines(ray_session, cache_dir, tmp_path):
     """A seed's baselines stopped part-way resume with the trainings they lack, not as a mask search. The
     seeds are a fresh range (a setting chosen on seeds 0..N-1 is checked on others): --first-seed 2."""
