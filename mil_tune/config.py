@@ -296,7 +296,7 @@ def _check_source(exp: Experiment) -> None:
     if (exp.task is None) == (exp.data is None):
         raise ValueError("an experiment needs either 'task' (a built-in task) or 'data' (your HDF5 splits)")
     if exp.name is not None and not NAME_PATTERN.fullmatch(exp.name):
-        raise ValueError(f"name {exp.name[:60]!r}: a name is ASCII letters, digits, '_', '.' and '-', starting with "
+        raise ValueError(f"name {quoted(exp.name)}: a name is ASCII letters, digits, '_', '.' and '-', starting with "
                          "a letter or digit (it names the run's folder)")
     _check_lengths(exp)
     if exp.task is not None and (exp.modalities or exp.kinds):
@@ -305,7 +305,7 @@ def _check_source(exp: Experiment) -> None:
         raise ValueError("'data' needs 'modalities: {name: [obs keys]}'")
     bad = next((m for m in exp.modalities or {} if not MODALITY_PATTERN.fullmatch(m)), None)
     if bad is not None:  # '=' and ',' split a mask string; MLflow's keys take no other characters
-        raise ValueError(f"modalities: {bad[:60]!r}: a modality name is ASCII letters, digits, '_', '.', '-', ':' "
+        raise ValueError(f"modalities: {quoted(bad)}: a modality name is ASCII letters, digits, '_', '.', '-', ':' "
                          "and '/'")
     unknown = sorted(set(exp.data or {}) - set(SPLIT_NAMES))
     if unknown:
@@ -665,7 +665,6 @@ def explain(err: ValidationError, source: str, overridden: set[str] = frozenset(
     got = e.get("input")
     shown_input = "" if isinstance(got, (dict, list)) else f" (got {quoted(got)})"
     return ConfigError(f"{source}: {dotted}: {msg}{shown_input}")
-
 
 
 # --- writing -------------------------------------------------------------------------------------------

@@ -28,11 +28,11 @@ def mask_dict(mask: Sequence[int], names: Sequence[str]) -> dict[str, int]:
 
 def _pairs(spec: str, names: Sequence[str]) -> dict[str, Any]:
     spec = spec.strip()
-    if "=" not in spec and len(spec) == len(names) and set(spec) <= {"0", "1"}:
-        return dict(zip(names, spec))  # a bit string in the modalities' order
-    if "=" not in spec and "," not in spec and spec and set(spec) <= {"0", "1"}:
-        raise ConfigError(f"mask {quoted(spec)} has {len(spec)} bits for {len(names)} modalities "
-                          f"({', '.join(names)})")
+    if spec and set(spec) <= {"0", "1"}:  # a bit string in the modalities' order
+        if len(spec) != len(names):
+            raise ConfigError(f"mask {quoted(spec)} has {len(spec)} bits for {len(names)} modalities "
+                              f"({', '.join(names)})")
+        return dict(zip(names, spec))
     pairs: dict[str, Any] = {}
     for part in filter(None, (p.strip() for p in spec.split(","))):
         name, sep, bit = part.partition("=")

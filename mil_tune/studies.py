@@ -257,9 +257,9 @@ def ordering(exp: Experiment, output: str | None, cache: str | None, seeds: int,
     plan = plan_campaign(exp, cache)
     search_variant(plan.experiment, "ordering", searcher=COORD_DESCENT, rule="cyclic",
                    order=tuple(plan.names))  # a search that does not fit is said before anything is written
-    if orders > math.factorial(len(plan.names)):
-        raise ConfigError(f"--orders {orders}: {len(plan.names)} modalities have only "
-                          f"{math.factorial(len(plan.names))} bit orders")
+    distinct = math.factorial(len(plan.names))
+    if orders > distinct:
+        raise ConfigError(f"--orders {orders}: {len(plan.names)} modalities have only {distinct} bit orders")
     rows = []
     with open_campaign("ordering", plan, output, quiet, {"seeds": seeds, "orders": orders}) as c:
         for seed in range(seeds):

@@ -112,13 +112,16 @@ class TrialRecords(Callback):
         self.start = time.time()
 
     def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        if trial.trial_id not in self.index:  # a retried trial keeps its number
+        self._number(trial)
+
+    def _number(self, trial: Any) -> None:
+        """The trial's number, the next one, unless it has one: a retried trial keeps its number."""
+        if trial.trial_id not in self.index:
             self.index[trial.trial_id] = (self.next_index, time.time())
             self.next_index += 1
 
     def _finish(self, trial: Any, error: str | None = None) -> None:
-        if trial.trial_id not in self.index:  # never seen to start (a head lost mid-trial): a number of its own
-            self.on_trial_start(0, [], trial)
+        self._number(trial)  # one never seen to start (a head lost mid-trial) gets a number of its own
         index, started = self.index.pop(trial.trial_id)
         row = _record(trial, index, self.attempt, self.names, started, self.storage, self.clock_origin)
         if error is not None:

@@ -146,8 +146,9 @@ def open_tracking(prepared: Prepared, run: RunDir, cache: Path, nested_in: str |
     uri = exp.tracking.uri or default_tracking_uri(run.path)
     client = BufferedClient(uri, templates=cache)
     tags = {**source_tags(), RUN_DIR_TAG: str(run.path)}
-    saved = run.state.get("mlflow")
-    if run.resume and saved and not run.retrack:
+    # the parent run to reopen: none for a new search, nor for one resumed into another store (retrack)
+    saved = run.state.get("mlflow") if run.resume and not run.retrack else None
+    if saved:
         exp_id, parent = saved["experiment_id"], saved["parent_run_id"]
         reopen_parent(client, parent)
         close_stale_children(client, exp_id, parent)
@@ -156,7 +157,7 @@ def open_tracking(prepared: Prepared, run: RunDir, cache: Path, nested_in: str |
         exp_id = experiment_id(client, name, artifacts_beside(uri))
         parent = _new_parent(client, prepared, exp_id, nested_in, run, tags)
     inputs = dataset_inputs(prepared.dataset.splits, exp.source)
-    if not (run.resume and saved and not run.retrack):
+    if not saved:
         client.log_inputs(parent, datasets=list(inputs.values()))
     trial_runs = MlflowTrialRuns(uri, exp_id, parent, prepared.names, [inputs[s] for s in ("train", "val")], tags)
     return SearchTracking(client, uri, exp_id, parent, trial_runs.use(client), inputs=inputs,
