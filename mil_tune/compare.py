@@ -202,7 +202,7 @@ def method_rows(tally: Tally, metric: Metric) -> dict[str, dict[str, Any]]:
         pairs = [(a, b) for a, b in zip(mil, r["per_seed"]) if a is not None and b is not None]
         if m != MIL and len(pairs) >= 2:
             d = paired_difference([a for a, _ in pairs], [b for _, b in pairs], 0.95)
-            row["vs_MIL"] = {"seeds": d.n, "diff": d.mean, "ci": [d.low, d.high], "p": d.p}
+            row["vs_MIL"] = {k: v for k, v in d.to_dict().items() if k != "scale"}  # JSON: no Infinity
         rows[m] = row
     tested = [m for m, row in rows.items() if "vs_MIL" in row]
     for m, adjusted in zip(tested, holm([rows[m]["vs_MIL"]["p"] for m in tested])):
@@ -248,7 +248,8 @@ def _method_line(m: str, row: dict[str, Any], metric: Metric) -> str:
     seeds = ", ".join(_seed_cell(metric, v, c) for v, c in zip(row["per_seed"], cis))
     v = row.get("vs_MIL")
     test = "— | — | — | —" if v is None else (
-        f"{metric.show(v['diff'])} | {v['p']:.3g} | {v['p_holm']:.3g} | {'yes' if v['significant'] else 'no'}")
+        f"{metric.show(v['diff'])} | {v['p']:.3g}{' (sign)' if v.get('tested_by') == 'sign' else ''} | "
+        f"{v['p_holm']:.3g} | {'yes' if v['significant'] else 'no'}")
     return f"| {m} | {metric.show(row['mean'])}{std} | {ci} | {seeds} | {_masks_str(row['masks'])} | {test} |"
 
 
@@ -272,7 +273,8 @@ def render_markdown(r: dict[str, Any]) -> str:
              + (f" (oracle `{r['oracle_mask']}`)." if r["oracle_mask"] else ".") + " ± is the sample std over "
              "seeds, CI the 95 % t-interval of the mean" + (" (cut to 0–100 %)" if metric.key == "success_rate"
                                                                else "") + ". MIL minus each method: paired "
-             "t-test over the seeds both ran, p Holm-corrected across the methods.", "",
+             "t-test over the seeds both ran (the exact sign test, marked, where every seed gives the same "
+             "difference), p Holm-corrected across the methods.", "",
              f"| method | mean ± std | 95 % CI | per seed{episode_ci} | masks | MIL − method | p (paired t) | "
              "p (Holm) | significant at 0.05 |", "|---|---|---|---|---|---|---|---|---|"]
     lines += [_method_line(m, row, metric) for m, row in r["methods"].items() if row["mean"] is not None]

@@ -4,7 +4,9 @@ correlations (how well a validation loss orders masks as the test does) with the
 
 Every method and every mask runs on the same seeds (training seed r, test episodes of seed s), so
 comparisons are paired: the paired t-test on per-seed differences. (Wilcoxon's signed-rank test cannot
-reach p < 0.0625 on five pairs, so it could never call a five-seed difference significant at 0.05.)
+reach p < 0.0625 on five pairs, so it could never call a five-seed difference significant at 0.05.) Where
+every seed gives the same difference the t statistic is undefined (its limit, p = 0, would call three
+seeds certain), and the exact sign test stands in: p = 2 * 0.5**n.
 
 A search makes many such comparisons on the same task, and a training seed's noise is much alike from one
 to the next on the log scale (it is multiplicative: a loss twice as large wobbles twice as much).
@@ -38,6 +40,7 @@ class PairedDifference:
     high: float
     p: float
     scale: str = "loss"  # "log": the difference of log losses (`pooled_difference`)
+    tested_by: str = "t"  # "sign": every seed gave the same difference, so the t statistic is undefined
 
     @property
     def separated(self) -> bool:
@@ -46,7 +49,7 @@ class PairedDifference:
 
     def to_dict(self) -> dict[str, Any]:
         return {"seeds": self.n, "diff": _finite(self.mean), "ci": [_finite(self.low), _finite(self.high)],
-                "p": _finite(self.p), "scale": self.scale}
+                "p": _finite(self.p), "scale": self.scale, "tested_by": self.tested_by}
 
 
 def paired_difference(a: Sequence[float], b: Sequence[float], confidence: float = 0.95) -> PairedDifference:
@@ -104,10 +107,22 @@ def pooled_difference(a: Sequence[float], b: Sequence[float], pool: NoisePool,
 def _t_difference(n: int, mean: float, se: float, df: int, confidence: float, scale: str) -> PairedDifference:
     """The t-interval and two-sided p of a mean difference with standard error `se` on `df` degrees."""
     if se == 0.0:
-        return PairedDifference(n, mean, mean, mean, 1.0 if mean == 0.0 else 0.0, scale)
+        return _no_spread(n, mean, confidence, scale)
     half = float(sps.t.ppf(0.5 + confidence / 2, df)) * se
     p = float(2 * sps.t.sf(abs(mean) / se, df))
     return PairedDifference(n, mean, mean - half, mean + half, p, scale)
+
+
+def _no_spread(n: int, mean: float, confidence: float, scale: str) -> PairedDifference:
+    """Every seed gave the same difference (success rates of 100 % and 40 % on each of three seeds), so the
+    t statistic is undefined. The exact two-sided sign test needs no spread: p = 2 * 0.5**n, 0.25 at three
+    seeds, never 0. The interval is that one value where the sign test rejects, and unbounded where not."""
+    if mean == 0.0:
+        return PairedDifference(n, 0.0, 0.0, 0.0, 1.0, scale)
+    p = min(1.0, 2 * 0.5 ** n)
+    if p < 1 - confidence:
+        return PairedDifference(n, mean, mean, mean, p, scale, "sign")
+    return PairedDifference(n, mean, -math.inf, math.inf, p, scale, "sign")
 
 
 def _paired(a: Sequence[float], b: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:

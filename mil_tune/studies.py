@@ -392,7 +392,8 @@ def render_redundant(r: dict[str, Any], c: Campaign) -> str:
     if d is not None:
         lo, hi = d["ci"]
         lines.append(f"Variant − base, paired by seed over {d['seeds']} seeds: {m.show(d['diff'])} (95 % CI "
-                     f"[{m.show(lo)}, {m.show(hi)}]), paired t p = {d['p']:.3g}: "
+                     f"[{m.show(lo)}, {m.show(hi)}]), {'sign test' if d.get('tested_by') == 'sign' else 'paired t'} "
+                     f"p = {d['p']:.3g}: "
                      f"{'significant' if d['significant'] else 'not significant'} at 0.05.")
     return "\n".join(lines) + "\n"
 

@@ -337,6 +337,20 @@ def test_a_success_rates_interval_stays_within_0_and_100_percent():
     assert method_rows(t, reward)["MIL"]["ci"][0] < -1  # an unbounded metric keeps its interval
 
 
+def test_the_same_difference_on_every_seed_is_not_called_certain():
+    """MIL 100 % and BC-NoMask 40 % on each of three seeds: no spread, so no t-test; p was shown as 0."""
+    from mil_tune.compare import Tally, method_rows
+    from mil_tune.tasks import Metric
+
+    t = Tally.empty(["MIL", "BC-NoMask"], [])
+    t.methods["MIL"].update(per_seed=[1.0] * 3, episodes=[50] * 3)
+    t.methods["BC-NoMask"].update(per_seed=[0.4] * 3, episodes=[50] * 3)
+    bc = method_rows(t, Metric())["BC-NoMask"]["vs_MIL"]
+    assert bc["p"] == pytest.approx(0.25) and not bc["significant"] and bc["ci"] == [None, None]
+    assert bc["tested_by"] == "sign"
+    json.dumps(bc, allow_nan=False)  # strict JSON: no Infinity
+
+
 def test_an_interrupted_baselines_run_goes_on_as_baselines(ray_session, cache_dir, tmp_path):
     """A seed's baselines stopped part-way resume with the trainings they lack, not as a mask search. The
     seeds are a fresh range (a setting chosen on seeds 0..N-1 is checked on others): --first-seed 2."""

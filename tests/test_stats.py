@@ -35,6 +35,16 @@ def test_a_failed_side_is_worse_outright_and_one_seed_is_untestable():
     assert paired_difference([0.1], [0.2]).separated is False
 
 
+def test_no_spread_falls_back_to_the_exact_sign_test():
+    three = paired_difference([1.0, 1.0, 1.0], [0.4, 0.4, 0.4], 0.95)  # +0.6 on every seed
+    assert three.p == pytest.approx(sps.binomtest(3, 3).pvalue) and not three.separated
+    assert (three.low, three.high) == (-math.inf, math.inf)
+    six = paired_difference([1.0] * 6, [0.4] * 6, 0.95)
+    assert six.p == pytest.approx(sps.binomtest(6, 6).pvalue) and six.separated and six.low == six.high
+    level = paired_difference([0.5, 0.5], [0.5, 0.5])
+    assert level.p == 1.0 and not level.separated
+
+
 def test_pooled_difference_on_one_comparison_is_the_paired_t_test_of_the_logs():
     rng = np.random.default_rng(1)
     a, b = rng.uniform(0.4, 0.6, 5), rng.uniform(0.3, 0.5, 5)

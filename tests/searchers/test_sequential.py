@@ -147,7 +147,7 @@ def test_pooled_noise_still_trains_more_seeds_for_a_gap_within_it():
 
 def test_losses_that_cannot_be_logged_are_decided_by_the_plain_paired_test():
     cd = CoordinateDescent(1, rule="cyclic", evidence=POOLED)
-    run(cd, lambda m, r: (-0.5 if m == (0,) else 0.5) + 0.01 * SEED_EFFECT[r])
+    run(cd, lambda m, r: (-0.5 if m == (0,) else 0.5) + 0.01 * SEED_EFFECT[r] * (1 + m[0]))
     step = cd.history("a")[0]
     assert step["kept"] == "0" and step["seeds"] == 2 and step["closest"]["scale"] == "loss"
 
