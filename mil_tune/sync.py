@@ -260,7 +260,7 @@ def rebuild_parent(client: Any, ids: dict[str, str], run_dir: Path, summary: dic
     """A parent run for the search on a server that lacks it: in the experiment a search would log to, with
     the experiment's params and file, tagged with the search's own parent id so a second sync finds it."""
     from mil_tune.config import load_experiment, to_plain
-    from mil_tune.pipeline.rundir import EXPERIMENT_FILE
+    from mil_tune.pipeline.rundir import EXPERIMENT_FILE, campaign_label
     from mil_tune.pipeline.tracking import flat_params
     from mil_tune.tracking import (
         RUN_DIR_TAG,
@@ -278,8 +278,8 @@ def rebuild_parent(client: Any, ids: dict[str, str], run_dir: Path, summary: dic
             "searcher": str(summary["searcher"]), "task": str(summary["task"]), "output": str(run_dir),
             "mlflow.note.content": f"mil_tune search, rebuilt by mil_tune.sync from {run_dir}"}
     params = {**flat_params(to_plain(exp)), "modalities": ",".join(summary["modalities"])}
-    parent = open_parent(client, exp_id, parent_run_name(summary["searcher"], summary["task"], summary["seed"]),
-                         None, tags=tags, params=params)
+    name = parent_run_name(summary["searcher"], summary["task"], summary["seed"], campaign_label(run_dir))
+    parent = open_parent(client, exp_id, name, None, tags=tags, params=params)
     client.log_artifact(parent, str(run_dir / EXPERIMENT_FILE))
     return parent
 

@@ -364,9 +364,11 @@ class MlflowTrialRuns(Callback):
         self.close_all()
 
 
-def parent_run_name(searcher: str, source: str, seed: int) -> str:
-    """A search's parent run's name: what the UI lists, for a search and for one `mil_tune.sync` rebuilt."""
-    return f"{searcher}-{source}-seed{seed}"
+def parent_run_name(searcher: str, source: str, seed: int, label: str | None = None) -> str:
+    """A search's parent run's name: what the UI lists, for a search and for one `mil_tune.sync` rebuilt.
+    `label` names one search of a campaign (`rundir.campaign_label`): MIL and MIL-paper share the rest."""
+    name = f"{searcher}-{source}-seed{seed}"
+    return f"{label}: {name}" if label else name
 
 
 def open_parent(client: MlflowClient | BufferedClient, experiment: str, name: str, nested_in: str | None,

@@ -130,6 +130,7 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     for name in [*methods, "random"]:
         assert f"| {name} |" in table
     assert (out / "comparison_bars.png").exists() and (out / "mil_trajectory.png").exists()
+    _each_search_is_named_in_mlflow(out)
     # Rerunning the same command reuses every finished run: nothing is trained again.
     before = sorted(p.stat().st_mtime for p in out.glob("seed100/*/summary.json"))
     assert len(before) == 3  # baselines, MIL, random
@@ -147,6 +148,21 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     assert main([*args, "--first-seed", "1"]) == 2
     assert "holds a campaign on report seeds; this one is on design seeds" in capsys.readouterr().err
     _carried_as_records_renders_again(out, args, result, tmp_path)
+
+
+def _each_search_is_named_in_mlflow(out: Path) -> None:
+    """The seed's searches are told apart in MLflow's run list by their folder, not only by an `output` tag."""
+    from mlflow.tracking import MlflowClient
+
+    from mil_tune.tracking import default_tracking_uri
+
+    client = MlflowClient(default_tracking_uri(out))
+    (top,) = client.search_runs([e.experiment_id for e in client.search_experiments()],
+                                "tags.mlflow.runName = 'compare-toy'")
+    nested = client.search_runs([top.info.experiment_id], f"tags.mlflow.parentRunId = '{top.info.run_id}'")
+    assert sorted(r.info.run_name for r in nested) == [f"{label}: {searcher}-toy-seed100" for label, searcher in
+                                                       [("MIL", "coord_descent"), ("baselines", "coord_descent"),
+                                                        ("random", "random")]]
 
 
 def _carried_as_records_renders_again(out: Path, args: list[str], result: dict, tmp_path: Path) -> None:

@@ -190,6 +190,12 @@ def _trial_row(path: Path, n: int, line: str) -> dict[str, Any]:
 CAMPAIGN_STATE = "campaign.json"
 
 
+def campaign_label(run_dir: Path) -> str | None:
+    """The name of a campaign's search (<campaign>/seed<N>/<label>: MIL, MIL-paper, baselines, order2), which
+    tells its MLflow run from the seed's other searches; None for a search of its own."""
+    return run_dir.name if (run_dir.parent.parent / CAMPAIGN_STATE).is_file() else None
+
+
 def _check_free(path: Path) -> None:
     """A new search's --output: a new or empty folder (or one a search died in before its run.json)."""
     if path.exists() and not path.is_dir():
@@ -300,5 +306,5 @@ def resume_experiment(path: Path, changes: Sequence[tuple[str, Any]] = ()) -> Ex
 
 
 __all__ = ["CAMPAIGN_STATE", "EXPERIMENT_FILE", "RETRACK_HINT", "RUN_FILES", "RUN_FOLDERS", "RUN_STATE",
-           "SEARCH_STATE", "TRIALS_FILE", "RunDir", "RunOptions", "check_layout", "default_output", "locate_run",
-           "lost_trials", "read_state", "read_trials", "resume_experiment"]
+           "SEARCH_STATE", "TRIALS_FILE", "RunDir", "RunOptions", "campaign_label", "check_layout", "default_output",
+           "locate_run", "lost_trials", "read_state", "read_trials", "resume_experiment"]

@@ -13,7 +13,7 @@ from typing import Any
 from mil_tune.config import Experiment, to_plain
 from mil_tune.errors import ConfigError
 from mil_tune.pipeline.prepare import Prepared
-from mil_tune.pipeline.rundir import EXPERIMENT_FILE, RETRACK_HINT, RunDir
+from mil_tune.pipeline.rundir import EXPERIMENT_FILE, RETRACK_HINT, RunDir, campaign_label
 from mil_tune.tracking import (
     RUN_DIR_TAG,
     BufferedClient,
@@ -106,7 +106,8 @@ def _new_parent(client: BufferedClient, prepared: Prepared, exp_id: str, nested_
     exp, ds = prepared.experiment, prepared.dataset
     params = {**flat_params(to_plain(exp)), "modalities": ",".join(prepared.names),
               "train_demos": ds.train.num_demos, "val_demos": ds.val.num_demos}
-    parent = open_parent(client, exp_id, parent_run_name(exp.search.searcher, exp.source, exp.seed), nested_in,
+    name = parent_run_name(exp.search.searcher, exp.source, exp.seed, campaign_label(run.path))
+    parent = open_parent(client, exp_id, name, nested_in,
                          tags={**tags, "searcher": exp.search.searcher, "task": exp.source, "output": str(run.path),
                                "mlflow.note.content": f"mil_tune search; experiment file {run.path / EXPERIMENT_FILE}"},
                          params=params)
