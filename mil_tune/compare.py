@@ -262,22 +262,29 @@ def _to_best_cell(row: dict[str, Any], seeds: int) -> str:
     return f"{row['wall_s_to_best']:.0f}" + (f" ({known} of {seeds} seeds)" if known < seeds else "")
 
 
+def _methods_table(r: dict[str, Any], metric: Metric) -> list[str]:
+    """The methods' rows under their caption; a line saying so where the comparison ran none (searchers only)."""
+    rows = [_method_line(m, row, metric) for m, row in r["methods"].items() if row["mean"] is not None]
+    if not rows:
+        return ["No methods were compared (compare.methods is empty, or none has a result yet)."]
+    episode_ci = " [Wilson 95 % interval over its episodes]" if metric.key == "success_rate" else ""
+    return [f"{metric.label} of each method ({'higher' if metric.higher_is_better else 'lower'} is better); "
+            f"masks are bits in the order `{' '.join(r['modalities'])}`"
+            + (f" (oracle `{r['oracle_mask']}`)." if r["oracle_mask"] else ".") + " ± is the sample std over "
+            "seeds, CI the 95 % t-interval of the mean" + (" (cut to 0–100 %)" if metric.key == "success_rate"
+                                                              else "") + ". MIL minus each method: paired "
+            "t-test over the seeds both ran (the exact sign test, marked, where every seed gives the same "
+            "difference), p Holm-corrected across the methods.", "",
+            f"| method | mean ± std | 95 % CI | per seed{episode_ci} | masks | MIL − method | p (paired t) | "
+            "p (Holm) | significant at 0.05 |", "|---|---|---|---|---|---|---|---|---|", *rows]
+
+
 def render_markdown(r: dict[str, Any]) -> str:
     metric = Metric(**r["metric"])
     first, last = r.get("first_seed", 0), r.get("first_seed", 0) + r["seeds"] - 1
     seeds = f" (seed {first})" if first == last else f" (seeds {first}-{last})"
-    episode_ci = " [Wilson 95 % interval over its episodes]" if metric.key == "success_rate" else ""
     lines = [f"# Masked Imitation Learning on `{r['task']}`: {r['seeds']} seed(s){seeds}", "",
-             f"{metric.label} of each method ({'higher' if metric.higher_is_better else 'lower'} is better); "
-             f"masks are bits in the order `{' '.join(r['modalities'])}`"
-             + (f" (oracle `{r['oracle_mask']}`)." if r["oracle_mask"] else ".") + " ± is the sample std over "
-             "seeds, CI the 95 % t-interval of the mean" + (" (cut to 0–100 %)" if metric.key == "success_rate"
-                                                               else "") + ". MIL minus each method: paired "
-             "t-test over the seeds both ran (the exact sign test, marked, where every seed gives the same "
-             "difference), p Holm-corrected across the methods.", "",
-             f"| method | mean ± std | 95 % CI | per seed{episode_ci} | masks | MIL − method | p (paired t) | "
-             "p (Holm) | significant at 0.05 |", "|---|---|---|---|---|---|---|---|---|"]
-    lines += [_method_line(m, row, metric) for m, row in r["methods"].items() if row["mean"] is not None]
+             *_methods_table(r, metric)]
     if r["searchers"]:
         lines += ["", "Mask searches through the same trainable (means over seeds):", "",
                   "| searcher | found oracle | trainings | trainings to best | wall s | wall s to best | "

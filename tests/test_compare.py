@@ -367,6 +367,22 @@ def test_the_same_difference_on_every_seed_is_not_called_certain():
     json.dumps(bc, allow_nan=False)  # strict JSON: no Infinity
 
 
+def test_a_comparison_of_searchers_only_has_no_empty_methods_table():
+    import dataclasses
+
+    from mil_tune.compare import render_markdown
+    from mil_tune.tasks import Metric
+
+    search = {"found_oracle": 1, "trainings": 9.0, "trainings_to_best": 3.0, "wall_s": 30.0, "wall_s_to_best": 12.0,
+              "test_mean": 0.9, "masks": ["1100"]}
+    r = {"task": "toy", "seeds": 1, "first_seed": 100, "metric": dataclasses.asdict(Metric()),
+         "modalities": ["proprio", "goal", "goal_copy", "distractor"], "oracle_mask": "1100", "methods": {},
+         "searchers": {"random": search}}
+    table = render_markdown(r)
+    assert "| method |" not in table and "No methods were compared" in table
+    assert "| random | 1/1 | 9.0 | 3.0 | 30 | 12 | 90.0 | 1100 |" in table
+
+
 def test_an_interrupted_baselines_run_goes_on_as_baselines(ray_session, cache_dir, tmp_path):
     """A seed's baselines stopped part-way resume with the trainings they lack, not as a mask search. The
     seeds are a fresh range (a setting chosen on seeds 0..N-1 is checked on others): --first-seed 2."""
