@@ -57,13 +57,14 @@ class StoreSpec:
     path: str | None = None
 
 
-def file_digest(path: Path) -> str:
-    """A file's content digest (SHA-256, 16 hex digits): a split's identity in the store and in MLflow."""
+def file_digest(path: Path, digits: int = 16) -> str:
+    """A file's SHA-256, its first `digits` hex digits: 16 name a split in the store and in MLflow, 64 (all)
+    an experiment file in a run's `run.json`."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         while chunk := f.read(1 << 20):
             h.update(chunk)
-    return h.hexdigest()[:16]
+    return h.hexdigest()[:digits]
 
 
 def store_key(data_key: str, mask: Sequence[int], variant: str, seed: int) -> str:

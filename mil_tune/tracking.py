@@ -31,7 +31,6 @@ from ray.tune import Callback
 from mil_tune.checks import check_sqlite_store, default_tracking_uri, sqlite_file, store_template
 from mil_tune.cli import signals_held
 from mil_tune.errors import ConfigError, disk_full
-from mil_tune.store import file_digest
 from searchers.plan import NO_VARIANT
 
 EPOCH_METRICS = ("train_loss", "holdout_loss", "best_holdout", "val_loss")
@@ -437,5 +436,5 @@ def reopen_parent(client: MlflowClient | BufferedClient, run_id: str) -> None:
 __all__ = ["EPOCH_METRICS", "RUN_DIR_TAG", "BufferedClient", "MlflowTrialRuns", "artifacts_beside", "as_metric",
            "close_parent",
            "close_stale_children", "dataset_inputs", "default_tracking_uri", "epoch_metrics", "experiment_id",
-           "file_digest", "log_flat", "log_search", "open_parent", "outcome_metrics", "parent_run_name",
+           "log_flat", "log_search", "open_parent", "outcome_metrics", "parent_run_name",
            "reopen_parent", "seed_sqlite_store", "source_tags", "trial_identity"]

@@ -13,7 +13,6 @@ written before the experiment, the data and the cluster have been checked (`RunD
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 from collections.abc import Sequence
@@ -27,6 +26,7 @@ from mil_tune.errors import ConfigError
 from mil_tune.fields import is_json
 from mil_tune.locks import holder, in_use
 from mil_tune.report import read_json, write_json
+from mil_tune.store import file_digest
 
 RUN_STATE = "run.json"
 EXPERIMENT_FILE = "experiment.yaml"
@@ -92,11 +92,11 @@ class RunDir:
             self.state = {**self.state, "attempt": self.attempt + 1}
             if self.extend or self.retrack:  # its trainings so far are the same under it
                 dump_experiment(experiment, self.path / EXPERIMENT_FILE)
-                self.state["experiment_sha256"] = file_digest(self.path / EXPERIMENT_FILE)
+                self.state["experiment_sha256"] = file_digest(self.path / EXPERIMENT_FILE, 64)
         else:
             dump_experiment(experiment, self.path / EXPERIMENT_FILE)
             self.state = {"attempt": 1, "cache": str(cache_dir),
-                          "experiment_sha256": file_digest(self.path / EXPERIMENT_FILE),
+                          "experiment_sha256": file_digest(self.path / EXPERIMENT_FILE, 64),
                           **({"data_digests": data_digests} if data_digests else {})}
         self.mark("running")
 
@@ -267,7 +267,7 @@ def read_state(path: Path, finished_ok: bool = False) -> dict[str, Any]:
     if not isinstance(ids, dict) or not all(isinstance(v, str) for v in ids.values()):
         raise ConfigError(f"--resume: {state_file} records no MLflow ids (mlflow: {str(ids)[:60]})")
     recorded = state.get("experiment_sha256")  # None: a search from before run.json kept it
-    if recorded is not None and recorded != file_digest(path / EXPERIMENT_FILE):
+    if recorded is not None and recorded != file_digest(path / EXPERIMENT_FILE, 64):
         raise ConfigError(f"--resume: {path / EXPERIMENT_FILE} was changed after the search began, and its trials "
                           "were trained under the first one: restore it, or start a new search in another --output")
     read_trials(path / TRIALS_FILE)
@@ -287,11 +287,6 @@ def lost_trials(path: Path) -> str | None:
         return None
     return (f"{path / TRIALS_FILE} holds {held} trials, but {SEARCH_STATE} counts {counted} trainings: the "
             f"search replays the {held} and trains the rest again (from the training store where it has them)")
-
-
-def file_digest(path: Path) -> str:
-    """The SHA-256 of a file's bytes, hex."""
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def resume_experiment(path: Path, changes: Sequence[tuple[str, Any]] = ()) -> Experiment:
