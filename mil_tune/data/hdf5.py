@@ -153,14 +153,17 @@ def hdf5_demo_names(name: str, source: Hdf5Source, keep_augmented: bool = True) 
     """The demos a split takes from its file, in order: its filter key's, or every demo; without
     `keep_augmented`, demos marked ``augmented=1`` are left out. Raises a DataError for an empty split."""
     with _open(name, source.path) as f:
-        demos = (_filter_key_demos(name, f, source) if source.filter_key is not None
-                 else sorted(f["data"].keys(), key=_demo_order))
-        if not keep_augmented:
-            try:
-                demos = [d for d in demos
-                         if not _int_attr(f["data"][d], "augmented", f"{name} split: {source.path}: {d}")]
-            except (OSError, KeyError, RuntimeError) as e:
-                raise DataError(f"{name} split: {source.path} is corrupt ({type(e).__name__}: {e})") from None
+        return _demo_names_in(f, name, source, keep_augmented)
+
+
+def _demo_names_in(f: h5py.File, name: str, source: Hdf5Source, keep_augmented: bool = True) -> list[str]:
+    demos = (_filter_key_demos(name, f, source) if source.filter_key is not None
+             else sorted(f["data"].keys(), key=_demo_order))
+    if not keep_augmented:
+        try:
+            demos = [d for d in demos if not _int_attr(f["data"][d], "augmented", f"{name} split: {source.path}: {d}")]
+        except (OSError, KeyError, RuntimeError) as e:
+            raise DataError(f"{name} split: {source.path} is corrupt ({type(e).__name__}: {e})") from None
     if not demos:
         what = (f"filter key {source.filter_key!r} of {source.path} names" if source.filter_key
                 else f"{source.path} holds")
@@ -172,10 +175,9 @@ def hdf5_demo_identities(name: str, source: Hdf5Source) -> dict[tuple[str, str],
     """Each demo a split takes, keyed by the HDF5 object it is (its file, resolved, and its address there),
     with the name the split gives it: a demo that is a link to a train demo (hard, soft or external) is
     that demo, so it does not pass as a held-out one."""
-    demos = hdf5_demo_names(name, source)
     out: dict[tuple[str, str], str] = {}
     with _open(name, source.path) as f:
-        for d in demos:
+        for d in _demo_names_in(f, name, source):
             try:
                 node = f["data"][d]
                 key = (str(Path(node.file.filename).resolve()), str(h5py.h5o.get_info(node.id).addr))
