@@ -380,7 +380,12 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     """The mapping in a YAML file, or a ConfigError naming the file."""
     path = Path(path)
     try:
-        text = path.read_bytes().decode("utf-8")
+        with open(path, "rb") as f:
+            data = f.read(MAX_CONFIG_BYTES + 1)
+        if len(data) > MAX_CONFIG_BYTES:
+            raise ConfigError(f"config {path} is over {MAX_CONFIG_BYTES >> 20} MiB, where an experiment file is a "
+                              "few kB: is it a data file?")
+        text = data.decode("utf-8")
     except OSError as e:
         raise ConfigError(f"cannot read config {path}: {e.strerror}") from None
     except UnicodeDecodeError:
@@ -408,6 +413,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     return raw
 
 
+MAX_CONFIG_BYTES = 1 << 20  # composing YAML takes PyYAML seconds per MB, before any size check can run
 MAX_CONFIG_NODES = 100_000  # an experiment has hundreds; YAML's aliases can expand a short file exponentially
 
 

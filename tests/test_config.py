@@ -404,6 +404,12 @@ def test_a_huge_list_is_not_blamed_on_aliases(tmp_path):
     assert _error(path) == f"config {path} expands to more than 100000 values; an experiment has hundreds"
 
 
+def test_a_config_past_a_mib_is_refused_before_it_is_parsed(tmp_path):
+    """3 MB of list took PyYAML 15 s and 440 MB to compose before any check could run; now it is not read."""
+    path = _write(tmp_path, "task: {name: toy}\nlots:\n" + "  - 1\n" * 500_000)
+    assert _error(path) == f"config {path} is over 1 MiB, where an experiment file is a few kB: is it a data file?"
+
+
 def test_an_unknown_split_and_a_repeated_method_are_refused():
     assert "data: unknown split 'holdout'; a split is one of train, val, test" in _error(
         TOY, [("task", None), ("data", {"train": "a.hdf5", "holdout": "b.hdf5"}), ("modalities", {"p": ["x"]})])
