@@ -6,11 +6,13 @@ h5py, pydantic: what that code imports), a signature (one tensor per obs key, th
 input example. No Python object is pickled: its files are the policy's weights and plain spec, read with
 `torch.load(weights_only=True)`. So any environment with those packages loads it, without mil_tune:
 
-    model = mlflow.pyfunc.load_model("models:/<model_id>")     # the id is in summary.json's mlflow.model_id
+    mlflow.set_tracking_uri(uri)                                 # summary.json's mlflow.tracking_uri
+    model = mlflow.pyfunc.load_model("models:/<model_id>")     # and its mlflow.model_id
     actions = model.predict({"pos": pos, "vel": vel, ...})      # the steps of one trajectory, in order
 
-The input holds one array per obs key, whose rows are consecutive steps of one trajectory (the LSTM head
-runs them in `seq_len` windows, as in training; the MLP head treats each row alone). Loading runs the code
+The input holds one array per obs key the mask keeps (the dropped modalities are not asked for), whose rows
+are consecutive steps of one trajectory (the LSTM head runs them in `seq_len` windows, as in training; the
+MLP head treats each row alone). Loading runs the code
 the model carries, as every pyfunc loader module does (MLflow refuses it where
 `MLFLOW_ALLOW_MODEL_CODE_EXECUTION=false`).
 """
@@ -40,7 +42,7 @@ class PolicyModel:
         from mil_tune.policy.checkpoint import load_policy
 
         self.policy = load_policy(policy_dir)
-        self.keys = [k for m in self.policy.modalities for k in m.keys]
+        self.keys = self.policy.active_keys()  # a masked modality's keys are neither asked for nor read
 
     def predict(self, model_input: Mapping[str, Any], params: dict[str, Any] | None = None) -> np.ndarray:
         from mil_tune.data import Split
@@ -58,7 +60,8 @@ def _load_pyfunc(data_path: str) -> PolicyModel:  # MLflow's loader-module entry
 
 
 def signature(policy: MaskedPolicy) -> ModelSignature:
-    """One tensor per obs key (uint8 images, float32 otherwise; rows are steps), the actions out."""
+    """One tensor per obs key the policy reads (uint8 images, float32 otherwise; rows are steps), the actions
+    out: the modalities its mask drops are not inputs, so a deployment need not feed them."""
     from mlflow.models import ModelSignature
     from mlflow.types import Schema, TensorSpec
 
@@ -66,7 +69,7 @@ def signature(policy: MaskedPolicy) -> ModelSignature:
 
     inputs: list[ColSpec | TensorSpec] = [
         TensorSpec(np.dtype(np.uint8 if f.kind is Kind.RGB else np.float32), (-1, *f.shape), name=k)
-        for k, f in policy.features.items()]
+        for k, f in _read_features(policy).items()]
     outputs: list[ColSpec | TensorSpec] = [TensorSpec(np.dtype(np.float32), (-1, policy.action_dim), name="actions")]
     return ModelSignature(Schema(inputs), Schema(outputs))
 
@@ -83,11 +86,15 @@ def requirements() -> list[str]:
 
 
 def input_example(policy: MaskedPolicy, steps: int = 2) -> dict[str, np.ndarray]:
-    """A trajectory of `steps` zero observations, one array per obs key, typed as the signature says."""
+    """A trajectory of `steps` zero observations, one array per obs key read, typed as the signature says."""
     from mil_tune.data import Kind
 
     return {k: np.zeros((steps, *f.shape), np.uint8 if f.kind is Kind.RGB else np.float32)
-            for k, f in policy.features.items()}
+            for k, f in _read_features(policy).items()}
+
+
+def _read_features(policy: MaskedPolicy) -> dict[str, Any]:
+    return {k: policy.features[k] for k in policy.active_keys()}
 
 
 @contextlib.contextmanager

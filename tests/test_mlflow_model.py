@@ -121,3 +121,34 @@ def test_the_logged_policy_predicts_where_mil_tune_is_not_importable(tmp_path):
                    and not m.startswith("_") and m not in OPTIONAL]
     missing = [m for m in third_party if not {_norm(d) for d in dists.get(m, [m])} & installs]
     assert third_party and not missing, f"imported but not in the model's requirements: {missing}"
+
+
+def test_the_logged_model_asks_only_for_the_keys_its_mask_keeps(tmp_path):
+    """A policy whose mask drops the camera: the model's signature and input example name `pos` alone, and
+    it predicts from `pos` alone what the policy predicts from both (a deployment need not feed the camera)."""
+    import mlflow.pyfunc
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(uri)
+    exp_id = client.create_experiment("m", artifact_location=(tmp_path / "artifacts").as_uri())
+    run = client.create_run(exp_id).info.run_id
+    torch.manual_seed(0)
+    policy = MaskedPolicy(MODS, FEATS, 2, (1, 0), PolicyConfig(head="mlp"))
+    (tmp_path / "masked").mkdir()
+    save_policy(policy, tmp_path / "masked")
+    model_id = log_policy_model(client, uri, exp_id, run, tmp_path / "masked")
+    files = Path(urlparse(client.get_logged_model(model_id).artifact_location).path)
+    assert '"name": "pos"' in (files / "MLmodel").read_text() and '"image"' not in (files / "MLmodel").read_text()
+    assert "image" not in (files / "input_example.json").read_text()
+
+    rng = np.random.default_rng(1)
+    both = {"pos": rng.normal(size=(5, 3)).astype(np.float32),
+            "image": rng.integers(0, 255, (5, 16, 16, 3), dtype=np.uint8)}
+    mlflow.set_tracking_uri(uri)
+    try:
+        got = mlflow.pyfunc.load_model(f"models:/{model_id}").predict({"pos": both["pos"]})
+    finally:
+        mlflow.set_tracking_uri(None)
+    with torch.no_grad():
+        want = policy({k: torch.as_tensor(v) for k, v in both.items()}).numpy()
+    assert got.shape == (5, 2) and np.allclose(got, want, atol=1e-6)

@@ -55,7 +55,7 @@ def predict_actions(policy: MaskedPolicy, split: Split, device: torch.device | s
     """pi(s) for every step of `split`, in order. The LSTM head runs `seq_len`-step windows from a zero
     state, as it was trained, in batches of windows."""
     device = torch.device(device)
-    keys = _keys(policy)
+    keys = policy.active_keys()  # what the mask drops need not be in `split` (an exported model's input)
     policy.eval()
     if not policy.is_recurrent:
         return torch.cat([policy(_obs(split, keys, np.arange(i, min(i + batch, len(split))), device)).cpu()
