@@ -269,6 +269,9 @@ class Experiment:
         _check_source(self)
         _check_search(self.search)
         _check_compare(self.compare)
+        if self.task is None and self.evaluation != EvaluationSpec():
+            raise ValueError("evaluation.episodes (--test-episodes) sets a built-in task's closed-loop test; your "
+                             "own data is tested offline, on every demo of data.test")
         if self.validation.kind.needs_env and self.task is None:
             raise ValueError(f"validation.loss {self.validation.loss!r} rolls policies out in a task's validation "
                              "environment; your own data has none")

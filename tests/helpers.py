@@ -80,7 +80,8 @@ def search(source: str | Path, output: Path, cache: Path | None = None, *overrid
 
     sets.setdefault("store__enabled", False)
     sets.setdefault("search__decision", "mean")
-    sets.setdefault("evaluation__episodes", 20)
+    if experiment(source, *overrides, **sets).task is not None:  # your own data is tested offline
+        sets.setdefault("evaluation__episodes", 20)
     return run_search(experiment(source, *overrides, **sets),
                       RunOptions(output=str(output), cache=None if cache is None else str(cache), quiet=True))
 

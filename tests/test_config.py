@@ -404,6 +404,13 @@ def test_a_huge_list_is_not_blamed_on_aliases(tmp_path):
     assert _error(path) == f"config {path} expands to more than 100000 values; an experiment has hundreds"
 
 
+def test_test_episodes_on_your_own_data_are_refused_not_ignored():
+    """Your own data is tested offline on every test demo: --test-episodes 3 ran all of them, exit 0."""
+    own = [("task", None), ("data", {"train": "a.hdf5", "val": "b.hdf5"}), ("modalities", {"p": ["x"]})]
+    assert "evaluation.episodes (--test-episodes) sets a built-in task's closed-loop test" in _error(
+        TOY, [*own, ("evaluation.episodes", 3)])
+
+
 def test_a_config_past_a_mib_is_refused_before_it_is_parsed(tmp_path):
     """3 MB of list took PyYAML 15 s and 440 MB to compose before any check could run; now it is not read."""
     path = _write(tmp_path, "task: {name: toy}\nlots:\n" + "  - 1\n" * 500_000)
@@ -464,7 +471,8 @@ def test_a_comparison_reports_one_range_of_seeds(first, seeds, ranges):
 
 @pytest.mark.parametrize("name", ["a=b", "c,d", "", "two words", "é"])
 def test_a_modality_name_that_a_mask_string_or_mlflow_cannot_carry_is_refused(name):
-    own = [("task", None), ("data", {"train": "a.hdf5", "val": "b.hdf5"}), ("modalities", {name: ["x"], "ok": ["y"]})]
+    own = [("task", None), ("evaluation", {}), ("data", {"train": "a.hdf5", "val": "b.hdf5"}),
+           ("modalities", {name: ["x"], "ok": ["y"]})]
     assert _error(TOY, own) == (f"command line: modalities: {name!r}: a modality name is ASCII letters, digits, '_', "
                                 "'.', '-', ':' and '/'")
 
@@ -472,10 +480,11 @@ def test_a_modality_name_that_a_mask_string_or_mlflow_cannot_carry_is_refused(na
 def test_a_modality_name_too_long_for_mlflow_s_keys_is_refused():
     """A 300-character modality name made `final_mask.<name>` too long a key: MLflow refused the batch, every
     param of the search was dropped without a word, and `sync` then ended in a traceback."""
-    own = [("task", None), ("data", {"train": "a.hdf5", "val": "b.hdf5"}), ("modalities", {"m" * 300: ["x"]})]
+    own = [("task", None), ("evaluation", {}), ("data", {"train": "a.hdf5", "val": "b.hdf5"}),
+           ("modalities", {"m" * 300: ["x"]})]
     assert _error(TOY, own) == (f"command line: modalities: {'m' * 40!r}... has 300 characters; at most 200 "
                                 "(MLflow's keys hold 250)")
-    assert _error(TOY, [*own[:2], ("modalities", {"m" * 200: ["x"]})]).endswith("a.hdf5 is missing")  # read on
+    assert _error(TOY, [*own[:3], ("modalities", {"m" * 200: ["x"]})]).endswith("a.hdf5 is missing")  # read on
 
 
 def test_a_data_path_that_is_a_symlink_loop_is_one_line(tmp_path):
