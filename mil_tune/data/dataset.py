@@ -26,7 +26,7 @@ from mil_tune.data.spec import (
     infer_kind,
 )
 from mil_tune.data.split import Split, beyond_float32
-from mil_tune.errors import DataError
+from mil_tune.errors import ConfigError, DataError
 
 
 @dataclass
@@ -123,13 +123,31 @@ def _features(config: DataConfig, ref: Split) -> dict[str, Feature]:
     features: dict[str, Feature] = {}
     for k in config.keys:
         v = ref.obs[k]
-        kind = config.kinds.get(k) or infer_kind(v.shape[1:], v.dtype)
+        shape = tuple(int(s) for s in v.shape[1:])
+        declared = config.kinds.get(k)
+        if (declared in (None, Kind.RGB, Kind.DEPTH)) and (hint := _channels_first(shape)) is not None:
+            raise DataError(f"obs key {k!r} in {ref.path}: per-step shape {shape} {hint}")
+        try:
+            kind = declared or infer_kind(shape, v.dtype)
+        except ConfigError as e:
+            raise DataError(f"obs key {k!r} in {ref.path}: {e}") from None
         if kind is Kind.LOW_DIM and v.ndim != 2:
             raise DataError(f"obs key {k!r} is declared low_dim but has per-step shape {v.shape[1:]}")
         if kind is Kind.RGB and v.dtype != np.uint8:
             raise DataError(f"obs key {k!r} is declared rgb but holds {v.dtype}, not uint8 (0-255) pixels")
-        features[k] = Feature(k, kind, tuple(int(s) for s in v.shape[1:]))
+        if kind is Kind.DEPTH and not (len(shape) == 2 or (len(shape) == 3 and shape[-1] == 1)):
+            raise DataError(f"obs key {k!r} is declared depth but has per-step shape {shape}: depth is H x W or "
+                            "H x W x 1 (an H x W x 3 uint8 image is rgb)")
+        features[k] = Feature(k, kind, shape)
     return features
+
+
+def _channels_first(shape: tuple[int, ...]) -> str | None:
+    """What to do with an image stored C x H x W (PyTorch's layout), which mil_tune reads as H x W x C."""
+    if len(shape) == 3 and shape[0] in (1, 3, 4) and shape[-1] not in (1, 3, 4) and min(shape[1:]) > 4:
+        return (f"looks channels-first (C x H x W); store images H x W x C, e.g. np.moveaxis(x, 1, -1) on the "
+                f"(T, C, H, W) array, to get per-step shape {(*shape[1:], shape[0])}")
+    return None
 
 
 def _check_agreement(loaded: dict[str, Split], ref: Split, features: dict[str, Feature]) -> None:

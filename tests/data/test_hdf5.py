@@ -233,6 +233,29 @@ def test_image_dtypes_are_checked(tmp_path, case, message):
         dataset_of(path)
 
 
+@pytest.mark.parametrize("case, message", [
+    ("channels_first", "per-step shape (3, 16, 16) looks channels-first (C x H x W); store images H x W x C, e.g. "
+                       "np.moveaxis(x, 1, -1) on the (T, C, H, W) array, to get per-step shape (16, 16, 3)"),
+    ("channels_first_declared", "per-step shape (3, 16, 16) looks channels-first"),
+    ("rgb_declared_depth", "obs key 'side_image' is declared depth but has per-step shape (16, 16, 3): depth is "
+                           "H x W or H x W x 1"),
+])
+def test_an_image_layout_that_its_encoder_would_misread_is_refused(tmp_path, case, message):
+    """A (T, 3, H, W) camera was "cannot infer the kind" naming no key, and declared rgb it was told to set
+    policy.encoders.rgb; an RGB image declared depth ran the whole search on unscaled pixels, exit 0."""
+    train, val = demos(3, image=True), demos(2, image=True)
+    if case.startswith("channels_first"):
+        for d in train + val:
+            d.obs["side_image"] = np.ascontiguousarray(np.moveaxis(d.obs["side_image"], -1, 1))
+    kinds = {"channels_first": {}, "channels_first_declared": {"side_image": "rgb"},
+             "rgb_declared_depth": {"side_image": "depth"}}[case]
+    path = write_config(tmp_path, train=train, val=val, modalities={"p": ["eef_pos"], "cam": ["side_image"]},
+                        kinds=kinds)
+    with pytest.raises(DataError) as err:
+        dataset_of(path)
+    assert message in str(err.value) and "'side_image'" in str(err.value)
+
+
 def _replace(f: h5py.File, node: str, value: object) -> None:
     del f[node]
     f[node] = value
