@@ -433,14 +433,15 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> int:
         from mil_tune.checks import ray_environment
-        from mil_tune.config import builtin_config, check_task_options, load_experiment
+        from mil_tune.config import builtin_config, check_task_options, load_experiment, provenance
         from mil_tune.tasks import DEFAULT_TASK
 
         path = args.config or builtin_config(args.task or DEFAULT_TASK)
         check_task_options(path, args.task_option)
         exp = load_experiment(path, _overrides(args))
         ray_environment(exp.resources.address)  # before ray is imported
-        run_compare(exp, args.output, args.cache, args.quiet)
+        with provenance(path, _overrides(args)).blamed():
+            run_compare(exp, args.output, args.cache, args.quiet)
         return 0
 
     return guarded(body)

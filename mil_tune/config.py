@@ -20,13 +20,14 @@ other section has defaults.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import difflib
 import importlib.util
 import re
 import types
 import typing
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
@@ -545,6 +546,44 @@ def check_task_options(path: str | Path, task_options: Sequence[str]) -> None:
         raise ConfigError("--task-option applies to built-in tasks, not to your own data (use --set)")
 
 
+@dataclasses.dataclass(frozen=True)
+class Provenance:
+    """Where an experiment's keys were set: its file (`source`), and the keys `overrides_source` set.
+
+    >>> Provenance("my.yaml", frozenset({"search.mask"})).of("search.mask")
+    'command line'
+    """
+
+    source: str
+    overridden: frozenset[str] = frozenset()
+    overrides_source: str = "command line"
+
+    def of(self, key: str) -> str:
+        """The source of `key`: the overrides' for a key set there, or one inside or above such a key."""
+        if key and any(key == k or key.startswith((k + ".", k + "[")) or k.startswith(key + ".")
+                       for k in self.overridden):
+            return self.overrides_source
+        return self.source
+
+    @contextlib.contextmanager
+    def blamed(self) -> Iterator[None]:
+        """A ConfigError raised in the block for a key (`ConfigError.key`: a mask checked against the data's
+        modalities) names where that key was set, as the file's own errors do."""
+        try:
+            yield
+        except ConfigError as e:
+            if e.key is None:
+                raise
+            raise ConfigError(f"{self.of(e.key)}: {e}") from None
+
+
+def provenance(path: str | Path | None, overrides: Sequence[tuple[str, Any]] = (),
+               label: str | None = None) -> Provenance:
+    """The Provenance of `load_experiment(path, overrides, label)`."""
+    return Provenance(label or (str(path) if path is not None else "experiment"),
+                      frozenset(k for k, _ in overrides), label or "command line")
+
+
 def load_experiment(path: str | Path | None, overrides: Sequence[tuple[str, Any]] = (),
                     label: str | None = None) -> Experiment:
     """The experiment in `path` (None: defaults only) with `overrides` ((dotted key, value), applied in order).
@@ -654,9 +693,7 @@ def explain(err: ValidationError, source: str, overridden: set[str] = frozenset(
         if visible:
             shown.append(f"[{key}]" if isinstance(key, int) else str(key))
     dotted = ".".join(shown).replace(".[", "[")
-    if any(dotted == k or dotted.startswith((k + ".", k + "[")) or k.startswith(dotted + ".")
-           for k in overridden if dotted):
-        source = overrides_source
+    source = Provenance(source, frozenset(overridden), overrides_source).of(dotted)
     if e["type"] in ("unexpected_keyword_argument", "extra_forbidden"):
         near = difflib.get_close_matches(str(e["loc"][-1]), _fields_of(parent), n=1)
         hint = f"; did you mean {'.'.join(shown[:-1] + near)!r}?" if near else \
@@ -685,6 +722,7 @@ def dump_experiment(exp: Experiment, path: Path) -> Path:
 
 
 __all__ = ["CONFIGS", "DEFAULT_GPUS_PER_TRIAL", "MASK_KEYS", "CompareSpec", "EvaluationSpec",
-           "Experiment", "ResourcesSpec", "SearchSpec", "SplitSpec", "TaskSpec", "TrackingSpec", "ValidationSpec",
+           "Experiment", "Provenance", "ResourcesSpec", "SearchSpec", "SplitSpec", "TaskSpec", "TrackingSpec",
+           "ValidationSpec",
            "builtin_config", "builtin_experiments", "dump_experiment", "explain", "load_experiment", "parse_value",
-           "read_yaml", "set_key", "split_sources", "to_plain"]
+           "provenance", "read_yaml", "set_key", "split_sources", "to_plain"]

@@ -17,7 +17,12 @@ class DataError(MilTuneError):
 
 
 class ConfigError(MilTuneError):
-    """A config file, mask or command-line option is wrong."""
+    """A config file, mask or command-line option is wrong. `key`: the dotted key at fault, for an error
+    raised where the experiment's source is not known (`config.Provenance.blamed` then names it)."""
+
+    def __init__(self, message: str, key: str | None = None) -> None:
+        super().__init__(message)
+        self.key = key
 
 
 DISK_FULL = (errno.ENOSPC, errno.EDQUOT)

@@ -20,7 +20,7 @@ from mil_tune.cli import RERUN, Parser, a_path
 from mil_tune.errors import ConfigError
 
 if TYPE_CHECKING:
-    from mil_tune.config import Experiment
+    from mil_tune.config import Experiment, Provenance
     from mil_tune.pipeline import RunOptions
 
 # flag -> the experiment key it sets
@@ -133,6 +133,18 @@ def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptio
     return load_experiment(path, changes), opts
 
 
+def provenance_of(args: argparse.Namespace) -> Provenance:
+    """Where the keys of `experiment_from_args(args)` were set: the file, a resumed run's experiment.yaml, or
+    the command line."""
+    from mil_tune.config import builtin_config, provenance
+    from mil_tune.pipeline.rundir import EXPERIMENT_FILE
+    from mil_tune.tasks import DEFAULT_TASK
+
+    if args.resume and args.output:
+        return provenance(Path(args.output) / EXPERIMENT_FILE, overrides(args))
+    return provenance(args.config or builtin_config(args.task or DEFAULT_TASK), overrides(args))
+
+
 def main(argv: list[str] | None = None) -> int:
     from mil_tune.cli import guarded
 
@@ -140,6 +152,10 @@ def main(argv: list[str] | None = None) -> int:
     where: list[Path] = []  # the run directory, once known
 
     def body() -> int:
+        with provenance_of(args).blamed():
+            return search_body()
+
+    def search_body() -> int:
         from mil_tune.checks import preflight, ray_environment
         from mil_tune.pipeline.rundir import locate_run
 

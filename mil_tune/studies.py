@@ -460,7 +460,7 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args: Any) -> int:
     from mil_tune.checks import ray_environment
     from mil_tune.cli import key_values
-    from mil_tune.config import builtin_config, load_experiment
+    from mil_tune.config import builtin_config, load_experiment, provenance
 
     _study_flags(args)
     for flag in ("seeds", "repeats", "orders"):
@@ -474,9 +474,11 @@ def _run(args: Any) -> int:
     sets = key_values(args.sets, "--set")
     base = Path(args.config).resolve().parent if args.config else Path.cwd()
     changes = _data_paths_resolved(key_values(args.changes, "--with"), base)
-    exp = load_experiment(args.config or builtin_config(args.task or STUDY_TASK), sets)
+    path = args.config or builtin_config(args.task or STUDY_TASK)
+    exp = load_experiment(path, sets)
     ray_environment(exp.resources.address)  # before ray is imported
-    STUDIES[args.study](exp, args, changes)
+    with provenance(path, sets).blamed():
+        STUDIES[args.study](exp, args, changes)
     return 0
 
 

@@ -404,6 +404,20 @@ def test_a_huge_list_is_not_blamed_on_aliases(tmp_path):
     assert _error(path) == f"config {path} expands to more than 100000 values; an experiment has hundreds"
 
 
+def test_an_error_checked_against_the_data_names_where_its_key_was_set():
+    """A mask or a state key is checked once the modalities are known, after the file was read: its error
+    said "search.mask: ..." and named neither the file nor the command line."""
+    prov = config.provenance("mine.yaml", [("search.mask", "101"), ("validation", {"loss": "action"})])
+    for key, where in (("search.mask", "command line"), ("validation.state_keys", "command line"),
+                       ("oracle_mask", "mine.yaml")):
+        with pytest.raises(ConfigError) as err, prov.blamed():
+            raise ConfigError(f"{key}: wrong", key=key)
+        assert str(err.value) == f"{where}: {key}: wrong"
+    with pytest.raises(ConfigError) as err, prov.blamed():
+        raise ConfigError("mine.yaml: already placed")  # no key: left as it is
+    assert str(err.value) == "mine.yaml: already placed"
+
+
 def test_test_episodes_on_your_own_data_are_refused_not_ignored():
     """Your own data is tested offline on every test demo: --test-episodes 3 ran all of them, exit 0."""
     own = [("task", None), ("data", {"train": "a.hdf5", "val": "b.hdf5"}), ("modalities", {"p": ["x"]})]

@@ -180,7 +180,8 @@ def test_task_registry_imports_no_simulator_for_toy(tmp_path, cache_dir):
     (["--searcher", "bayes"], "invalid choice: 'bayes'"),
     (["--task", "kitchen"], "invalid choice: 'kitchen'"),
     (["--searcher", "fixed", "--task", "toy"], "needs search.mask"),
-    (["--searcher", "fixed", "--task", "toy", "--mask", "proprio=1,goal=1"], "does not name modality 'goal_copy'"),
+    (["--searcher", "fixed", "--task", "toy", "--mask", "proprio=1,goal=1"],
+     "command line: search.mask: mask does not name modality 'goal_copy'"),  # checked against the task's names
     (["--searcher", "fixed", "--task", "toy", "--mask", "proprio=1,goal=1,goal_copy=0,distractor=0,lidar=1"],
      "unknown modality 'lidar'"),
     (["--task", "toy", "--task-option", "n_trains=3"], "has no option 'n_trains'"),
@@ -192,11 +193,14 @@ def test_task_registry_imports_no_simulator_for_toy(tmp_path, cache_dir):
                                                       "'train.max_epochs'?"),
     (["--task", "toy", "--set", "policy.head=transformer"], "policy.head: Input should be 'mlp' or 'lstm'"),
     (["--task", "toy", "--set", "train.lr=fast"], "train.lr: Input should be a valid number"),
-    (["--task", "toy", "--set", "validation.state_keys=[wrist]"], "validation.state_keys: 'wrist' is in no "
-                                                                  "modality"),
+    (["--task", "toy", "--set", "validation.state_keys=[wrist]"], "command line: validation.state_keys: 'wrist' is "
+                                                                  "in no modality"),
     (["--task", "toy", "--set", "validation.score_keys=[wrist]"], "validation.score_keys: 'wrist' is not a state "
                                                                   "key"),
-    (["--task", "toy", "--set", "compare.mask_average=[lidar=1]"], "compare.mask_average: mask names unknown"),
+    (["--task", "toy", "--set", "compare.mask_average=[lidar=1]"], "command line: compare.mask_average: mask names "
+                                                                   "unknown"),
+    (["--task", "toy", "--set", "search.rule=cyclic", "--set", "search.order=[goal,proprio]"],
+     "command line: search.order ['goal', 'proprio'] must name each modality once"),
     (["--task", "toy", "--set", "compare.mask_average=[101]"], "command line: compare.mask_average[0]: Input "
                                                                "should be a valid string"),
 ])

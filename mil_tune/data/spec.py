@@ -123,19 +123,19 @@ class DataConfig:
         seen: dict[str, str] = {}
         for m in self.modalities:
             if not m.keys:
-                raise ConfigError(f"modality {m.name!r} lists no obs keys")
+                raise ConfigError(f"modality {m.name!r} lists no obs keys", key="modalities")
             for k in m.keys:
                 if k in seen:
-                    raise ConfigError(f"obs key {k!r} is in both {seen[k]!r} and {m.name!r}")
+                    raise ConfigError(f"obs key {k!r} is in both {seen[k]!r} and {m.name!r}", key="modalities")
                 seen[k] = m.name
         for k in self.kinds:
             if k not in seen:
-                raise ConfigError(f"'kinds' declares {k!r}, which is in no modality")
+                raise ConfigError(f"'kinds' declares {k!r}, which is in no modality", key="kinds")
         if self.oracle_mask is not None:
             try:
                 parse_mask(self.oracle_mask, names)
             except ConfigError as e:
-                raise ConfigError(f"oracle_mask: {e}") from None
+                raise ConfigError(f"oracle_mask: {e}", key="oracle_mask") from None
 
     @property
     def names(self) -> tuple[str, ...]:

@@ -64,23 +64,26 @@ def _masks(where: str, specs: Iterable[MaskSpec], names: list[str]) -> list[Mask
     try:
         return [parse_mask(s, names) for s in specs]
     except ConfigError as e:
-        raise ConfigError(f"{where}: {e}") from None
+        raise ConfigError(f"{where}: {e}", key=where) from None
 
 
 def _validation(v: ValidationSpec, cfg: DataConfig, task: Task | None) -> ValidationSpec:
     keys = v.state_keys or (task.state_keys if task is not None else ())
     if v.kind.needs_forward_model and not keys:
-        raise ConfigError(f"validation.loss {v.loss!r} needs validation.state_keys (the proprioceptive obs keys)")
+        raise ConfigError(f"validation.loss {v.loss!r} needs validation.state_keys (the proprioceptive obs keys)",
+                          key="validation.loss")
     for k in keys:
         if k not in cfg.keys:
-            raise ConfigError(f"validation.state_keys: {k!r} is in no modality (obs keys: {', '.join(cfg.keys)})")
+            raise ConfigError(f"validation.state_keys: {k!r} is in no modality (obs keys: {', '.join(cfg.keys)})",
+                              key="validation.state_keys")
     for k in v.score_keys:
         if k not in keys:
-            raise ConfigError(f"validation.score_keys: {k!r} is not a state key (state_keys: {', '.join(keys)})")
+            raise ConfigError(f"validation.score_keys: {k!r} is not a state key (state_keys: {', '.join(keys)})",
+                              key="validation.score_keys")
     problem = task.failed_val_problem() if task is not None and v.kind.needs_labels else None
     if problem is not None:
         raise ConfigError(f"validation.loss {v.loss!r} compares each rollout with a successful and a failed val "
-                          f"trajectory from its start, and {problem}")
+                          f"trajectory from its start, and {problem}", key="validation.loss")
     return dataclasses.replace(v, state_keys=tuple(keys))
 
 
@@ -91,7 +94,8 @@ def resolve(exp: Experiment, cfg: DataConfig, task: Task | None) -> Experiment:
     oracle_mask = mask_dict(_masks("oracle_mask", [oracle], names)[0], names) if oracle is not None else None
     _masks("search.mask", [exp.search.mask] if exp.search.mask is not None else [], names)
     if exp.search.order is not None and sorted(exp.search.order) != sorted(names):
-        raise ConfigError(f"search.order {list(exp.search.order)} must name each modality once: {', '.join(names)}")
+        raise ConfigError(f"search.order {list(exp.search.order)} must name each modality once: {', '.join(names)}",
+                          key="search.order")
     _masks("compare.mask_average", exp.compare.mask_average or (), names)
     try:
         check_search_size(exp.search.searcher, len(names), exp.search.num_samples)
