@@ -172,7 +172,7 @@ def step_line(step: dict[str, Any]) -> str:
     seeds = step.get("seeds", 1)
     tried = ", ".join(f"{t['mask']}={fmt_loss(t['loss'])}" + (f" ({t['seeds']} seeds)" if seeds > 1 else "")
                       for t in step["tried"])
-    head = f"  step {step['step']} (pass {step['pass'] + 1}, bit {'/'.join(step['bits'])})"
+    head = f"  step {step['step']} (pass {step['pass']}, bit {'/'.join(step['bits'])})"
     return f"{head}: {tried} -> keep {step['kept']}{evidence_text(step)}"
 
 
