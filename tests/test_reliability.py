@@ -36,7 +36,7 @@ def _own_data(tmp_path: Path, case: str) -> Path:
     elif case == "no_encoder":  # 5 channels: no conv layout, so no trial could train it
         for d in train + val:
             d.obs["side_image"] = np.zeros((6, 16, 16, 5), np.uint8)
-        kinds = {"side_image": "depth"}
+        kinds = {"side_image": "rgb"}
     elif case == "overflow":
         train[1].obs["eef_pos"][2, 0] = 3e38
     extra = {}
@@ -97,7 +97,7 @@ BAD = [  # (argv or a data case, what the one line says)
     ("yaml_cycle", "a YAML alias refers to the value that contains it"),
     ("yaml_laughs", "expands to more than 100000 values through YAML aliases"),
     ("cache_file", "--cache "),
-    ("no_encoder", "modality 'cam': obs key 'side_image' (depth): the conv encoder takes HxW or HxWxC"),
+    ("no_encoder", "modality 'cam': obs key 'side_image' (rgb): the conv encoder takes HxW or HxWxC"),
     ("overflow", "has values up to 3e+38"),
     ("binary", "is not a text (UTF-8) YAML file"),
     ("output_file", "is a file, not a directory"),
