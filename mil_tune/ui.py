@@ -160,7 +160,9 @@ def _interrupt(signum: int, frame: object) -> None:
 def main(argv: list[str] | None = None) -> int:
     from mil_tune.cli import Parser, a_value, guarded
 
-    for sig in (signal.SIGTERM, signal.SIGHUP):  # a closed terminal (SIGHUP) stops the server as Ctrl-C does
+    # a closed terminal (SIGHUP) and SIGTERM stop the server as Ctrl-C does; SIGINT is set too, since Python
+    # leaves it ignored where the ui was started with it ignored (a script's `&`: Ctrl-C then hung for good)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, _interrupt)
     p = Parser(prog="python -m mil_tune.ui", description=(__doc__ or "").splitlines()[0])
     p.add_argument("run", nargs="?", type=a_value,

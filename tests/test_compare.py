@@ -241,8 +241,8 @@ def test_compare_own_data_refuses_online_methods(capsys, tmp_path):
      "from its start, and task 'toy' makes failed val trajectories only with task.options.val_augment > 0 (it is 0; "
      "--set task.options.val_augment=N)"),
     ("run", ["--task", "trap", "--validation", "dynamics_aug"],
-     "command line: validation.loss 'dynamics_aug' compares each rollout with a successful and a failed val trajectory from its "
-     "start, and task 'trap' makes no failed val trajectories"),
+     "command line: validation.loss 'dynamics_aug' compares each rollout with a successful and a failed val "
+     "trajectory from its start, and task 'trap' makes no failed val trajectories"),
 ], ids=["compare-toy", "run-trap"])
 def test_mil_aug_on_a_task_without_failed_val_demos_is_refused_before_synthesis(module, argv, problem, capsys,
                                                                                tmp_path):

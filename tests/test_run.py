@@ -375,8 +375,11 @@ def test_ui_serves_the_search_on_loopback(toy_search, stop):
     import re
     import urllib.request
 
+    # Started with SIGINT ignored, as a script's `cmd &` starts it (and a suite run so): Python keeps an
+    # inherited SIG_IGN, and the ui once ignored Ctrl-C for good there (a fresh-clone run, 2026-12-25).
     proc = subprocess.Popen([sys.executable, "-m", "mil_tune.ui", toy_search["output"], "--port", "0"], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         line = ""
         deadline = time.time() + 120
