@@ -397,7 +397,11 @@ def test_ui_serves_the_search_on_loopback(toy_search, stop):
             assert r.status == 200 and b"<html" in r.read().lower()
     finally:
         proc.send_signal(stop)
-        code = proc.wait(timeout=30)
+        try:
+            code = proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:  # a failed stop: not left serving after the test
+            proc.kill()
+            raise
     assert code == 0
     with pytest.raises(OSError):  # the server went with it
         urllib.request.urlopen(f"{base}/health", timeout=3)
