@@ -436,11 +436,11 @@ def main(argv: list[str] | None = None) -> int:
         from mil_tune.config import builtin_config, check_task_options, load_experiment, provenance
         from mil_tune.tasks import DEFAULT_TASK
 
-        path = args.config or builtin_config(args.task or DEFAULT_TASK)
+        path, changes = args.config or builtin_config(args.task or DEFAULT_TASK), _overrides(args)
         check_task_options(path, args.task_option)
-        exp = load_experiment(path, _overrides(args))
+        exp = load_experiment(path, changes)
         ray_environment(exp.resources.address)  # before ray is imported
-        with provenance(path, _overrides(args)).blamed():
+        with provenance(path, changes).blamed():
             run_compare(exp, args.output, args.cache, args.quiet)
         return 0
 

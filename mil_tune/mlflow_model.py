@@ -12,9 +12,8 @@ input example. No Python object is pickled: its files are the policy's weights a
 
 The input holds one array per obs key the mask keeps (the dropped modalities are not asked for), whose rows
 are consecutive steps of one trajectory (the LSTM head runs them in `seq_len` windows, as in training; the
-MLP head treats each row alone). Loading runs the code
-the model carries, as every pyfunc loader module does (MLflow refuses it where
-`MLFLOW_ALLOW_MODEL_CODE_EXECUTION=false`).
+MLP head treats each row alone). Loading runs the code the model carries, as every pyfunc loader module does
+(MLflow refuses it where `MLFLOW_ALLOW_MODEL_CODE_EXECUTION=false`).
 """
 
 from __future__ import annotations
@@ -65,11 +64,8 @@ def signature(policy: MaskedPolicy) -> ModelSignature:
     from mlflow.models import ModelSignature
     from mlflow.types import Schema, TensorSpec
 
-    from mil_tune.data import Kind
-
-    inputs: list[ColSpec | TensorSpec] = [
-        TensorSpec(np.dtype(np.uint8 if f.kind is Kind.RGB else np.float32), (-1, *f.shape), name=k)
-        for k, f in _read_features(policy).items()]
+    inputs: list[ColSpec | TensorSpec] = [TensorSpec(dtype, (-1, *shape), name=k)
+                                          for k, (shape, dtype) in _inputs(policy).items()]
     outputs: list[ColSpec | TensorSpec] = [TensorSpec(np.dtype(np.float32), (-1, policy.action_dim), name="actions")]
     return ModelSignature(Schema(inputs), Schema(outputs))
 
@@ -87,14 +83,15 @@ def requirements() -> list[str]:
 
 def input_example(policy: MaskedPolicy, steps: int = 2) -> dict[str, np.ndarray]:
     """A trajectory of `steps` zero observations, one array per obs key read, typed as the signature says."""
+    return {k: np.zeros((steps, *shape), dtype) for k, (shape, dtype) in _inputs(policy).items()}
+
+
+def _inputs(policy: MaskedPolicy) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """Each obs key the policy reads, with its per-step shape and dtype: uint8 images, float32 otherwise."""
     from mil_tune.data import Kind
 
-    return {k: np.zeros((steps, *f.shape), np.uint8 if f.kind is Kind.RGB else np.float32)
-            for k, f in _read_features(policy).items()}
-
-
-def _read_features(policy: MaskedPolicy) -> dict[str, Any]:
-    return {k: policy.features[k] for k in policy.active_keys()}
+    return {k: (policy.features[k].shape, np.dtype(np.uint8 if policy.features[k].kind is Kind.RGB else np.float32))
+            for k in policy.active_keys()}
 
 
 @contextlib.contextmanager

@@ -108,11 +108,10 @@ RESUME_KEYS = ("resources.address", "tracking.uri")
 
 def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptions]:
     """The experiment and run options the command line asks for."""
-    from mil_tune.config import builtin_config, check_task_options, load_experiment
+    from mil_tune.config import check_task_options, load_experiment
     from mil_tune.pipeline import RunOptions, resume_experiment
     from mil_tune.pipeline.rundir import RUN_STATE
     from mil_tune.report import read_json
-    from mil_tune.tasks import DEFAULT_TASK
 
     opts = RunOptions(output=args.output, cache=args.cache, resume=args.resume, quiet=args.quiet)
     changes = overrides(args)
@@ -128,21 +127,27 @@ def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptio
         resumed = resume_experiment(Path(args.output).resolve(), changes) if changes else exp
         opts.retrack = resumed.tracking.uri != exp.tracking.uri
         return resumed, opts
-    path = args.config or builtin_config(args.task or DEFAULT_TASK)
+    path = experiment_file(args)
     check_task_options(path, args.task_option)
     return load_experiment(path, changes), opts
 
 
-def provenance_of(args: argparse.Namespace) -> Provenance:
-    """Where the keys of `experiment_from_args(args)` were set: the file, a resumed run's experiment.yaml, or
-    the command line."""
-    from mil_tune.config import builtin_config, provenance
+def experiment_file(args: argparse.Namespace) -> str | Path:
+    """The file the experiment is read from: --config, the task's built-in one, or a resumed run's."""
+    from mil_tune.config import builtin_config
     from mil_tune.pipeline.rundir import EXPERIMENT_FILE
     from mil_tune.tasks import DEFAULT_TASK
 
     if args.resume and args.output:
-        return provenance(Path(args.output) / EXPERIMENT_FILE, overrides(args))
-    return provenance(args.config or builtin_config(args.task or DEFAULT_TASK), overrides(args))
+        return Path(args.output) / EXPERIMENT_FILE
+    return args.config or builtin_config(args.task or DEFAULT_TASK)
+
+
+def provenance_of(args: argparse.Namespace) -> Provenance:
+    """Where the keys of `experiment_from_args(args)` were set: its file or the command line."""
+    from mil_tune.config import provenance
+
+    return provenance(experiment_file(args), overrides(args))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -24,6 +24,7 @@ from mil_tune.data.spec import (
     SplitSource,
     describe_source,
     infer_kind,
+    is_depth_shape,
 )
 from mil_tune.data.split import Split, beyond_float32
 from mil_tune.errors import ConfigError, DataError
@@ -135,7 +136,7 @@ def _features(config: DataConfig, ref: Split) -> dict[str, Feature]:
             raise DataError(f"obs key {k!r} is declared low_dim but has per-step shape {v.shape[1:]}")
         if kind is Kind.RGB and v.dtype != np.uint8:
             raise DataError(f"obs key {k!r} is declared rgb but holds {v.dtype}, not uint8 (0-255) pixels")
-        if kind is Kind.DEPTH and not (len(shape) == 2 or (len(shape) == 3 and shape[-1] == 1)):
+        if kind is Kind.DEPTH and not is_depth_shape(shape):
             raise DataError(f"obs key {k!r} is declared depth but has per-step shape {shape}: depth is H x W or "
                             "H x W x 1 (an H x W x 3 uint8 image is rgb)")
         features[k] = Feature(k, kind, shape)

@@ -49,11 +49,16 @@ class Feature:
         return int(np.prod(self.shape))
 
 
+def is_depth_shape(shape: Sequence[int]) -> bool:
+    """A depth map's per-step shape: H x W, or H x W x 1."""
+    return len(shape) == 2 or (len(shape) == 3 and shape[-1] == 1)
+
+
 def infer_kind(shape: Sequence[int], dtype: np.dtype) -> Kind:
     """uint8 HxWx3 is RGB, HxWx1 (or HxW) is depth, a vector is low-dim."""
     if len(shape) == 3 and shape[-1] == 3 and dtype == np.uint8:
         return Kind.RGB
-    if (len(shape) == 3 and shape[-1] == 1) or len(shape) == 2:
+    if is_depth_shape(shape):
         return Kind.DEPTH
     if len(shape) == 1:
         return Kind.LOW_DIM
