@@ -139,6 +139,10 @@ def _features(config: DataConfig, ref: Split) -> dict[str, Feature]:
         if kind is Kind.DEPTH and not is_depth_shape(shape):
             raise DataError(f"obs key {k!r} is declared depth but has per-step shape {shape}: depth is H x W or "
                             "H x W x 1 (an H x W x 3 uint8 image is rgb)")
+        if kind is Kind.DEPTH and not np.issubdtype(v.dtype, np.floating):
+            raise DataError(f"obs key {k!r} in {ref.path} is depth stored as {v.dtype}: depth reaches its "
+                            "convolutions as stored, so give it as float32 metres (e.g. x.astype(np.float32) / "
+                            "1000 for millimetres); a grayscale camera is declared rgb under 'kinds:'")
         features[k] = Feature(k, kind, shape)
     return features
 

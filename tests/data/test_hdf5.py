@@ -239,16 +239,25 @@ def test_image_dtypes_are_checked(tmp_path, case, message):
     ("channels_first_declared", "per-step shape (3, 16, 16) looks channels-first"),
     ("rgb_declared_depth", "obs key 'side_image' is declared depth but has per-step shape (16, 16, 3): depth is "
                            "H x W or H x W x 1"),
+    ("uint16_depth", "is depth stored as uint16: depth reaches its convolutions as stored, so give it as float32 "
+                     "metres"),
+    ("uint8_gray", "is depth stored as uint8"),
 ])
 def test_an_image_layout_that_its_encoder_would_misread_is_refused(tmp_path, case, message):
     """A (T, 3, H, W) camera was "cannot infer the kind" naming no key, and declared rgb it was told to set
-    policy.encoders.rgb; an RGB image declared depth ran the whole search on unscaled pixels, exit 0."""
+    policy.encoders.rgb; an RGB image declared depth, or depth in sensor units (uint16 millimetres), ran the
+    whole search on unscaled pixels, exit 0."""
     train, val = demos(3, image=True), demos(2, image=True)
-    if case.startswith("channels_first"):
-        for d in train + val:
-            d.obs["side_image"] = np.ascontiguousarray(np.moveaxis(d.obs["side_image"], -1, 1))
+    for d in train + val:
+        image = d.obs["side_image"]
+        if case.startswith("channels_first"):
+            d.obs["side_image"] = np.ascontiguousarray(np.moveaxis(image, -1, 1))
+        elif case == "uint16_depth":
+            d.obs["side_image"] = (image[..., :1].astype(np.uint16) * 8)
+        elif case == "uint8_gray":
+            d.obs["side_image"] = np.ascontiguousarray(image[..., :1])
     kinds = {"channels_first": {}, "channels_first_declared": {"side_image": "rgb"},
-             "rgb_declared_depth": {"side_image": "depth"}}[case]
+             "rgb_declared_depth": {"side_image": "depth"}, "uint16_depth": {}, "uint8_gray": {}}[case]
     path = write_config(tmp_path, train=train, val=val, modalities={"p": ["eef_pos"], "cam": ["side_image"]},
                         kinds=kinds)
     with pytest.raises(DataError) as err:
@@ -296,3 +305,14 @@ def test_malformed_content_is_one_clear_error(tmp_path, case):
     with pytest.raises(MilTuneError) as err:
         load_dataset(data_config_of(path), state_keys=["eef_pos"])
     assert message in str(err.value) and "\n" not in str(err.value), str(err.value)
+
+
+def test_a_grayscale_camera_declared_rgb_loads_as_rgb(tmp_path):
+    """The refusal of uint8 depth names this way out; it must load, scaled as pixels."""
+    train, val = demos(3, image=True), demos(2, image=True)
+    for d in train + val:
+        d.obs["side_image"] = np.ascontiguousarray(d.obs["side_image"][..., :1])
+    path = write_config(tmp_path, train=train, val=val, modalities={"p": ["eef_pos"], "cam": ["side_image"]},
+                        kinds={"side_image": "rgb"})
+    feature = dataset_of(path).features["side_image"]
+    assert (feature.kind, feature.shape) == (Kind.RGB, (16, 16, 1))
