@@ -296,25 +296,45 @@ def render_markdown(r: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _plots(result: dict[str, Any], tally: Tally, c: Campaign) -> list[Path]:
-    from mil_tune.report import plot_mask_history, pyplot
+def plot_comparison_bars(result: dict[str, Any], path: Path) -> Path | None:
+    """Each method's mean over seeds (bar), its 95 % CI (whisker; a rate's is cut to 0-100 %) and every seed's
+    own result (dot), from a comparison's result alone (`comparison.json`), so a recorded one can be redrawn."""
+    from mil_tune.report import pyplot
 
-    plt = pyplot()
-    metric, made = c.metric, []
     rows = [(m, r) for m, r in result["methods"].items() if r["mean"] is not None]
-    if rows:
-        scale = 100 if metric.percent else 1
-        fig, ax = plt.subplots(figsize=(1.1 * len(rows) + 2, 3.6))
-        ax.bar(range(len(rows)), [scale * r["mean"] for _, r in rows],
-               yerr=[scale * (r["std"] or 0.0) for _, r in rows],
-               capsize=4, color=["tab:green" if m.startswith("MIL") else "tab:gray" for m, _ in rows])
-        ax.set_xticks(range(len(rows)), [m for m, _ in rows], rotation=25, ha="right")
-        ax.set_ylabel(metric.label)
-        ax.set_title(f"{result['task']}: {result['seeds']} seed(s)")
-        fig.tight_layout()
-        fig.savefig(c.out / "comparison_bars.png", dpi=110)
-        plt.close(fig)
-        made.append(c.out / "comparison_bars.png")
+    if not rows:
+        return None
+    metric, plt = Metric(**result["metric"]), pyplot()
+    scale = 100 if metric.percent else 1
+    fig, ax = plt.subplots(figsize=(1.1 * len(rows) + 2, 3.6))
+    for i, (m, r) in enumerate(rows):
+        mean = scale * r["mean"]
+        ax.bar(i, mean, color="tab:green" if m.startswith("MIL") else "tab:gray", alpha=0.8)
+        if r.get("ci") is not None:
+            low, high = (scale * v for v in r["ci"])
+            ax.errorbar(i, mean, yerr=[[mean - low], [high - mean]], color="black", capsize=4)
+        each = [scale * v for v in r["per_seed"] if v is not None]
+        offsets = np.linspace(-0.25, 0.25, len(each)) if len(each) > 1 else np.zeros(len(each))
+        ax.scatter(i + offsets, each, s=12, color="black", zorder=3)
+    ax.set_xticks(range(len(rows)), [m for m, _ in rows], rotation=25, ha="right")
+    ax.set_ylabel(metric.label)
+    if metric.percent:
+        ax.set_ylim(-4, 104)  # a seed at 0 % or 100 % shows whole
+    first = result.get("first_seed", 0)
+    seeds = f"seed {first}" if result["seeds"] == 1 else f"seeds {first}-{first + result['seeds'] - 1}"
+    ax.set_title(f"{result['task']}, {seeds}: mean (bar), 95 % CI over seeds (whisker), each seed (dot)",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _plots(result: dict[str, Any], tally: Tally, c: Campaign) -> list[Path]:
+    from mil_tune.report import plot_mask_history
+
+    metric = c.metric
+    made = [p for p in [plot_comparison_bars(result, c.out / "comparison_bars.png")] if p is not None]
     if (s := tally.first_mil) is not None:  # Fig. 5: the mask after each outer step, its val loss and its test
         p = plot_mask_history(s["mask_history"], c.names, c.out / "mil_trajectory.png",
                               f"MIL on {result['task']} (seed {s['seed']}): mask, val loss, {metric.label}",

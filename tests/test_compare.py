@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from mil_tune.compare import TEST_BY_STEP, main
+from mil_tune.compare import TEST_BY_STEP, main, plot_comparison_bars
 from mil_tune.methods import DEFAULT_METHODS, METHODS, baseline_trainings, check_methods, mask_average_masks
 from tests.helpers import experiment
 
@@ -436,3 +436,18 @@ def test_fig5_results_with_a_policy_gone_are_not_kept(tmp_path):
     assert not (tmp_path / TEST_BY_STEP).exists()
     (tmp_path / TEST_BY_STEP).write_text(json.dumps({"metric": "success_rate", "test_by_step": [0.5, 0.75]}))
     assert test_by_step(tmp_path, summary, get_task("toy"), SUCCESS) == [0.5, 0.75]
+
+
+@pytest.mark.parametrize("recorded", ["compare-square-lowest", "compare-reacher2-lowest"])
+def test_a_recorded_comparison_redraws_from_its_json_alone(tmp_path, recorded):
+    """docs/img's plots are redrawn from comparison.json: rates and rewards, seeds with no result, one seed."""
+    result = json.loads((Path(__file__).parents[1] / "docs" / "runs" / recorded / "comparison.json").read_text())
+    assert plot_comparison_bars(result, tmp_path / "all.png") == tmp_path / "all.png"
+    first = next(iter(result["methods"]))
+    one = {**result, "seeds": 1, "methods": {first: {"mean": 0.5, "ci": None, "per_seed": [0.5, None]},
+                                             "none": {"mean": None, "ci": None, "per_seed": [None]}}}
+    assert plot_comparison_bars(one, tmp_path / "one.png") == tmp_path / "one.png"
+    assert plot_comparison_bars({**one, "methods": {"none": one["methods"]["none"]}}, tmp_path / "no.png") is None
+    for png in ("all.png", "one.png"):
+        assert (tmp_path / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not (tmp_path / "no.png").exists()
