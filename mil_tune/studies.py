@@ -194,21 +194,21 @@ def _signed(x: float | None) -> str:
 def _plot_fidelity(r: dict[str, Any], c: Campaign) -> Path:
     from mil_tune.report import pyplot
 
-    plt = pyplot()
-
+    plt, scale = pyplot(), _plot_scale(c)
     losses = list(r["losses"])
     fig, axes = plt.subplots(1, max(1, len(losses)), figsize=(4.2 * max(1, len(losses)), 3.6), squeeze=False)
     for ax, loss in zip(axes[0], losses):
         xs = [r["per_mask"][m][loss] for m in r["masks"]]
-        ax.scatter(xs, r["test"], s=18)
-        for x, y, m in zip(xs, r["test"], r["masks"]):
+        ys = [None if y is None else scale * y for y in r["test"]]
+        ax.scatter(xs, ys, s=18)
+        for x, y, m in zip(xs, ys, r["masks"]):
             ax.annotate(m, (x, y), fontsize=6, alpha=0.7)
         if all(x > 0 for x in xs):
             ax.set_xscale("log")
         rho = r["losses"][loss]["spearman"]
         ax.set_title(f"{loss} (ρ = {'—' if rho is None else f'{rho:+.2f}'})")
         ax.set_xlabel(f"{loss} validation loss")
-        ax.set_ylabel(c.metric.label)
+        _metric_axis(ax, c)
     fig.tight_layout()
     path = c.out / "fidelity.png"
     fig.savefig(path, dpi=110)
@@ -274,8 +274,45 @@ def ordering(exp: Experiment, output: str | None, cache: str | None, seeds: int,
                                   "per_seed": {str(sd): spread([r["test"] for r in rows if r["seed"] == sd])
                                                for sd in range(seeds)}, "all": spread([r["test"] for r in rows])}
         c.publish("ordering", result, render_ordering(result, c), {"mean": result["all"]["mean"],
-                                                                   "std": result["all"]["std"]})
+                                                                   "std": result["all"]["std"]},
+                  [_plot_ordering(result, c)])
     return result
+
+
+def _plot_scale(c: Campaign) -> float:
+    return 100.0 if c.metric.percent else 1.0
+
+
+def _metric_axis(ax: Any, c: Campaign) -> None:
+    ax.set_ylabel(c.metric.label)
+    if c.metric.percent:
+        ax.set_ylim(-4, 104)  # a rate of 0 % or 100 % shows whole
+
+
+def _plot_ordering(r: dict[str, Any], c: Campaign) -> Path:
+    """Per seed, each visiting order's test metric (dot, labelled with the mask it found) and their mean."""
+    from mil_tune.report import pyplot
+
+    plt, scale = pyplot(), _plot_scale(c)
+    seeds = sorted({row["seed"] for row in r["rows"]})
+    fig, ax = plt.subplots(figsize=(1.4 * len(seeds) + 3, 3.6))
+    for x, seed in enumerate(seeds):
+        rows = [row for row in r["rows"] if row["seed"] == seed and row["test"] is not None]
+        offsets = np.linspace(-0.2, 0.2, len(rows)) if len(rows) > 1 else np.zeros(len(rows))
+        for dx, row in zip(offsets, rows):
+            ax.scatter(x + dx, scale * row["test"], s=18, color="tab:blue")
+            ax.annotate(row["mask"], (x + dx, scale * row["test"]), fontsize=7, xytext=(3, 2),
+                        textcoords="offset points")
+        if (mean := r["per_seed"][str(seed)]["mean"]) is not None:
+            ax.hlines(scale * mean, x - 0.3, x + 0.3, color="black")
+    ax.set_xticks(range(len(seeds)), [f"seed {s}" for s in seeds])
+    _metric_axis(ax, c)
+    ax.set_title(f"{c.experiment.source}: each visiting order's mask (dot)\nand the seed's mean (line)", fontsize=9)
+    fig.tight_layout()
+    path = c.out / "ordering.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def render_ordering(r: dict[str, Any], c: Campaign) -> str:
@@ -339,8 +376,34 @@ def redundant(exp: Experiment, changes: list[tuple[str, Any]], output: str | Non
                   "base": spread([r["base"]["test"] for r in rows]),
                   "variant": spread([r["variant"]["test"] for r in rows]), "paired": _paired_variant(rows)}
         c.publish("redundant", result, render_redundant(result, c), {"base.mean": result["base"]["mean"],
-                                                                     "variant.mean": result["variant"]["mean"]})
+                                                                     "variant.mean": result["variant"]["mean"]},
+                  [_plot_redundant(result, c)])
     return result
+
+
+def _plot_redundant(r: dict[str, Any], c: Campaign) -> Path:
+    """Each seed's test metric without and with the variant's change, joined (the seeds pair them), each point
+    labelled with the mask found."""
+    from mil_tune.report import pyplot
+
+    plt, scale = pyplot(), _plot_scale(c)
+    fig, ax = plt.subplots(figsize=(4.6, 3.6))
+    for row in r["rows"]:
+        points = [(x, row[label]) for x, label in enumerate(("base", "variant")) if row[label]["test"] is not None]
+        ax.plot([x for x, _ in points], [scale * p["test"] for _, p in points], marker="o", color="tab:blue",
+                alpha=0.7)
+        for x, p in points:
+            ax.annotate(p["mask"], (x, scale * p["test"]), fontsize=7, xytext=(4, 0), textcoords="offset points")
+    changed = ", ".join(f"{k}={v}" for k, v in r["changes"])
+    ax.set_xticks([0, 1], ["base", f"with {changed}"])
+    ax.set_xlim(-0.4, 1.6)
+    _metric_axis(ax, c)
+    ax.set_title(f"{c.experiment.source}: the mask's test metric per seed", fontsize=9)
+    fig.tight_layout()
+    path = c.out / "redundant.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _paired_variant(rows: list[dict[str, Any]]) -> dict[str, Any] | None:

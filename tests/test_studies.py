@@ -78,6 +78,8 @@ def test_ordering_and_redundant_on_toy(ray_session, cache_dir, tmp_path):
     assert main(["redundant", *common, "--with", "task.options.n_train=60", "--output", str(tmp_path / "red")]) == 0
     r = json.loads((tmp_path / "red" / "redundant.json").read_text())
     assert r["rows"][0]["base"]["test"] is not None and r["rows"][0]["variant"]["mask"]
+    for png in (tmp_path / "ord" / "ordering.png", tmp_path / "red" / "redundant.png"):
+        assert png.read_bytes()[:4] == b"\x89PNG"
 
 
 def test_studies_refuse_bad_input_and_write_nothing(tmp_path, capsys):
