@@ -295,11 +295,11 @@ class Task(abc.ABC):
         return self.data_config(root)
 
     def _synthesize_unless_there(self, root: Path, seed: int, progress: bool) -> None:
-        changed = changed_file(root)
+        complete = (root / "COMPLETE").exists()
+        changed = changed_file(root) if complete else None
         if changed is not None:  # a copy over a split (val.hdf5 as train.hdf5) was read as the data
-            print(f"mil_tune: {root / changed} is not the file synthesized there; synthesizing the {self.name} "
-                  "data again", file=sys.stderr, flush=True)
-        if changed is not None or not (root / "COMPLETE").exists():
+            print(f"mil_tune: {changed}; synthesizing the {self.name} data again", file=sys.stderr, flush=True)
+        if changed is not None or not complete:
             if progress:
                 print(f"  synthesizing {self.name} data (seed {seed}) into {root}", flush=True)
             remove_stale_scratch(root)
@@ -357,17 +357,18 @@ def remove_stale_scratch(root: Path) -> None:
 
 
 def changed_file(root: Path) -> str | None:
-    """The first split file of a synthesized data folder whose content is not what its COMPLETE record says
-    was written (None where all are, and for a folder synthesized before the record kept digests)."""
+    """Why a synthesized data folder is not what was written there: its first split file whose content its
+    COMPLETE record does not name, or a record that names no files (damaged, or from before records kept
+    digests); None where every file is as written. A record that cannot vouch for the files trusts none."""
     try:
         files = json.loads((root / "COMPLETE").read_text()).get("files")
     except (OSError, UnicodeDecodeError, ValueError, AttributeError):
-        return None
-    if not isinstance(files, dict):
-        return None
+        files = None
+    if not isinstance(files, dict) or not files:
+        return f"{root / 'COMPLETE'} does not record the files synthesized there"
     for name, digest in files.items():
         if not is_plain_name(name) or not (root / name).is_file() or file_digest(root / name) != digest:
-            return str(name)
+            return f"{root / str(name)} is not the file synthesized there"
     return None
 
 

@@ -194,24 +194,31 @@ def test_which_tasks_run_their_episodes_apart():
     assert {name for name in TASKS if task_class(name).episodes_apart} == {"toy", "bookshelf", "square", "can"}
 
 
-@pytest.mark.parametrize("damage", ["copied-over", "removed"])
-def test_a_split_changed_in_the_cache_is_synthesized_again_not_read(damage, tmp_path, capsys):
+@pytest.mark.parametrize("damage, said", [
+    ("copied-over", "is not the file synthesized there"), ("removed", "is not the file synthesized there"),
+    ("record-garbage", "COMPLETE does not record the files synthesized there"),
+    ("record-empty", "COMPLETE does not record the files synthesized there")])
+def test_a_split_changed_in_the_cache_is_synthesized_again_not_read(damage, said, tmp_path, capsys):
     """`cp val.hdf5 train.hdf5` in a cached data folder used to be read as the task's data (20 train demos,
-    0 % at test, exit 0): COMPLETE records each file's digest, and a file that is not it is made again."""
+    0 % at test, exit 0): COMPLETE records each file's digest, and a file that is not it is made again. A
+    damaged record vouched for nothing yet was trusted, so the same copy went unseen behind it."""
     import shutil
 
     from mil_tune.tasks import get_task
 
     task = get_task("toy", n_train=5, n_val=2, n_test=2)
     cfg = task.prepare(tmp_path, 0, progress=False)
-    made = split_digests(cfg.splits["train"].parent)
-    if damage == "copied-over":
-        shutil.copy(cfg.splits["val"], cfg.splits["train"])
-    else:
+    root = cfg.splits["train"].parent
+    made = split_digests(root)
+    if damage == "removed":
         cfg.splits["test"].unlink()
+    else:
+        shutil.copy(cfg.splits["val"], cfg.splits["train"])
+    if damage.startswith("record"):
+        (root / "COMPLETE").write_bytes(b"\x8f\x00garbage" if damage == "record-garbage" else b"{}")
     capsys.readouterr()
     again = task.prepare(tmp_path, 0, progress=False)
-    assert "is not the file synthesized there; synthesizing the toy data again" in capsys.readouterr().err
+    assert f"{said}; synthesizing the toy data again" in capsys.readouterr().err
     assert split_digests(again.splits["train"].parent) == made
     task.prepare(tmp_path, 0, progress=False)
     assert capsys.readouterr().err == ""  # made again, it is the record's
