@@ -144,6 +144,10 @@ def guarded(body: Callable[[], int], on_interrupt: str | Callable[[], str] = RER
         for stop in STOP_SIGNALS:
             if signal.getsignal(stop) == signal.SIG_DFL:  # not over a command's own (ui's)
                 signal.signal(stop, _sigterm_as_ctrl_c)
+        if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+            # Inherited from a script's `cmd &`. Tune takes SIGINT during the training anyway, so honouring
+            # the ignore elsewhere only made Ctrl-C work by phase (ignored during the final test)
+            signal.signal(signal.SIGINT, signal.default_int_handler)
     with closed_pipes_survived():  # its own lines too: the error line on a stderr whose reader is gone
         return _answered(body, on_interrupt, interrupt_code)
 

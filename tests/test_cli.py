@@ -319,3 +319,21 @@ def test_a_console_reader_that_goes_away_does_not_stop_the_command(stream, tmp_p
         assert unread == b"mil_tune: error: the last line\n"
     else:
         assert unread == b""
+
+
+def test_a_command_started_with_ctrl_c_ignored_still_stops_on_it():
+    """A script's `cmd &` starts a command with SIGINT ignored. Tune takes SIGINT during the training anyway,
+    so Ctrl-C stopped a search there and was ignored during the final test (the search ran on to exit 0)."""
+    import signal
+
+    body = ("import time\nfrom mil_tune.cli import guarded\n"
+            "raise SystemExit(guarded(lambda: print('ready', flush=True) or time.sleep(120) or 0))")
+    proc = subprocess.Popen([sys.executable, "-c", body], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        assert proc.stdout.readline() == "ready\n"
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()  # a failed stop is not left running
+    assert proc.returncode == 130 and "Traceback" not in err, err
