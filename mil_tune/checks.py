@@ -417,6 +417,7 @@ def preflight(exp: Experiment, output: Path, cache: Path | None = None) -> None:
     check_tracking(exp.tracking.uri)
     if exp.tracking.uri is None:
         check_sqlite_path(output / "mlflow.db", "--output")
+    check_written_in_place(output, exp.tracking.uri is None)
     if cache is not None:
         template = store_template(cache)
         check_sqlite_path(template, "--cache")
@@ -428,6 +429,24 @@ def preflight(exp: Experiment, output: Path, cache: Path | None = None) -> None:
     check_local_gpus(exp.resources.address, exp.resources.gpus_per_trial)
     _check_store(exp, cache)
     check_folder(exp.resources.storage, "resources.storage")
+
+
+def check_written_in_place(folder: Path, own_store: bool) -> None:
+    """The files of a search's `folder` that it writes into rather than replaces (the trial records it
+    appends to, and its SQLite store where it has its own) can be opened for writing: a read-only
+    trials.jsonl failed each trial's record in Tune's callback, 99 lines of tracebacks and exit 1, the run
+    left marked running."""
+    from mil_tune.pipeline.rundir import TRIALS_FILE  # here: rundir imports this module
+
+    for name in (TRIALS_FILE, *(("mlflow.db",) if own_store else ())):
+        path = folder / name
+        if not path.is_file():
+            continue
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_APPEND))  # opened, nothing written
+        except OSError as e:
+            raise ConfigError(f"--output {folder}: {path} cannot be written ({e.strerror}); make it writable "
+                              "(chmod u+w)") from None
 
 
 def _check_store(exp: Experiment, cache: Path | None) -> None:

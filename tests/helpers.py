@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import os
+import subprocess
+from collections.abc import Iterator
 from pathlib import Path
 
 import h5py
@@ -154,3 +158,19 @@ def truncated_database(path: Path) -> None:
         con.executemany("INSERT INTO runs (name) VALUES (?)", [("x" * 200,) for _ in range(500)])
         con.commit()
     path.write_bytes(path.read_bytes()[:8192])
+
+
+@contextlib.contextmanager
+def unwritable(path: Path) -> Iterator[None]:
+    """`path` cannot be opened for writing, by its owner or by root (who passes every mode bit: the file is
+    made immutable there, which a root user's `chattr +i` does)."""
+    path.chmod(0o444)
+    immutable = os.geteuid() == 0
+    if immutable:
+        subprocess.run(["chattr", "+i", str(path)], check=True)
+    try:
+        yield
+    finally:
+        if immutable:
+            subprocess.run(["chattr", "-i", str(path)], check=True)
+        path.chmod(0o644)

@@ -16,7 +16,7 @@ import yaml
 from mlflow.tracking import MlflowClient
 
 from mil_tune.run import main
-from tests.helpers import files_of, search
+from tests.helpers import files_of, search, unwritable
 
 ROOT = Path(__file__).resolve().parents[1]
 ORACLE = {"proprio": 1, "goal": 1, "goal_copy": 0, "distractor": 0}
@@ -366,6 +366,24 @@ def test_resume_with_its_mlflow_store_damaged_or_replaced_is_one_line_before_ray
     assert len(err) == 1 and err[0].startswith(f"mil_tune: error: --resume {out}: its MLflow store "), err
     assert ("no longer holds the search's run" if store == "another" else "is not a SQLite database") in err[0]
     assert sorted(p.relative_to(out) for p in out.rglob("*")) == before  # no attempt begun, nothing written
+
+
+@pytest.mark.parametrize("name", ["trials.jsonl", "mlflow.db"])
+def test_resume_whose_files_cannot_be_written_is_one_line_before_ray(name, toy_search, tmp_path, capsys):
+    """A read-only trials.jsonl passed every check and failed each trial's record in Tune's callback: 99 lines
+    of tracebacks, exit 1, the run left marked running."""
+    out = tmp_path / "copy"
+    shutil.copytree(toy_search["output"], out, ignore=shutil.ignore_patterns("summary.json", "mlartifacts"))
+    state = json.loads((out / "run.json").read_text())
+    (out / "run.json").write_text(json.dumps({**state, "status": "interrupted"}))
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    with unwritable(out / name):
+        assert main(["--resume", "--output", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    why = "Operation not permitted" if os.geteuid() == 0 else "Permission denied"  # immutable, or mode 0444
+    assert err == [f"mil_tune: error: --output {out}: {out / name} cannot be written ({why}); make it writable "
+                   "(chmod u+w)"], err
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGHUP], ids=["ctrl-c", "hangup"])
