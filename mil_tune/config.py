@@ -182,7 +182,7 @@ class TrackingSpec:
 
     @model_validator(mode="after")
     def _monitor_installed(self) -> TrackingSpec:
-        if self.experiment and not self.experiment.strip():
+        if self.experiment is not None and not self.experiment.strip():
             raise ValueError("tracking.experiment is blank: name the MLflow experiment, or leave it unset")
         if self.system_metrics and importlib.util.find_spec("psutil") is None:
             raise ValueError("system_metrics needs psutil, which MLflow's monitor reads: pip install psutil")

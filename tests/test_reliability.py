@@ -92,6 +92,7 @@ BAD = [  # (argv or a data case, what the one line says)
     (["--task", "toy", "--address", "no-such-host.invalid:6379"], "cannot resolve no-such-host.invalid"),
     (["--task", "toy", "--seed", "4294967296"], "seed: Input should be less than 4294967296"),
     (["--task", "toy", "--experiment", "  "], "tracking.experiment is blank"),
+    (["--task", "toy", "--experiment", ""], "tracking.experiment is blank"),  # fell back to mil_tune-toy
     ("float_rgb", "declared rgb but holds float64, not uint8"),
     ("nan_test", "test split: "),
     ("yaml_cycle", "a YAML alias refers to the value that contains it"),
