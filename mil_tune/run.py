@@ -112,6 +112,7 @@ def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptio
     from mil_tune.pipeline import RunOptions, resume_experiment
     from mil_tune.pipeline.rundir import RUN_STATE
     from mil_tune.report import read_json
+    from searchers.registry import BUDGETED
 
     opts = RunOptions(output=args.output, cache=args.cache, resume=args.resume, quiet=args.quiet)
     changes = overrides(args)
@@ -129,7 +130,12 @@ def experiment_from_args(args: argparse.Namespace) -> tuple[Experiment, RunOptio
         return resumed, opts
     path = experiment_file(args)
     check_task_options(path, args.task_option)
-    return load_experiment(path, changes), opts
+    exp = load_experiment(path, changes)
+    if args.num_samples is not None and exp.search.searcher not in BUDGETED:
+        # a file's search.num_samples may be there for compare's random and optuna rows; the flag is for this run
+        raise ConfigError(f"--num-samples is the budget of the random and optuna searchers; "
+                          f"{exp.search.searcher} does not read it")
+    return exp, opts
 
 
 def experiment_file(args: argparse.Namespace) -> str | Path:

@@ -122,6 +122,8 @@ BAD = [  # (argv or a data case, what the one line says)
     (["--task", "toy", "--experiment", "e" * 600], "tracking.experiment has 600 characters; MLflow takes at most 500"),
     (["--task", "toy", "--searcher", "random", "--num-samples", "17"],
      "search.num_samples 17: 4 modalities have only 16 distinct masks"),
+    (["--task", "toy", "--searcher", "exhaustive", "--num-samples", "1000"],  # ran, the flag unread
+     "--num-samples is the budget of the random and optuna searchers; exhaustive does not read it"),
 ]
 
 
