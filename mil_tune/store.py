@@ -134,6 +134,8 @@ class PolicyStore:
             return None
         try:
             manifest = json.loads(self._read(self._path(key, MANIFEST)))
+            if not isinstance(manifest, dict) or not isinstance(manifest.get("files"), dict) or "fit" not in manifest:
+                raise ValueError("its manifest is not a record of files and a fit")
             for name, digest in manifest["files"].items():
                 if not is_plain_name(name):
                     raise ValueError(f"its manifest names {str(name)[:60]!r}, not a file of the entry")

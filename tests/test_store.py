@@ -54,6 +54,18 @@ def test_a_corrupt_entry_is_reported_removed_and_missed(tmp_path, capsys):
     assert "corrupt" in capsys.readouterr().err and not (tmp_path / "store" / key).exists()
 
 
+@pytest.mark.parametrize("manifest", [{}, [], {"files": 3, "fit": {}}, {"files": {}}])
+def test_a_manifest_of_the_wrong_shape_is_said_in_words(manifest, tmp_path, capsys):
+    """A manifest replaced by `{}` was reported as "corrupt ('files')", a KeyError's repr."""
+    store = PolicyStore.open(tmp_path / "store")
+    key = store_key("data", (1,), "none", 0)
+    store.put(key, _files(tmp_path), FIT)
+    (tmp_path / "store" / key / MANIFEST).write_text(json.dumps(manifest))
+    assert store.get(key, tmp_path) is None
+    assert (f"training store: entry {key} is corrupt (its manifest is not a record of files and a fit); removed "
+            "and trained again") in capsys.readouterr().err
+
+
 BAD_FITS = {"empty": {}, "epochs-text": {**FIT, "epochs": "many"}, "not-a-mapping": [3],
             "epochs-true": {**FIT, "epochs": True}, "history-text": {**FIT, "history": "long"},
             "epoch-field-missing": {**FIT, "history": [{"epoch": 1}]},
