@@ -91,6 +91,30 @@ def _campaign_tracking(run: Path, parent: str) -> dict[str, str]:
     return {"tracking_uri": uri, "experiment_id": info.experiment_id, "parent_run_id": parent}
 
 
+def moved_files_note(run: Path, info: dict[str, str]) -> str | None:
+    """A copied or moved folder's runs keep the artifact location MLflow recorded for them, so its UI reads
+    their files (plots, the model) from the original folder: said in a line (the store is left as it is)."""
+    from urllib.parse import unquote, urlparse
+
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    try:
+        uri = MlflowClient(info["tracking_uri"]).get_run(info["parent_run_id"]).info.artifact_uri or ""
+    except MlflowException:
+        return None  # a store without the run is said by the server's own page
+    parsed = urlparse(uri)
+    if parsed.scheme not in ("", "file"):
+        return None  # an artifact server or bucket: the same wherever the folder is
+    where = Path(unquote(parsed.path))
+    if where.resolve().is_relative_to(run):
+        return None
+    original = next((p for p in where.parents if p.name == "mlartifacts"), where).parent
+    gone = "" if where.exists() else ", which is gone: the runs show without them"
+    return (f"note: {run} was copied or moved from {original}; its runs' files (plots, the model) are read "
+            f"from there{gone}")
+
+
 def free_port(preferred: int) -> int:
     for port in (preferred, 0):
         with socket.socket() as s:
@@ -191,6 +215,8 @@ def serve(run_dir: str | None, preferred_port: int) -> int:
         wait_healthy(base, proc)
         table, parent = links(base, info)
         print(f"MLflow UI for {run} (Ctrl-C stops it)\n  search: {parent}\n  trials: {table}", flush=True)
+        if (note := moved_files_note(run, info)) is not None:
+            print(note, flush=True)
         while proc.poll() is None:
             time.sleep(0.5)
         raise MilTuneError("the MLflow server stopped")

@@ -51,3 +51,31 @@ def test_a_copied_search_is_served_from_its_own_store(tmp_path):
     # a store the experiment names is where it says, whoever copied the folder
     (copy / "experiment.yaml").write_text(f"task: {{name: toy}}\ntracking: {{uri: '{ids['tracking_uri']}'}}\n")
     assert ui.tracking_of(copy) == ids
+
+
+def test_a_copied_search_says_where_its_runs_files_are_read_from(tmp_path):
+    """MLflow records each run's artifact location, so the UI of a copied folder showed the original's plots
+    and model, or none once the original was gone, without a word."""
+    import shutil
+
+    from mlflow.tracking import MlflowClient
+
+    original, copy = tmp_path / "original", tmp_path / "copy"
+    original.mkdir()
+    client = MlflowClient(f"sqlite:///{original / 'mlflow.db'}")
+    exp = client.create_experiment("e", artifact_location=(original / "mlartifacts").as_uri())
+    run = client.create_run(exp)
+    (tmp_path / "plot.png").write_bytes(b"png")
+    client.log_artifact(run.info.run_id, str(tmp_path / "plot.png"))
+    ids = {"tracking_uri": f"sqlite:///{original / 'mlflow.db'}", "experiment_id": exp,
+           "parent_run_id": run.info.run_id}
+    (original / "run.json").write_text(json.dumps({"mlflow": ids}))
+    (original / "experiment.yaml").write_text("task: {name: toy}\n")
+    shutil.copytree(original, copy)
+    assert ui.moved_files_note(original, ui.tracking_of(original)) is None
+    note = ui.moved_files_note(copy, ui.tracking_of(copy))
+    assert note == (f"note: {copy} was copied or moved from {original}; its runs' files (plots, the model) are "
+                    "read from there")
+    shutil.rmtree(original / "mlartifacts")
+    assert ui.moved_files_note(copy, ui.tracking_of(copy)).endswith("read from there, which is gone: the runs show "
+                                                                    "without them")
