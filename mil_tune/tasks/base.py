@@ -284,7 +284,7 @@ class Task(abc.ABC):
         """The task's data for `seed`, synthesized once into `cache` and reused afterwards. A second process
         that asks while the first synthesizes waits for it (`locks.turn`), then reads its data."""
         root = self.data_root(cache, seed)
-        if (root / "COMPLETE").exists() and changed_file(root) is None:
+        if (root / "COMPLETE").exists() and why_resynthesize(root) is None:
             return self.data_config(root)  # no lock: a cache that is there may be read-only
         try:
             with turn(root.with_name(f".{root.name}.lock")):
@@ -296,7 +296,7 @@ class Task(abc.ABC):
 
     def _synthesize_unless_there(self, root: Path, seed: int, progress: bool) -> None:
         complete = (root / "COMPLETE").exists()
-        changed = changed_file(root) if complete else None
+        changed = why_resynthesize(root) if complete else None
         if changed is not None:  # a copy over a split (val.hdf5 as train.hdf5) was read as the data
             print(f"mil_tune: {changed}; synthesizing the {self.name} data again", file=sys.stderr, flush=True)
         if changed is not None or not complete:
@@ -356,7 +356,7 @@ def remove_stale_scratch(root: Path) -> None:
             os.close(fd)
 
 
-def changed_file(root: Path) -> str | None:
+def why_resynthesize(root: Path) -> str | None:
     """Why a synthesized data folder is not what was written there: its first split file whose content its
     COMPLETE record does not name, or a record that names no files (damaged, or from before records kept
     digests); None where every file is as written. A record that cannot vouch for the files trusts none."""
