@@ -16,7 +16,7 @@ import math
 import re
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -286,19 +286,21 @@ def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
 EXTENDS = ("compare.seeds.", "compare.first_seed.", "compare.methods.", "compare.searchers.")
 
 
-def check_same_experiment(exp: Experiment, out: Path) -> None:
-    """A campaign folder reads its finished runs back, so it must hold the same experiment: a folder made
-    with another one (a changed rule, loss, option, averaged masks) is refused, naming the first key that
-    differs, and so is one of another seed range (one table reports one range)."""
+def check_same_experiment(exp: Experiment, out: Path, name: str = "experiment.yaml") -> None:
+    """A campaign folder reads its finished runs back, so it must hold the same experiment (in `name`; a
+    redundant study's variant in its own file): a folder made with another one (a changed rule, loss,
+    option, averaged masks, variant) is refused, naming the first key that differs, and so is one of another
+    seed range (one table reports one range)."""
     from mil_tune.config import read_yaml, to_plain
 
-    path = out / "experiment.yaml"
+    path = out / name
     if not path.exists():
         return
     old, new = _flat(read_yaml(path)), _flat(_yaml_roundtrip(to_plain(exp)))
+    what = "experiment" if name == "experiment.yaml" else f"experiment in {name}"
     for key in sorted(set(old) | set(new)):
         if key not in EXTENDS and old.get(key) != new.get(key):
-            raise ConfigError(f"{out} holds a campaign of another experiment ({key.rstrip('.')}: "
+            raise ConfigError(f"{out} holds a campaign of another {what} ({key.rstrip('.')}: "
                               f"{old.get(key)!r} there, {new.get(key)!r} now); choose another --output")
     was, now = seed_range(old.get("compare.first_seed.")), seed_range(exp.compare.first_seed)
     if was is not None and was != now:
@@ -322,15 +324,17 @@ def _yaml_roundtrip(tree: Any) -> Any:
 
 @contextlib.contextmanager
 def open_campaign(kind: str, plan: CampaignPlan, output: str | None = None, quiet: bool = False,
-                  params: dict[str, Any] | None = None) -> Iterator[Campaign]:
-    """The campaign's directory, Ray and MLflow parent run; the parent is closed however the block ends."""
+                  params: dict[str, Any] | None = None,
+                  variants: Mapping[str, Experiment] | None = None) -> Iterator[Campaign]:
+    """The campaign's directory, Ray and MLflow parent run; the parent is closed however the block ends.
+    `variants`: more experiments the campaign runs (file name -> experiment), kept and checked as its own."""
     c = Campaign(kind, plan, Path(output or f"runs/{kind}-{plan.experiment.source}").resolve(), quiet)
-    with exclusive(c.out), _opened(c, params) as opened:  # one process per campaign directory
+    with exclusive(c.out), _opened(c, params, dict(variants or {})) as opened:  # one process per directory
         yield opened
 
 
 @contextlib.contextmanager
-def _opened(c: Campaign, params: dict[str, Any] | None) -> Iterator[Campaign]:
+def _opened(c: Campaign, params: dict[str, Any] | None, variants: dict[str, Experiment]) -> Iterator[Campaign]:
     """The campaign's directory, Ray and parent run, in a directory this process holds."""
     from mil_tune.checks import check_sqlite_store, preflight
     from mil_tune.pipeline.tuner import connect_ray
@@ -339,10 +343,13 @@ def _opened(c: Campaign, params: dict[str, Any] | None) -> Iterator[Campaign]:
     preflight(plan.experiment, c.out, RunOptions(cache=plan.cache).cache_dir)  # each one line, before Ray
     check_campaign_dir(c.out, c.kind)
     check_sqlite_store(c.tracking.uri or "", str(c.out), must_exist=False)  # its own store, where it has one
-    check_same_experiment(plan.experiment, c.out)
+    experiments = {"experiment.yaml": plan.experiment, **variants}
+    for name, exp in experiments.items():
+        check_same_experiment(exp, c.out, name)
     connect_ray(plan.experiment.resources, c.out)
     c.out.mkdir(parents=True, exist_ok=True)  # only once the input is known to be good
-    dump_experiment(plan.experiment, c.out / "experiment.yaml")
+    for name, exp in experiments.items():
+        dump_experiment(exp, c.out / name)
     _open_parent(c, params or {})
     status = "FAILED"
     try:

@@ -336,6 +336,7 @@ def render_ordering(r: dict[str, Any], c: Campaign) -> str:
 # What a variant may change: its data and how it is searched. Where the study runs and logs (resources,
 # tracking, the store) and how it tests are the campaign's, shared by the base and the variant (--set).
 VARIANT_SECTIONS = ("task", "data", "modalities", "kinds", "oracle_mask", "policy", "train", "validation", "search")
+VARIANT_FILE = "variant.yaml"  # beside experiment.yaml: a rerun with another --with is refused, not read back
 
 
 def _check_variant(changes: list[tuple[str, Any]]) -> None:
@@ -343,6 +344,9 @@ def _check_variant(changes: list[tuple[str, Any]]) -> None:
         raise ConfigError("redundant: pass the variant with --with KEY=VALUE, a change of the task's options or data "
                           "(Reacher's: --config configs/reacher_setting1.yaml --with task.options.redundant=sincos)")
     for key, _ in changes:
+        if key == "search.searcher":  # the study is MIL both ways: it was silently not read
+            raise ConfigError(f"--with {key}: the redundant study runs MIL (coord_descent) with and without the "
+                              "change; vary the data, the policy, the training or the search's settings")
         if key.split(".")[0] not in VARIANT_SECTIONS:
             raise ConfigError(f"--with {key}: a variant changes {', '.join(VARIANT_SECTIONS)}; set the study's "
                               f"{key.split('.')[0]} for both with --set")
@@ -361,7 +365,8 @@ def redundant(exp: Experiment, changes: list[tuple[str, Any]], output: str | Non
     for p in (plan, variant_plan):  # a search that does not fit is said before anything is written
         search_variant(p.experiment, "redundant", searcher=COORD_DESCENT)
     rows = []
-    with open_campaign("redundant", plan, output, quiet, {"seeds": seeds, "with": str(changes)}) as c:
+    with open_campaign("redundant", plan, output, quiet, {"seeds": seeds, "with": str(changes)},
+                       variants={VARIANT_FILE: variant_plan.experiment}) as c:
         vc = Campaign("redundant", variant_plan, c.out, c.quiet, c.parent, c.client, c.started)
         for seed in range(seeds):
             row: dict[str, Any] = {"seed": seed}

@@ -65,7 +65,7 @@ def test_fidelity_on_toy(ray_session, cache_dir, tmp_path, capsys):
     assert json.loads((out / "fidelity.json").read_text())["per_mask"] == r["per_mask"] != two
 
 
-def test_ordering_and_redundant_on_toy(ray_session, cache_dir, tmp_path):
+def test_ordering_and_redundant_on_toy(ray_session, cache_dir, tmp_path, capsys):
     common = ["--task", "toy", "--seeds", "1", "--set", "train.max_epochs=15", "--set", "evaluation.episodes=20",
               "--cache", str(cache_dir), "--set", f"store.path={tmp_path / 'store'}", "--quiet",
               "--set", "search.decision=mean", "--set", "search.max_passes=1"]  # the studies' plumbing, not the
@@ -80,6 +80,13 @@ def test_ordering_and_redundant_on_toy(ray_session, cache_dir, tmp_path):
     assert r["rows"][0]["base"]["test"] is not None and r["rows"][0]["variant"]["mask"]
     for png in (tmp_path / "ord" / "ordering.png", tmp_path / "red" / "redundant.png"):
         assert png.read_bytes()[:4] == b"\x89PNG"
+    # Another variant in the same folder read the finished one back and labelled it with the new change
+    before = {p: p.read_bytes() for p in (tmp_path / "red").rglob("*") if p.is_file()}
+    assert main(["redundant", *common, "--with", "task.options.n_train=70", "--output", str(tmp_path / "red")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"mil_tune: error: {tmp_path / 'red'} holds a campaign of another experiment in variant.yaml "
+                   "(task.options.n_train: 60 there, 70 now); choose another --output"), err
+    assert {p: p.read_bytes() for p in (tmp_path / "red").rglob("*") if p.is_file()} == before
 
 
 def test_studies_refuse_bad_input_and_write_nothing(tmp_path, capsys):
@@ -97,6 +104,10 @@ def test_studies_refuse_bad_input_and_write_nothing(tmp_path, capsys):
     assert "--repeats 101: at most 100 training seeds per mask" in capsys.readouterr().err
     assert main(["redundant", "--task", "toy", "--with", "search.tie=x", "--output", str(tmp_path / "o")]) == 2
     assert capsys.readouterr().err.startswith("mil_tune: error: the variant (--with): search.tie: ")
+    argv = ["redundant", "--task", "toy", "--with", "search.searcher=random", "--output", str(tmp_path / "o")]
+    assert main(argv) == 2  # ran coord_descent both ways, labelled as the change
+    assert "--with search.searcher: the redundant study runs MIL (coord_descent) with and without" in \
+        capsys.readouterr().err
     for study, flag in (("fidelity", ["--orders", "3"]), ("ordering", ["--with", "task.options.n_train=60"]),
                         ("fidelity", ["--seeds", "3"]), ("redundant", ["--repeats", "3"])):
         assert main([study, "--task", "toy", *flag, "--output", str(tmp_path / "o")]) == 2  # read by another study
