@@ -225,6 +225,7 @@ def check_campaign_dir(out: Path, kind: str) -> None:
     finished search's summary in it read back (a damaged one is named, and nothing is changed)."""
     if (out / RUN_STATE).exists():
         raise ConfigError(f"{out} holds a single search ({RUN_STATE}), not a {kind}; choose another --output")
+    _check_holds_only_campaigns(out)
     for path in sorted(out.glob("*")):  # the tables, plots, state and store a campaign writes are files
         if path.suffix in (".json", ".md", ".yaml", ".db", ".png") and not path.is_file():
             raise ConfigError(f"{path} is not a file (a {kind} writes its {path.name} there); move it away")
@@ -234,6 +235,21 @@ def check_campaign_dir(out: Path, kind: str) -> None:
     _campaign_state(out, kind)
     for summary in sorted(out.glob("**/summary.json")):
         read_json(summary, "a search summary")
+
+
+# What a campaign writes before its state file, so that a folder it died in before that is still its own
+BEFORE_STATE = ("experiment.yaml", "variant.yaml", "mlflow.db", "mlflow.db-journal", "mlartifacts")
+
+
+def _check_holds_only_campaigns(out: Path) -> None:
+    """A folder without a campaign's state is new, empty or one a campaign died in before writing it: a
+    comparison wrote its seeds among a user's own files, and a study into a comparison's seed folder."""
+    if not out.is_dir() or any((out / name).is_file() for name in (CAMPAIGN_STATE, "compare.json")):
+        return
+    others = sorted(p.name for p in out.iterdir() if p.name not in BEFORE_STATE and not p.name.startswith("."))
+    if others:
+        raise ConfigError(f"--output {out} is not empty and holds no comparison or study (it holds "
+                          f"{', '.join(others[:3])}{', ...' if len(others) > 3 else ''}); give a new or empty folder")
 
 
 def _open_parent(c: Campaign, params: dict[str, Any]) -> None:

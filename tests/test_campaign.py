@@ -78,6 +78,27 @@ def test_a_damaged_campaign_folder_is_refused_before_anything_changes(name, text
     assert files_of(out) == before and time.time() - start < 30
 
 
+@pytest.mark.parametrize("command, held", [("compare", ["notes.txt", "photos/a.jpg"]),
+                                           ("studies", ["MIL/summary.json", "baselines/run.json"])])
+def test_a_campaign_refuses_a_folder_of_other_files(command, held, tmp_path, capsys):
+    """A comparison wrote its seeds among a user's own files, and a study into a comparison's seed folder
+    (beside its MIL/ and baselines/): a folder without a campaign's state must be new or empty."""
+    from mil_tune.cli import main
+
+    out = tmp_path / "c"
+    for name in held:
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
+        (out / name).write_text("{}")
+    before = files_of(out)
+    argv = {"compare": ["compare"], "studies": ["studies", "ordering"]}[command]
+    assert main([*argv, "--task", "toy", "--output", str(out), "--cache", str(tmp_path / "cache")]) == 2
+    err = capsys.readouterr().err.strip()
+    first = sorted(p.split("/")[0] for p in held)
+    assert err == (f"mil_tune: error: --output {out} is not empty and holds no comparison or study (it holds "
+                   f"{', '.join(first)}); give a new or empty folder"), err
+    assert files_of(out) == before and not (tmp_path / "cache").exists()
+
+
 def test_a_campaign_in_the_data_cache_is_refused(tmp_path, capsys):
     from mil_tune.compare import main
 
