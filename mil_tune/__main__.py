@@ -1,8 +1,6 @@
 """`python -m mil_tune COMMAND ARGS`: the `mil-tune` command (mil_tune.cli) for an environment without its script."""
 
-import sys
-
-from mil_tune.cli import main
+from mil_tune.cli import console
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

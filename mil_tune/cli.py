@@ -270,6 +270,20 @@ def usage() -> str:
     return "\n".join(lines)
 
 
+def exit_with(code: int) -> NoReturn:
+    """The process's exit once its command has answered. What the command did is recorded by then, so a
+    Ctrl-C in the seconds that Ray's and MLflow's threads and exit hooks take to stop is ignored: it
+    printed their tracebacks, and could end the process by SIGSEGV."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    sys.exit(code)
+
+
+def console() -> NoReturn:
+    """The `mil-tune` command."""
+    exit_with(main())
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """`mil-tune COMMAND ARGS`: import the command's module (only now) and return its `main(ARGS)`. No command
     or an unknown one is one line and the usage on stderr, exit 2, as argparse answers a bad argument."""

@@ -222,4 +222,6 @@ def _log_earlier_attempts(run_dir: Path, uri: str) -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from mil_tune.cli import exit_with
+
+    exit_with(main())

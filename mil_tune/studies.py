@@ -20,7 +20,6 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -551,4 +550,6 @@ def _run(args: Any) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from mil_tune.cli import exit_with
+
+    exit_with(main())

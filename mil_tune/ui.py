@@ -225,4 +225,6 @@ def serve(run_dir: str | None, preferred_port: int) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from mil_tune.cli import exit_with
+
+    exit_with(main())

@@ -66,7 +66,7 @@ def test_the_wheel_declares_the_mil_tune_script(wheel):
     with zipfile.ZipFile(wheel) as z:
         entry = next(n for n in z.namelist() if n.endswith(".dist-info/entry_points.txt"))
         text = z.read(entry).decode()
-    assert re.search(r"^\[console_scripts\]\nmil-tune = mil_tune\.cli:main$", text, re.M), text
+    assert re.search(r"^\[console_scripts\]\nmil-tune = mil_tune\.cli:console$", text, re.M), text
 
 
 CHECK = """

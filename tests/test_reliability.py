@@ -278,6 +278,22 @@ def _cli(*args: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
 
 
+def test_ctrl_c_while_a_finished_search_exits_is_quiet(tmp_path, cache_dir):
+    """Once the summary is printed the search is recorded; a Ctrl-C in the seconds Ray then takes to shut
+    down printed a traceback from Ray's exit hook (and could end the driver by SIGSEGV)."""
+    proc = _cli("--task", "toy", "--output", str(tmp_path / "r"), "--cache", str(cache_dir), "--no-store",
+                "--max-epochs", "5", "--test-episodes", "5", "--decision", "mean", "--set", "search.max_passes=1")
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        if line.startswith("summary:"):
+            with contextlib.suppress(ProcessLookupError):  # done already: as good, if rarer
+                os.killpg(proc.pid, signal.SIGINT)
+            break
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0 and "Traceback" not in err, err[-2000:]
+    assert json.loads((tmp_path / "r" / "run.json").read_text())["status"] == "finished"
+
+
 def _listeners(pids: set[int]) -> list[str]:
     """host:port of every listening TCP socket of `pids` (from /proc: no psutil here)."""
     inodes: dict[str, int] = {}
