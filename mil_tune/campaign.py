@@ -206,13 +206,18 @@ def spread(values: Sequence[float | None]) -> dict[str, Any]:
     return {"mean": m.mean, "std": std, "ci": [m.low, m.high] if m.n > 1 else None, "n": m.n}
 
 
+def _a(word: str) -> str:
+    """`word` with its article: a compare, an ordering."""
+    return f"{'an' if word[:1].lower() in 'aeiou' else 'a'} {word}"
+
+
 def _campaign_state(out: Path, kind: str) -> dict[str, Any]:
     """The saved state of the campaign in `out`, if any; a comparison from before `CAMPAIGN_STATE` kept it in
     compare.json."""
     for path in (out / CAMPAIGN_STATE, out / f"{kind}.json"):
         state = read_json(path, f"the state of a mil_tune {kind}") if path.exists() else {}
         if state.get("kind", kind) != kind:  # its parent run, tables and searches are another campaign's
-            raise ConfigError(f"{out} holds a {state['kind']} campaign, not a {kind}; choose another --output")
+            raise ConfigError(f"{out} holds {_a(str(state['kind']))} campaign, not {_a(kind)}; choose another --output")
         if "parent_run_id" in state:
             if not isinstance(state["parent_run_id"], str):
                 raise ConfigError(f"{path} names no MLflow run (parent_run_id: {state['parent_run_id']!r})")
@@ -224,7 +229,7 @@ def check_campaign_dir(out: Path, kind: str) -> None:
     """Before anything starts: `out` is not a single search's directory, and the campaign's state and each
     finished search's summary in it read back (a damaged one is named, and nothing is changed)."""
     if (out / RUN_STATE).exists():
-        raise ConfigError(f"{out} holds a single search ({RUN_STATE}), not a {kind}; choose another --output")
+        raise ConfigError(f"{out} holds a single search ({RUN_STATE}), not {_a(kind)}; choose another --output")
     _check_holds_only_campaigns(out)
     for path in sorted(out.glob("*")):  # the tables, plots, state and store a campaign writes are files
         if path.suffix in (".json", ".md", ".yaml", ".db", ".png") and not path.is_file():
