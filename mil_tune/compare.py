@@ -305,7 +305,7 @@ def plot_comparison_bars(result: dict[str, Any], path: Path) -> Path | None:
         return None
     metric, plt = Metric(**result["metric"]), pyplot()
     scale = 100 if metric.percent else 1
-    fig, ax = plt.subplots(figsize=(1.1 * len(rows) + 2, 3.6))
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(rows) + 2), 3.8))
     for i, (m, r) in enumerate(rows):
         mean = scale * r["mean"]
         ax.bar(i, mean, color="tab:green" if m.startswith("MIL") else "tab:gray", alpha=0.8)
@@ -321,7 +321,7 @@ def plot_comparison_bars(result: dict[str, Any], path: Path) -> Path | None:
         ax.set_ylim(-4, 104)  # a seed at 0 % or 100 % shows whole
     first = result.get("first_seed", 0)
     seeds = f"seed {first}" if result["seeds"] == 1 else f"seeds {first}-{first + result['seeds'] - 1}"
-    ax.set_title(f"{result['task']}, {seeds}: mean (bar), 95 % CI over seeds (whisker), each seed (dot)",
+    ax.set_title(f"{result['task']}, {seeds}\nmean (bar), 95 % CI over seeds (whisker), each seed (dot)",
                  fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -337,7 +337,7 @@ def _plots(result: dict[str, Any], tally: Tally, c: Campaign) -> list[Path]:
     if (s := tally.first_mil) is not None:  # Fig. 5: the mask after each outer step, its val loss and its test
         p = plot_mask_history(s["mask_history"], c.names, c.out / "mil_trajectory.png",
                               f"MIL on {result['task']} (seed {s['seed']}): mask, val loss, {metric.label}",
-                              test_success=tally.first_mil_tested)
+                              test_success=tally.first_mil_tested, test_label=metric.label)
         if p:
             made.append(p)
     return made

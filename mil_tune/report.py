@@ -67,9 +67,11 @@ def _default(o: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def plot_mask_history(history: Sequence[dict[str, Any]], names: Sequence[str], path: Path,
-                      title: str = "", test_success: Sequence[float | None] | None = None) -> Path | None:
-    """The mask kept after each outer step (cells) with its validation loss (line), like the paper's Fig. 5."""
+def plot_mask_history(history: Sequence[dict[str, Any]], names: Sequence[str], path: Path, title: str = "",
+                      test_success: Sequence[float | None] | None = None,
+                      test_label: str = "test success %") -> Path | None:
+    """The mask kept after each outer step (cells) with its validation loss (line), like the paper's Fig. 5;
+    with `test_success` (rates, 0-1, by step), the kept mask's test too, on a % axis."""
     plt = pyplot()
     if not history:
         return None
@@ -93,17 +95,20 @@ def plot_mask_history(history: Sequence[dict[str, Any]], names: Sequence[str], p
         ax_loss.scatter([s] * len(others), others, marker="x", color="tab:gray", zorder=3,
                         label="tried, not kept" if s == 0 else None)
     ax_loss.plot(range(len(history)), losses, "o-", color="tab:blue", label="kept (validation loss)")
-    ax_loss.legend(fontsize=7, loc="best")
     tried = [t["loss"] for step in history for t in step.get("tried", []) if t["loss"] is not None]
     ax_loss.set_yscale("log" if all(v > 0 for v in tried + [x for x in losses if not math.isnan(x)]) else "linear")
     ax_loss.set_ylabel("val loss")
     ax_loss.set_xlabel("outer step")
+    handles, labels = ax_loss.get_legend_handles_labels()
     if test_success is not None and any(t is not None for t in test_success):
         ax2 = ax_loss.twinx()
-        ax2.plot(range(len(history)), [np.nan if t is None else t for t in test_success], "s--", color="tab:red",
-                 label="test success")
-        ax2.set_ylim(-0.05, 1.05)
-        ax2.set_ylabel("test success")
+        ax2.plot(range(len(history)), [np.nan if t is None else 100 * t for t in test_success], "s--",
+                 color="tab:red", label=f"kept ({test_label})")
+        ax2.set_ylim(-4, 104)
+        ax2.set_ylabel(test_label)
+        more = ax2.get_legend_handles_labels()
+        handles, labels = handles + more[0], labels + more[1]
+    ax_loss.legend(handles, labels, fontsize=7, loc="best")
     ax_loss.set_xticks(range(len(history)))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
