@@ -149,19 +149,22 @@ def write_export(summary: dict[str, Any], out: Path) -> list[Path]:
     return write_documents(export_documents(summary), out)
 
 
-def write_documents(docs: dict[str, Any], out: Path) -> list[Path]:
-    """Each document as YAML or JSON, by its name's suffix, into `out`."""
+def write_documents(docs: dict[str, Any], out: Path, elsewhere: str = "; pass --output DIR") -> list[Path]:
+    """Each document as YAML or JSON, by its name's suffix, into `out`; `elsewhere`, how a failed write is
+    told to go elsewhere (nothing where the folder was the user's choice)."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{out} is a file, not a folder for the export{elsewhere}")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise ConfigError(f"cannot create {out}: {e.strerror}") from None
+        raise ConfigError(f"cannot create {out}: {e.strerror}{elsewhere}") from None
     texts = {name: yaml.safe_dump(doc, sort_keys=False) if name.endswith(".yaml") else json.dumps(doc, indent=2) + "\n"
              for name, doc in docs.items()}
     for name, text in texts.items():
         try:
             (out / name).write_text(text)
         except OSError as e:  # a read-only run folder: the export goes elsewhere
-            raise ConfigError(f"cannot write {out / name}: {e.strerror}; pass --output DIR") from None
+            raise ConfigError(f"cannot write {out / name}: {e.strerror}{elsewhere}") from None
     return [out / name for name in texts]
 
 
@@ -176,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
         run_dir = args.run_dir.resolve()
         summary = read_summary_file(run_dir, "export")  # checked for what an export reads
         docs = export_documents(summary)
-        paths = write_documents(docs, args.output.resolve() if args.output else run_dir / EXPORT_DIR)
+        chosen = args.output.resolve() if args.output else None
+        paths = write_documents(docs, chosen or run_dir / EXPORT_DIR, "" if chosen else "; pass --output DIR")
         keep = docs["obs_keys.json"]["keep"]
         print(f"mask {''.join(str(b) for b in summary['mask'].values())}: keep {', '.join(keep) or 'no obs key'}")
         for p in paths:

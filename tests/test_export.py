@@ -64,6 +64,14 @@ def test_an_export_that_cannot_be_written_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"mil_tune: error: cannot write {run / 'export' / 'obs_keys.yaml'}: Is a directory; pass "
                    "--output DIR"]
+    # a folder of the user's choosing is not told to choose one; a file there is said to be one
+    assert main([str(run), "--output", str(run / "export")]) == 2
+    assert capsys.readouterr().err.strip() == f"mil_tune: error: cannot write {run / 'export' / 'obs_keys.yaml'}: " \
+        "Is a directory"
+    (tmp_path / "a_file").write_text("x")
+    assert main([str(run), "--output", str(tmp_path / "a_file")]) == 2
+    assert capsys.readouterr().err.strip() == f"mil_tune: error: {tmp_path / 'a_file'} is a file, not a folder " \
+        "for the export"
 
 
 def test_own_low_dim_keys_become_lerobots_one_state_vector(tmp_path):
