@@ -273,9 +273,14 @@ def usage() -> str:
 def exit_with(code: int) -> NoReturn:
     """The process's exit once its command has answered. What the command did is recorded by then, so a
     Ctrl-C in the seconds that Ray's and MLflow's threads and exit hooks take to stop is ignored: it
-    printed their tracebacks, and could end the process by SIGSEGV."""
+    printed their tracebacks, and could end the process by SIGSEGV. After a success, the local Ray's logs
+    go too (`close_local_ray`)."""
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if code == 0 and "ray" in sys.modules:  # a command that ran no search imported no Ray
+        from mil_tune.pipeline.tuner import close_local_ray
+
+        close_local_ray()
     sys.exit(code)
 
 

@@ -290,7 +290,8 @@ def test_ctrl_c_while_a_finished_search_exits_is_quiet(tmp_path, cache_dir):
                 os.killpg(proc.pid, signal.SIGINT)
             break
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0 and "Traceback" not in err, err[-2000:]
+    # 130 where the signal came in the moment between the summary and the exit (an "interrupted" line)
+    assert proc.returncode in (0, 130) and "Traceback" not in err, err[-2000:]
     assert json.loads((tmp_path / "r" / "run.json").read_text())["status"] == "finished"
 
 
@@ -463,6 +464,7 @@ def test_ctrl_c_sigterm_kill_9_then_resume_keeps_every_finished_trial_and_closes
     assert len([r for r in runs if r.info.status == "FINISHED" and "mlflow.parentRunId" in r.data.tags]) == \
         summary["trials"]
     assert processes_using(ray_dir(out)) == []
+    assert not ray_dir(out).exists()  # its logs go with a success (the failed attempts' were there to read)
 
 
 @pytest.mark.parametrize("full", ["--output", "--cache"])

@@ -87,6 +87,7 @@ def connect_ray(resources: ResourcesSpec, key: Path) -> dict[str, float]:
             temp = ray_dir(key)
             reap(temp)  # what a driver killed before it left behind
             start_watchdog(temp)
+            _LOCAL_RAY.append(temp)
             os.environ["RAY_TMPDIR"] = str(temp)  # Ray's temp root (read as it starts): the dir the watchdog reaps
             with sigterm_kept():
                 ray.init(address="local", **common)  # a Ray of its own, never another job's on this machine
@@ -94,6 +95,28 @@ def connect_ray(resources: ResourcesSpec, key: Path) -> dict[str, float]:
     check_cpus(resources.cpus_per_trial, cluster)
     check_gpus(trial_resources(resources, cluster)[0]["gpu"], cluster)
     return cluster
+
+
+_LOCAL_RAY: list[Path] = []  # the temp dirs of the local Rays this process started
+
+
+def close_local_ray() -> None:
+    """After a command that succeeded: shut down the local Ray this process started and remove its temp dir
+    (3-7 MB of logs per output folder, kept in /tmp for good). A failed command keeps them to be read."""
+    import shutil
+
+    import ray
+
+    from mil_tune.reaper import reap
+
+    if not _LOCAL_RAY:
+        return
+    if ray.is_initialized():
+        ray.shutdown()
+    for temp in _LOCAL_RAY:
+        reap(temp)  # a worker slow to go
+        shutil.rmtree(temp, ignore_errors=True)
+    _LOCAL_RAY.clear()
 
 
 def trial_resources(resources: ResourcesSpec, cluster: dict[str, float]) -> tuple[dict[str, float], int]:
@@ -145,4 +168,4 @@ def fit(prepared: Prepared, run: RunDir, plan: SearchPlan, callbacks: Sequence[A
     return not unfinished and plan.complete(len(results))
 
 
-__all__ = ["MAX_FAILURES", "connect_ray", "fit", "trial_resources"]
+__all__ = ["MAX_FAILURES", "close_local_ray", "connect_ray", "fit", "trial_resources"]
