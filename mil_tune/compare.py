@@ -27,7 +27,7 @@ from mil_tune.campaign import Campaign, open_campaign, plan_campaign, spread
 from mil_tune.config import Experiment
 from mil_tune.masks import mask_str
 from mil_tune.methods import MIL, Method, baseline_trainings, check_methods
-from mil_tune.report import read_json, write_json
+from mil_tune.report import jitter, read_json, save_figure, write_json
 from mil_tune.tasks import Metric
 from searchers.registry import COORD_DESCENT
 
@@ -313,7 +313,7 @@ def plot_comparison_bars(result: dict[str, Any], path: Path) -> Path | None:
             low, high = (scale * v for v in r["ci"])
             ax.errorbar(i, mean, yerr=[[mean - low], [high - mean]], color="black", capsize=4)
         each = [scale * v for v in r["per_seed"] if v is not None]
-        offsets = np.linspace(-0.25, 0.25, len(each)) if len(each) > 1 else np.zeros(len(each))
+        offsets = jitter(len(each), 0.5)
         ax.scatter(i + offsets, each, s=12, color="black", zorder=3)
     ax.set_xticks(range(len(rows)), [m for m, _ in rows], rotation=25, ha="right")
     ax.set_ylabel(metric.label)
@@ -323,10 +323,7 @@ def plot_comparison_bars(result: dict[str, Any], path: Path) -> Path | None:
     seeds = f"seed {first}" if result["seeds"] == 1 else f"seeds {first}-{first + result['seeds'] - 1}"
     ax.set_title(f"{result['task']}, {seeds}\nmean (bar), 95 % CI over seeds (whisker), each seed (dot)",
                  fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def _plots(result: dict[str, Any], tally: Tally, c: Campaign) -> list[Path]:

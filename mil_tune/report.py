@@ -23,6 +23,19 @@ def pyplot() -> Any:
     return plt
 
 
+def save_figure(fig: Any, path: Path) -> Path:
+    """A finished figure laid out, written as the PNG `path` at the plots' one resolution, and closed."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    pyplot().close(fig)
+    return path
+
+
+def jitter(n: int, width: float) -> np.ndarray:
+    """x offsets that spread `n` dots of one column over `width` (one dot stays centred)."""
+    return np.linspace(-width / 2, width / 2, n) if n > 1 else np.zeros(n)
+
+
 def read_json(path: Path, what: str) -> dict[str, Any]:
     """A JSON object that mil_tune wrote (`what` names it); a ConfigError, one line, where it is missing, not
     JSON or not an object: a damaged file of a run directory stops a command before it changes anything."""
@@ -110,10 +123,7 @@ def plot_mask_history(history: Sequence[dict[str, Any]], names: Sequence[str], p
         handles, labels = handles + more[0], labels + more[1]
     ax_loss.legend(handles, labels, fontsize=7, loc="best")
     ax_loss.set_xticks(range(len(history)))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_trial_losses(trials: Sequence[dict[str, Any]], path: Path) -> Path | None:
@@ -134,7 +144,4 @@ def plot_trial_losses(trials: Sequence[dict[str, Any]], path: Path) -> Path | No
     ax.set_xscale("log" if all(np.mean(v) > 0 for _, v in items) else "linear")
     ax.set_xlabel("validation loss (mean over repeats, ± sample std)")
     ax.set_title("masks trained")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -31,7 +31,7 @@ from mil_tune.config import Experiment
 from mil_tune.errors import ConfigError
 from mil_tune.masks import Mask, mask_str
 from mil_tune.methods import REPORT_SEEDS_FROM
-from mil_tune.report import write_json
+from mil_tune.report import jitter, save_figure, write_json
 from searchers.plan import MAX_REPEATS, NO_VARIANT
 from searchers.registry import COORD_DESCENT, check_search_size
 
@@ -208,11 +208,7 @@ def _plot_fidelity(r: dict[str, Any], c: Campaign) -> Path:
         ax.set_title(f"{loss} (ρ = {'—' if rho is None else f'{rho:+.2f}'})")
         ax.set_xlabel(f"{loss} validation loss")
         _metric_axis(ax, c)
-    fig.tight_layout()
-    path = c.out / "fidelity.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, c.out / "fidelity.png")
 
 
 def fidelity(exp: Experiment, output: str | None, cache: str | None, repeats: int, quiet: bool) -> dict[str, Any]:
@@ -297,7 +293,7 @@ def _plot_ordering(r: dict[str, Any], c: Campaign) -> Path:
     fig, ax = plt.subplots(figsize=(1.4 * len(seeds) + 3, 3.6))
     for x, seed in enumerate(seeds):
         rows = [row for row in r["rows"] if row["seed"] == seed and row["test"] is not None]
-        offsets = np.linspace(-0.2, 0.2, len(rows)) if len(rows) > 1 else np.zeros(len(rows))
+        offsets = jitter(len(rows), 0.4)
         for dx, row in zip(offsets, rows):
             ax.scatter(x + dx, scale * row["test"], s=18, color="tab:blue")
             ax.annotate(row["mask"], (x + dx, scale * row["test"]), fontsize=7, xytext=(3, 2),
@@ -307,11 +303,7 @@ def _plot_ordering(r: dict[str, Any], c: Campaign) -> Path:
     ax.set_xticks(range(len(seeds)), [f"seed {s}" for s in seeds])
     _metric_axis(ax, c)
     ax.set_title(f"{c.experiment.source}: each visiting order's mask (dot)\nand the seed's mean (line)", fontsize=9)
-    fig.tight_layout()
-    path = c.out / "ordering.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, c.out / "ordering.png")
 
 
 def render_ordering(r: dict[str, Any], c: Campaign) -> str:
@@ -403,11 +395,7 @@ def _plot_redundant(r: dict[str, Any], c: Campaign) -> Path:
     ax.set_xlim(-0.4, 1.6)
     _metric_axis(ax, c)
     ax.set_title(f"{c.experiment.source}: the mask's test metric per seed", fontsize=9)
-    fig.tight_layout()
-    path = c.out / "redundant.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, c.out / "redundant.png")
 
 
 def _paired_variant(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
