@@ -27,7 +27,7 @@ from mil_tune.errors import ConfigError, MilTuneError
 from mil_tune.fields import is_json
 from mil_tune.locks import exclusive
 from mil_tune.methods import SEED_RANGES, seed_ranges_text
-from mil_tune.pipeline.rundir import CAMPAIGN_STATE, RUN_STATE, RunOptions, resume_experiment
+from mil_tune.pipeline.rundir import CAMPAIGN_STATE, RUN_STATE, RunOptions, resume_experiment, some_of
 from mil_tune.report import counted, read_json, write_json
 from mil_tune.tasks import Metric, Task
 
@@ -254,7 +254,7 @@ def _check_holds_only_campaigns(out: Path) -> None:
     others = sorted(p.name for p in out.iterdir() if p.name not in BEFORE_STATE and not p.name.startswith("."))
     if others:
         raise ConfigError(f"--output {out} is not empty and holds no comparison or study (it holds "
-                          f"{', '.join(others[:3])}{', ...' if len(others) > 3 else ''}); give a new or empty folder")
+                          f"{some_of(others)}); give a new or empty folder")
 
 
 def _open_parent(c: Campaign, params: dict[str, Any]) -> None:

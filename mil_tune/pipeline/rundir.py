@@ -210,8 +210,12 @@ def _check_free(path: Path) -> None:
     others = sorted(p.name for p in path.iterdir() if p.name != EXPERIMENT_FILE and not p.name.startswith(".")) \
         if path.is_dir() else []
     if others:  # a search writes experiment.yaml, plots/, export/ ...: a user's own files would be overwritten
-        raise ConfigError(f"--output {path} is not empty (it holds {', '.join(others[:3])}"
-                          f"{', ...' if len(others) > 3 else ''}); give a new or empty folder")
+        raise ConfigError(f"--output {path} is not empty (it holds {some_of(others)}); give a new or empty folder")
+
+
+def some_of(names: Sequence[str], shown: int = 3) -> str:
+    """The first `shown` of `names`, and "..." where there are more: what a folder holds, for a message."""
+    return ", ".join(names[:shown]) + (", ..." if len(names) > shown else "")
 
 
 def check_layout(path: Path) -> None:
@@ -302,4 +306,4 @@ def resume_experiment(path: Path, changes: Sequence[tuple[str, Any]] = ()) -> Ex
 
 __all__ = ["CAMPAIGN_STATE", "EXPERIMENT_FILE", "RETRACK_HINT", "RUN_FILES", "RUN_FOLDERS", "RUN_STATE",
            "SEARCH_STATE", "TRIALS_FILE", "RunDir", "RunOptions", "campaign_label", "check_layout", "default_output",
-           "locate_run", "lost_trials", "read_state", "read_trials", "resume_experiment"]
+           "locate_run", "lost_trials", "read_state", "read_trials", "resume_experiment", "some_of"]
