@@ -212,10 +212,14 @@ def serve(run_dir: str | None, preferred_port: int) -> int:
     proc = start_server(info["tracking_uri"], port)
     start_group_watchdog(proc.pid)  # the server is a session of its own: a kill -9 of this process ends it too
     try:
+        # Read while the server starts, and before the link: once the link is out, the ui only waits. A Ctrl-C
+        # that lands in an import (MLflow's take seconds) exits 130 whatever is caught: Python 3.11 marks a
+        # KeyboardInterrupt raised inside exec() of a string (dataclasses, namedtuples) unhandled for good.
+        note = moved_files_note(run, info)
         wait_healthy(base, proc)
         table, parent = links(base, info)
         print(f"MLflow UI for {run} (Ctrl-C stops it)\n  search: {parent}\n  trials: {table}", flush=True)
-        if (note := moved_files_note(run, info)) is not None:
+        if note is not None:
             print(note, flush=True)
         while proc.poll() is None:
             time.sleep(0.5)

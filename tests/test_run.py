@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -386,27 +387,43 @@ def test_resume_whose_files_cannot_be_written_is_one_line_before_ray(name, toy_s
     assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
+def start_ui(run_dir: str) -> tuple[subprocess.Popen, re.Match]:
+    """`python -m mil_tune.ui RUN_DIR`, and the run link it printed. Started with SIGINT ignored, as a script's
+    `cmd &` starts it (and a suite run so): Python keeps an inherited SIG_IGN, and the ui once ignored Ctrl-C
+    for good there (a fresh-clone run, 2026-12-25)."""
+    proc = subprocess.Popen([sys.executable, "-m", "mil_tune.ui", run_dir, "--port", "0"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    line = ""
+    deadline = time.time() + 120
+    while "search:" not in line and time.time() < deadline and proc.poll() is None:
+        line = proc.stdout.readline()
+    m = re.search(r"(http://127\.0\.0\.1:(\d+))/#/experiments/(\d+)/runs/(\w+)\?workflowType=machine_learning", line)
+    if not m:
+        stop_ui(proc, signal.SIGKILL)
+        raise AssertionError(f"no link printed: {line!r} {proc.stderr.read() if proc.stderr else ''}")
+    return proc, m
+
+
+def stop_ui(proc: subprocess.Popen, stop: int) -> int:
+    """Send `stop`; the ui's exit code. A ui that does not stop is killed: not left serving after the test."""
+    proc.send_signal(stop)
+    try:
+        return proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+
+
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGHUP], ids=["ctrl-c", "hangup"])
 def test_ui_serves_the_search_on_loopback(toy_search, stop):
     """`python -m mil_tune.ui RUN_DIR`: a real MLflow server on 127.0.0.1; the link's run is served. Ended by
     Ctrl-C or a closed terminal, the ui stops its server (after a kill -9, its watchdog: tests/test_reaper.py)."""
-    import re
     import urllib.request
 
-    # Started with SIGINT ignored, as a script's `cmd &` starts it (and a suite run so): Python keeps an
-    # inherited SIG_IGN, and the ui once ignored Ctrl-C for good there (a fresh-clone run, 2026-12-25).
-    proc = subprocess.Popen([sys.executable, "-m", "mil_tune.ui", toy_search["output"], "--port", "0"], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    proc, m = start_ui(toy_search["output"])
+    base, _, exp_id, run_id = m.groups()
     try:
-        line = ""
-        deadline = time.time() + 120
-        while "search:" not in line and time.time() < deadline and proc.poll() is None:
-            line = proc.stdout.readline()
-        m = re.search(r"(http://127\.0\.0\.1:(\d+))/#/experiments/(\d+)/runs/(\w+)\?workflowType=machine_learning",
-                      line)
-        assert m, f"no link printed: {line!r} {proc.stderr.read() if proc.poll() is not None else ''}"
-        base, _, exp_id, run_id = m.groups()
         assert exp_id == toy_search["mlflow"]["experiment_id"] and run_id == toy_search["mlflow"]["parent_run_id"]
         with urllib.request.urlopen(f"{base}/api/2.0/mlflow/runs/get?run_id={run_id}", timeout=10) as r:
             run = json.loads(r.read())["run"]
@@ -414,15 +431,43 @@ def test_ui_serves_the_search_on_loopback(toy_search, stop):
         with urllib.request.urlopen(f"{base}/", timeout=10) as r:
             assert r.status == 200 and b"<html" in r.read().lower()
     finally:
-        proc.send_signal(stop)
-        try:
-            code = proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:  # a failed stop: not left serving after the test
-            proc.kill()
-            raise
-    assert code == 0
+        code = stop_ui(proc, stop)
+    assert code == 0, proc.stderr.read() if proc.stderr else ""
     with pytest.raises(OSError):  # the server went with it
         urllib.request.urlopen(f"{base}/health", timeout=3)
+
+
+UI_AFTER_LINK = """
+import builtins, sys, time
+from mil_tune import ui
+
+at_link = []
+def recording_print(*args, **kwargs):
+    if "search:" in " ".join(map(str, args)):
+        at_link.append(set(sys.modules))
+    builtins.print(*args, **kwargs)
+
+def first_wait(seconds):  # the serving loop's first sleep: report, then stop as Ctrl-C does
+    if not at_link:
+        return time.sleep(seconds)
+    builtins.print("imported after the link:", sorted(set(sys.modules) - at_link[0]), flush=True)
+    raise KeyboardInterrupt
+
+ui.print = recording_print
+ui.time = type("Clock", (), {"time": staticmethod(time.time), "sleep": staticmethod(first_wait)})
+sys.exit(ui.main([sys.argv[1], "--port", "0"]))
+"""
+
+
+def test_the_ui_imports_nothing_once_its_link_is_out(toy_search):
+    """The link is the ui's last step before it waits. It used to read the store after printing it, importing
+    MLflow's modules (seconds), and a Ctrl-C landing in an import's exec() of a string (dataclasses) ended the
+    ui as killed by SIGINT, though it was caught and the server stopped: Python 3.11 marks such an interrupt
+    unhandled for good (the fresh-clone CI run of 2026-12-25 failed on it)."""
+    done = subprocess.run([sys.executable, "-c", UI_AFTER_LINK, toy_search["output"]], cwd=ROOT, capture_output=True,
+                          text=True, timeout=180)
+    assert done.returncode == 0, done.stderr
+    assert "imported after the link: []" in done.stdout.splitlines(), done.stdout
 
 
 def test_sequential_decisions_reach_the_console_the_summary_and_mlflow(ray_session, cache_dir, tmp_path, capsys):
