@@ -290,8 +290,9 @@ def test_ctrl_c_while_a_finished_search_exits_is_quiet(tmp_path, cache_dir):
                 os.killpg(proc.pid, signal.SIGINT)
             break
     _, err = proc.communicate(timeout=120)
-    # 130 where the signal came in the moment between the summary and the exit (an "interrupted" line)
-    assert proc.returncode in (0, 130) and "Traceback" not in err, err[-2000:]
+    # 130 where the signal came in the moment between the summary and the exit (an "interrupted" line); a
+    # shell's 130 too where it landed in an exec() of a string, which Python 3.11 ends as killed by SIGINT
+    assert proc.returncode in (0, 130, -signal.SIGINT) and "Traceback" not in err, err[-2000:]
     assert json.loads((tmp_path / "r" / "run.json").read_text())["status"] == "finished"
 
 
