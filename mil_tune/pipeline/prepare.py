@@ -137,7 +137,7 @@ def load(exp: Experiment, task: Task | None, cache: Path, progress: bool = True)
 
 
 def store_uri(exp: Experiment, cache: Path) -> str | None:
-    """Where the training store lives: `store.path`, else beside the trials' storage on a cluster (every
+    """Where the training store lives: `store.path`, else `policies` in the trials' storage on a cluster (every
     node reads it), else under the dataset cache. None where the store is off."""
     if not exp.store.enabled:
         return None
