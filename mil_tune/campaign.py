@@ -27,7 +27,7 @@ from mil_tune.errors import ConfigError, MilTuneError
 from mil_tune.fields import is_json
 from mil_tune.locks import exclusive
 from mil_tune.methods import SEED_RANGES, seed_ranges_text
-from mil_tune.pipeline.rundir import CAMPAIGN_STATE, RUN_STATE, RunOptions, resume_experiment, some_of
+from mil_tune.pipeline.rundir import CAMPAIGN_STATE, RUN_STATE, RunOptions, other_entries, resume_experiment, some_of
 from mil_tune.report import counted, read_json, write_json
 from mil_tune.tasks import Metric, Task
 
@@ -242,8 +242,9 @@ def check_campaign_dir(out: Path, kind: str) -> None:
         read_json(summary, "a search summary")
 
 
+VARIANT_FILE = "variant.yaml"  # a study's variant, beside experiment.yaml: another --with is refused, not read back
 # What a campaign writes before its state file, so that a folder it died in before that is still its own
-BEFORE_STATE = ("experiment.yaml", "variant.yaml", "mlflow.db", "mlflow.db-journal", "mlartifacts")
+BEFORE_STATE = ("experiment.yaml", VARIANT_FILE, "mlflow.db", "mlflow.db-journal", "mlartifacts")
 
 
 def _check_holds_only_campaigns(out: Path) -> None:
@@ -251,7 +252,7 @@ def _check_holds_only_campaigns(out: Path) -> None:
     comparison wrote its seeds among a user's own files, and a study into a comparison's seed folder."""
     if not out.is_dir() or any((out / name).is_file() for name in (CAMPAIGN_STATE, "compare.json")):
         return
-    others = sorted(p.name for p in out.iterdir() if p.name not in BEFORE_STATE and not p.name.startswith("."))
+    others = other_entries(out, BEFORE_STATE)
     if others:
         raise ConfigError(f"--output {out} is not empty and holds no comparison or study (it holds "
                           f"{some_of(others)}); give a new or empty folder")
@@ -396,4 +397,5 @@ def _close_parent(c: Campaign, status: str) -> None:
               f"{n['artifacts']} files of the {c.kind} run {c.parent}", file=sys.stderr, flush=True)
 
 
-__all__ = ["OFFLINE", "Campaign", "CampaignPlan", "open_campaign", "plan_campaign", "search_variant", "spread"]
+__all__ = ["OFFLINE", "VARIANT_FILE", "Campaign", "CampaignPlan", "open_campaign", "plan_campaign", "search_variant",
+           "spread"]

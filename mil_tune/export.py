@@ -149,7 +149,10 @@ def write_export(summary: dict[str, Any], out: Path) -> list[Path]:
     return write_documents(export_documents(summary), out)
 
 
-def write_documents(docs: dict[str, Any], out: Path, elsewhere: str = "; pass --output DIR") -> list[Path]:
+ELSEWHERE = "; pass --output DIR"  # how a failed write into the run folder is told to go elsewhere
+
+
+def write_documents(docs: dict[str, Any], out: Path, elsewhere: str = ELSEWHERE) -> list[Path]:
     """Each document as YAML or JSON, by its name's suffix, into `out`; `elsewhere`, how a failed write is
     told to go elsewhere (nothing where the folder was the user's choice)."""
     if out.exists() and not out.is_dir():
@@ -180,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         summary = read_summary_file(run_dir, "export")  # checked for what an export reads
         docs = export_documents(summary)
         chosen = args.output.resolve() if args.output else None
-        paths = write_documents(docs, chosen or run_dir / EXPORT_DIR, "" if chosen else "; pass --output DIR")
+        paths = write_documents(docs, chosen or run_dir / EXPORT_DIR, "" if chosen else ELSEWHERE)
         keep = docs["obs_keys.json"]["keep"]
         print(f"mask {''.join(str(b) for b in summary['mask'].values())}: keep {', '.join(keep) or 'no obs key'}")
         for p in paths:

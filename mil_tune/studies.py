@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from mil_tune.campaign import Campaign, open_campaign, plan_campaign, search_variant, spread
+from mil_tune.campaign import VARIANT_FILE, Campaign, open_campaign, plan_campaign, search_variant, spread
 from mil_tune.config import Experiment
 from mil_tune.errors import ConfigError
 from mil_tune.masks import Mask, mask_str
@@ -327,7 +327,6 @@ def render_ordering(r: dict[str, Any], c: Campaign) -> str:
 # What a variant may change: its data and how it is searched. Where the study runs and logs (resources,
 # tracking, the store) and how it tests are the campaign's, shared by the base and the variant (--set).
 VARIANT_SECTIONS = ("task", "data", "modalities", "kinds", "oracle_mask", "policy", "train", "validation", "search")
-VARIANT_FILE = "variant.yaml"  # beside experiment.yaml: a rerun with another --with is refused, not read back
 
 
 def _check_variant(changes: list[tuple[str, Any]]) -> None:

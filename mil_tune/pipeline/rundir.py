@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -207,10 +207,15 @@ def _check_free(path: Path) -> None:
         raise ConfigError(f"{path} already holds a search: pass --resume to continue it, or another --output")
     if (path / CAMPAIGN_STATE).exists():
         raise ConfigError(f"{path} holds a comparison or a study ({CAMPAIGN_STATE}); choose another --output")
-    others = sorted(p.name for p in path.iterdir() if p.name != EXPERIMENT_FILE and not p.name.startswith(".")) \
-        if path.is_dir() else []
+    others = other_entries(path, (EXPERIMENT_FILE,))
     if others:  # a search writes experiment.yaml, plots/, export/ ...: a user's own files would be overwritten
         raise ConfigError(f"--output {path} is not empty (it holds {some_of(others)}); give a new or empty folder")
+
+
+def other_entries(path: Path, expected: Collection[str]) -> list[str]:
+    """The names in folder `path` (none where it is no folder) but `expected` and hidden ones, sorted."""
+    return sorted(p.name for p in path.iterdir() if p.name not in expected and not p.name.startswith(".")) \
+        if path.is_dir() else []
 
 
 def some_of(names: Sequence[str], shown: int = 3) -> str:
@@ -306,4 +311,4 @@ def resume_experiment(path: Path, changes: Sequence[tuple[str, Any]] = ()) -> Ex
 
 __all__ = ["CAMPAIGN_STATE", "EXPERIMENT_FILE", "RETRACK_HINT", "RUN_FILES", "RUN_FOLDERS", "RUN_STATE",
            "SEARCH_STATE", "TRIALS_FILE", "RunDir", "RunOptions", "campaign_label", "check_layout", "default_output",
-           "locate_run", "lost_trials", "read_state", "read_trials", "resume_experiment", "some_of"]
+           "locate_run", "lost_trials", "other_entries", "read_state", "read_trials", "resume_experiment", "some_of"]
