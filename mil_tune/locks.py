@@ -3,8 +3,9 @@
 A second search (or comparison, or study) started on a directory that another process is using would reap
 that process's Ray (both key their Ray's temp dir by the directory) and interleave their records. Each holds
 an advisory lock for as long as it uses the directory; the kernel drops it however the process ends (exit,
-Ctrl-C, kill -9), so a lock is never stale. The lock file lives beside the Ray temp dir, not in the output:
-a refused start writes nothing there.
+Ctrl-C, kill -9), so a lock is never stale. The lock file lives beside the Ray temp dir, not in the output,
+so a refused start writes nothing there; the hold removes it as it ends (a killed holder's file is removed by
+the next hold).
 
     with exclusive(Path("runs/bookshelf-coord_descent-seed0"), "--output"):
         ...  # no other mil_tune process can hold this directory now
@@ -43,7 +44,7 @@ def holder(path: Path) -> str | None:
         return None
     try:
         fd = os.open(lock_file(path), os.O_RDWR)
-    except OSError:  # no lock file: nobody ever held it
+    except OSError:  # no lock file: nobody holds it
         return None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -65,6 +66,42 @@ def in_use(path: Path, what: str, pid: str) -> ConfigError:
                        "it, then run again")
 
 
+class _Held(Exception):
+    """The lock is another process's; `pid` is what it recorded."""
+
+    def __init__(self, pid: str) -> None:
+        super().__init__(pid)
+        self.pid = pid
+
+
+def _take(lock: Path, mode: int, wait: bool) -> int:
+    """A descriptor holding the lock file now at `lock` (made if missing), waiting for its holder or raising
+    `_Held`. A holder removes its file while it still holds it, so a taker that locked a removed file tries
+    the one there now: two takers never hold two files of one name."""
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, mode)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            pid = _recorded_pid(fd)
+            os.close(fd)
+            raise _Held(pid) from None
+        except BaseException:
+            os.close(fd)
+            raise
+        with contextlib.suppress(FileNotFoundError):
+            if os.stat(lock).st_ino == os.fstat(fd).st_ino:
+                return fd
+        os.close(fd)
+
+
+def _give_back(lock: Path, fd: int) -> None:
+    """Remove the lock file while still holding it (nothing is left behind in /tmp), then let go."""
+    with contextlib.suppress(OSError):
+        os.unlink(lock)
+    os.close(fd)  # closing the descriptor releases the lock
+
+
 @contextlib.contextmanager
 def exclusive(path: Path, what: str = "--output") -> Iterator[None]:
     """Hold `path` for this process, or say in one line which process holds it."""
@@ -76,15 +113,13 @@ def exclusive(path: Path, what: str = "--output") -> Iterator[None]:
     if temp.exists() and not temp.is_dir():  # a shared /tmp: the names are predictable
         raise ConfigError(f"{what} {path}: {temp}, where its Ray keeps its files, is not a folder; remove it")
     try:
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o600)
+        fd = _take(lock, 0o600, wait=False)
+    except _Held as held:
+        raise in_use(path, what, held.pid) from None
     except OSError as e:
         raise ConfigError(f"{what} {path}: its lock file {lock} cannot be opened ({e.strerror}); remove it if "
                           "it is not a file") from None
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise in_use(path, what, _recorded_pid(fd)) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, str(os.getpid()).encode(), 0)
         _HELD.add(path)
@@ -93,7 +128,7 @@ def exclusive(path: Path, what: str = "--output") -> Iterator[None]:
         finally:
             _HELD.discard(path)
     finally:
-        os.close(fd)  # closing the descriptor releases the lock
+        _give_back(lock, fd)
 
 
 @contextlib.contextmanager
@@ -102,19 +137,11 @@ def turn(lock: Path) -> Iterator[None]:
     removed after it. Around work whose result the waiter then finds done (a task's synthesis, a training
     that the store keeps); the kernel drops the lock however its holder ends, so no one waits for the dead."""
     lock.parent.mkdir(parents=True, exist_ok=True)
-    while True:
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        with contextlib.suppress(FileNotFoundError):
-            if os.stat(lock).st_ino == os.fstat(fd).st_ino:
-                break  # else its holder removed the file while this process waited: lock the one there now
-        os.close(fd)
+    fd = _take(lock, 0o644, wait=True)
     try:
         yield
     finally:
-        with contextlib.suppress(OSError):
-            os.unlink(lock)  # while held: a process waiting on this file then finds it gone and tries anew
-        os.close(fd)
+        _give_back(lock, fd)
 
 
 __all__ = ["exclusive", "holder", "in_use", "lock_file", "turn"]

@@ -3,6 +3,7 @@ first one's Ray."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -34,17 +35,57 @@ def test_a_directory_another_process_holds_is_refused_with_its_pid(holder, tmp_p
         pass
 
 
-def test_the_lock_goes_with_the_process_that_held_it(holder, tmp_path):
+def test_the_lock_goes_with_the_process_that_held_it_and_leaves_no_file(holder, tmp_path):
+    """Each output folder's hold used to leave its lock file in /tmp for good (thousands of them)."""
+    from mil_tune.locks import lock_file
+
+    lock = lock_file((tmp_path / "out").resolve())
+    assert lock.exists()
     holder.communicate("", timeout=30)
+    assert not lock.exists()
     with exclusive(tmp_path / "out"):
-        pass
+        assert lock.read_text() == str(os.getpid())
+    assert not lock.exists()
 
 
 def test_a_killed_holder_leaves_no_lock(holder, tmp_path):
+    """Its file stays (nothing ran to remove it) but holds nothing; the next hold takes it and removes it."""
+    from mil_tune.locks import holder as holder_of
+    from mil_tune.locks import lock_file
+
     holder.kill()
     holder.wait(timeout=30)
+    assert lock_file((tmp_path / "out").resolve()).exists() and holder_of(tmp_path / "out") is None
     with exclusive(tmp_path / "out"):
         pass
+    assert not lock_file((tmp_path / "out").resolve()).exists()
+
+
+@pytest.mark.parametrize("kind", ["exclusive", "turn"])
+def test_a_taker_that_locked_a_removed_file_takes_the_one_there_now(kind, tmp_path, monkeypatch):
+    """A second taker may open the lock file just before its holder removes it and lock that removed file
+    once the holder is gone; it must not hold it while a third taker holds the new file of the same name.
+    The race is made here by removing the file between the taker's open and its lock."""
+    import fcntl
+
+    from mil_tune import locks
+
+    out = tmp_path / "out"
+    lock = locks.lock_file(out.resolve()) if kind == "exclusive" else tmp_path / "x.lock"
+    real_flock, opened = fcntl.flock, []
+    lock.write_text("")
+
+    def flock_after_removal(fd: int, op: int) -> None:
+        if not opened:
+            opened.append(os.fstat(fd).st_ino)
+            lock.unlink()  # its holder removed it; a third taker makes the new one
+            lock.write_text("")
+        real_flock(fd, op)
+
+    monkeypatch.setattr(locks.fcntl, "flock", flock_after_removal)
+    with locks.exclusive(out) if kind == "exclusive" else locks.turn(lock):
+        assert opened and os.stat(lock).st_ino != opened[0]  # it holds the file that is there, not the removed one
+    assert not lock.exists()
 
 
 def test_another_directory_and_a_nested_hold_are_no_conflict(holder, tmp_path):
