@@ -92,11 +92,11 @@ class SearchSpec:
     searcher: Literal[SEARCHER_NAMES] = COORD_DESCENT  # type: ignore[valid-type]
     rule: Literal[RULES] = "gauss_southwell"  # type: ignore[valid-type]  # bench/rules.py
     reuse: bool = True
-    decision: Literal[DECISIONS] = "sequential"  # type: ignore[valid-type]  # coord_descent: bench/decisions.py
-    min_repeats: Repeats = 2  # sequential: training seeds every candidate of a step starts with
-    max_repeats: Repeats = 4  # sequential: the cap; not separated by then is a tie
-    confidence: Confidence = 0.8  # sequential: level of the paired t-interval that separates two masks
-    tie: Literal[TIES] = DEFAULT_TIE  # type: ignore[valid-type]  # sequential: what a tie keeps (TIE_RULES)
+    decision: Literal[DECISIONS] = "pooled"  # type: ignore[valid-type]  # coord_descent: bench/decisions.py
+    min_repeats: Repeats | None = None  # tested decisions: seeds every candidate starts with (default start_repeats)
+    max_repeats: Repeats = 4  # tested decisions: the cap; not separated by then is a tie
+    confidence: Confidence = 0.8  # tested decisions: level of the interval that separates two masks
+    tie: Literal[TIES] = DEFAULT_TIE  # type: ignore[valid-type]  # tested decisions: what a tie keeps (TIE_RULES)
     repeats: Repeats = 1  # decision mean (and the other searchers): training seeds per mask, compared on the mean
     eps: NonNegFloat = 1e-6
     max_passes: PosInt = 5
@@ -109,10 +109,18 @@ class SearchSpec:
         """coord_descent's steps test paired differences (sequential, pooled) rather than compare means."""
         return self.decision in TESTED_DECISIONS
 
+    @property
+    def start_repeats(self) -> int:
+        """`min_repeats`, else the decision's own: one seed for pooled (a later step may be decided on it against
+        the noise pooled so far), two for sequential (a paired test of its own needs two)."""
+        if self.min_repeats is not None:
+            return self.min_repeats
+        return 1 if self.decision == "pooled" else 2
+
     def evidence(self) -> Evidence:
         """How coord_descent's steps decide: sequential paired tests, or the mean of `repeats` seeds."""
         if self.tested:
-            return Evidence(sequential=True, min_repeats=self.min_repeats, max_repeats=self.max_repeats,
+            return Evidence(sequential=True, min_repeats=self.start_repeats, max_repeats=self.max_repeats,
                             confidence=self.confidence, tie=self.tie, pooled=self.decision == "pooled")
         return Evidence(min_repeats=self.repeats, max_repeats=self.repeats, confidence=self.confidence)
 
@@ -364,13 +372,13 @@ def _check_search(s: SearchSpec) -> None:
     if s.tie != DEFAULT_TIE and s.searcher == COORD_DESCENT and not s.tested:
         raise ValueError(f"search.tie is for sequential and pooled decisions; {s.decision} decisions keep the lowest "
                          "mean and have no tie to break")
-    if s.min_repeats > s.max_repeats:
-        raise ValueError(f"search.min_repeats {s.min_repeats} is above search.max_repeats {s.max_repeats}")
-    if s.decision == "sequential" and s.searcher == COORD_DESCENT and not 2 <= s.min_repeats <= s.max_repeats:
+    if s.start_repeats > s.max_repeats:
+        raise ValueError(f"search.min_repeats {s.start_repeats} is above search.max_repeats {s.max_repeats}")
+    if s.decision == "sequential" and s.searcher == COORD_DESCENT and not 2 <= s.start_repeats <= s.max_repeats:
         raise ValueError("sequential decisions need 2 <= search.min_repeats <= search.max_repeats (one seed per "
                          "mask cannot be tested; search.decision: mean trains search.repeats seeds each)")
     if s.decision == "pooled" and s.searcher == COORD_DESCENT and not (
-            s.min_repeats <= s.max_repeats and s.max_repeats >= 2):
+            s.start_repeats <= s.max_repeats and s.max_repeats >= 2):
         raise ValueError("pooled decisions need search.min_repeats <= search.max_repeats and search.max_repeats >= 2 "
                          "(the first step has no pooled noise yet: it tests two seeds of its own)")
     if not 0.5 <= s.confidence < 1:  # written to experiment.yaml whichever searcher reads it

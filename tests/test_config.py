@@ -456,10 +456,22 @@ def test_mean_decisions_label_their_steps_at_the_searchs_confidence():
     assert (evidence.sequential, evidence.min_repeats, evidence.max_repeats, evidence.confidence) == (False, 3, 3, 0.6)
 
 
+@pytest.mark.parametrize("overrides, start", [
+    ([], 1),  # the default, pooled: a later step may be decided on one seed each
+    ([("search.decision", "sequential")], 2),  # its own paired test needs two; not refused for the pooled default's 1
+    ([("search.decision", "sequential"), ("search.min_repeats", 3)], 3),
+    ([("search.min_repeats", 2)], 2),
+])
+def test_tested_decisions_start_on_their_own_number_of_seeds_unless_told(overrides, start):
+    evidence = load_experiment(TOY, overrides).search.evidence()
+    assert evidence.sequential and evidence.min_repeats == start
+    assert evidence.pooled == (("search.decision", "sequential") not in overrides)
+
+
 @pytest.mark.parametrize("overrides, expected", [
     ([("search.max_repeats", 10 ** 26)], "search.max_repeats: Input should be less than or equal to 100"),
     ([("search.decision", "mean"), ("search.repeats", 101)], "search.repeats: Input should be less than or equal"),
-    ([("search.repeats", 3)], "search.repeats is for search.decision mean; sequential decisions train"),
+    ([("search.repeats", 3)], "search.repeats is for search.decision mean; pooled decisions train"),
     ([("search.decision", "mean"), ("search.min_repeats", 7), ("search.max_repeats", 3)],
      "search.min_repeats 7 is above search.max_repeats 3"),
     ([("search.decision", "mean"), ("search.tie", "fewer")], "search.tie is for sequential and pooled decisions"),

@@ -470,14 +470,15 @@ def test_the_ui_imports_nothing_once_its_link_is_out(toy_search):
     assert "imported after the link: []" in done.stdout.splitlines(), done.stdout
 
 
-def test_sequential_decisions_reach_the_console_the_summary_and_mlflow(ray_session, cache_dir, tmp_path, capsys):
-    """The default decision rule end to end: each step trains paired seeds until it is separated, and says so."""
+def test_the_default_decisions_reach_the_console_the_summary_and_mlflow(ray_session, cache_dir, tmp_path, capsys):
+    """The default decision rule (pooled) end to end: the first step trains paired seeds until it is separated,
+    a later one may be decided on one seed against the noise pooled so far, and each says so."""
     out = tmp_path / "run"
     # one flip per step, one pass: the cheapest search that decides
     assert main(["--task", "toy", "--output", str(out), "--cache", str(cache_dir), "--no-store", "--max-epochs",
                  "40", "--set", "search.rule=cyclic", "--set", "search.max_passes=1", "--test-episodes", "20"]) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["decision"] == {"decision": "sequential", "min_repeats": 2, "max_repeats": 4, "confidence": 0.8,
+    assert s["decision"] == {"decision": "pooled", "min_repeats": 1, "max_repeats": 4, "confidence": 0.8,
                              "tie": "lowest"}
     assert s["mask"] == ORACLE and s["evidence"]["steps"] == len(s["mask_history"]) >= 2
     assert s["evidence"]["decided"] + s["evidence"]["tie"] == s["evidence"]["steps"]

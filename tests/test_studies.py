@@ -121,7 +121,8 @@ def test_a_study_refuses_a_search_that_fits_only_the_base_searcher_before_writin
     """One seed per mask is valid for the random searcher, not for the coordinate descent a study runs."""
     variant = ["--with", "task.options.n_train=50"] if study == "redundant" else []
     argv = [study, "--task", "toy", "--seeds", "1", "--set", "search.searcher=random", "--set",
-            "search.min_repeats=1", *variant, "--output", str(tmp_path / "o"), "--cache", str(tmp_path / "c")]
+            "search.decision=sequential", "--set", "search.min_repeats=1", *variant, "--output", str(tmp_path / "o"),
+            "--cache", str(tmp_path / "c")]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f"{study}'s search" in err and "sequential decisions need 2" in err

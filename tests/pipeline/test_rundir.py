@@ -28,14 +28,14 @@ def test_a_run_resumes_with_the_decision_rule_it_started_with(tmp_path):
 
 
 def test_a_run_written_before_decisions_resumes_on_one_seed_per_mask(tmp_path):
-    """Its steps were decided on one seed per mask; today's sequential default would ask for more seeds."""
+    """Its steps were decided on one seed per mask; today's pooled default would ask for more seeds."""
     run = tmp_path / "old"
     _interrupted(run, experiment("toy"))
     saved = yaml.safe_load((run / EXPERIMENT_FILE).read_text())
     for key in ("decision", "min_repeats", "max_repeats", "confidence", "tie"):
         saved["search"].pop(key, None)
     (run / EXPERIMENT_FILE).write_text(yaml.safe_dump(saved, sort_keys=False))
-    assert experiment("toy").search.decision == "sequential"  # the default it must not pick up
+    assert experiment("toy").search.decision == "pooled"  # the default it must not pick up
     assert resume_experiment(run).search.decision == "mean"
     from mil_tune.run import experiment_from_args, parser  # a resume's flags (--tracking-uri) used to drop it
 
