@@ -56,8 +56,8 @@ search:
   searcher: coord_descent   # coord_descent | random | optuna | exhaustive | fixed (with mask: ...)
   rule: gauss_southwell     # gauss_southwell (the default, bench/rules.py) | cyclic | random
   reuse: true
-  decision: sequential      # sequential (paired tests over seeds) | pooled | mean (with repeats: N; N 1 is the paper's draw)
-  min_repeats: 2            # training seeds every candidate of a step starts with
+  decision: pooled          # pooled (paired tests, noise pooled over steps) | sequential (each step alone) | mean (with repeats: N; N 1 is the paper's draw)
+  min_repeats: 1            # training seeds every candidate of a later step starts with (sequential: 2 at least)
   max_repeats: 4            # the cap: not separated by then is a tie
   confidence: 0.8           # of the paired t-interval that separates two masks
   tie: lowest               # what a tie keeps: lowest (mean loss) | fewer (modalities) | current

@@ -48,12 +48,14 @@ def _experiment_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-store", dest="store", action="store_const", const=False,
                    help="train every policy anew (default: reuse trainings from the training store)")
     p.add_argument("--decision", choices=DECISIONS,
-                   help="coord_descent: sequential paired tests over training seeds (default); pooled: the same "
-                        "on log losses, against the noise pooled over the search's earlier steps; or the mean "
-                        "of --repeats seeds (mean, with --repeats 1: the paper's one draw per mask)")
-    p.add_argument("--min-repeats", type=int, help="sequential: seeds every candidate starts with")
-    p.add_argument("--max-repeats", type=int, help="sequential: the most seeds a step trains before a tie")
-    p.add_argument("--confidence", type=float, help="sequential: level of the paired t-interval")
+                   help="coord_descent: pooled (default): paired tests over training seeds on log losses, "
+                        "against the noise pooled over the search's earlier steps; sequential: paired tests of "
+                        "each step alone; or the mean of --repeats seeds (mean, with --repeats 1: the paper's one "
+                        "draw per mask)")
+    p.add_argument("--min-repeats", type=int, help="pooled, sequential: seeds every candidate starts with (default "
+                                                   "1 pooled, 2 sequential)")
+    p.add_argument("--max-repeats", type=int, help="pooled, sequential: the most seeds a step trains before a tie")
+    p.add_argument("--confidence", type=float, help="pooled, sequential: level of the paired interval")
     p.add_argument("--repeats", type=int, help="training seeds per mask, compared on the mean (decision mean, "
                                                "and the other searchers)")
     p.add_argument("--eps", type=float, help="convergence: stop when a pass changes the loss by <= eps")

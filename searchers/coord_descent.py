@@ -12,14 +12,14 @@ Options beyond the paper:
   moves to the best one, and stops when no flip improves by more than eps.
 - ``evidence``: how a step decides (`Evidence`). The paper trains each mask once and keeps the lower
   loss; a mask's loss varies over training seeds as much as the gaps between masks do, so mil_tune's
-  default is *sequential*: the candidates train on shared seeds (seed r is the same for every mask, so
+  default decisions are *sequential*: the candidates train on shared seeds (seed r is the same for every mask, so
   the comparison is paired), and while the best mean is not separated from a rival by a paired
   t-interval, the masks still in contention train one more seed, up to a cap; at the cap it is a tie,
   which keeps the contender with the lowest mean loss (or, by ``Evidence.tie``, the one reading fewer
   modalities, or the current mask). Each step records its seeds, the paired
   difference to every rival, the interval, p, and whether it was decided. With ``pooled`` evidence the
   test is on log losses and its variance pools every earlier comparison of the search, so a step whose
-  masks differ by far more than the pooled noise is decided on one seed each.
+  masks differ by far more than the pooled noise is decided on one seed each (mil_tune's default).
 
 The decision logic (`CoordinateDescent`) knows nothing of Ray; `CoordinateDescentSearcher` feeds it
 Tune's trials. The searcher's whole state is the list of losses it was told, in order: replaying them

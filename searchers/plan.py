@@ -31,12 +31,12 @@ MAX_REPEATS = 100
 
 @dataclass(frozen=True)
 class Evidence:
-    """How a step decides. `sequential` (mil_tune's default): every candidate trains `min_repeats` seeds;
+    """How a step decides. `sequential`: every candidate trains `min_repeats` seeds;
     while the best mean is not separated from a rival by a paired t-interval at `confidence`, the masks
     still in contention train one more seed, up to `max_repeats`; a rival separated as worse drops out.
     Not separated at the cap is a tie, broken by `tie`. `pooled` tests the log losses against the noise
     pooled over the search's earlier comparisons as well (`mil_tune.stats.pooled_difference`), so a step
-    may start on one seed (`min_repeats` 1) and be decided on it. Otherwise (`sequential` False) each mask
+    may start on one seed (`min_repeats` 1) and be decided on it (mil_tune's default). Otherwise (`sequential` False) each mask
     trains `min_repeats` seeds and the lower mean wins, as Algorithm 1 (one seed) does."""
 
     sequential: bool = False
