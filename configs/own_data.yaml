@@ -57,7 +57,7 @@ search:
   rule: gauss_southwell     # gauss_southwell (the default, bench/rules.py) | cyclic | random
   reuse: true
   decision: pooled          # pooled (paired tests, noise pooled over steps) | sequential (each step alone) | mean (with repeats: N; N 1 is the paper's draw)
-  min_repeats: 1            # training seeds every candidate of a later step starts with (sequential: 2 at least)
+  min_repeats: null         # seeds every candidate of a later step starts with: null is 1 (pooled), 2 (sequential)
   max_repeats: 4            # the cap: not separated by then is a tie
   confidence: 0.8           # of the paired t-interval that separates two masks
   tie: lowest               # what a tie keeps: lowest (mean loss) | fewer (modalities) | current

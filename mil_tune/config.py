@@ -128,7 +128,7 @@ class SearchSpec:
         """This section with `changes` (a campaign's method or study: another searcher, rule, loss), less
         what fits only the searcher, rule or decision it leaves: the fixed searcher's mask, cyclic descent's
         order, seeds per mask where a budgeted searcher spends its trainings on masks, and the tie rule where
-        a decision compares means."""
+        a decision compares means (and its first number of seeds)."""
         searcher, rule = changes.get("searcher", self.searcher), changes.get("rule", self.rule)
         fitted: dict[str, Any] = {}
         if searcher != "fixed":
@@ -138,7 +138,8 @@ class SearchSpec:
         if searcher in BUDGETED:
             fitted["repeats"] = 1
         if changes.get("decision", self.decision) not in TESTED_DECISIONS:
-            fitted["tie"] = DEFAULT_TIE  # a mean decision has no tie to break
+            fitted["tie"] = DEFAULT_TIE  # a mean decision has no tie to break, nor a first number of seeds
+            fitted["min_repeats"] = None
         return dataclasses.replace(self, **{**fitted, **changes})
 
 
@@ -374,6 +375,9 @@ def _check_search(s: SearchSpec) -> None:
                          "mean and have no tie to break")
     if s.start_repeats > s.max_repeats:
         raise ValueError(f"search.min_repeats {s.start_repeats} is above search.max_repeats {s.max_repeats}")
+    if s.min_repeats is not None and s.searcher == COORD_DESCENT and not s.tested:
+        raise ValueError(f"search.min_repeats is for sequential and pooled decisions; {s.decision} decisions train "
+                         "search.repeats seeds per mask")
     if s.decision == "sequential" and s.searcher == COORD_DESCENT and not 2 <= s.start_repeats <= s.max_repeats:
         raise ValueError("sequential decisions need 2 <= search.min_repeats <= search.max_repeats (one seed per "
                          "mask cannot be tested; search.decision: mean trains search.repeats seeds each)")

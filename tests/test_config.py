@@ -468,6 +468,12 @@ def test_tested_decisions_start_on_their_own_number_of_seeds_unless_told(overrid
     assert evidence.pooled == (("search.decision", "sequential") not in overrides)
 
 
+def test_a_method_that_compares_means_drops_the_first_number_of_seeds_it_does_not_read():
+    """MIL-paper (decision mean, one draw) from an experiment that sets min_repeats: refused otherwise."""
+    search = load_experiment(TOY, [("search.min_repeats", 2)]).search.for_searcher(decision="mean", repeats=1)
+    assert search.min_repeats is None and search.evidence().min_repeats == 1
+
+
 @pytest.mark.parametrize("overrides, expected", [
     ([("search.max_repeats", 10 ** 26)], "search.max_repeats: Input should be less than or equal to 100"),
     ([("search.decision", "mean"), ("search.repeats", 101)], "search.repeats: Input should be less than or equal"),
@@ -475,6 +481,7 @@ def test_tested_decisions_start_on_their_own_number_of_seeds_unless_told(overrid
     ([("search.decision", "mean"), ("search.min_repeats", 7), ("search.max_repeats", 3)],
      "search.min_repeats 7 is above search.max_repeats 3"),
     ([("search.decision", "mean"), ("search.tie", "fewer")], "search.tie is for sequential and pooled decisions"),
+    ([("search.decision", "mean"), ("search.min_repeats", 3)], "search.min_repeats is for sequential and pooled decisions"),
     ([("search.searcher", "random"), ("search.confidence", float("nan"))], "search.confidence nan must lie in"),
     ([("search.searcher", "exhaustive"), ("search.confidence", 5.0)], "search.confidence 5.0 must lie in"),
     ([("search.confidence", "0.9")], "search.confidence: Input should be a valid number (got '0.9')"),
