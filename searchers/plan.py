@@ -36,8 +36,8 @@ class Evidence:
     still in contention train one more seed, up to `max_repeats`; a rival separated as worse drops out.
     Not separated at the cap is a tie, broken by `tie`. `pooled` tests the log losses against the noise
     pooled over the search's earlier comparisons as well (`mil_tune.stats.pooled_difference`), so a step
-    may start on one seed (`min_repeats` 1) and be decided on it (mil_tune's default). Otherwise (`sequential` False) each mask
-    trains `min_repeats` seeds and the lower mean wins, as Algorithm 1 (one seed) does."""
+    may start on one seed (`min_repeats` 1) and be decided on it (mil_tune's default). Otherwise (`sequential`
+    False) each mask trains `min_repeats` seeds and the lower mean wins, as Algorithm 1 (one seed) does."""
 
     sequential: bool = False
     min_repeats: int = 1
