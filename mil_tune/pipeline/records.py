@@ -22,6 +22,7 @@ from ray.tune import Callback
 
 from mil_tune.checks import disk_nearly_full
 from mil_tune.errors import disk_full
+from mil_tune.report import counted
 from mil_tune.scores import as_loss, finite_or_none, fmt_loss
 from searchers.plan import NO_VARIANT
 
@@ -170,7 +171,7 @@ def _stop_if_disk_full(error: str) -> None:
 def step_line(step: dict[str, Any]) -> str:
     """One outer step on the console: each mask's mean loss (and seeds), the kept mask, and the evidence."""
     seeds = step.get("seeds", 1)
-    tried = ", ".join(f"{t['mask']}={fmt_loss(t['loss'])}" + (f" ({t['seeds']} seeds)" if seeds > 1 else "")
+    tried = ", ".join(f"{t['mask']}={fmt_loss(t['loss'])}" + (f" ({counted(t['seeds'], 'seed')})" if seeds > 1 else "")
                       for t in step["tried"])
     head = f"  step {step['step']} (pass {step['pass']}, bit {'/'.join(step['bits'])})"
     return f"{head}: {tried} -> keep {step['kept']}{evidence_text(step)}"
@@ -185,8 +186,8 @@ def evidence_text(step: dict[str, Any]) -> str:
     ci = f"[{_signed(lo)}, {_signed(hi)}]"
     p = "n/a" if c["p"] is None else f"{c['p']:.2g}"
     diff = "log-ratio" if c.get("scale") == "log" else "diff"
-    return (f": {evidence} over {step['seeds']} seeds (vs {c['mask']}: {diff} {_signed(c['diff'])}, CI {ci}, "
-            f"p {p})")
+    return (f": {evidence} over {counted(step['seeds'], 'seed')} (vs {c['mask']}: {diff} {_signed(c['diff'])}, "
+            f"CI {ci}, p {p})")
 
 
 def _signed(x: float | None) -> str:

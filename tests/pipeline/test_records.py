@@ -128,3 +128,19 @@ def test_a_run_folder_whose_disk_fills_stops_the_search_at_that_step(tmp_path, m
     with pytest.raises(OSError) as stopped:
         records.on_step_end(0, [])
     assert stopped.value.errno == errno.ENOSPC and f"the disk holding {tmp_path} has 300 KiB free" in str(stopped.value)
+
+
+def test_a_step_line_counts_its_seeds_in_words():
+    """Pooled decisions decide later steps on one seed: 'decided over 1 seed', and a contender trained on
+    one seed where its rivals have four says '(1 seed)'."""
+    from mil_tune.pipeline.records import step_line
+
+    closest = {"mask": "001", "diff": 2.09, "ci": [1.91, 2.27], "p": 0.0003, "scale": "log"}
+    step = {"step": 1, "pass": 1, "bits": ["a", "b", "c"], "kept": "011", "seeds": 1, "evidence": "decided",
+            "closest": closest, "tried": [{"mask": "011", "loss": 7.3e-6, "seeds": 1},
+                                          {"mask": "001", "loss": 5.9e-5, "seeds": 1}]}
+    assert ": decided over 1 seed (vs 001: log-ratio +2.09" in step_line(step)
+    step.update(seeds=4, evidence="tie", tried=[{"mask": "011", "loss": 7.3e-6, "seeds": 4},
+                                              {"mask": "001", "loss": 5.9e-5, "seeds": 1}])
+    line = step_line(step)
+    assert "011=7.3e-06 (4 seeds), 001=5.9e-05 (1 seed)" in line and ": tie over 4 seeds (vs 001" in line
