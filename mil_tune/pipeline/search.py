@@ -251,7 +251,8 @@ def loss_line(s: dict[str, Any]) -> str:
     """The chosen mask's validation loss and the search's cost. The loss is the mean its last step compared,
     which may cover fewer seeds than the mask has policies (the test scores them all), so it says how many."""
     last = s["mask_history"][-1] if s.get("mask_history") else {}
-    over = f" (mean of its last step's {counted(last['seeds'], 'seed')})" if last.get("seeds", 1) > 1 else ""
+    n = last.get("seeds")  # absent where steps are not tested (one draw per mask)
+    over = "" if n is None else f" (mean of its last step's {n} seeds)" if n > 1 else " (its last step's 1 seed)"
     stored = f" ({s['from_store']} from the training store)" if s.get("from_store") else ""
     return (f"validation loss {fmt_loss(s['val_loss'])}{over}; {s['trials']} trials, {s['trainings']} "
             f"trainings{stored}, {s['wall_s']:.1f} s")

@@ -38,5 +38,7 @@ def test_the_loss_line_says_how_many_seeds_its_mean_covers():
          "mask_history": [{"kept": "1101", "seeds": 3}, {"kept": "1100", "seeds": 2}]}
     assert loss_line(s) == ("validation loss 5.86e-05 (mean of its last step's 2 seeds); 22 trials, 4 trainings "
                             "(18 from the training store), 18.3 s")
+    pooled = {**s, "from_store": 0, "mask_history": [{"kept": "1100", "seeds": 2}, {"kept": "1100", "seeds": 1}]}
+    assert loss_line(pooled) == "validation loss 5.86e-05 (its last step's 1 seed); 22 trials, 4 trainings, 18.3 s"
     one_draw = {**s, "from_store": 0, "mask_history": [{"kept": "1100", "loss": 5.86e-05}]}
     assert loss_line(one_draw) == "validation loss 5.86e-05; 22 trials, 4 trainings, 18.3 s"
