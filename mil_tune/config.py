@@ -378,11 +378,10 @@ def _check_search(s: SearchSpec) -> None:
     if s.min_repeats is not None and s.searcher == COORD_DESCENT and not s.tested:
         raise ValueError(f"search.min_repeats is for sequential and pooled decisions; {s.decision} decisions train "
                          "search.repeats seeds per mask")
-    if s.decision == "sequential" and s.searcher == COORD_DESCENT and not 2 <= s.start_repeats <= s.max_repeats:
+    if s.decision == "sequential" and s.searcher == COORD_DESCENT and s.start_repeats < 2:
         raise ValueError("sequential decisions need 2 <= search.min_repeats <= search.max_repeats (one seed per "
                          "mask cannot be tested; search.decision: mean trains search.repeats seeds each)")
-    if s.decision == "pooled" and s.searcher == COORD_DESCENT and not (
-            s.start_repeats <= s.max_repeats and s.max_repeats >= 2):
+    if s.decision == "pooled" and s.searcher == COORD_DESCENT and s.max_repeats < 2:
         raise ValueError("pooled decisions need search.min_repeats <= search.max_repeats and search.max_repeats >= 2 "
                          "(the first step has no pooled noise yet: it tests two seeds of its own)")
     if not 0.5 <= s.confidence < 1:  # written to experiment.yaml whichever searcher reads it
