@@ -55,9 +55,9 @@ def variants() -> dict[str, Any]:
     for lo, hi, conf, tie in itertools.product((2, 3), (4, 6), (0.8, 0.9), TIES):
         out[f"seq{lo}-{hi}@{conf:g}/{tie}"] = Evidence(sequential=True, min_repeats=lo, max_repeats=hi,
                                                        confidence=conf, tie=tie)
-    for lo, conf, tie in itertools.product((1, 2), (0.8, 0.9, 0.95), TIES):
-        out[f"pool{lo}-4@{conf:g}/{tie}"] = Evidence(sequential=True, pooled=True, min_repeats=lo, max_repeats=4,
-                                                     confidence=conf, tie=tie)
+    for lo, hi, conf, tie in itertools.product((1, 2), (2, 3, 4), (0.5, 0.6, 0.7, 0.8, 0.9, 0.95), TIES):
+        out[f"pool{lo}-{hi}@{conf:g}/{tie}"] = Evidence(sequential=True, pooled=True, min_repeats=lo, max_repeats=hi,
+                                                        confidence=conf, tie=tie)
     return out
 
 
@@ -285,7 +285,7 @@ def checked(args: argparse.Namespace) -> tuple[list[str], list[str], list[str], 
     unknown = sorted(set(chosen + reference) - set(every) | set(reference) - set(chosen) | needed - set(chosen))
     if unknown:
         raise ValueError(f"unknown, missing or unchosen variants {', '.join(unknown)} (single and fixed3 are always "
-                         "needed; the variants are single, fixed3, seqA-B@C/TIE and poolA-4@C/TIE)")
+                         "needed; the variants are single, fixed3, seqA-B@C/TIE and poolA-B@C/TIE)")
     configs, seeds = parse_configs(args.configs), parse_seeds(args.seeds)
     if args.workers < 1:
         raise ValueError(f"--workers {args.workers}: at least 1")

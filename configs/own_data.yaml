@@ -58,7 +58,7 @@ search:
   reuse: true
   decision: pooled          # pooled (paired tests, noise pooled over steps) | sequential (each step alone) | mean (with repeats: N; N 1 is the paper's draw)
   min_repeats: null         # seeds every candidate of a later step starts with: null is 1 (pooled), 2 (sequential)
-  max_repeats: 4            # the cap: not separated by then is a tie
+  max_repeats: null         # the cap, not separated by then a tie: null is 3 (pooled), 4 (sequential)
   confidence: 0.8           # of the paired t-interval that separates two masks
   tie: lowest               # what a tie keeps: lowest (mean loss) | fewer (modalities) | current
   eps: 1.0e-6

@@ -94,7 +94,7 @@ class SearchSpec:
     reuse: bool = True
     decision: Literal[DECISIONS] = "pooled"  # type: ignore[valid-type]  # coord_descent: bench/decisions.py
     min_repeats: Repeats | None = None  # tested decisions: seeds every candidate starts with (default start_repeats)
-    max_repeats: Repeats = 4  # tested decisions: the cap; not separated by then is a tie
+    max_repeats: Repeats | None = None  # tested decisions: the cap, not separated by then a tie (default cap_repeats)
     confidence: Confidence = 0.8  # tested decisions: level of the interval that separates two masks
     tie: Literal[TIES] = DEFAULT_TIE  # type: ignore[valid-type]  # tested decisions: what a tie keeps (TIE_RULES)
     repeats: Repeats = 1  # decision mean (and the other searchers): training seeds per mask, compared on the mean
@@ -117,10 +117,18 @@ class SearchSpec:
             return self.min_repeats
         return 1 if self.decision == "pooled" else 2
 
+    @property
+    def cap_repeats(self) -> int:
+        """`max_repeats`, else the decision's own: three seeds for pooled, four for sequential (each the cap its
+        bench chose, bench/decisions.py)."""
+        if self.max_repeats is not None:
+            return self.max_repeats
+        return 3 if self.decision == "pooled" else 4
+
     def evidence(self) -> Evidence:
         """How coord_descent's steps decide: sequential paired tests, or the mean of `repeats` seeds."""
         if self.tested:
-            return Evidence(sequential=True, min_repeats=self.start_repeats, max_repeats=self.max_repeats,
+            return Evidence(sequential=True, min_repeats=self.start_repeats, max_repeats=self.cap_repeats,
                             confidence=self.confidence, tie=self.tie, pooled=self.decision == "pooled")
         return Evidence(min_repeats=self.repeats, max_repeats=self.repeats, confidence=self.confidence)
 
@@ -138,8 +146,8 @@ class SearchSpec:
         if searcher in BUDGETED:
             fitted["repeats"] = 1
         if changes.get("decision", self.decision) not in TESTED_DECISIONS:
-            fitted["tie"] = DEFAULT_TIE  # a mean decision has no tie to break, nor a first number of seeds
-            fitted["min_repeats"] = None
+            fitted["tie"] = DEFAULT_TIE  # a mean decision has no tie to break, nor a first or last number of seeds
+            fitted["min_repeats"] = fitted["max_repeats"] = None
         return dataclasses.replace(self, **{**fitted, **changes})
 
 
@@ -373,15 +381,17 @@ def _check_search(s: SearchSpec) -> None:
     if s.tie != DEFAULT_TIE and s.searcher == COORD_DESCENT and not s.tested:
         raise ValueError(f"search.tie is for sequential and pooled decisions; {s.decision} decisions keep the lowest "
                          "mean and have no tie to break")
-    if s.start_repeats > s.max_repeats:
-        raise ValueError(f"search.min_repeats {s.start_repeats} is above search.max_repeats {s.max_repeats}")
-    if s.min_repeats is not None and s.searcher == COORD_DESCENT and not s.tested:
-        raise ValueError(f"search.min_repeats is for sequential and pooled decisions; {s.decision} decisions train "
-                         "search.repeats seeds per mask")
+    if s.start_repeats > s.cap_repeats:
+        default = f" ({s.decision} decisions' default)" if s.max_repeats is None else ""
+        raise ValueError(f"search.min_repeats {s.start_repeats} is above search.max_repeats {s.cap_repeats}{default}")
+    for name in ("min_repeats", "max_repeats"):
+        if getattr(s, name) is not None and s.searcher == COORD_DESCENT and not s.tested:
+            raise ValueError(f"search.{name} is for sequential and pooled decisions; {s.decision} decisions train "
+                             "search.repeats seeds per mask")
     if s.decision == "sequential" and s.searcher == COORD_DESCENT and s.start_repeats < 2:
         raise ValueError("sequential decisions need 2 <= search.min_repeats <= search.max_repeats (one seed per "
                          "mask cannot be tested; search.decision: mean trains search.repeats seeds each)")
-    if s.decision == "pooled" and s.searcher == COORD_DESCENT and s.max_repeats < 2:
+    if s.decision == "pooled" and s.searcher == COORD_DESCENT and s.cap_repeats < 2:
         raise ValueError("pooled decisions need search.min_repeats <= search.max_repeats and search.max_repeats >= 2 "
                          "(the first step has no pooled noise yet: it tests two seeds of its own)")
     if not 0.5 <= s.confidence < 1:  # written to experiment.yaml whichever searcher reads it

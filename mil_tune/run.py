@@ -54,7 +54,8 @@ def _experiment_flags(p: argparse.ArgumentParser) -> None:
                         "draw per mask)")
     p.add_argument("--min-repeats", type=int, help="pooled, sequential: seeds every candidate starts with (default "
                                                    "1 pooled, 2 sequential)")
-    p.add_argument("--max-repeats", type=int, help="pooled, sequential: the most seeds a step trains before a tie")
+    p.add_argument("--max-repeats", type=int, help="pooled, sequential: the most seeds a step trains before a tie "
+                                                   "(default 3 pooled, 4 sequential)")
     p.add_argument("--confidence", type=float, help="pooled, sequential: level of the paired interval")
     p.add_argument("--repeats", type=int, help="training seeds per mask, compared on the mean (decision mean, "
                                                "and the other searchers)")

@@ -468,10 +468,24 @@ def test_tested_decisions_start_on_their_own_number_of_seeds_unless_told(overrid
     assert evidence.pooled == (("search.decision", "sequential") not in overrides)
 
 
-def test_a_method_that_compares_means_drops_the_first_number_of_seeds_it_does_not_read():
-    """MIL-paper (decision mean, one draw) from an experiment that sets min_repeats: refused otherwise."""
-    search = load_experiment(TOY, [("search.min_repeats", 2)]).search.for_searcher(decision="mean", repeats=1)
-    assert search.min_repeats is None and search.evidence().min_repeats == 1
+@pytest.mark.parametrize("overrides, cap", [
+    ([], 3),  # the default, pooled
+    ([("search.decision", "sequential")], 4),
+    ([("search.max_repeats", 5)], 5),
+    ([("search.decision", "sequential"), ("search.max_repeats", 2)], 2),
+])
+def test_tested_decisions_stop_at_their_own_number_of_seeds_unless_told(overrides, cap):
+    evidence = load_experiment(TOY, overrides).search.evidence()
+    assert evidence.max_repeats == cap
+
+
+def test_a_method_that_compares_means_drops_the_numbers_of_seeds_it_does_not_read():
+    """MIL-paper (decision mean, one draw) from an experiment that sets min_repeats and max_repeats: refused
+    otherwise."""
+    overrides = [("search.min_repeats", 2), ("search.max_repeats", 4)]
+    search = load_experiment(TOY, overrides).search.for_searcher(decision="mean", repeats=1)
+    assert search.min_repeats is None and search.max_repeats is None
+    assert (search.evidence().min_repeats, search.evidence().max_repeats) == (1, 1)
 
 
 @pytest.mark.parametrize("overrides, expected", [
@@ -483,6 +497,9 @@ def test_a_method_that_compares_means_drops_the_first_number_of_seeds_it_does_no
     ([("search.decision", "mean"), ("search.tie", "fewer")], "search.tie is for sequential and pooled decisions"),
     ([("search.decision", "mean"), ("search.min_repeats", 3)],
      "search.min_repeats is for sequential and pooled decisions"),
+    ([("search.decision", "mean"), ("search.max_repeats", 3)],
+     "search.max_repeats is for sequential and pooled decisions"),
+    ([("search.min_repeats", 4)], "search.min_repeats 4 is above search.max_repeats 3 (pooled decisions' default)"),
     ([("search.searcher", "random"), ("search.confidence", float("nan"))], "search.confidence nan must lie in"),
     ([("search.searcher", "exhaustive"), ("search.confidence", 5.0)], "search.confidence 5.0 must lie in"),
     ([("search.confidence", "0.9")], "search.confidence: Input should be a valid number (got '0.9')"),

@@ -478,12 +478,12 @@ def test_the_default_decisions_reach_the_console_the_summary_and_mlflow(ray_sess
     assert main(["--task", "toy", "--output", str(out), "--cache", str(cache_dir), "--no-store", "--max-epochs",
                  "40", "--set", "search.rule=cyclic", "--set", "search.max_passes=1", "--test-episodes", "20"]) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["decision"] == {"decision": "pooled", "min_repeats": 1, "max_repeats": 4, "confidence": 0.8,
+    assert s["decision"] == {"decision": "pooled", "min_repeats": 1, "max_repeats": 3, "confidence": 0.8,
                              "tie": "lowest"}
     assert s["mask"] == ORACLE and s["evidence"]["steps"] == len(s["mask_history"]) >= 2
     assert s["evidence"]["decided"] + s["evidence"]["tie"] == s["evidence"]["steps"]
     first = s["mask_history"][0]
-    assert first["seeds"] >= 2 and {t["seeds"] for t in first["tried"]} <= set(range(2, 5))
+    assert first["seeds"] >= 2 and {t["seeds"] for t in first["tried"]} <= set(range(2, 4))
     assert all({"diff", "ci", "p", "seeds"} <= set(t["vs_kept"]) for t in first["tried"] if t["mask"] != first["kept"])
     repeats = {(t["mask"], t["repeat"]) for t in s["trial_table"]}
     assert len(repeats) == s["trials"] and {r for _, r in repeats} >= {0, 1}  # every mask on paired seeds

@@ -89,7 +89,7 @@ def build_summary(session: SearchSession, outcome: Outcome, test: dict[str, Any]
 def decision_settings(exp: Experiment) -> dict[str, Any]:
     s = exp.search
     if s.tested:
-        return {"decision": s.decision, "min_repeats": s.start_repeats, "max_repeats": s.max_repeats,
+        return {"decision": s.decision, "min_repeats": s.start_repeats, "max_repeats": s.cap_repeats,
                 "confidence": s.confidence, "tie": s.tie}
     return {"decision": "mean", "repeats": s.repeats}
 
