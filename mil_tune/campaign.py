@@ -311,8 +311,9 @@ EXTENDS = ("compare.seeds.", "compare.first_seed.", "compare.methods.", "compare
 def check_same_experiment(exp: Experiment, out: Path, name: str = "experiment.yaml") -> None:
     """A campaign folder reads its finished runs back, so it must hold the same experiment (in `name`; a
     redundant study's variant in its own file): a folder made with another one (a changed rule, loss,
-    option, averaged masks, variant) is refused, naming the first key that differs, and so is one of another
-    seed range (one table reports one range)."""
+    option, averaged masks, variant) is refused, naming the keys that differ (a folder made under an earlier
+    default differs in each key that default set), and so is one of another seed range (one table reports one
+    range)."""
     from mil_tune.config import read_yaml, to_plain
 
     path = out / name
@@ -320,10 +321,13 @@ def check_same_experiment(exp: Experiment, out: Path, name: str = "experiment.ya
         return
     old, new = _flat(read_yaml(path)), _flat(_yaml_roundtrip(to_plain(exp)))
     what = "experiment" if name == "experiment.yaml" else f"experiment in {name}"
-    for key in sorted(set(old) | set(new)):
-        if key not in EXTENDS and old.get(key) != new.get(key):
-            raise ConfigError(f"{out} holds a campaign of another {what} ({key.rstrip('.')}: "
-                              f"{old.get(key)!r} there, {new.get(key)!r} now); choose another --output")
+    differ = [key for key in sorted(set(old) | set(new)) if key not in EXTENDS and old.get(key) != new.get(key)]
+    if differ:
+        shown = "; ".join(f"{key.rstrip('.')}: {old.get(key)!r} there, {new.get(key)!r} now" for key in differ[:4])
+        more = f"; and {len(differ) - 4} more" if len(differ) > 4 else ""
+        resume = ", or --set the keys as they were there to continue it" if name == "experiment.yaml" else ""
+        raise ConfigError(f"{out} holds a campaign of another {what} ({shown}{more}); choose another --output"
+                          f"{resume}")
     was, now = seed_range(old.get("compare.first_seed.")), seed_range(exp.compare.first_seed)
     if was is not None and was != now:
         raise ConfigError(f"{out} holds a campaign on {was} seeds; this one is on {now} seeds "

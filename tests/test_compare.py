@@ -140,8 +140,12 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     assert again.count("finished before: read back") == 3 and " trial " not in again
     # The same folder with another experiment would mix its runs into this one's: refused before Ray starts.
     assert main([*args, "--set", "search.rule=random"]) == 2
-    assert "holds a campaign of another experiment (search.rule: 'gauss_southwell' there, 'random' now)" \
-        in capsys.readouterr().err
+    assert "holds a campaign of another experiment (search.rule: 'gauss_southwell' there, 'random' now); choose " \
+           "another --output, or --set the keys as they were there to continue it" in capsys.readouterr().err
+    # Every key that differs is named at once: a folder of an earlier default differs in each key it set.
+    assert main([*args, "--set", "search.rule=random", "--set", "search.decision=sequential"]) == 2
+    assert "(search.decision: 'mean' there, 'sequential' now; search.rule: 'gauss_southwell' there, 'random' " \
+           "now)" in capsys.readouterr().err
     # So would other averaged masks (MaskAverage's finished search averaged these), and another seed range.
     assert main([*args, "--set", 'compare.mask_average=["0000"]']) == 2
     assert "(compare.mask_average: None there, ['0000'] now)" in capsys.readouterr().err
