@@ -94,6 +94,12 @@ class Campaign:
     parent: str = ""
     client: Any = None
     started: float = dataclasses.field(default_factory=time.time)
+    wall_before_s: float = 0.0  # the earlier sittings' seconds (campaign.json), however each ended
+
+    @property
+    def wall_s(self) -> float:
+        """Seconds this campaign has run, over every sitting."""
+        return self.wall_before_s + time.time() - self.started
 
     @property
     def experiment(self) -> Experiment:
@@ -221,6 +227,9 @@ def _campaign_state(out: Path, kind: str) -> dict[str, Any]:
         if "parent_run_id" in state:
             if not isinstance(state["parent_run_id"], str):
                 raise ConfigError(f"{path} names no MLflow run (parent_run_id: {state['parent_run_id']!r})")
+            wall = state.get("wall_before_s", 0.0)
+            if not is_json(wall, float) or not 0 <= wall < math.inf:
+                raise ConfigError(f"{path}: wall_before_s {wall!r} is not a number of seconds")
             return state
     return {}
 
@@ -275,13 +284,20 @@ def _open_parent(c: Campaign, params: dict[str, Any]) -> None:
         state = {}
     if "parent_run_id" in state:
         c.parent = state["parent_run_id"]
+        c.wall_before_s = float(state.get("wall_before_s", 0.0))
         c.client.update_run(c.parent, status="RUNNING")
     else:
         source = c.experiment.source
         tags = {**source_tags(), RUN_DIR_TAG: str(c.out), "task": source, "kind": c.kind}
         c.parent = c.client.create_run(exp_id, run_name=f"{c.kind}-{source}", tags=tags).info.run_id
         log_flat(c.client, c.parent, params={"task": source, "modalities": ",".join(c.names), **params})
-    write_json(state_path, {"parent_run_id": c.parent, "task": c.experiment.source, "kind": c.kind})
+    _save_state(c)
+
+
+def _save_state(c: Campaign) -> None:
+    """campaign.json: the parent run a rerun reopens, and the seconds of the sittings so far."""
+    write_json(c.out / CAMPAIGN_STATE, {"parent_run_id": c.parent, "task": c.experiment.source, "kind": c.kind,
+                                        "wall_before_s": round(c.wall_s, 1)})
 
 
 def _run_exists(client: Any, run_id: str) -> bool:
@@ -385,6 +401,7 @@ def _opened(c: Campaign, params: dict[str, Any] | None, variants: dict[str, Expe
         status = "KILLED"
         raise
     finally:
+        _save_state(c)  # this sitting's seconds, whatever ended it
         _close_parent(c, status)
 
 

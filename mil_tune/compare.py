@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -386,7 +385,7 @@ def run_compare(exp: Experiment, output: str | None = None, cache: str | None = 
             _baselines(methods, seed, c, tally)
             _searches(methods, seed, c, tally)
         result = aggregate(exp, plan.names, tally, c.metric)
-        result["wall_s"] = round(time.time() - c.started, 1)
+        result["wall_s"] = round(c.wall_s, 1)  # over every sitting
         c.publish("comparison", result, render_markdown(result),
                   {f"{m}.mean": r["mean"] for m, r in result["methods"].items()}, _plots(result, tally, c))
     return result

@@ -43,6 +43,8 @@ def test_an_unreachable_tracking_server_stops_a_campaign_before_it_writes(module
 DAMAGED = [  # (file in the campaign's folder, its text, what the one line says)
     ("campaign.json", "{", "campaign.json is not valid JSON"),
     ("campaign.json", '{"parent_run_id": 7}', "campaign.json names no MLflow run (parent_run_id: 7)"),
+    ("campaign.json", '{"parent_run_id": "p", "wall_before_s": NaN}',
+     "campaign.json: wall_before_s nan is not a number of seconds"),
     # another kind of campaign's folder: its parent run would be reopened, and closed as this one ends
     ("campaign.json", '{"parent_run_id": "p", "task": "toy", "kind": "fidelity"}',
      "holds a fidelity campaign, not a compare; choose another --output"),

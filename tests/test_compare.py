@@ -134,8 +134,11 @@ def test_compare_on_toy_one_seed(ray_session, cache_dir, tmp_path, capsys):
     # Rerunning the same command reuses every finished run: nothing is trained again.
     before = sorted(p.stat().st_mtime for p in out.glob("seed100/*/summary.json"))
     assert len(before) == 3  # baselines, MIL, random
+    first_sitting = json.loads((out / "campaign.json").read_text())["wall_before_s"]
+    assert first_sitting >= result["wall_s"] > 0
     assert main(args) == 0
     assert sorted(p.stat().st_mtime for p in out.glob("seed100/*/summary.json")) == before
+    assert json.loads((out / "comparison.json").read_text())["wall_s"] >= first_sitting  # over every sitting
     again = capsys.readouterr().out
     assert again.count("finished before: read back") == 3 and " trial " not in again
     # The same folder with another experiment would mix its runs into this one's: refused before Ray starts.
