@@ -382,8 +382,9 @@ def _check_search(s: SearchSpec) -> None:
         raise ValueError(f"search.tie is for sequential and pooled decisions; {s.decision} decisions keep the lowest "
                          "mean and have no tie to break")
     if s.start_repeats > s.cap_repeats:
-        default = f" ({s.decision} decisions' default)" if s.max_repeats is None else ""
-        raise ValueError(f"search.min_repeats {s.start_repeats} is above search.max_repeats {s.cap_repeats}{default}")
+        low, high = (f" ({s.decision} decisions' default)" if value is None else ""
+                     for value in (s.min_repeats, s.max_repeats))
+        raise ValueError(f"search.min_repeats {s.start_repeats}{low} is above search.max_repeats {s.cap_repeats}{high}")
     for name in ("min_repeats", "max_repeats"):
         if getattr(s, name) is not None and s.searcher == COORD_DESCENT and not s.tested:
             raise ValueError(f"search.{name} is for sequential and pooled decisions; {s.decision} decisions train "

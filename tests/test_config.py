@@ -500,6 +500,8 @@ def test_a_method_that_compares_means_drops_the_numbers_of_seeds_it_does_not_rea
     ([("search.decision", "mean"), ("search.max_repeats", 3)],
      "search.max_repeats is for sequential and pooled decisions"),
     ([("search.min_repeats", 4)], "search.min_repeats 4 is above search.max_repeats 3 (pooled decisions' default)"),
+    ([("search.decision", "sequential"), ("search.max_repeats", 1)],
+     "search.min_repeats 2 (sequential decisions' default) is above search.max_repeats 1"),
     ([("search.searcher", "random"), ("search.confidence", float("nan"))], "search.confidence nan must lie in"),
     ([("search.searcher", "exhaustive"), ("search.confidence", 5.0)], "search.confidence 5.0 must lie in"),
     ([("search.confidence", "0.9")], "search.confidence: Input should be a valid number (got '0.9')"),
