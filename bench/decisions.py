@@ -14,8 +14,11 @@ candidate of every step of the `--reference` variants also trains seeds 0-4, and
 - "agree": the share of its steps whose kept mask is the one the 5-seed means would keep (same rule);
 - trainings and training seconds (one thread each, summed): the compute it spends.
 
-The pick is the sequential or pooled variant that finds the oracle at least as often as fixed-3 with the
-fewest trainings relative to fixed-3 (and at most 0.6x of them); ties go to the higher agreement. It is a
+The pick is the sequential or pooled variant at a confidence of at least 0.8 that finds the oracle at least as
+often as fixed-3 with the fewest trainings relative to fixed-3; ties go to the higher agreement. Whether it
+stays within issue 19's 0.6x is printed beside it. Lower confidences are in the grid to show what they would
+save: a step "decided" at 50-70 % is no decision a reader calls significant, and the oracle counts of a few
+seeds cannot price the errors such a level buys, so the rule does not walk down to them. It is a
 default's evidence only when the tasks in the table include noisy ones (Bookshelf, Square): on toy and trap
 every variant finds the oracle, so the pick rests on trainings alone.
 
@@ -45,6 +48,7 @@ from typing import Any
 CONFIGS = ("toy", "trap", "reacher_setting1", "reacher_setting2", "bookshelf", "square", "can")
 REFERENCE_SEEDS = 5
 TARGET_RATIO = 0.6
+MIN_CONFIDENCE = 0.8  # the lowest level a pick may decide at (the module docstring says why)
 
 
 def variants() -> dict[str, Any]:
@@ -250,9 +254,9 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 
 def choose(summary: dict[str, dict[str, Any]]) -> str | None:
-    bar = summary["fixed3"]["oracle"]
+    bar, grid = summary["fixed3"]["oracle"], variants()
     ok = [n for n, v in summary.items() if n.startswith(("seq", "pool")) and v["oracle"] >= bar
-          and v["vs_fixed3"] <= TARGET_RATIO]
+          and grid[n].confidence >= MIN_CONFIDENCE]
     return min(ok, key=lambda n: (summary[n]["vs_fixed3"], -(summary[n]["agree"] or 0.0))) if ok else None
 
 
@@ -270,8 +274,10 @@ def report(rows: list[dict[str, Any]], configs: list[str]) -> dict[str, Any]:
             agree = "-" if v["agree"] is None else f"{100 * v['agree']:.0f}%"
             print(f"{name:26s} {v['oracle']:>3d}/{v['runs']:<3d} {v['best5']:>6d} {agree:>6s} "
                   f"{100 * v['decided']:>7.0f}% {v['trainings']:>10.1f} {v['vs_fixed3']:>9.2f}x {v['train_s']:>8.0f}")
-    result["default"] = choose(result["all"])
-    print(f"\npick (oracle >= fixed3's, fewest trainings vs fixed3, <= {TARGET_RATIO}x): {result['default']}")
+    result["default"] = pick = choose(result["all"])
+    within = "" if pick is None else (" (within " if result["all"][pick]["vs_fixed3"] <= TARGET_RATIO else
+                                      " (not within ") + f"{TARGET_RATIO}x of fixed3's trainings)"
+    print(f"\npick (confidence >= {MIN_CONFIDENCE}, oracle >= fixed3's, fewest trainings vs fixed3): {pick}{within}")
     return result
 
 
