@@ -65,3 +65,16 @@ def test_an_output_that_is_a_file_or_holds_a_corrupt_table_is_refused(decisions,
     argv = ["--configs", "toy", "--seeds", "0", "--output", str(tmp_path / "out"), "--cache", str(tmp_path / "c")]
     assert decisions.main(argv) == 2
     assert "entry '1111/0'" in capsys.readouterr().err and not (tmp_path / "c").exists()
+
+
+def test_the_pick_keeps_fixed3s_oracle_count_at_a_confidence_a_reader_calls_significant(decisions):
+    """Fewest trainings among the variants that find the oracle as often as fixed3, at 0.8 or above: a lower
+    level that costs less at the same count is shown, not picked."""
+    def row(oracle, ratio):
+        return {"oracle": oracle, "vs_fixed3": ratio, "agree": 1.0}
+
+    summary = {"fixed3": row(3, 1.0), "single": row(3, 0.33), "pool1-3@0.5/lowest": row(3, 0.5),
+               "pool1-2@0.8/lowest": row(2, 0.55), "pool1-3@0.8/lowest": row(3, 0.68),
+               "pool1-4@0.8/lowest": row(3, 0.8)}
+    assert decisions.choose(summary) == "pool1-3@0.8/lowest"
+    assert decisions.choose({"fixed3": row(3, 1.0), "pool1-3@0.8/lowest": row(2, 0.6)}) is None
