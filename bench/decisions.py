@@ -275,8 +275,10 @@ def report(rows: list[dict[str, Any]], configs: list[str]) -> dict[str, Any]:
             print(f"{name:26s} {v['oracle']:>3d}/{v['runs']:<3d} {v['best5']:>6d} {agree:>6s} "
                   f"{100 * v['decided']:>7.0f}% {v['trainings']:>10.1f} {v['vs_fixed3']:>9.2f}x {v['train_s']:>8.0f}")
     result["default"] = pick = choose(result["all"])
-    within = "" if pick is None else (" (within " if result["all"][pick]["vs_fixed3"] <= TARGET_RATIO else
-                                      " (not within ") + f"{TARGET_RATIO}x of fixed3's trainings)"
+    within = ""
+    if pick is not None:
+        within = " (within" if result["all"][pick]["vs_fixed3"] <= TARGET_RATIO else " (not within"
+        within += f" {TARGET_RATIO}x of fixed3's trainings)"
     print(f"\npick (confidence >= {MIN_CONFIDENCE}, oracle >= fixed3's, fewest trainings vs fixed3): {pick}{within}")
     return result
 

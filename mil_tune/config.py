@@ -85,6 +85,12 @@ class TaskSpec:
     options: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
+# Tested decisions' seeds per candidate (first, cap) unless the experiment says: pooled starts a later step on
+# one seed (it may be decided there against the noise pooled so far), a plain paired test needs two; each cap
+# is the one its bench chose (bench/decisions.py). Mean decisions read neither (sequential's stand in).
+DEFAULT_REPEATS = {"pooled": (1, 3), "sequential": (2, 4)}
+
+
 @spec
 class SearchSpec:
     """The outer loop: which searcher, and its settings (see `searchers/`)."""
@@ -110,20 +116,18 @@ class SearchSpec:
         return self.decision in TESTED_DECISIONS
 
     @property
+    def _default_repeats(self) -> tuple[int, int]:
+        return DEFAULT_REPEATS.get(self.decision, DEFAULT_REPEATS["sequential"])
+
+    @property
     def start_repeats(self) -> int:
-        """`min_repeats`, else the decision's own: one seed for pooled (a later step may be decided on it against
-        the noise pooled so far), two for sequential (a paired test of its own needs two)."""
-        if self.min_repeats is not None:
-            return self.min_repeats
-        return 1 if self.decision == "pooled" else 2
+        """`min_repeats`, else the decision's own (DEFAULT_REPEATS)."""
+        return self.min_repeats if self.min_repeats is not None else self._default_repeats[0]
 
     @property
     def cap_repeats(self) -> int:
-        """`max_repeats`, else the decision's own: three seeds for pooled, four for sequential (each the cap its
-        bench chose, bench/decisions.py)."""
-        if self.max_repeats is not None:
-            return self.max_repeats
-        return 3 if self.decision == "pooled" else 4
+        """`max_repeats`, else the decision's own (DEFAULT_REPEATS)."""
+        return self.max_repeats if self.max_repeats is not None else self._default_repeats[1]
 
     def evidence(self) -> Evidence:
         """How coord_descent's steps decide: sequential paired tests, or the mean of `repeats` seeds."""
